@@ -1,0 +1,24 @@
+"""Angle handling shared by every filter."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def wrap_angle(a):
+    """Wrap angles to (-pi, pi].
+
+    Parameters
+    ----------
+    a : float or ndarray
+        Angles in radians.
+
+    Returns
+    -------
+    float or ndarray
+        The same angles in (-pi, pi]; a new array (the input is untouched).
+    """
+    w = np.mod(np.asarray(a, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
+    # mod maps +pi to -pi: the interval is half-open on the other side, so flip it.
+    w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
+    return w if np.ndim(w) else float(w)

@@ -1,0 +1,133 @@
+"""Shared pieces of the commands: output folders, CSV/JSON writers, progress, figures."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+def add_output_arguments(parser: argparse.ArgumentParser, default_out: str) -> None:
+    """The flags every experiment and benchmark shares: --out, --quiet, --json."""
+    parser.add_argument("--out", default=default_out, help=f"output folder (default {default_out})")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--json", action="store_true", help="print the results as JSON")
+
+
+def out_dir(path: str | Path) -> Path:
+    p = Path(path)
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        for row in rows:
+            w.writerow(row)
+    return path
+
+
+def _jsonable(obj: Any) -> Any:
+    try:
+        import numpy as np
+    except ImportError:  # pragma: no cover
+        np = None
+    if np is not None:
+        if isinstance(obj, np.ndarray):
+            return obj.tolist()
+        if isinstance(obj, np.generic):
+            return obj.item()
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_json(path: Path, data: Any) -> Path:
+    with open(path, "w") as f:
+        json.dump(_jsonable(data), f, indent=2, sort_keys=False)
+        f.write("\n")
+    return path
+
+
+def dumps_json(data: Any) -> str:
+    return json.dumps(_jsonable(data), indent=2)
+
+
+def progress(
+    items: Iterable[T], total: int | None = None, desc: str = "", quiet: bool = False
+) -> Iterator[T]:
+    """A progress bar on stderr (only when stderr is a terminal or ``quiet`` is false).
+
+    Draws ``desc [#####.....] i/total  elapsed  eta``; redraws at most 10 times a second.
+    """
+    if total is None and hasattr(items, "__len__"):
+        total = len(items)  # type: ignore[arg-type]
+    if quiet:
+        yield from items
+        return
+    stream = sys.stderr
+    start = time.monotonic()
+    last = 0.0
+    width = 30
+    i = 0
+
+    def draw(final: bool = False) -> None:
+        elapsed = time.monotonic() - start
+        if total:
+            frac = min(1.0, i / total)
+            bar = "#" * int(frac * width) + "." * (width - int(frac * width))
+            eta = elapsed / i * (total - i) if i else 0.0
+            text = f"\r{desc} [{bar}] {i}/{total} {elapsed:6.1f}s eta {eta:6.1f}s"
+        else:
+            text = f"\r{desc} {i} {elapsed:6.1f}s"
+        stream.write(text + ("\n" if final else ""))
+        stream.flush()
+
+    for item in items:
+        yield item
+        i += 1
+        now = time.monotonic()
+        if now - last > 0.1:
+            last = now
+            draw()
+    draw(final=True)
+
+
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def print_table(header: Sequence[str], rows: Iterable[Sequence[Any]], file=None) -> None:
+    """Print rows as an aligned text table."""
+    file = file or sys.stdout
+
+    def fmt(v: Any) -> str:
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return str(v)
+
+    rows = [[fmt(v) for v in row] for row in rows]
+    head = [str(h) for h in header]
+    widths = [max(len(h), *(len(r[j]) for r in rows)) if rows else len(h) for j, h in enumerate(head)]
+    print("  ".join(h.rjust(w) for h, w in zip(head, widths, strict=True)), file=file)
+    for r in rows:
+        print("  ".join(v.rjust(w) for v, w in zip(r, widths, strict=True)), file=file)
