@@ -13,7 +13,9 @@ missing optional dependency of one never breaks another.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import io
 import sys
 
 #: experiment name -> module under launch_scripts.experiments
@@ -77,7 +79,16 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     # Two passes: the first finds the chosen command, whose module then adds its own options.
-    known, _ = parser.parse_known_args(argv)
+    # --help is held back from the first pass so that it lists the module's options too.
+    first = [a for a in argv if a not in ("-h", "--help")]
+    if len(first) == len(argv) or not first:
+        known, _ = parser.parse_known_args(argv)
+    else:
+        try:
+            with contextlib.redirect_stderr(io.StringIO()):
+                known, _ = parser.parse_known_args(first)
+        except SystemExit:
+            known, _ = parser.parse_known_args(argv)
     try:
         module = _load(known._package, known._module)
     except ModuleNotFoundError as exc:

@@ -127,7 +127,9 @@ def print_table(header: Sequence[str], rows: Iterable[Sequence[Any]], file=None)
 
     rows = [[fmt(v) for v in row] for row in rows]
     head = [str(h) for h in header]
-    widths = [max(len(h), *(len(r[j]) for r in rows)) if rows else len(h) for j, h in enumerate(head)]
+    widths = [
+        max(len(h), *(len(r[j]) for r in rows)) if rows else len(h) for j, h in enumerate(head)
+    ]
     print("  ".join(h.rjust(w) for h, w in zip(head, widths, strict=True)), file=file)
     for r in rows:
         print("  ".join(v.rjust(w) for v, w in zip(r, widths, strict=True)), file=file)
