@@ -1,0 +1,309 @@
+"""Section 4.5: multi-step-ahead active target tracking, GSR against GBES and OSA.
+
+The simulation of Section 4.5.1: a constant-velocity target (Eq. 4.44, dt = 0.1 s, q = 1 or
+1e-6 m^2/s^3), x_T(0) = [0 0 -8 6], x_hat_T(0|0) = [2 -2 0 0]; one distance-only sensor
+(sigma = 0.2 m) placed uniformly at random in a circle of radius 5 m about 20 m from the
+target; r = 1.2 m per step (12 m/s), rho = 0.2 m; 150 steps; 50 Monte Carlo trials. Each step:
+the strategy plans from the posterior x_hat(k|k), P(k|k) and the sensor moves to its first
+planned position; the target moves; the sensor measures its distance; EKF prediction and
+update. All strategies of one trial see the same initial sensor position, target trajectory
+and noise draws (common random numbers); every (q, K) row of Tables 4.1-4.2 has its own trials,
+as the dissertation's OSA column (which does not depend on K) shows its did.
+
+Strategies: ``GSR`` (:func:`activesense.tracking.multistep.plan`, Algorithm 4), ``GBES``
+(:func:`activesense.tracking.multistep.grid_search`) and ``OSA``
+(:func:`activesense.tracking.multistep.one_step`, Chapter 3's exact solver, no inflation).
+
+Assumptions where the dissertation is silent (the same as the Chapter 3 experiment's):
+P(0|0) = diag(4, 4, 100, 100); the start circle is centred at [12, 16] (20 m from the target);
+the sensor's own position is known exactly and it reaches the commanded position; GBES moves
+on a polar grid of 1 + 16 x 2 moves per step.
+
+References
+----------
+Dissertation, Chapter 4, Section 4.5 (Tables 4.1-4.2, Figures 4.3-4.8).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from activesense.estimation.ekf import predict, update
+from activesense.estimation.measurement import (
+    Sensor,
+    full_jacobian,
+    measure,
+    noise_cov,
+    residual,
+)
+from activesense.estimation.target import cv_model
+from activesense.tracking import multistep as ms
+
+METHODS = ("GBES", "GSR", "OSA")
+
+
+def _tuple(name: str, value, n: int) -> tuple[float, ...]:
+    a = np.asarray(value, dtype=float)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be {n} finite numbers, got {value!r}")
+    return tuple(float(v) for v in a)
+
+
+def _pos(name: str, value) -> float:
+    v = float(value)
+    if not math.isfinite(v) or v <= 0:
+        raise ValueError(f"{name} must be > 0 and finite, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class MultistepSetup:
+    """Set-up of the Section 4.5 simulations.
+
+    Attributes
+    ----------
+    q : float
+        Process-noise intensity of Eq. (4.44) [m^2/s^3] (1 for Table 4.1, 1e-6 for 4.2).
+    steps : int
+        Time steps per trial (150).
+    dt : float
+        Time step [s] (0.1).
+    r : float
+        Largest travel per step [m] (1.2, i.e. 12 m/s).
+    rho : float
+        Minimum distance to the predicted target [m] (0.2).
+    sigma : float
+        Distance-noise standard deviation [m] (0.2).
+    x0 : tuple of 4 float
+        True initial target state ([0, 0, -8, 6]).
+    x_hat0 : tuple of 4 float
+        Initial estimate ([2, -2, 0, 0]).
+    P0_diag : tuple of 4 float
+        Diagonal of P(0|0) (assumed: [4, 4, 100, 100]).
+    sensor_center : tuple of 2 float
+        Centre of the start circle [m] (assumed: [12, 16]).
+    sensor_radius : float
+        Its radius [m] (5).
+    grid_angles, grid_radii : int
+        GBES grid: moves of r j / grid_radii at grid_angles headings, plus staying (16, 2).
+    max_sweeps : int
+        Gauss-Seidel sweeps of GSR at most (4).
+    rtol : float
+        GSR's stopping change of the objective (0.01).
+    gsr_starts : int
+        Initial guesses of GSR (8, :func:`activesense.tracking.multistep.plan`'s default; 1 is
+        the dissertation's Algorithm 4 alone).
+    """
+
+    q: float = 1e-6
+    steps: int = 150
+    dt: float = 0.1
+    r: float = 1.2
+    rho: float = 0.2
+    sigma: float = 0.2
+    x0: tuple = (0.0, 0.0, -8.0, 6.0)
+    x_hat0: tuple = (2.0, -2.0, 0.0, 0.0)
+    P0_diag: tuple = (4.0, 4.0, 100.0, 100.0)
+    sensor_center: tuple = (12.0, 16.0)
+    sensor_radius: float = 5.0
+    grid_angles: int = 16
+    grid_radii: int = 2
+    max_sweeps: int = 4
+    rtol: float = 0.01
+    gsr_starts: int = 8
+
+    def __post_init__(self) -> None:
+        q = float(self.q)
+        if not math.isfinite(q) or q <= 0:
+            raise ValueError(f"q must be > 0 (Q must be invertible for Eq. 4.8), got {self.q!r}")
+        for name in ("steps", "grid_angles", "grid_radii", "max_sweeps", "gsr_starts"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        for name in ("dt", "r", "rho", "sigma", "sensor_radius", "rtol"):
+            _pos(name, getattr(self, name))
+        object.__setattr__(self, "x0", _tuple("x0", self.x0, 4))
+        object.__setattr__(self, "x_hat0", _tuple("x_hat0", self.x_hat0, 4))
+        object.__setattr__(self, "P0_diag", _tuple("P0_diag", self.P0_diag, 4))
+        if min(self.P0_diag) <= 0:
+            raise ValueError(f"P0_diag must be positive, got {self.P0_diag!r}")
+        object.__setattr__(self, "sensor_center", _tuple("sensor_center", self.sensor_center, 2))
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    """One trial of one strategy.
+
+    Attributes
+    ----------
+    errors : (steps,) ndarray
+        ||p_T(i) - p_hat_T(i|i)||, i = 1..steps [m].
+    traces : (steps,) ndarray
+        tr P(i|i)(1:2, 1:2) [m^2].
+    sensor : (steps + 1, 2) ndarray
+        Sensor positions, from the start [m].
+    truth : (steps + 1, 2) ndarray
+        True target positions [m].
+    estimate : (steps + 1, 2) ndarray
+        Posterior target position estimates [m].
+    plan_time : float
+        Total wall time spent planning [s] (process time is not available in a pure function,
+        so this is filled by the caller; 0 here).
+    """
+
+    errors: np.ndarray
+    traces: np.ndarray
+    sensor: np.ndarray
+    truth: np.ndarray
+    estimate: np.ndarray
+    plan_time: float = 0.0
+
+
+def trial_seed(base: int, q: float, K: int, trial: int) -> list[int]:
+    """Seed of one trial of the (q, K) row: trials of a row are shared by its strategies."""
+    return [int(base), int(round(-100 * math.log10(q))) + 10_000, int(K), int(trial)]
+
+
+def run_trial(
+    setup: MultistepSetup, method: str, K: int, inflate: bool, rng: np.random.Generator
+) -> TrialResult:
+    """One Monte Carlo trial of Section 4.5 with one strategy.
+
+    Parameters
+    ----------
+    setup : MultistepSetup
+    method : {"GSR", "GBES", "OSA"}
+    K : int
+        Steps ahead (GSR, GBES; OSA ignores it).
+    inflate : bool
+        Inflate the planners' future measurement variances by Eq. (4.12) (GSR, GBES).
+    rng : numpy.random.Generator
+        Source of the initial sensor position, process and measurement noise (drawn in a
+        fixed order, whatever the method: common random numbers).
+
+    Returns
+    -------
+    TrialResult
+
+    References
+    ----------
+    Dissertation, Chapter 4, Section 4.5.1.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    s = setup
+    # every draw up front, in a fixed order (common random numbers across methods)
+    ang = rng.uniform(0.0, 2.0 * math.pi)
+    rad = s.sensor_radius * math.sqrt(rng.uniform())
+    w = rng.standard_normal((s.steps, 4))
+    v = rng.standard_normal(s.steps)
+
+    Phi, Q = cv_model(s.dt, s.q)
+    Lq = np.linalg.cholesky(Q)
+    sensor_model = Sensor(sigma_d=s.sigma)
+    R = noise_cov(sensor_model)
+    x_true = np.array(s.x0)
+    x_hat = np.array(s.x_hat0)
+    P = np.diag(s.P0_diag)
+    sensor = np.array(s.sensor_center) + rad * np.array([math.cos(ang), math.sin(ang)])
+
+    errors = np.empty(s.steps)
+    traces = np.empty(s.steps)
+    sensors = np.empty((s.steps + 1, 2))
+    truth = np.empty((s.steps + 1, 2))
+    est = np.empty((s.steps + 1, 2))
+    sensors[0], truth[0], est[0] = sensor, x_true[:2], x_hat[:2]
+    for i in range(s.steps):
+        if method == "GSR":
+            nxt = ms.plan_report(
+                x_hat,
+                P,
+                Phi,
+                Q,
+                sensor,
+                K,
+                s.r,
+                s.rho,
+                s.sigma,
+                inflate,
+                s.max_sweeps,
+                s.rtol,
+                starts=s.gsr_starts,
+            ).positions[0]
+        elif method == "GBES":
+            nxt = ms.grid_search(
+                x_hat,
+                P,
+                Phi,
+                Q,
+                sensor,
+                K,
+                s.r,
+                s.rho,
+                s.sigma,
+                inflate,
+                s.grid_angles,
+                s.grid_radii,
+            )[0]
+        else:
+            nxt = ms.one_step(x_hat, P, Phi, Q, sensor, s.r, s.rho, s.sigma)
+        sensor = np.asarray(nxt, dtype=float)
+        x_true = Phi @ x_true + Lq @ w[i]
+        x_pred, P_pred = predict(x_hat, P, Phi, Q)
+        z = measure(x_true[:2], sensor, sensor_model) + s.sigma * v[i]
+        z_hat = measure(x_pred[:2], sensor, sensor_model)
+        H = full_jacobian(x_pred[:2], sensor, sensor_model, 4)
+        x_hat, P, _ = update(x_pred, P_pred, residual(z, z_hat, sensor_model), H, R)
+        errors[i] = math.hypot(*(x_true[:2] - x_hat[:2]))
+        traces[i] = P[0, 0] + P[1, 1]
+        sensors[i + 1], truth[i + 1], est[i + 1] = sensor, x_true[:2], x_hat[:2]
+    return TrialResult(errors=errors, traces=traces, sensor=sensors, truth=truth, estimate=est)
+
+
+def rms_error(errors) -> float:
+    """RMS position error of Section 4.5.4: the mean over steps of the RMS over trials.
+
+    Parameters
+    ----------
+    errors : (n_trials, m_steps) ndarray
+        ||p_T^(j)(i) - p_hat_T^(j)(i|i)|| [m].
+
+    Returns
+    -------
+    float
+        (1/m) sum_i sqrt((1/n) sum_j e_ij^2) [m].
+
+    References
+    ----------
+    Dissertation, Chapter 4, Section 4.5.4.
+    """
+    e = np.asarray(errors, dtype=float)
+    if e.ndim != 2 or e.size == 0:
+        raise ValueError(f"errors must be a non-empty (n_trials, m_steps) array, got {e.shape}")
+    return float(np.mean(np.sqrt(np.mean(e * e, axis=0))))
+
+
+#: The dissertation's Tables 4.1 (q = 1) and 4.2 (q = 1e-6): K -> (GBES, GSR, OSA) [m].
+DISSERTATION_TABLES = {
+    1.0: {
+        2: (1.7219, 1.7128, 1.7117),
+        3: (1.7929, 1.8173, 1.7845),
+        4: (None, 1.8250, 1.8432),
+        5: (None, 3.1239, 1.8859),
+        6: (None, 1.8014, 1.7665),
+        7: (None, 2.0377, 1.9742),
+        8: (None, 1.8979, 1.7694),
+    },
+    1e-6: {
+        2: (0.6162, 0.6292, 0.6137),
+        3: (0.7201, 0.6980, 0.7694),
+        4: (None, 0.5737, 0.6801),
+        5: (None, 0.4856, 0.5998),
+        6: (None, 0.6096, 0.7584),
+        7: (None, 0.5592, 0.6789),
+        8: (None, 0.5828, 0.6319),
+    },
+}
