@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from activesense.estimation.measurement import Sensor
@@ -20,17 +22,23 @@ def sensor_weights(sensors):
     a, b : (M,) ndarray
         Distance and bearing information weights.
     """
-    a = np.empty(len(sensors))
-    b = np.empty(len(sensors))
+    # Teams repeat sensor objects ([s] * M): each distinct object is read once per call.
+    seen = {}
+    a = []
+    b = []
     for i, s in enumerate(sensors):
         if s is None:
-            a[i] = b[i] = 0.0
-        elif isinstance(s, Sensor):
-            a[i] = s.info_d
-            b[i] = s.info_theta
-        else:
-            raise ValueError(f"sensors[{i}] must be a Sensor or None, got {s!r}")
-    return a, b
+            a.append(0.0)
+            b.append(0.0)
+            continue
+        w = seen.get(id(s))
+        if w is None:
+            if not isinstance(s, Sensor):
+                raise ValueError(f"sensors[{i}] must be a Sensor or None, got {s!r}")
+            w = seen[id(s)] = (float(s.info_d), float(s.info_theta))
+        a.append(w[0])
+        b.append(w[1])
+    return np.array(a, dtype=float), np.array(b, dtype=float)
 
 
 def _as_ps(ps, name="ps"):
@@ -49,15 +57,16 @@ def check_prior_cov(prior_cov, name="prior_cov"):
     P = np.asarray(prior_cov, dtype=float)
     if P.shape != (2, 2):
         raise ValueError(f"{name} must have shape (2, 2), got {P.shape}")
-    if not np.all(np.isfinite(P)):
+    (p11, p12, p21, p22) = vals = P.ravel().tolist()  # Python floats: cheap scalar checks
+    if not all(map(math.isfinite, vals)):
         raise ValueError(f"{name} must be finite, got {P.tolist()}")
-    scale = abs(P[0, 0]) + abs(P[1, 1]) + abs(P[0, 1]) + abs(P[1, 0])
-    if abs(P[0, 1] - P[1, 0]) > 1e-9 * scale:
+    scale = abs(p11) + abs(p22) + abs(p12) + abs(p21)
+    if abs(p12 - p21) > 1e-9 * scale:
         raise ValueError(f"{name} must be symmetric, got {P.tolist()}")
-    p12 = 0.5 * (P[0, 1] + P[1, 0])
-    if not (P[0, 0] > 0.0 and P[1, 1] > 0.0 and P[0, 0] * P[1, 1] - p12 * p12 > 0.0):
+    p12 = 0.5 * (p12 + p21)
+    if not (p11 > 0.0 and p22 > 0.0 and p11 * p22 - p12 * p12 > 0.0):
         raise ValueError(f"{name} must be positive definite, got {P.tolist()}")
-    return np.array([[P[0, 0], p12], [p12, P[1, 1]]])
+    return np.array([[p11, p12], [p12, p22]])
 
 
 def information(ps, sensors):

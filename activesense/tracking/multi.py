@@ -1,4 +1,8 @@
-"""Multi-sensor one-step motion: GSR (Algorithm 2) and the baselines of Section 3.7."""
+"""Multi-sensor one-step motion: GSR (Algorithm 2) and the baselines of Section 3.7.
+
+GSR's sweeps run in the compiled kernel of :mod:`activesense.tracking._kernel` (numba) when
+there are no obstacles; :func:`_gsr_ring_numpy` is the numpy reference ring.
+"""
 
 from __future__ import annotations
 
@@ -16,8 +20,8 @@ from activesense.tracking.information import (
 )
 from activesense.tracking.single import (
     _nearest,
+    _solve_single_numpy,
     _validate_obstacles,
-    solve_single,
 )
 
 
@@ -52,13 +56,15 @@ def _check_team(prior_cov, cs, rs, rhos, sensors):
     if cs.ndim != 2 or cs.shape[1] != 2:
         raise ValueError(f"cs must have shape (M, 2), got {cs.shape}")
     M = cs.shape[0]
-    if not np.all(np.isfinite(cs)):
+    # array methods (.all(), .any()) rather than np.all / np.any: the same checks, with less
+    # per-call overhead on these small arrays
+    if not np.isfinite(cs).all():
         raise ValueError(f"cs must be finite, got {cs.tolist()}")
     rs = np.broadcast_to(np.asarray(rs, dtype=float), (M,)).copy()
     rhos = np.broadcast_to(np.asarray(rhos, dtype=float), (M,)).copy()
-    if not np.all(np.isfinite(rs)) or np.any(rs < 0):
+    if not np.isfinite(rs).all() or (rs < 0).any():
         raise ValueError(f"rs must be finite and non-negative, got {rs.tolist()}")
-    if not np.all(np.isfinite(rhos)) or np.any(rhos < 0):
+    if not np.isfinite(rhos).all() or (rhos < 0).any():
         raise ValueError(f"rhos must be finite and non-negative, got {rhos.tolist()}")
     if len(sensors) != M:
         raise ValueError(f"sensors has {len(sensors)} entries, cs has {M} rows")
@@ -85,6 +91,10 @@ def gsr(
     others' latest positions (:func:`conditional_prior`, then :func:`optimal_single`). Sweeps
     repeat until ``max_sweeps`` or :func:`gsr_converged`. The objective never increases across
     sweeps (each turn is a global minimization over a set holding the previous point).
+
+    Without obstacles the whole ring runs compiled (:mod:`activesense.tracking._kernel`, the
+    same Algorithm 1 that :func:`optimal_single` runs); with obstacles, in numpy (the
+    reference ring, ``_gsr(..., compiled=False)``, which the tests compare it against).
 
     Parameters
     ----------
@@ -118,19 +128,77 @@ def gsr(
     ----------
     Chapter 3, Section 3.6, Eqs. (3.81)-(3.82), Algorithm 2.
     """
+    return _gsr(prior_cov, cs, rs, rhos, sensors, max_sweeps, rtol, obstacles, return_info)
+
+
+def _gsr(prior_cov, cs, rs, rhos, sensors, max_sweeps, rtol, obstacles, return_info, compiled=True):
+    """:func:`gsr`; ``compiled=False`` runs the numpy reference ring (the test oracle)."""
     P, cs, rs, rhos, a, b = _check_team(prior_cov, cs, rs, rhos, sensors)
     if int(max_sweeps) < 1:
         raise ValueError(f"max_sweeps must be >= 1, got {max_sweeps!r}")
+    max_sweeps = int(max_sweeps)
     rtol = float(rtol)
     if not math.isfinite(rtol) or rtol < 0:
         raise ValueError(f"rtol must be finite and non-negative, got {rtol!r}")
     obs = _validate_obstacles(obstacles)
-    M = cs.shape[0]
     y11, y12, y22 = _inv2(float(P[0, 0]), float(P[0, 1]), float(P[1, 1]))
     ps = cs.copy()
     blind = (a == 0.0) & (b == 0.0)
     for i in np.nonzero(blind)[0]:
         ps[i] = _nearest(cs[i, 0], cs[i, 1], rs[i], rhos[i], obs)
+    if obs or not compiled:  # obstacles: the numpy path (the kernel has none)
+        out, start, history, converged = _gsr_ring_numpy(
+            (y11, y12, y22), cs, rs, rhos, a, b, ps, blind, max_sweeps, rtol, obs
+        )
+    else:
+        out, start, history, converged = _gsr_ring_compiled(
+            (y11, y12, y22), cs, rs, rhos, a, b, ps, max_sweeps, rtol
+        )
+    if return_info:
+        return out, {
+            "sweeps": len(history),
+            "objective_start": start,
+            "objectives": history,
+            "converged": converged,
+        }
+    return out
+
+
+def _gsr_ring_compiled(Y0, cs, rs, rhos, a, b, ps, max_sweeps, rtol, chunk=64):
+    """The sweeps of Algorithm 2 in the compiled kernel, from the positions ps (no obstacles).
+
+    The kernel runs at most ``chunk`` sweeps per call and restarts from where it stopped:
+    its state is the positions alone (information and sums are recomputed from them, as
+    every sweep's re-summation does), so the chunks change no result.
+    """
+    from activesense.tracking import _kernel  # numba: imported on first use
+
+    cs = np.ascontiguousarray(cs)
+    ps = np.ascontiguousarray(ps)
+    # CPython's hypot, as the reference's: the case split compares ||c_i|| exactly
+    cns = np.array(list(map(math.hypot, cs[:, 0].tolist(), cs[:, 1].tolist())), dtype=float)
+    chunk = min(max_sweeps, chunk)
+    hist = np.empty(chunk)
+    start = None
+    history = []
+    left = max_sweeps
+    while True:
+        nsw, obj0, converged = _kernel.gsr_ring(
+            *Y0, cs, cns, rs, rhos, a, b, ps, min(left, chunk), rtol, hist
+        )
+        if start is None:
+            start = obj0
+        history += hist[:nsw].tolist()
+        left -= nsw
+        if converged or left <= 0:
+            break
+    return ps, start, history, converged
+
+
+def _gsr_ring_numpy(Y0, cs, rs, rhos, a, b, ps, blind, max_sweeps, rtol, obs):
+    """The sweeps of Algorithm 2 in Python floats and numpy (the reference; obstacles)."""
+    y11, y12, y22 = Y0
+    M = cs.shape[0]
     info = _information(ps, a, b) if M else np.zeros((0, 2, 2))
     # Python floats in the loop: each turn is a handful of scalar operations.
     I11 = info[:, 0, 0].tolist()
@@ -147,12 +215,12 @@ def gsr(
     start = prev
     history = []
     converged = False
-    for _sweep in range(int(max_sweeps)):
+    for _sweep in range(max_sweeps):
         for i in active:
             # Eq. (3.82): the others' information; P_i is its inverse
             o11, o12, o22 = S11 - I11[i], S12 - I12[i], S22 - I22[i]
             p11, p12, p22 = _inv2(o11, o12, o22)
-            x, y, _, _, _ = solve_single(
+            x, y, _, _, _ = _solve_single_numpy(
                 p11, p12, p22, c1s[i], c2s[i], rl[i], rhol[i], al[i], bl[i], obs
             )
             xs[i], ys[i] = x, y
@@ -172,14 +240,7 @@ def gsr(
             break
         prev = obj
     out = np.column_stack([xs, ys]) if M else np.zeros((0, 2))
-    if return_info:
-        return out, {
-            "sweeps": len(history),
-            "objective_start": start,
-            "objectives": history,
-            "converged": converged,
-        }
-    return out
+    return out, start, history, converged
 
 
 def _objective_rows(Y0, I):

@@ -11,6 +11,11 @@ target; on each boundary circle it is a critical point of the objective along th
 (companion-matrix roots, see :mod:`activesense.tracking.stationary`, or the closed forms the
 dissertation gives), or an end of an arc (an intersection of two circles). Algorithm 1 splits
 the cases by the geometry of c, r and rho; every case is solved here.
+
+Without obstacles, :func:`solve_single` (and so :func:`optimal_single`) runs the compiled
+Algorithm 1 of :mod:`activesense.tracking._kernel` (numba), the same code GSR's compiled ring
+calls on each turn; :func:`_solve_single_numpy` below is the numpy reference it is tested
+against, and the path for obstacles.
 """
 
 from __future__ import annotations
@@ -169,6 +174,35 @@ def _eig_info(p11, p12, p22):
 
 def solve_single(p11, p12, p22, c1, c2, r, rho, a, b, obstacles=()):
     """Algorithm 1 on validated scalars (the fast path of :func:`optimal_single`).
+
+    Without obstacles, the compiled kernel (:func:`activesense.tracking._kernel.single`);
+    with obstacles, the numpy reference :func:`_solve_single_numpy`. Arguments and returns
+    as :func:`_solve_single_numpy`.
+    """
+    if obstacles:
+        return _solve_single_numpy(p11, p12, p22, c1, c2, r, rho, a, b, obstacles)
+    from activesense.tracking import _kernel  # numba: imported on first use
+
+    # floats: another argument type would compile (and cache) another specialization
+    c1 = float(c1)
+    c2 = float(c2)
+    x, y, case, fval = _kernel.single(
+        float(p11),
+        float(p12),
+        float(p22),
+        c1,
+        c2,
+        math.hypot(c1, c2),
+        float(r),
+        float(rho),
+        float(a),
+        float(b),
+    )
+    return x, y, _kernel.CASE_NAMES[case], fval, False
+
+
+def _solve_single_numpy(p11, p12, p22, c1, c2, r, rho, a, b, obstacles=()):
+    """Algorithm 1 on validated scalars, in Python and numpy (the reference implementation).
 
     Parameters
     ----------

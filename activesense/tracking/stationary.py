@@ -16,6 +16,10 @@ f0 depends on: with w = x + i y, Delta = w conj(w) and Q = Re(w^2) = x^2 - y^2,
         + (l2 - l1)/2 (a Delta - b) Q,
 
 so that only a few products of short Laurent series are needed.
+
+This numpy path (companion eigenvalues) is the reference and serves obstacle circles; GSR and
+optimal_single without obstacles use the compiled transcription of the same coefficients in
+:mod:`activesense.tracking._kernel`, with a real-root isolation in place of the eigenvalues.
 """
 
 from __future__ import annotations

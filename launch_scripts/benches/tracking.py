@@ -6,6 +6,9 @@ the Section 3.7.1 set-up are recorded; every strategy is then timed on those sam
 by side in one run (interleaved, so machine load hits all alike), and the median time per step
 (wall clock, and the thread's CPU time, which a loaded machine disturbs less) is reported with
 the ratio GSR/GDC. GBES only for M <= 3 (it is exponential in M).
+
+GSR runs its compiled ring (activesense.tracking._kernel, numba); it is compiled or loaded
+from numba's cache before any timing (a warm-up call), so the medians hold no JIT time.
 """
 
 from __future__ import annotations
@@ -77,10 +80,13 @@ def _strategies(sensors, r, rho, rng, gbes_too):
 
 
 def run(args: argparse.Namespace) -> dict:
-    from activesense.tracking import Sensor, objective
+    from activesense.tracking import Sensor, gsr, objective, optimal_single
 
     s = Sensor(sigma_d=2.0, sigma_theta=math.sqrt(0.5))
     r, rho = 1.2, 2.0
+    # warm-up: compile (or load from cache) the kernel before anything is timed
+    gsr(np.eye(2), np.array([[5.0, 0.0], [0.0, 5.0]]), r, rho, [s, s])
+    optimal_single(np.eye(2), np.array([5.0, 0.0]), r, rho, s)
     rows = []
     for M in progress(args.ms, desc="bench tracking", quiet=args.quiet):
         states = record_states(M, args.states, args.seed)

@@ -123,7 +123,9 @@ def check(P, c, r, rho, sensor, obstacles=()):
 def test_never_worse_than_dense_search(case, data):
     P, c, r, rho, sensor, _ = data.draw(instances(case=case))
     info = check(P, c, r, rho, sensor)
-    assert info["case"] == case_of(np.linalg.norm(c), r, rho)
+    # ||c|| as optimal_single computes it (math.hypot): instances drawn on a case boundary
+    # (rho = sqrt(||c||^2 - r^2) exactly) are split by the last bit of ||c||
+    assert info["case"] == case_of(math.hypot(c[0], c[1]), r, rho)
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
