@@ -1,0 +1,242 @@
+"""Zenoh session set-up of every process, defined once.
+
+The launcher opens a session in router mode on a free port of 127.0.0.1 (listen endpoint set
+explicitly: Zenoh listens on every interface otherwise); every process connects to it in
+client mode. Multicast and gossip scouting are off, so nothing is discovered beyond the
+endpoints given. ``--connect tcp/HOST:PORT`` joins an existing router instead (zenohd or another
+launcher, on another machine).
+
+Received samples are handed from Zenoh's thread to the process's own thread through an
+:class:`Inbox` (a queue); every wait on it has a deadline. Sessions are opened with ``with``
+(:class:`Bus` is a context manager) so that the Python callbacks are undeclared at exit (a
+process with a declared callback hangs at exit otherwise, ARCHITECTURE.md "Zenoh").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import signal
+import socket
+import time
+from collections.abc import Callable, Iterable
+
+import zenoh
+
+from activesense.runtime import keys
+
+#: default deadline of a client's connection to the router, ms
+CONNECT_TIMEOUT_MS = 10_000
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on ``host`` right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """The connection flags every process shares (cf. zenoh-python examples/common)."""
+    parser.add_argument(
+        "--connect",
+        "-e",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="router endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    parser.add_argument(
+        "--lease-ms",
+        type=int,
+        default=None,
+        help="transport lease in ms (how soon a hung peer's liveliness disappears)",
+    )
+
+
+def _common(cfg: zenoh.Config, lease_ms: int | None) -> None:
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("scouting/gossip/enabled", "false")
+    if lease_ms is not None:
+        cfg.insert_json5("transport/link/tx/lease", json.dumps(int(lease_ms)))
+
+
+def router_config(port: int | None = None, host: str = "127.0.0.1", lease_ms=None):
+    """(config, endpoint) of a router listening on ``host:port`` only (free port by default)."""
+    port = free_port(host) if port is None else int(port)
+    endpoint = f"tcp/{host}:{port}"
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"router"')
+    cfg.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    cfg.insert_json5("connect/endpoints", "[]")
+    _common(cfg, lease_ms)
+    return cfg, endpoint
+
+
+def client_config(connect: Iterable[str], lease_ms: int | None = None) -> zenoh.Config:
+    """A client of the router(s) at ``connect``; never listens, never scouts."""
+    endpoints = list(connect)
+    if not endpoints:
+        raise ValueError("client_config: no endpoint to connect to")
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", json.dumps(endpoints))
+    cfg.insert_json5("connect/timeout_ms", json.dumps(CONNECT_TIMEOUT_MS))
+    cfg.insert_json5("connect/exit_on_failure", "true")
+    cfg.insert_json5("listen/endpoints", "[]")
+    _common(cfg, lease_ms)
+    return cfg
+
+
+def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    if not args.connect:
+        raise ValueError("--connect ENDPOINT is required (the launcher passes its router's)")
+    return client_config(args.connect, args.lease_ms)
+
+
+class Inbox:
+    """Samples of one subscription, handed to the process's thread; waits have deadlines."""
+
+    def __init__(self):
+        self._q: queue.Queue = queue.Queue()
+
+    def put(self, item) -> None:
+        self._q.put(item)
+
+    def get(self, deadline: float):
+        """Next item, or None when ``deadline`` (time.monotonic()) passes first."""
+        timeout = deadline - time.monotonic()
+        if timeout <= 0:
+            try:
+                return self._q.get_nowait()
+            except queue.Empty:
+                return None
+        try:
+            return self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+
+class Bus:
+    """One process's Zenoh session: publishers by key, subscriptions into inboxes, tokens.
+
+    Use as a context manager; the session closes (and every callback goes) on exit.
+    """
+
+    def __init__(self, config: zenoh.Config):
+        self._config = config
+        self.session: zenoh.Session | None = None
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._subs: list = []
+        self._tokens: list = []
+
+    def __enter__(self) -> Bus:
+        self.session = zenoh.open(self._config)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.session is not None and not self.session.is_closed():
+            for t in self._tokens:
+                try:
+                    t.undeclare()
+                except Exception:  # already gone with the session
+                    pass
+            self.session.close()
+        self._pubs.clear()
+        self._subs.clear()
+        self._tokens.clear()
+
+    def publish(self, key: str, payload: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+            )
+            self._pubs[key] = pub
+        pub.put(payload)
+
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
+        """Call ``callback(key, payload)`` on Zenoh's thread for every sample on ``key``."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.payload.to_bytes())
+
+        self._subs.append(self.session.declare_subscriber(key, on_sample))
+
+    def inbox(self, key: str) -> Inbox:
+        """An :class:`Inbox` of ``(key, payload)`` for every sample on ``key``."""
+        box = Inbox()
+        self.subscribe(key, lambda k, p: box.put((k, p)))
+        return box
+
+    def token(self, key: str) -> None:
+        """Declare a liveliness token for the life of the session."""
+        self._tokens.append(self.session.liveliness().declare_token(key))
+
+    def watch_alive(self, session_id: str, callback: Callable[[str, bool], None]) -> None:
+        """``callback(key, alive)`` for every liveliness token of the session, present ones too."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._subs.append(
+            self.session.liveliness().declare_subscriber(
+                keys.alive_all(session_id), on_sample, history=True
+            )
+        )
+
+
+class AliveSet:
+    """Who is up, from liveliness tokens: ``(role, id)`` -> set of instance ids."""
+
+    def __init__(self):
+        self._box = Inbox()
+        self.members: dict[tuple[str, str], set[str]] = {}
+
+    def attach(self, bus: Bus, session_id: str) -> AliveSet:
+        bus.watch_alive(session_id, lambda k, up: self._box.put((k, up)))
+        return self
+
+    def _drain(self, deadline: float) -> bool:
+        item = self._box.get(deadline)
+        if item is None:
+            return False
+        key, up = item
+        try:
+            _, role, ident, inst = keys.parse_alive(key)
+        except ValueError:
+            return True
+        insts = self.members.setdefault((role, ident), set())
+        (insts.add if up else insts.discard)(inst)
+        return True
+
+    def up(self) -> set[tuple[str, str]]:
+        return {m for m, insts in self.members.items() if insts}
+
+    def wait_for(self, expected: Iterable[tuple[str, str]], timeout: float) -> set:
+        """Wait until every ``(role, id)`` of ``expected`` is up; returns those still missing."""
+        want = {(r, str(i)) for r, i in expected}
+        deadline = time.monotonic() + timeout
+        while not want <= self.up():
+            if not self._drain(deadline) and time.monotonic() >= deadline:
+                break
+        return want - self.up()
+
+    def poll(self) -> None:
+        """Take in every liveliness change received so far."""
+        while self._drain(0.0):
+            pass
+
+
+def install_signal_handlers() -> None:
+    """SIGTERM raises KeyboardInterrupt like SIGINT does, so ``with`` blocks close the session."""
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)

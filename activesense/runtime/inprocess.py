@@ -1,0 +1,135 @@
+"""``activesense run --inprocess``: the same scenario, the same library calls, one process,
+no Zenoh. The reference a distributed session is held to.
+
+It writes the same messages on the same keys with the same senders as the processes would
+(into session.mcap when a folder is given), so the two logs compare message by message.
+Per-step time counts the library calls only (not the encoding nor the log).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from activesense.runtime import messages as m
+from activesense.runtime import protocol as pr
+from activesense.runtime import session as ss
+from activesense.runtime.mcaplog import SessionLog
+from activesense.runtime.scenario import Scenario
+
+
+class _Wire:
+    """Stands in for the bus: counts per sender and writes what would be sent to the log."""
+
+    def __init__(self, session: str, log: SessionLog | None):
+        self.session = session
+        self.log = log
+        self.codecs: dict[str, m.Codec] = {}
+
+    def send(self, sender: str, key: str, msg, step: int) -> None:
+        codec = self.codecs.setdefault(sender, m.Codec(self.session, sender))
+        payload = codec.encode(msg, step)
+        if self.log is not None:
+            self.log.record(key, m.unpack(payload), payload, time.time_ns())
+
+
+def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess") -> dict:
+    """Run ``scn`` in this process; returns per-step latencies (ns) and the sweeps.
+
+    With ``out``, writes out/session.mcap with every message the processes would send.
+    """
+    log = SessionLog(Path(out) / "session.mcap") if out is not None else None
+    wire = _Wire(session, log)
+    sid = session
+    SIM, FUS = pr.sender(*pr.SIM), pr.sender(*pr.FUSION)
+    R = {i: pr.sender("robot", i) for i in scn.robot_ids}
+    try:
+        for role in ("sim", "fusion", "robot"):  # as every process does before its clock starts
+            ss.warm_up(scn, role)
+        rng = np.random.default_rng(scn.seed)
+        replay = ss.mrclam_run(scn) if scn.robots.role == "replay" else None
+        world = ss.sim_init(scn, rng) if replay is None else ss.mrclam_world(replay, 0)
+        filters = [ss.robot_init(scn, i) for i in scn.robot_ids]
+        fs = ss.fusion_init(scn)
+        formation = scn.robots.role == "formation"
+        followers = {i: ss.follower_init(scn, i) for i in scn.robot_ids if formation and i}
+        latency, sweeps = [], []
+        for k in range(scn.steps):
+            spent = 0
+            t0 = time.perf_counter_ns()
+            if replay is None:
+                sensing = ss.sim_sense(scn, world, rng)
+            else:
+                sensing = ss.mrclam_sensing(replay, k, scn.robots.count)
+            spent += time.perf_counter_ns() - t0
+            wire.send(SIM, pr.k_truth(sid), pr.truth_msg(world), k)
+            for i, s in zip(scn.robot_ids, sensing, strict=True):
+                wire.send(SIM, pr.k_odometry(sid, i), pr.odometry_msg(s), k)
+                wire.send(SIM, pr.k_measurements(sid, i), pr.measurements_msg(s), k)
+            t0 = time.perf_counter_ns()
+            filters = [
+                ss.robot_propagate(scn, f, s.v, s.omega, s.dt)
+                for f, s in zip(filters, sensing, strict=True)
+            ]
+            for i, f in followers.items():
+                s = sensing[i]
+                followers[i] = ss.follower_step(scn, f, s.v, s.omega, s.dt, s.rel)
+            spent += time.perf_counter_ns() - t0
+            for i in scn.robot_ids:
+                wire.send(R[i], pr.k_state(sid, i), pr.state_msg(filters[i]), k)
+                wire.send(R[i], pr.k_robot_meas(sid, i), pr.robot_meas_msg(sensing[i]), k)
+                if i in followers:
+                    wire.send(R[i], pr.k_relpose(sid, i), pr.relpose_msg(followers[i]), k)
+            t0 = time.perf_counter_ns()
+            fs, out_f = ss.fusion_step(scn, fs, filters, sensing)
+            filters = [ss.robot_reset(f, out_f.x, out_f.P, i) for i, f in enumerate(filters)]
+            turns = ss.ring_run(scn, out_f)
+            cmds = {}
+            for i in scn.robot_ids:
+                cmds[i] = _command(scn, k, i, filters[i], out_f, turns, followers.get(i))
+            spent += time.perf_counter_ns() - t0
+            if scn.target.enabled:
+                wire.send(FUS, pr.k_target(sid), pr.belief_msg(scn, out_f), k)
+            wire.send(FUS, pr.k_posterior(sid), pr.posterior_msg(out_f), k)
+            for t in turns:
+                wire.send(R[t.robot], pr.k_proposal(sid, t.robot), pr.proposal_msg(t), k)
+            if turns:
+                sweeps.append(turns[-1].sweep + 1)
+            for i in scn.robot_ids:
+                wire.send(R[i], pr.k_command(sid, i), pr.command_msg(cmds[i]), k)
+            t0 = time.perf_counter_ns()
+            if replay is None:
+                world = ss.sim_apply(scn, world, cmds, rng)
+            else:
+                world = ss.mrclam_world(replay, k + 1)
+            spent += time.perf_counter_ns() - t0
+            latency.append(spent)
+        wire.send(SIM, pr.k_truth(sid), pr.truth_msg(world), scn.steps)
+        for name, codec in list(wire.codecs.items()):
+            extra = {}
+            if name == SIM:
+                extra["latency_ns"] = latency
+            if name == FUS:
+                extra["sweeps"] = sweeps
+            role, ident = name.split("/")
+            wire.send(name, pr.k_stats(sid, role, ident), codec.stats(**extra), scn.steps)
+        return {"latency_ns": latency, "sweeps": sweeps}
+    finally:
+        if log is not None:
+            log.finish()
+
+
+def _command(scn, k, i, filt, out_f, turns, follower) -> np.ndarray:
+    role = scn.robots.role
+    if role == "tracker" and out_f.order.size:
+        me = [int(j) for j in out_f.order].index(i)
+        return ss.command_of(out_f.x_pred, turns[-1].ss[me])
+    if role == "multistep":
+        return ss.multistep_command(scn, i, filt.pose, out_f.x_post, out_f.P_post)
+    if role == "cl":
+        return ss.cl_path_command(scn, i, k)
+    if role == "formation":
+        return ss.formation_command(scn, i, k, follower, out_f.x)
+    return filt.pose[:2]

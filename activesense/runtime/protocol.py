@@ -1,0 +1,301 @@
+"""The lockstep step protocol: who sends what on which key, and the waits of a step.
+
+Converters between the session library's objects (:mod:`activesense.runtime.session`) and the
+wire messages (:mod:`activesense.runtime.messages`) live here, so that a distributed run and the
+in-process run (:mod:`activesense.runtime.inprocess`) write the very same messages on the very
+same keys. :class:`Mailbox` is a process's single inbox: it decodes and validates every sample,
+keeps messages of later steps for later, rejects stale ones, and waits with a deadline.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from activesense.runtime import keys
+from activesense.runtime import messages as m
+from activesense.runtime import session as ss
+
+log = logging.getLogger("activesense.runtime.protocol")
+
+SIM = ("sim", "0")
+FUSION = ("fusion", "0")
+RECORDER = ("recorder", "0")
+
+
+def sender(role: str, ident) -> str:
+    return f"{role}/{ident}"
+
+
+# --------------------------------------------------------------------------------------------
+# Keys of each stream
+# --------------------------------------------------------------------------------------------
+
+
+def k_odometry(sid, i):
+    return keys.data(sid, "hw", i, "odometry")
+
+
+def k_measurements(sid, i):
+    return keys.data(sid, "hw", i, "measurements")
+
+
+def k_truth(sid):
+    return keys.data(sid, "sim", 0, "truth")
+
+
+def k_state(sid, i):
+    return keys.data(sid, "robot", i, "state")
+
+
+def k_robot_meas(sid, i):
+    return keys.data(sid, "robot", i, "measurements")
+
+
+def k_proposal(sid, i):
+    return keys.data(sid, "robot", i, "proposal")
+
+
+def k_command(sid, i):
+    return keys.data(sid, "robot", i, "command")
+
+
+def k_relpose(sid, i):
+    return keys.data(sid, "robot", i, "relpose")
+
+
+def relpose_msg(f: ss.FollowerFilter) -> m.RelativePose:
+    return m.RelativePose(x=f.x, P=f.P)
+
+
+def k_posterior(sid):
+    return keys.data(sid, "fusion", 0, "posterior")
+
+
+def k_target(sid):
+    return keys.data(sid, "fusion", 0, "target")
+
+
+def k_stats(sid, role, ident):
+    return keys.data(sid, role, ident, "stats")
+
+
+# --------------------------------------------------------------------------------------------
+# Converters
+# --------------------------------------------------------------------------------------------
+
+
+def odometry_msg(s: ss.Sensing) -> m.Odometry:
+    return m.Odometry(v=s.v, omega=s.omega, dt=s.dt)
+
+
+def measurements_msg(s: ss.Sensing) -> m.Measurements:
+    return m.Measurements(rel=s.rel, target=s.target, landmarks=s.landmarks)
+
+
+def sensing_of(odo: m.Odometry, me: m.Measurements | m.RobotMeasurements) -> ss.Sensing:
+    return ss.Sensing(odo.v, odo.omega, odo.dt, me.rel, me.target, me.landmarks)
+
+
+def truth_msg(world: ss.World) -> m.Truth:
+    """Ground truth; robots without one at this step (NaN rows, recorded data) are left out."""
+    ok = np.all(np.isfinite(world.poses), axis=1)
+    return m.Truth(
+        ids=np.flatnonzero(ok).astype(np.int64), poses=world.poses[ok], target=world.target
+    )
+
+
+def state_msg(f: ss.OwnFilter) -> m.RobotState:
+    return m.RobotState(pose=f.pose, cov=f.cov, phi=f.phi)
+
+
+def filter_of(msg: m.RobotState) -> ss.OwnFilter:
+    return ss.OwnFilter(msg.pose, msg.cov, msg.phi)
+
+
+def robot_meas_msg(s: ss.Sensing) -> m.RobotMeasurements:
+    return m.RobotMeasurements(rel=s.rel, target=s.target, landmarks=s.landmarks)
+
+
+def meas_of(msg: m.RobotMeasurements) -> ss.Sensing:
+    e = np.zeros(0)
+    return ss.Sensing(e, e, e, msg.rel, msg.target, msg.landmarks)
+
+
+def posterior_msg(out: ss.FusionOutput) -> m.Posterior:
+    return m.Posterior(
+        ids=np.arange(len(out.x), dtype=np.int64),
+        x=out.x,
+        P=out.P,
+        accepted=out.accepted,
+        rejected=out.rejected,
+    )
+
+
+def belief_msg(scn, out: ss.FusionOutput) -> m.TargetBelief:
+    return m.TargetBelief(
+        x_post=out.x_post,
+        P_post=out.P_post,
+        x_pred=out.x_pred,
+        P_pred=out.P_pred,
+        order=out.order,
+        cs=out.cs,
+        objective0=out.objective0,
+        max_sweeps=scn.ring.max_sweeps,
+        rtol=scn.ring.rtol,
+    )
+
+
+def output_of(post: m.Posterior | None, bel: m.TargetBelief | None) -> ss.FusionOutput:
+    """The fusion output a robot needs, rebuilt from the two messages (either may be None:
+    the ring needs the belief only)."""
+    e1, e2 = np.zeros(0), np.zeros((0, 0))
+    if post is None:
+        post = m.Posterior(
+            ids=np.zeros(0, dtype=np.int64), x=np.zeros((0, 3)), P=e2, accepted=0, rejected=0
+        )
+    if bel is None:
+        return ss.FusionOutput(
+            post.x,
+            post.P,
+            post.accepted,
+            post.rejected,
+            e1,
+            e2,
+            e1,
+            e2,
+            np.zeros(0, dtype=np.int64),
+            np.zeros((0, 2)),
+            0.0,
+        )
+    return ss.FusionOutput(
+        post.x,
+        post.P,
+        post.accepted,
+        post.rejected,
+        bel.x_post,
+        bel.P_post,
+        bel.x_pred,
+        bel.P_pred,
+        bel.order,
+        bel.cs,
+        bel.objective0,
+    )
+
+
+def proposal_msg(t: ss.Turn) -> m.Proposal:
+    return m.Proposal(
+        sweep=t.sweep,
+        turn=t.turn,
+        s=t.s,
+        ss=t.ss,
+        objective=t.objective,
+        prev_objective=t.prev_objective,
+        done=t.done,
+    )
+
+
+def turn_of(robot: int, p: m.Proposal) -> ss.Turn:
+    return ss.Turn(robot, p.sweep, p.turn, p.s, p.ss, p.objective, p.prev_objective, p.done)
+
+
+def command_msg(pos) -> m.Command:
+    return m.Command(position=np.asarray(pos, dtype=float))
+
+
+# --------------------------------------------------------------------------------------------
+# Mailbox
+# --------------------------------------------------------------------------------------------
+
+
+class Timeout(RuntimeError):
+    """A wait of the step protocol passed its deadline."""
+
+
+class Mailbox:
+    """One process's inbox of decoded messages, waited on by (type, step, sender).
+
+    Parameters
+    ----------
+    codec : Codec
+        Decodes, validates and counts.
+    """
+
+    def __init__(self, codec: m.Codec):
+        from activesense.runtime.bus import Inbox
+
+        self.codec = codec
+        self.box = Inbox()
+        self._kept: dict[tuple, list] = {}
+        self.floor = 0  # messages of steps below are stale
+
+    def attach(self, bus, key: str) -> None:
+        bus.subscribe(key, lambda k, p: self.box.put((k, p)))
+
+    def _take_in(self, deadline: float) -> bool:
+        item = self.box.get(deadline)
+        if item is None:
+            return False
+        _, payload = item
+        env = self.codec.decode(payload, min_step=self.floor)
+        if env is not None:
+            self._kept.setdefault((env.type, env.step), []).append(env)
+        return True
+
+    def wait(self, cls, step: int, senders: set[str], deadline: float) -> dict[str, m.Envelope]:
+        """One message of type ``cls`` at ``step`` from every one of ``senders``; returns what
+        arrived by the deadline, keyed by sender (a duplicate or a stranger is rejected)."""
+        got: dict[str, m.Envelope] = {}
+        want = set(senders)
+        while True:
+            for env in self._kept.pop((cls.TYPE, step), []):
+                if env.sender not in want:
+                    self.codec.reject(f"{cls.TYPE} from unexpected sender {env.sender!r}")
+                elif env.sender in got:
+                    self.codec.reject(f"duplicate {cls.TYPE} from {env.sender} at step {step}")
+                else:
+                    got[env.sender] = env
+            if want <= set(got):
+                return got
+            if not self._take_in(deadline) and time.monotonic() >= deadline:
+                return got
+
+    def next(self, cls, step: int, senders: set[str], deadline: float) -> m.Envelope:
+        """The next message (arrival order) of type ``cls`` at ``step`` from any of ``senders``.
+
+        Raises :class:`Timeout` at the deadline."""
+        while True:
+            kept = self._kept.get((cls.TYPE, step), [])
+            while kept:
+                env = kept.pop(0)
+                if env.sender in senders:
+                    return env
+                self.codec.reject(f"{cls.TYPE} from unexpected sender {env.sender!r}")
+            if not self._take_in(deadline) and time.monotonic() >= deadline:
+                raise Timeout(f"no {cls.TYPE} of step {step} from {sorted(senders)} in time")
+
+    def wait_one(self, cls, step: int, sender_name: str, deadline: float) -> m.Envelope:
+        got = self.wait(cls, step, {sender_name}, deadline)
+        if sender_name not in got:
+            raise Timeout(f"no {cls.TYPE} of step {step} from {sender_name} by the deadline")
+        return got[sender_name]
+
+    def advance(self, step: int) -> None:
+        """Steps below ``step`` are over: drop what was kept for them, reject what comes."""
+        self.floor = step
+        for key in [k for k in self._kept if k[1] < step]:
+            for env in self._kept.pop(key):
+                self.codec.reject(f"stale {env.type} of step {env.step} from {env.sender}")
+
+
+class Outbox:
+    """Encode (counting) and publish; an optional recorder hook sees every message sent."""
+
+    def __init__(self, bus, codec: m.Codec):
+        self.bus = bus
+        self.codec = codec
+
+    def send(self, key: str, msg, step: int) -> None:
+        self.bus.publish(key, self.codec.encode(msg, step))

@@ -1,0 +1,343 @@
+"""Scenarios: TOML files loaded into frozen, validated dataclasses.
+
+An unknown key or a bad value raises :class:`ScenarioError` naming the key (dotted path),
+so ``activesense run`` exits 2 before any process starts. The launcher writes the resolved
+scenario as JSON into the output folder and every process loads that same file, so every
+process sees the same numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+MODALITIES = ("distance", "bearing", "both")
+ROLES = ("tracker", "multistep", "formation", "cl", "replay")
+TARGET_MODELS = ("cv", "static")
+
+
+class ScenarioError(ValueError):
+    """A scenario key that is unknown or whose value is bad; ``key`` is its dotted path."""
+
+    def __init__(self, key: str, problem: str):
+        super().__init__(f"scenario key '{key}': {problem}")
+        self.key = key
+
+
+def _f(doc: str, default, check=None, kind=None):
+    return field(default=default, metadata={"doc": doc, "check": check, "kind": kind})
+
+
+def _pos(v):
+    return None if v > 0 else "must be > 0"
+
+
+def _nonneg(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+def _frac(v):
+    return None if 0 < v < 1 else "must be in (0, 1)"
+
+
+@dataclass(frozen=True)
+class TargetSpec:
+    enabled: bool = _f("a target to track", True)
+    model: str = _f(
+        "target motion model: cv (constant velocity) or static",
+        "cv",
+        lambda v: None if v in TARGET_MODELS else f"expected one of {TARGET_MODELS}",
+    )
+    q: float = _f("CV process noise intensity, m^2/s^3", 0.01, _nonneg)
+    x0: tuple = _f(
+        "true initial state [px, py, vx, vy], m and m/s",
+        (0.0, 0.0, 0.2, 0.1),
+        lambda v: None if len(v) == 4 else "expected 4 numbers",
+        "floats",
+    )
+    prior_sigma: tuple = _f(
+        "std dev of the initial estimate [px, py, vx, vy]",
+        (1.0, 1.0, 0.3, 0.3),
+        lambda v: None if len(v) == 4 and min(v) > 0 else "expected 4 numbers > 0",
+        "floats",
+    )
+
+
+@dataclass(frozen=True)
+class CLSpec:
+    enabled: bool = _f("cooperative localization (robot-to-robot measurements)", True)
+    sigma_range: float = _f("robot-to-robot range noise, m", 0.05, _pos)
+    sigma_bearing: float = _f("robot-to-robot bearing noise, rad", 0.02, _pos)
+    sensing_range: float = _f("robot-to-robot sensing range, m", 50.0, _pos)
+    method: str = _f(
+        "CL update method",
+        "qr-modified",
+        lambda v: None if isinstance(v, str) and v else "expected a method name",
+    )
+    gate_prob: float = _f(
+        "chi-square gate probability, 0 = no gate",
+        0.0,
+        lambda v: None if 0 <= v < 1 else "must be in [0, 1)",
+    )
+
+
+@dataclass(frozen=True)
+class RingSpec:
+    max_sweeps: int = _f("Gauss-Seidel sweeps at most (Algorithm 2)", 4, _pos)
+    rtol: float = _f("relative objective change that stops the ring", 0.01, _frac)
+
+
+@dataclass(frozen=True)
+class RobotsSpec:
+    count: int = _f("number of robots", 3, lambda v: None if 1 <= v <= 64 else "1..64")
+    role: str = _f(
+        "role of the robots",
+        "tracker",
+        lambda v: None if v in ROLES else f"expected one of {ROLES}",
+    )
+    modalities: tuple = _f(
+        "target sensing modality of each robot, cycled: distance, bearing, both",
+        ("distance", "bearing", "both"),
+        lambda v: (
+            None
+            if v and all(m in MODALITIES for m in v)
+            else f"expected a non-empty list of {MODALITIES}"
+        ),
+        "strs",
+    )
+    sigma_d: float = _f("distance noise std, m", 0.3, _pos)
+    sigma_theta: float = _f("bearing noise std, rad", 0.05, _pos)
+    v_max: float = _f("speed limit, m/s", 1.0, _pos)
+    rho: float = _f("closest allowed approach to the target, m", 1.0, _nonneg)
+    sensing_range: float = _f("target sensing range, m", 40.0, _pos)
+    spawn_radius: float = _f("initial robots on a circle of this radius, m", 6.0, _pos)
+    sigma_v: float = _f("odometry velocity noise std, m/s", 0.05, _pos)
+    sigma_omega: float = _f("odometry turn-rate noise std, rad/s", 0.03, _pos)
+    motion_noise: float = _f("true motion noise relative to the command, m/s", 0.02, _nonneg)
+    pose_sigma0: tuple = _f(
+        "std dev of the initial pose estimate [x, y, theta]",
+        (0.05, 0.05, 0.02),
+        lambda v: None if len(v) == 3 and min(v) > 0 else "expected 3 numbers > 0",
+        "floats",
+    )
+    horizon: int = _f("multi-step horizon K (role multistep)", 3, _pos)
+
+
+@dataclass(frozen=True)
+class FormationSpec:
+    leader_speed: float = _f("leader forward speed, m/s", 0.5, _nonneg)
+    leader_turn: float = _f("leader turn rate, rad/s (0: the straight line of Chapter 2)", 0.0)
+    distance: float = _f("leader-follower slot distance, m", 3.0, _pos)
+    radius_frac: float = _f("deviation radius r as a fraction of ||p0|| (0.1 in Ch. 2)", 0.1, _frac)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One session: the team, the target, the CL and ring parameters, the clock."""
+
+    name: str = _f("scenario name", "default")
+    description: str = _f("one line on what it shows", "")
+    steps: int = _f("number of steps", 100, _pos)
+    seed: int = _f("seed of the simulation", 0, _nonneg)
+    dt: float = _f("step period (simulated), s", 1.0, _pos)
+    odometry_rate: int = _f("odometry ticks per step", 4, _pos)
+    rate_hz: float = _f(
+        "real-time pacing of the steps, 0 = lockstep as fast as possible", 0.0, _nonneg
+    )
+    step_timeout: float = _f("deadline of every wait within a step, s", 5.0, _pos)
+    startup_timeout: float = _f("deadline for every process to come up, s", 60.0, _pos)
+    target: TargetSpec = field(default_factory=TargetSpec, metadata={"doc": "[target]"})
+    cl: CLSpec = field(default_factory=CLSpec, metadata={"doc": "[cl]"})
+    ring: RingSpec = field(default_factory=RingSpec, metadata={"doc": "[ring]"})
+    robots: RobotsSpec = field(default_factory=RobotsSpec, metadata={"doc": "[robots]"})
+    formation: FormationSpec = field(default_factory=FormationSpec, metadata={"doc": "[formation]"})
+    dataset: str = _f("MR.CLAM dataset folder (robots role replay)", "")
+    initial_poses: tuple = _f(
+        "known initial poses [[x, y, theta], ...], one per robot (empty: the spawn circle)",
+        (),
+        lambda v: None if all(len(p) == 3 for p in v) else "expected [x, y, theta] rows",
+        "points",
+    )
+    landmarks: tuple = _f(
+        "known landmark positions [[x, y], ...] (the map, for landmark measurements)",
+        (),
+        lambda v: None if all(len(p) == 2 for p in v) else "expected [x, y] rows",
+        "points",
+    )
+
+    # -- derived --------------------------------------------------------------------------------
+    @property
+    def robot_ids(self) -> list[int]:
+        return list(range(self.robots.count))
+
+    def modality(self, i: int) -> str:
+        return self.robots.modalities[i % len(self.robots.modalities)]
+
+    def with_overrides(self, values: dict | None = None, **kw) -> Scenario:
+        """A validated copy with changes: top-level keywords (``steps=``, ``seed=``;
+        ``robots_count=`` for robots.count) or dotted keys in ``values``
+        (``{"cl.sigma_range": 0.1}``). None values are skipped."""
+        d = to_dict(self)
+        items = dict(values or {})
+        items.update({("robots.count" if k == "robots_count" else k): v for k, v in kw.items()})
+        for k, v in items.items():
+            if v is None:
+                continue
+            *path, last = k.split(".")
+            node = d
+            for part in path:
+                if part not in node or not isinstance(node[part], dict):
+                    raise ScenarioError(k, "unknown key")
+                node = node[part]
+            node[last] = list(v) if isinstance(v, tuple) else v
+        return from_dict(d)
+
+
+def _coerce(key: str, value: Any, f: dataclasses.Field):
+    kind = f.metadata.get("kind")
+    typ = f.type if isinstance(f.type, type) else eval(f.type)  # noqa: S307 (our own annotations)
+    if kind == "floats":
+        if not isinstance(value, (list, tuple)) or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in value
+        ):
+            raise ScenarioError(key, f"{value!r} is not a list of numbers")
+        value = tuple(float(x) for x in value)
+        if not all(math.isfinite(x) for x in value):
+            raise ScenarioError(key, f"{value!r} has non-finite numbers")
+    elif kind == "points":
+        if not isinstance(value, (list, tuple)) or not all(
+            isinstance(p, (list, tuple))
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in p)
+            for p in value
+        ):
+            raise ScenarioError(key, "expected a list of rows of numbers")
+        value = tuple(tuple(float(x) for x in p) for p in value)
+        if not all(math.isfinite(x) for p in value for x in p):
+            raise ScenarioError(key, "has non-finite numbers")
+    elif kind == "strs":
+        if not isinstance(value, (list, tuple)) or not all(isinstance(x, str) for x in value):
+            raise ScenarioError(key, f"{value!r} is not a list of strings")
+        value = tuple(value)
+    elif typ is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(key, f"{value!r} is not true/false")
+    elif typ is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(key, f"{value!r} is not an integer")
+    elif typ is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ScenarioError(key, f"{value!r} is not a number")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ScenarioError(key, f"{value!r} is not finite")
+    elif typ is str:
+        if not isinstance(value, str):
+            raise ScenarioError(key, f"{value!r} is not a string")
+    check = f.metadata.get("check")
+    if check is not None:
+        problem = check(value)
+        if problem:
+            raise ScenarioError(key, f"{value!r} {problem}" if "must" in problem else problem)
+    return value
+
+
+def _build(cls, d: Any, prefix: str):
+    if not isinstance(d, dict):
+        raise ScenarioError(prefix.rstrip(".") or "<root>", f"expected a table, got {d!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for k in d:
+        if k not in fields:
+            raise ScenarioError(prefix + k, f"unknown key (known: {', '.join(fields)})")
+    kw = {}
+    for name, f in fields.items():
+        if name not in d:
+            continue
+        typ = f.type if isinstance(f.type, type) else eval(f.type)  # noqa: S307
+        if dataclasses.is_dataclass(typ):
+            kw[name] = _build(typ, d[name], prefix + name + ".")
+        else:
+            kw[name] = _coerce(prefix + name, d[name], f)
+    return cls(**kw)
+
+
+def from_dict(d: dict) -> Scenario:
+    """A validated :class:`Scenario`; :class:`ScenarioError` names the first bad key."""
+    scn = _build(Scenario, d, "")
+    if scn.robots.role == "formation" and scn.robots.count < 2:
+        raise ScenarioError("robots.count", "a formation needs a leader and a follower (>= 2)")
+    if scn.initial_poses and len(scn.initial_poses) != scn.robots.count:
+        raise ScenarioError(
+            "initial_poses", f"{len(scn.initial_poses)} poses for {scn.robots.count} robots"
+        )
+    if scn.robots.role == "replay" and not scn.dataset:
+        raise ScenarioError("dataset", "role replay plays a recorded dataset: give its folder")
+    if scn.robots.role == "formation" and not scn.cl.enabled:
+        raise ScenarioError(
+            "cl.enabled",
+            "a formation's followers need their bearings to the "
+            "leader (robot-to-robot measurements)",
+        )
+    if scn.robots.role == "multistep" and set(scn.robots.modalities) != {"distance"}:
+        raise ScenarioError("robots.modalities", "role multistep is distance-only (Chapter 4)")
+    if scn.robots.role in ("tracker", "multistep") and not scn.target.enabled:
+        raise ScenarioError("target.enabled", f"role {scn.robots.role} needs a target")
+    return scn
+
+
+def to_dict(scn) -> dict:
+    out = {}
+    for f in dataclasses.fields(scn):
+        v = getattr(scn, f.name)
+        out[f.name] = (
+            to_dict(v) if dataclasses.is_dataclass(v) else (list(v) if isinstance(v, tuple) else v)
+        )
+    return out
+
+
+SCENARIO_DIR = Path(__file__).resolve().parents[2] / "launch_scripts" / "scenarios"
+
+
+def scenario_dir() -> Path:
+    """launch_scripts/scenarios, in a checkout or an installed package."""
+    try:
+        import launch_scripts
+
+        return Path(launch_scripts.__file__).resolve().parent / "scenarios"
+    except ImportError:  # pragma: no cover
+        return SCENARIO_DIR
+
+
+def available() -> list[str]:
+    return sorted(p.stem for p in scenario_dir().glob("*.toml"))
+
+
+def load(name_or_path: str | Path) -> Scenario:
+    """Load a scenario by name (launch_scripts/scenarios/NAME.toml) or path (.toml or .json)."""
+    p = Path(name_or_path)
+    if not p.suffix:
+        cand = scenario_dir() / f"{p.name}.toml"
+        if not cand.exists():
+            raise ScenarioError(
+                "<scenario>", f"no scenario {str(name_or_path)!r} (known: {', '.join(available())})"
+            )
+        p = cand
+    if not p.exists():
+        raise ScenarioError("<scenario>", f"no file {str(p)!r}")
+    try:
+        if p.suffix == ".json":
+            d = json.loads(p.read_text())
+        else:
+            d = tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ScenarioError("<scenario>", f"{p}: {exc}") from None
+    return from_dict(d)
+
+
+def save_json(scn: Scenario, path: Path) -> Path:
+    path.write_text(json.dumps(to_dict(scn), indent=2) + "\n")
+    return path

@@ -1,0 +1,142 @@
+"""Reads a session.mcap back: the messages by type and step, and the session summary.
+
+Summary: target RMSE and final trace, per-robot CL RMSE, step latency median and p99,
+messages sent and rejected per process, Gauss-Seidel sweeps per step.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+
+from activesense.runtime import messages as m
+
+
+def read(path: str | Path, types=None, viz: bool = True) -> dict:
+    """``{"wire": [(topic, Envelope)], "json": {topic: [obj]}, "channels": {topic: (encoding,
+    schema name)}}``, in log order. ``types``: decode only these wire message types (the
+    channel's metadata names it); ``viz``: also decode the JSON visualization messages."""
+    wire, js, channels = [], defaultdict(list), {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, msg in reader.iter_messages(log_time_order=False):
+            channels[channel.topic] = (channel.message_encoding, schema.name if schema else "")
+            if channel.message_encoding == "msgpack":
+                if types is None or channel.metadata.get("type") in types:
+                    wire.append((channel.topic, m.unpack(msg.data)))
+            elif viz:
+                js[channel.topic].append(json.loads(msg.data))
+    return {"wire": wire, "json": dict(js), "channels": channels}
+
+
+def by_type(wire) -> dict:
+    """type -> {(sender, step): [Envelope, ...]} in arrival order."""
+    out: dict = defaultdict(lambda: defaultdict(list))
+    for _, env in wire:
+        out[env.type][(env.sender, env.step)].append(env)
+    return out
+
+
+def _rmse(errs) -> float:
+    e = np.asarray(errs, dtype=float)
+    return float(np.sqrt(np.mean(e**2))) if e.size else float("nan")
+
+
+SUMMARY_TYPES = ("truth", "posterior", "target_belief", "relative_pose", "stats")
+
+
+def summarize(path: str | Path) -> dict:
+    rec = read(path, types=SUMMARY_TYPES, viz=False)
+    t = by_type(rec["wire"])
+    truth = {s: e[0].msg for (_, s), e in t["truth"].items()}
+    post = {s: e[0].msg for (_, s), e in t["posterior"].items()}
+    bel = {s: e[0].msg for (_, s), e in t["target_belief"].items()}
+    steps = sorted(post)
+    out: dict = {"steps": len(steps)}
+    if bel:
+        err = [
+            np.hypot(*(bel[k].x_post[:2] - truth[k].target[:2]))
+            for k in sorted(bel)
+            if k in truth and truth[k].target.size
+        ]
+        last = bel[max(bel)]
+        out["target_rmse"] = _rmse(err)
+        out["target_final_trace"] = float(np.trace(last.P_post[:2, :2]))
+    cl = {}
+    for k in steps:
+        if k not in truth:
+            continue
+        true_rows = {int(i): r for i, r in zip(truth[k].ids, truth[k].poses, strict=True)}
+        for j, i in enumerate(post[k].ids):
+            if int(i) in true_rows:
+                err = np.hypot(*(post[k].x[j, :2] - true_rows[int(i)][:2]))
+                cl.setdefault(int(i), []).append(err)
+    out["cl_rmse"] = {str(i): _rmse(e) for i, e in sorted(cl.items())}
+    rel = {}
+    for (sender, k), es in t["relative_pose"].items():
+        if k not in truth:
+            continue
+        i = int(sender.split("/")[1])
+        rows = {int(j): r for j, r in zip(truth[k].ids, truth[k].poses, strict=True)}
+        if 0 not in rows or i not in rows:
+            continue
+        c, s_ = np.cos(rows[0][2]), np.sin(rows[0][2])
+        d = rows[i][:2] - rows[0][:2]
+        true_rel = np.array([c * d[0] + s_ * d[1], -s_ * d[0] + c * d[1]])
+        rel.setdefault(str(i), []).append(np.hypot(*(es[0].msg.x[:2] - true_rel)))
+    if rel:
+        out["follower_rel_rmse"] = {i: _rmse(e) for i, e in sorted(rel.items())}
+    stats = {s: e[0].msg for (s, _), e in t["stats"].items()}
+    sim = stats.get("sim/0")
+    if sim is not None and sim.latency_ns.size:
+        lat = sim.latency_ns / 1e6
+        out["latency_ms"] = {
+            "median": float(np.median(lat)),
+            "p99": float(np.percentile(lat, 99)),
+            "max": float(lat.max()),
+        }
+        out["late_steps"] = int(sim.late)
+    out["messages"] = {
+        s: {
+            "sent": st.sent,
+            "received": st.received,
+            "rejected": st.rejected,
+            "timeouts": st.timeouts,
+            "cpu_s": round(st.cpu_s, 3),
+        }
+        for s, st in sorted(stats.items())
+    }
+    fus = stats.get("fusion/0")
+    if fus is not None and fus.sweeps.size:
+        sw = fus.sweeps
+        out["sweeps"] = {
+            "mean": float(sw.mean()),
+            "max": int(sw.max()),
+            "histogram": {str(v): int((sw == v).sum()) for v in np.unique(sw)},
+        }
+    return out
+
+
+def table(summary: dict) -> tuple[list[str], list[list]]:
+    """The summary as rows of (quantity, value) for print_table."""
+    rows = [["steps", summary.get("steps")]]
+    if "target_rmse" in summary:
+        rows.append(["target RMSE (m)", summary["target_rmse"]])
+        rows.append(["target final trace (m^2)", summary["target_final_trace"]])
+    for i, v in summary.get("cl_rmse", {}).items():
+        rows.append([f"robot {i} CL RMSE (m)", v])
+    for i, v in summary.get("follower_rel_rmse", {}).items():
+        rows.append([f"follower {i} relative-pose RMSE (m)", v])
+    if "latency_ms" in summary:
+        rows.append(["step latency median (ms)", summary["latency_ms"]["median"]])
+        rows.append(["step latency p99 (ms)", summary["latency_ms"]["p99"]])
+    if "sweeps" in summary:
+        rows.append(["GSR sweeps per step (mean)", summary["sweeps"]["mean"]])
+        rows.append(["GSR sweeps per step (max)", summary["sweeps"]["max"]])
+    for s, c in summary.get("messages", {}).items():
+        rows.append([f"{s} sent/rejected", f"{c['sent']}/{c['rejected']}"])
+    return ["quantity", "value"], rows

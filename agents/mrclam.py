@@ -1,0 +1,54 @@
+"""Plays a recorded UTIAS MR.CLAM dataset as if it were the robots' hardware.
+
+Stands in for :mod:`agents.sim` (the same messages on the same keys): per step k it publishes
+each robot's odometry pieces over (t_{k-1}, t_k], its robot-to-robot and landmark
+measurements stamped in that interval, and the Vicon ground truth (for the log), then waits
+for every robot's command, which recorded data cannot obey (the lockstep still holds).
+
+    python -m agents.mrclam --scenario S.json --session ID --dataset DIR --connect ...
+"""
+
+from __future__ import annotations
+
+import time
+
+from activesense.runtime import messages as m
+from activesense.runtime import protocol as pr
+from activesense.runtime import session as ss
+from activesense.runtime.process import Context, ProcessConfig, run_main
+from agents.sim import wait_for_team
+
+
+def main(config: ProcessConfig) -> None:
+    with Context("sim", config) as ctx:
+        scn, sid = ctx.scn, config.session
+        run = ss.mrclam_run(scn)
+        if len(run.times) <= scn.steps:
+            raise ValueError(f"the dataset covers {len(run.times) - 1} steps, not {scn.steps}")
+        mail = pr.Mailbox(ctx.codec)
+        mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "command"))
+        ctx.announce()
+        wait_for_team(ctx)
+        robots = {pr.sender("robot", i) for i in scn.robot_ids}
+        latency = []
+        for k in range(scn.steps):
+            t0 = time.perf_counter_ns()
+            ctx.send(pr.k_truth(sid), pr.truth_msg(ss.mrclam_world(run, k)), k)
+            for i, s in zip(
+                scn.robot_ids, ss.mrclam_sensing(run, k, scn.robots.count), strict=True
+            ):
+                ctx.send(pr.k_odometry(sid, i), pr.odometry_msg(s), k)
+                ctx.send(pr.k_measurements(sid, i), pr.measurements_msg(s), k)
+            got = mail.wait(m.Command, k, robots, ctx.deadline(k))
+            if len(got) < len(robots):
+                ctx.timeouts += 1
+                ctx.log.error("step %d: no command from %s", k, sorted(robots - set(got)))
+            latency.append(time.perf_counter_ns() - t0)
+            mail.advance(k + 1)
+        ctx.send(pr.k_truth(sid), pr.truth_msg(ss.mrclam_world(run, scn.steps)), scn.steps)
+        stats = ctx.codec.stats(latency_ns=latency, timeouts=ctx.timeouts)
+        ctx.send(pr.k_stats(sid, "sim", 0), stats, scn.steps)
+
+
+if __name__ == "__main__":
+    run_main(main, "ActiveSense MR.CLAM player (recorded robots' hardware)")

@@ -1,0 +1,77 @@
+"""The simulator: ground truth of robots and target, noisy odometry and measurements, the
+step clock. The one process a hardware driver would replace (it publishes the same messages
+on the ``hw/<robot>`` keys).
+
+Waits until every process of the session is up (liveliness), then runs the lockstep steps:
+publish odometry and measurements of step k, wait for every robot's command (or the
+deadline), move the truth: step k+1. Paced at ``rate_hz`` when the scenario sets it.
+
+    python -m agents.sim --scenario S.json --session ID --connect tcp/127.0.0.1:PORT
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from activesense.runtime import bus as busmod
+from activesense.runtime import messages as m
+from activesense.runtime import protocol as pr
+from activesense.runtime import session as ss
+from activesense.runtime.process import Context, ProcessConfig, run_main
+
+
+def expected_members(scn) -> list[tuple[str, str]]:
+    return [("robot", str(i)) for i in scn.robot_ids] + [pr.FUSION, pr.RECORDER]
+
+
+def wait_for_team(ctx: Context) -> None:
+    alive = busmod.AliveSet().attach(ctx.bus, ctx.cfg.session)
+    missing = alive.wait_for(expected_members(ctx.scn), ctx.scn.startup_timeout)
+    if missing:
+        raise RuntimeError(f"not up after {ctx.scn.startup_timeout} s: {sorted(missing)}")
+
+
+def main(config: ProcessConfig) -> None:
+    with Context("sim", config) as ctx:
+        scn, sid = ctx.scn, config.session
+        mail = pr.Mailbox(ctx.codec)
+        mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "command"))
+        ss.warm_up(scn, "sim")
+        ctx.announce()
+        wait_for_team(ctx)
+        robots = {pr.sender("robot", i): i for i in scn.robot_ids}
+        rng = np.random.default_rng(scn.seed)
+        world = ss.sim_init(scn, rng)
+        latency, late = [], 0
+        period = 1.0 / scn.rate_hz if scn.rate_hz > 0 else 0.0
+        t_start = time.monotonic()
+        for k in range(scn.steps):
+            if period:
+                # Pacing of a real-time session (the clock this process owns), not a sync.
+                time.sleep(max(0.0, t_start + k * period - time.monotonic()))
+            t0 = time.perf_counter_ns()
+            ctx.send(pr.k_truth(sid), pr.truth_msg(world), k)
+            for i, s in zip(scn.robot_ids, ss.sim_sense(scn, world, rng), strict=True):
+                ctx.send(pr.k_odometry(sid, i), pr.odometry_msg(s), k)
+                ctx.send(pr.k_measurements(sid, i), pr.measurements_msg(s), k)
+            got = mail.wait(m.Command, k, set(robots), ctx.deadline(k))
+            if len(got) < len(robots):
+                ctx.timeouts += 1
+                ctx.log.error("step %d: no command from %s", k, sorted(set(robots) - set(got)))
+            world = ss.sim_apply(
+                scn, world, {robots[n]: e.msg.position for n, e in got.items()}, rng
+            )
+            dt_ns = time.perf_counter_ns() - t0
+            latency.append(dt_ns)
+            if period and dt_ns > period * 1e9:
+                late += 1
+            mail.advance(k + 1)
+        ctx.send(pr.k_truth(sid), pr.truth_msg(world), scn.steps)
+        stats = ctx.codec.stats(latency_ns=latency, timeouts=ctx.timeouts, late=late)
+        ctx.send(pr.k_stats(sid, "sim", 0), stats, scn.steps)
+
+
+if __name__ == "__main__":
+    run_main(main, "ActiveSense simulator (stands in for the robots' hardware)")

@@ -1,0 +1,336 @@
+"""``activesense run``: one distributed session, every process its own OS process.
+
+Starts the Zenoh router (embedded, 127.0.0.1, free port) unless ``--connect`` names one,
+spawns the recorder, the fusion center, one robot process per robot and the sim (in parallel;
+the sim waits on their liveliness), watches them, stops them all on Ctrl-C or when one fails
+(SIGINT, then SIGTERM, then SIGKILL, each to the child's own process group), and exits
+non-zero if any failed. Writes DIR/session.mcap, DIR/summary.json (and DIR/logs/, the
+children's stderr) and prints the summary.
+
+``--inprocess`` runs the same scenario through the same library calls in this process (no
+Zenoh): the reference a distributed run is held to.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+from launch_scripts import common
+
+# One BLAS thread per process: a session runs many processes on few cores, and OpenBLAS's
+# spinning worker threads made a 180x180 solve 8x slower here. Set before numpy loads (this
+# module is imported before any numerical one); children inherit it.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+#: seconds between the stop signals SIGINT -> SIGTERM -> SIGKILL
+STOP_GRACE = 3.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "scenario",
+        nargs="?",
+        default="default",
+        help="a TOML file or a scenario of launch_scripts/scenarios (default: default)",
+    )
+    parser.add_argument("--robots", type=int, default=None, help="number of robots")
+    parser.add_argument("--steps", type=int, default=None, help="number of steps")
+    parser.add_argument("--seed", type=int, default=None, help="seed of the simulation")
+    parser.add_argument("--out", default=None, help="output folder (default sessions/NAME-TIME)")
+    parser.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        default=None,
+        help="join this Zenoh router (e.g. tcp/10.0.0.2:7447) instead of embedding one",
+    )
+    parser.add_argument(
+        "--inprocess",
+        action="store_true",
+        help="same scenario, same library calls, one process, no Zenoh",
+    )
+    parser.add_argument("--dataset", default=None, help="MR.CLAM dataset folder (scenario mrclam)")
+    parser.add_argument("--rate", type=float, default=None, help="real-time step rate, Hz")
+    parser.add_argument("--lease-ms", type=int, default=None, help="Zenoh transport lease, ms")
+    parser.add_argument("--log-level", default="WARNING", help="children's log level")
+    parser.add_argument("--quiet", action="store_true", help="no summary table")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def _dataset_dir(path: str) -> str:
+    """A dataset folder, absolute (relative ones: from here, or beside the checkout)."""
+    p = Path(path).expanduser()
+    for cand in (p, Path(__file__).resolve().parents[1] / p):
+        if cand.is_dir():
+            return str(cand.resolve())
+    return str(p)
+
+
+def with_recording(scn):
+    """A replay scenario with what every process needs from its dataset: its folder made
+    absolute, the robots' initial poses (the ground truth at the first step, where the filters
+    start), the landmark map, and the noise model of ``activesense experiment mrclam``
+    (:class:`activesense.experiments.mrclam.MrclamConfig`), so that both give the same
+    estimates on the same data. Loaded once here, not in every process."""
+    from activesense.experiments.mrclam import MrclamConfig
+    from activesense.runtime import scenario as scmod
+    from activesense.runtime import session as ss
+
+    cfg = MrclamConfig()
+    scn = scn.with_overrides(
+        {
+            "dataset": _dataset_dir(scn.dataset),
+            "robots.sigma_v": cfg.sigma_v,
+            "robots.sigma_omega": cfg.sigma_w,
+            "robots.pose_sigma0": cfg.init_sigma,
+            "cl.sigma_range": cfg.sigma_range,
+            "cl.sigma_bearing": cfg.sigma_bearing,
+            "cl.gate_prob": cfg.gate_prob or 0.0,
+            "cl.method": cfg.method,
+        }
+    )
+    try:
+        run = ss.mrclam_run(scn)
+    except (FileNotFoundError, ValueError) as exc:
+        raise scmod.ScenarioError("dataset", str(exc)) from None
+    if len(run.times) <= scn.steps:
+        raise scmod.ScenarioError("steps", f"the dataset covers {len(run.times) - 1} steps")
+    import numpy as np
+
+    x0 = run.truth[0]
+    if not np.all(np.isfinite(x0)):
+        raise scmod.ScenarioError("dataset", "no ground truth of every robot at the first step")
+    return scn.with_overrides(
+        initial_poses=[list(map(float, p)) for p in x0],
+        landmarks=[list(map(float, p)) for p in run.landmarks],
+    )
+
+
+def resolve(args: argparse.Namespace):
+    """The validated scenario with the command-line overrides (ScenarioError on a bad one)."""
+    from activesense.runtime import scenario as scmod
+
+    scn = scmod.load(args.scenario)
+    for name, value in (("robots", args.robots), ("steps", args.steps), ("seed", args.seed)):
+        if value is not None and (isinstance(value, bool) or value < (0 if name == "seed" else 1)):
+            raise scmod.ScenarioError(
+                name if name != "robots" else "robots.count", f"{value!r} out of range"
+            )
+    scn = scn.with_overrides(
+        steps=args.steps,
+        seed=args.seed,
+        robots_count=args.robots,
+        rate_hz=args.rate,
+        dataset=args.dataset,
+    )
+    return with_recording(scn) if scn.robots.role == "replay" else scn
+
+
+# --------------------------------------------------------------------------------------------
+# Children
+# --------------------------------------------------------------------------------------------
+
+
+class Child:
+    """One spawned process, in its own process group, stderr to DIR/logs/NAME.log."""
+
+    def __init__(self, name: str, argv: list[str], log_dir: Path):
+        self.name = name
+        self.log_path = log_dir / f"{name.replace('/', '_')}.log"
+        self._log = open(self.log_path, "wb")
+        env = dict(os.environ, ACTIVESENSE_LAUNCHER_PID=str(os.getpid()))
+        self.proc = subprocess.Popen(
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # Ctrl-C reaches the launcher only; it stops each group
+            env=env,
+        )
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+    def signal(self, sig: int) -> None:
+        if self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def reap_group(self) -> None:
+        """SIGKILL whatever is left of the child's process group (grandchildren included)."""
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def close(self) -> None:
+        self._log.close()
+
+    def tail(self, n: int = 15) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-n:])
+        except OSError:
+            return ""
+
+
+def stop_all(children: list[Child], grace: float = STOP_GRACE) -> None:
+    """SIGINT every live child, then SIGTERM, then SIGKILL; the recorder goes last."""
+    order = [c for c in children if c.name != "recorder"] + [
+        c for c in children if c.name == "recorder"
+    ]
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        for c in order:
+            c.signal(sig)
+        deadline = time.monotonic() + grace
+        while time.monotonic() < deadline and any(c.poll() is None for c in order):
+            time.sleep(0.02)
+        if all(c.poll() is not None for c in order):
+            break
+    for c in order:
+        try:
+            c.proc.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            pass
+        c.reap_group()
+        c.close()
+
+
+def spawn_session(scn_path: Path, sid: str, scn, endpoint: str, out: Path, args) -> list[Child]:
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    common_argv = [
+        "--scenario",
+        str(scn_path),
+        "--session",
+        sid,
+        "--connect",
+        endpoint,
+        "--log-level",
+        args.log_level,
+        "--out",
+        str(out),
+    ]
+    if args.lease_ms:
+        common_argv += ["--lease-ms", str(args.lease_ms)]
+    py = [sys.executable, "-m"]
+    specs = [("recorder", py + ["activesense.runtime.recorder"] + common_argv)]
+    specs.append(("fusion", py + ["fusion.center"] + common_argv))
+    for i in scn.robot_ids:
+        specs.append((f"robot/{i}", py + ["agents.robot"] + common_argv + ["--id", str(i)]))
+    if scn.robots.role == "replay":
+        specs.append(("sim", py + ["agents.mrclam"] + common_argv))
+    else:
+        specs.append(("sim", py + ["agents.sim"] + common_argv))
+    return [Child(name, argv, logs) for name, argv in specs]
+
+
+def watch(children: list[Child]) -> list[Child]:
+    """Wait until every child has exited or one has failed; returns the failed ones."""
+    while True:
+        codes = [(c, c.poll()) for c in children]
+        failed = [c for c, rc in codes if rc not in (None, 0)]
+        if failed:
+            return failed
+        if all(rc == 0 for _, rc in codes):
+            return []
+        time.sleep(0.05)
+
+
+def run_distributed(scn, scn_path: Path, out: Path, args) -> int:
+    from activesense.runtime import bus as busmod
+    from activesense.runtime import keys
+
+    sid = keys.new_session_id()
+    router = None
+    if args.connect:
+        endpoint = args.connect
+    else:
+        import zenoh
+
+        cfg, endpoint = busmod.router_config(lease_ms=args.lease_ms)
+        router = zenoh.open(cfg)
+    children: list[Child] = []
+    interrupted = False
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    # explicit: a shell starting `activesense run &` hands it SIGINT ignored
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    old_term = signal.signal(signal.SIGTERM, on_term)
+    try:
+        children = spawn_session(scn_path, sid, scn, endpoint, out, args)
+        failed = watch(children)
+    except KeyboardInterrupt:
+        interrupted = True
+        failed = []
+    finally:
+        stop_all(children)
+        signal.signal(signal.SIGTERM, old_term)
+        signal.signal(signal.SIGINT, old_int)
+        if router is not None:
+            router.close()
+    if interrupted:
+        print("activesense run: interrupted, every process stopped", file=sys.stderr)
+        return 130
+    if failed:
+        for c in failed:
+            print(
+                f"activesense run: {c.name} failed (exit {c.poll()}); last lines of "
+                f"{c.log_path}:\n{c.tail()}",
+                file=sys.stderr,
+            )
+        return 1
+    return 0
+
+
+def report(out: Path, args, extra: dict | None = None) -> dict:
+    from activesense.runtime.summary import summarize, table
+
+    summary = summarize(out / "session.mcap")
+    summary.update(extra or {})
+    common.write_json(out / "summary.json", summary)
+    if args.json:
+        print(common.dumps_json(summary))
+    elif not args.quiet:
+        head, rows = table(summary)
+        common.print_table(head, rows)
+        print(f"\nwrote {out / 'session.mcap'} and {out / 'summary.json'}")
+    return summary
+
+
+def main(args: argparse.Namespace) -> int:
+    from activesense.runtime import scenario as scmod
+
+    try:
+        scn = resolve(args)
+    except scmod.ScenarioError as exc:
+        print(f"activesense run: {exc}", file=sys.stderr)
+        return 2
+    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+    out = common.out_dir(args.out or f"sessions/{scn.name}-{stamp}")
+    scn_path = scmod.save_json(scn, out / "scenario.json")
+    if args.inprocess:
+        from activesense.runtime import inprocess
+
+        res = inprocess.run(scn, out)
+        report(out, args, {"mode": "inprocess"})
+        del res
+        return 0
+    rc = run_distributed(scn, scn_path, out, args)
+    if (out / "session.mcap").exists():
+        try:
+            report(out, args, {"mode": "distributed", "exit": rc})
+        except Exception as exc:  # a killed recorder may leave a file without summary
+            print(f"activesense run: no summary ({exc})", file=sys.stderr)
+            return rc or 1
+    return rc

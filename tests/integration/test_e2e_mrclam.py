@@ -1,0 +1,49 @@
+"""`activesense run mrclam` (distributed CL on real data, the dataset played as the robots'
+hardware) gives the estimates of `activesense experiment mrclam` (the library's filter)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sessiontools import check_mcap, run_cli
+
+from activesense.runtime import scenario as sc
+from activesense.runtime import session as ss
+from activesense.runtime.summary import by_type, read
+
+DATASET = Path(__file__).resolve().parents[3] / "shared" / "data" / "mrclam" / "Dataset6"
+STEPS = 160
+
+
+@pytest.mark.skipif(not DATASET.is_dir(), reason="MR.CLAM Dataset 6 not available")
+def test_distributed_mrclam_equals_the_experiment(tmp_path):
+    from activesense.experiments.mrclam import MrclamConfig, run_filter
+
+    out = tmp_path / "mrclam"
+    r = run_cli("run", "mrclam", "--dataset", DATASET, "--steps", STEPS, "--out", out, "--quiet")
+    assert r.returncode == 0, r.stderr[-3000:]
+    scn = sc.load(out / "scenario.json")
+    check_mcap(out / "session.mcap", scn)
+    post = {
+        k: e[0].msg
+        for (_, k), e in by_type(read(out / "session.mcap")["wire"])["posterior"].items()
+    }
+    cfg = MrclamConfig(
+        sigma_v=scn.robots.sigma_v,
+        sigma_w=scn.robots.sigma_omega,
+        sigma_range=scn.cl.sigma_range,
+        sigma_bearing=scn.cl.sigma_bearing,
+        init_sigma=scn.robots.pose_sigma0,
+        gate_prob=scn.cl.gate_prob,
+        method=scn.cl.method,
+    )
+    assert cfg == MrclamConfig()  # the launcher gave the scenario the experiment's noise
+    run = ss.mrclam_run(scn)
+    ref = run_filter(run, cfg, "cl-landmarks")
+    n_meas = sum(len(run.rel[k]) + len(run.lm[k]) for k in range(1, STEPS))
+    assert n_meas > 20  # the compared span does have updates
+    assert sorted(post) == list(range(STEPS))
+    for k in range(STEPS):
+        np.testing.assert_allclose(post[k].x, ref["x"][k], rtol=0, atol=1e-9, err_msg=f"step {k}")
+        blocks = [post[k].P[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] for i in range(5)]
+        np.testing.assert_allclose(blocks, ref["P"][k], rtol=0, atol=1e-9)

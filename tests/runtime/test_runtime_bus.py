@@ -1,0 +1,78 @@
+"""Bus set-up on loopback: router on a free 127.0.0.1 port, clients relay through it,
+liveliness with instance ids, waits with deadlines."""
+
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from activesense.runtime import bus, keys
+from activesense.runtime import messages as m
+from activesense.runtime import protocol as pr
+
+
+@pytest.fixture
+def router():
+    cfg, endpoint = bus.router_config()
+    assert endpoint.startswith("tcp/127.0.0.1:")
+    assert "127.0.0.1" in cfg.get_json("listen/endpoints")
+    assert cfg.get_json("scouting/multicast/enabled") == "false"
+    with zenoh.open(cfg):
+        yield endpoint
+
+
+def test_clients_relay_through_the_router_and_see_liveliness(router):
+    with bus.Bus(bus.client_config([router])) as a, bus.Bus(bus.client_config([router])) as b:
+        alive = bus.AliveSet().attach(a, "s1")
+        mail = pr.Mailbox(m.Codec("s1", "fusion/0"))
+        mail.attach(a, keys.data("s1", "robot", 7, "command"))
+        b.token(keys.alive("s1", "robot", 7))
+        assert alive.wait_for([("robot", "7")], timeout=10) == set()
+        codec = m.Codec("s1", "robot/7")
+        for k in range(3):
+            b.publish(
+                keys.data("s1", "robot", 7, "command"),
+                codec.encode(m.Command(position=np.array([k, 1.0])), k),
+            )
+        for k in range(3):
+            env = mail.wait_one(m.Command, k, "robot/7", time.monotonic() + 10)
+            assert env.msg.position[0] == k
+    # b's session closed: its token went with it
+    with bus.Bus(bus.client_config([router])) as c:
+        alive = bus.AliveSet().attach(c, "s1")
+        assert alive.wait_for([("robot", "7")], timeout=0.5) == {("robot", "7")}
+
+
+def test_a_wait_ends_at_its_deadline(router):
+    with bus.Bus(bus.client_config([router])) as a:
+        mail = pr.Mailbox(m.Codec("s2", "sim/0"))
+        mail.attach(a, keys.streams("s2", "robot", "command"))
+        t0 = time.monotonic()
+        with pytest.raises(pr.Timeout):
+            mail.wait_one(m.Command, 0, "robot/0", time.monotonic() + 0.3)
+        assert time.monotonic() - t0 < 5
+
+
+def test_stale_and_future_steps(router):
+    with bus.Bus(bus.client_config([router])) as a, bus.Bus(bus.client_config([router])) as b:
+        codec_r = m.Codec("s3", "sim/0")
+        mail = pr.Mailbox(codec_r)
+        key = keys.data("s3", "robot", 0, "command")
+        mail.attach(a, key)
+        alive = bus.AliveSet().attach(b, "s3")
+        a.token(keys.alive("s3", "sim", 0))
+        assert alive.wait_for([("sim", "0")], timeout=10) == set()
+        codec = m.Codec("s3", "robot/0")
+        for k in (2, 0, 1):  # a later step first: kept for later, not lost
+            b.publish(key, codec.encode(m.Command(position=np.zeros(2)), k))
+        b.publish(key, b"garbage")
+        got = [mail.wait_one(m.Command, k, "robot/0", time.monotonic() + 10).step for k in (0, 1)]
+        mail.advance(3)  # step 2 was never waited for: dropped as stale
+        assert got == [0, 1]
+        assert codec_r.rejected >= 1
+
+
+def test_client_config_needs_an_endpoint():
+    with pytest.raises(ValueError):
+        bus.client_config([])
