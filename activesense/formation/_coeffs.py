@@ -5,7 +5,8 @@ of c^k s^(n-k); their product is a convolution (mul=numpy.multiply evaluates the
 formulas pointwise on values at sample angles). stationarity_forms gives zeta_i, gamma_j of
 Eqs. (2.21)-(2.22); inactive_form is R_u = Res(F_d, F_theta; d) of Eq. (2.23), a form of
 degree 11; active_form is Res(g, Q; d) of Eqs. (2.29)-(2.31) with g homogenised on the
-circle (q -> q (c^2 + s^2)), a form of degree 10.
+circle (q -> q (c^2 + s^2)), a form of degree 10. inactive_form_at and active_form_at are the
+same formulas with products as * (values at one angle; compiled by formation/_kernel.py).
 
 References
 ----------
@@ -20,6 +21,10 @@ from numpy import convolve as _m
 INACTIVE_SIGMA_DEGREE = 7
 #: degree in sigma of Eq. (2.34) for Eq. (2.14) coefficients (8 in the dissertation)
 ACTIVE_SIGMA_DEGREE = 6
+#: degree of R_u on the unit circle: R_u = (c^2 + s^2)^2 R_7 exactly (11 as a form)
+INACTIVE_CIRCLE_DEGREE = 7
+#: degree of R_c on the unit circle: R_c = (c^2 + s^2)^2 R_6 exactly (10 as a form)
+ACTIVE_CIRCLE_DEGREE = 6
 
 
 def stationarity_forms(Au11, Au12, Au22, bu1, bu2, cu, Av11, Av12, Av22, bv1, bv2, cv):
@@ -137,4 +142,74 @@ def active_form(Q4, Q3, Q2, Q1, Q0, p1, q2, mul=_m):
         + 3 * mul(mul(Q4, f0), f5)
         + 3 * mul(mul(f4, p1), q2)
         + -1 * mul(mul(mul(Q1, Q4), f7), q2)
+    )
+
+
+def inactive_form_at(z2, z1, z0, g3, g2, g1, g0):
+    """R_u at one angle from the forms' values there (inactive_form with products as *)."""
+    f0 = g0 * g3
+    f1 = z1 * z1
+    f2 = g0 * g2
+    f3 = g1 * g3
+    f4 = z0 * z2
+    f5 = g1 * z1
+    f6 = z2 * z2
+    f7 = f6 * z0
+    f8 = z0 * z0
+    f9 = f8 * z2
+    return (
+        (f7 * (g1 * g1))
+        + (f9 * (g2 * g2))
+        + ((g0 * g0) * ((z2 * z2) * z2))
+        + ((g3 * g3) * ((z0 * z0) * z0))
+        + -1 * (f0 * ((z1 * z1) * z1))
+        + -2 * (f2 * f7)
+        + -2 * (f3 * f9)
+        + ((f1 * f2) * z2)
+        + ((f1 * f3) * z0)
+        + -1 * ((f4 * f5) * g2)
+        + -1 * ((f5 * f6) * g0)
+        + 3 * ((f0 * f4) * z1)
+        + -1 * (((f8 * g2) * g3) * z1)
+    )
+
+
+def active_form_at(Q4, Q3, Q2, Q1, Q0, p1, q2):
+    """Res(g, Q; d) at one angle from the values of Q4 .. Q0, p1, q2 there (active_form, *)."""
+    f0 = Q1 * p1
+    f1 = Q0 * Q2
+    f2 = p1 * p1
+    f3 = Q0 * Q4
+    f4 = Q0 * Q3
+    f5 = q2 * q2
+    f6 = (q2 * q2) * q2
+    f7 = (p1 * p1) * p1
+    f8 = 2 * f5
+    f9 = Q1 * Q3
+    f10 = Q2 * Q4
+    f11 = f2 * q2
+    f12 = Q3 * p1
+    return (
+        (Q0 * Q0)
+        + (f1 * f2)
+        + (f11 * f9)
+        + (f3 * f8)
+        + (f3 * (((p1 * p1) * p1) * p1))
+        + (f5 * (Q2 * Q2))
+        + (f6 * (Q3 * Q3))
+        + (q2 * (Q1 * Q1))
+        + ((Q4 * Q4) * (((q2 * q2) * q2) * q2))
+        + -1 * (Q0 * f0)
+        + -1 * (f4 * f7)
+        + -1 * (f8 * f9)
+        + -4 * (f11 * f3)
+        + -2 * (f1 * q2)
+        + -2 * (f10 * f6)
+        + ((f10 * f2) * f5)
+        + -1 * ((Q2 * f0) * q2)
+        + -1 * ((Q2 * f12) * f5)
+        + -1 * ((Q4 * f12) * f6)
+        + 3 * ((Q4 * f0) * f5)
+        + 3 * ((f4 * p1) * q2)
+        + -1 * (((Q1 * Q4) * f7) * q2)
     )

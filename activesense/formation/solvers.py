@@ -13,17 +13,24 @@ Sylvester resultants that eliminate d: R_u = Res(F_d, F_theta; d) (Eq. 2.23, a f
 it writes them as closed-form code in ``_coeffs.py``. It also checks, in exact arithmetic, that
 eliminating cos as in Eq. (2.25) gives polynomials in sigma = sin^2(theta) of degree 7 and 6 for
 the coefficients Eq. (2.14) produces (the dissertation's 11 and 8 count arbitrary zeta_i,
-gamma_j; the difference is the exact factor (c^2 + s^2)^2 of R_u). Those polynomials are
-:func:`inactive_polynomial` (Eq. 2.26) and :func:`active_polynomial` (Eq. 2.34).
+gamma_j; the difference is the exact factor (c^2 + s^2)^2 of R_u, and of R_c). Those
+polynomials are :func:`inactive_polynomial` (Eq. 2.26) and :func:`active_polynomial` (Eq. 2.34).
 
-At run time the solver uses an equivalent univariate formulation (:func:`form_roots`): the zeros
+:func:`ram` and :func:`ram_solve` run the compiled kernel ``_kernel.ram_core`` (numba, one call,
+a few microseconds; its docstring gives the method: the same candidates, with the real roots
+isolated by Descartes' rule on Bernstein coefficients instead of companion eigenvalues, and
+Newton polishing with analytic derivatives). The numpy implementation below,
+``_ram_solve_numpy``, is its reference and test oracle, and serves every input the kernel hands
+back (refused or borderline inputs, which it rejects with the documented ValueError).
+
+The reference uses an equivalent univariate formulation (:func:`form_roots`): the zeros
 of the forms R_u, R_c on the unit circle, from companion matrices in the two charts t = tan and
 t = cot (|t| <= 1 each). They are the same critical directions -- the roots of Eqs. (2.26) /
 (2.34) are their sin^2, which the tests check -- but the squaring of Eq. (2.25) merges each root
 near theta = 0 or pi/2 with its mirror image into a badly conditioned pair in sigma, and loses
 roots there in floating point; the charts do not. Each direction gives at most two d (F_d = 0
 inactive, g = 0 active), as in the dissertation; candidates inside the disk are evaluated with
-the direct objective of Eq. (2.13). The best one of each case is Newton-polished on the original
+the direct objective of Eq. (2.13). The best one is Newton-polished on the original
 stationarity condition (rounding of the roots) and kept if better; the smallest value wins.
 Spurious candidates of the elimination are harmless: they are feasible points, evaluated like
 the others. The forms are evaluated from values at fixed angles (products of forms are
@@ -41,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.polynomial import polynomial as npoly
 
-from activesense.formation import _coeffs
+from activesense.formation import _coeffs, _kernel
 from activesense.formation.problem import (
     _check_cov,
     _check_sigma,
@@ -62,6 +69,10 @@ _REAL_TOL = 0.05
 #: Newton polishing: iterations and relative central-difference step
 _NEWTON_ITERS = 3
 _FD_STEP = 1e-5
+#: ram / ram_solve run the compiled kernel (``_kernel.ram_core``); False: the numpy reference
+_COMPILED = True
+_NOTE_P12 = "P12 = 0: no interior critical point off the leader, inactive case skipped"
+_NOTE_CIRCLE = "active polynomial vanishes identically: f stationary on the circle"
 
 
 @dataclass(frozen=True)
@@ -456,7 +467,7 @@ def _active_candidates(forms, x0, y0, rr, roots=None) -> tuple[np.ndarray, tuple
         # circle is a KKT point; a sample of them stands for all.
         phi = np.linspace(0.0, 2.0 * np.pi, 64, endpoint=False)
         pts = np.stack([x0 + rr * np.cos(phi), y0 + rr * np.sin(phi)], axis=-1)
-        return pts, ("active polynomial vanishes identically: f stationary on the circle",)
+        return pts, (_NOTE_CIRCLE,)
     c, s = _both_ways(*roots)
     q = x0 * x0 + y0 * y0 - rr * rr
     m = x0 * c + y0 * s  # g = d^2 - 2 d m + q = 0, Eq. (2.28)
@@ -515,43 +526,10 @@ def _polish_circle(P, pts, p0, r, sigma_beta, d0):
     return p0 + r * np.stack([np.cos(phi), np.sin(phi)], axis=-1)
 
 
-def ram_solve(P, p0, r: float, sigma_beta: float) -> RamResult:
-    """Global minimiser of Pi_1 (Eq. 2.13) over the disk ||p - p0|| <= r, with diagnostics.
-
-    Parameters
-    ----------
-    P : (3, 3) ndarray
-        Prior covariance P_{k+1|k} of [x, y, phi], approximated at the slot (Section 2.3.4).
-    p0 : (2,) ndarray
-        The formation slot (desired relative position), metres, not the origin.
-    r : float
-        Radius of the disk, metres, 0 < r < ||p0||.
-    sigma_beta : float
-        Bearing noise standard deviation, rad.
-
-    Returns
-    -------
-    RamResult
-
-    Raises
-    ------
-    ValueError
-        Non-finite or ill-shaped input, P not symmetric positive semi-definite, p0 at the
-        origin, r outside (0, ||p0||), sigma_beta <= 0.
-
-    Notes
-    -----
-    Degenerate priors: with P12 = 0 the objective along every ray from the leader is a ratio of
-    two linear functions of d^2, hence monotone or constant, so no interior point off the
-    leader is a strict critical point (and a flat ray reaches the circle with the same value):
-    the inactive polynomial vanishes identically and only the active case is searched; this is
-    reported in ``degenerate``. Equal eigenvalues and isotropic P11 need no special case (the
-    polynomials stay well defined; they are tested against a dense grid).
-
-    References
-    ----------
-    Dissertation, Chapter 2, Section 2.4 (Eqs. 2.16-2.34) and Section 2.4.3.
-    """
+def _ram_solve_numpy(P, p0, r: float, sigma_beta: float) -> RamResult:
+    """The numpy reference of :func:`ram_solve` (companion eigenproblems, finite-difference
+    Newton); the test oracle of the compiled kernel and its fallback for inputs it refuses.
+    Same parameters, results and errors as :func:`ram_solve`."""
     P = _check_cov(P)
     p0, d0 = _check_slot(p0, r)
     sigma_beta = _check_sigma(sigma_beta)
@@ -565,12 +543,13 @@ def ram_solve(P, p0, r: float, sigma_beta: float) -> RamResult:
     R_ac = _active_form_fast(forms, x0, y0, rr)  # degree 2 in them
     in_zero = np.abs(R_in).max() <= _ZERO * zscale**5
     ac_zero = np.abs(R_ac).max() <= _ZERO * zscale**2
-    batch = _chart_roots_batch([R for R, z in ((R_in, in_zero), (R_ac, ac_zero)) if not z])
+    live = [R for R, z in ((R_in, in_zero), (R_ac, ac_zero)) if not z]
+    batch = _chart_roots_batch(live) if live else []  # both vanish: f constant (P = diag(0, 0, *))
     roots_in = None if in_zero else batch.pop(0)
     roots_ac = "zero" if ac_zero else batch.pop(0)
     pin = np.zeros((0, 2)) if in_zero else _inactive_candidates(forms, roots_in)
     if len(pin) == 0 and np.abs(P[:2, 2]).max() <= _ZERO * max(1.0, np.abs(P).max()):
-        notes.append("P12 = 0: no interior critical point off the leader, inactive case skipped")
+        notes.append(_NOTE_P12)
     pin = pin[np.hypot(pin[:, 0] - x0, pin[:, 1] - y0) <= 1.5 * rr] * d0
     pac, note = _active_candidates(forms, x0, y0, rr, roots_ac)
     notes.extend(note)
@@ -614,6 +593,88 @@ def ram_solve(P, p0, r: float, sigma_beta: float) -> RamResult:
     )
 
 
+def _ram_compiled(P, p0, r, sigma_beta):
+    """The kernel's (x, y, f, active, n_inactive, n_active, flags), or None: use the reference.
+
+    None for anything the kernel does not take as it stands (ill-shaped or unconvertible
+    input, an input the checks refuse or find borderline, a vanishing objective): the numpy
+    reference then raises its ValueError, or solves.
+    """
+    if not _COMPILED:
+        return None
+    try:
+        P = np.asarray(P, dtype=np.float64)
+        p0 = np.asarray(p0, dtype=np.float64)
+        r = float(r)
+        sigma_beta = float(sigma_beta)
+    except (TypeError, ValueError):
+        return None
+    if P.shape != (3, 3) or p0.shape != (2,):
+        return None
+    if not P.flags.c_contiguous:
+        P = np.ascontiguousarray(P)
+    if not p0.flags.c_contiguous:
+        p0 = np.ascontiguousarray(p0)
+    out = _kernel.ram_core(P, p0, r, sigma_beta, True)
+    return out[1:] if out[0] == _kernel.OK else None
+
+
+def ram_solve(P, p0, r: float, sigma_beta: float) -> RamResult:
+    """Global minimiser of Pi_1 (Eq. 2.13) over the disk ||p - p0|| <= r, with diagnostics.
+
+    Parameters
+    ----------
+    P : (3, 3) ndarray
+        Prior covariance P_{k+1|k} of [x, y, phi], approximated at the slot (Section 2.3.4).
+    p0 : (2,) ndarray
+        The formation slot (desired relative position), metres, not the origin.
+    r : float
+        Radius of the disk, metres, 0 < r < ||p0||.
+    sigma_beta : float
+        Bearing noise standard deviation, rad.
+
+    Returns
+    -------
+    RamResult
+
+    Raises
+    ------
+    ValueError
+        Non-finite or ill-shaped input, P not symmetric positive semi-definite, p0 at the
+        origin, r outside (0, ||p0||), sigma_beta <= 0.
+
+    Notes
+    -----
+    Degenerate priors: with P12 = 0 the objective along every ray from the leader is a ratio of
+    two linear functions of d^2, hence monotone or constant, so no interior point off the
+    leader is a strict critical point (and a flat ray reaches the circle with the same value):
+    the inactive polynomial vanishes identically and only the active case is searched; this is
+    reported in ``degenerate``. Equal eigenvalues and isotropic P11 need no special case (the
+    polynomials stay well defined; they are tested against a dense grid).
+
+    References
+    ----------
+    Dissertation, Chapter 2, Section 2.4 (Eqs. 2.16-2.34) and Section 2.4.3.
+    """
+    out = _ram_compiled(P, p0, r, sigma_beta)
+    if out is None:
+        return _ram_solve_numpy(P, p0, r, sigma_beta)
+    x, y, f, active, n_in, n_ac, flags = out
+    notes = []
+    if flags & _kernel.NOTE_P12:
+        notes.append(_NOTE_P12)
+    if flags & _kernel.NOTE_CIRCLE:
+        notes.append(_NOTE_CIRCLE)
+    return RamResult(
+        p=np.array([x, y]),
+        objective=f,
+        active=active,
+        n_inactive=n_in,
+        n_active=n_ac,
+        degenerate=tuple(notes),
+    )
+
+
 def ram(P, p0, r: float, sigma_beta: float) -> np.ndarray:
     """RAM: the global minimiser of Eq. (2.13) over ||p - p0|| <= r, shape (2,).
 
@@ -623,7 +684,15 @@ def ram(P, p0, r: float, sigma_beta: float) -> np.ndarray:
     ----------
     Dissertation, Chapter 2, Section 2.4.
     """
-    return ram_solve(P, p0, r, sigma_beta).p
+    out = _ram_compiled(P, p0, r, sigma_beta)
+    if out is None:
+        return _ram_solve_numpy(P, p0, r, sigma_beta).p
+    return np.array([out[0], out[1]])
+
+
+def _ram_numpy(P, p0, r: float, sigma_beta: float) -> np.ndarray:
+    """:func:`ram` by the numpy reference (the test oracle)."""
+    return _ram_solve_numpy(P, p0, r, sigma_beta).p
 
 
 def disk_grid(p0, r: float, cells: int) -> np.ndarray:

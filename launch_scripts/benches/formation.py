@@ -3,7 +3,9 @@
 The priors are those RAM meets in the Section 2.5 set-up (one short RAM trial, every step's
 slot-approximated prior) plus random ones. GBS gets the coarsest grid (cells per diameter,
 doubling) whose objective is within --tolerance (0.1 %) of RAM's on every prior; then both are
-timed on the same priors (median over repeats) and the ratio is printed. The machine is
+timed on the same priors (median over repeats) and the ratio is printed. ``ram`` is the compiled
+kernel (formation/_kernel.py); its numpy reference is timed too, and the largest relative gap
+of the kernel's objective over the reference's is reported (<= 0: never worse). The machine is
 shared: quote medians and the ratio, not single runs.
 """
 
@@ -16,6 +18,7 @@ import numpy as np
 
 from activesense.experiments.formation import FormationConfig, run_trial
 from activesense.formation import gbs, objective, ram
+from activesense.formation.solvers import _ram_numpy
 from launch_scripts.common import (
     add_output_arguments,
     dumps_json,
@@ -30,7 +33,7 @@ from launch_scripts.common import (
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_output_arguments(parser, "results/formation/bench")
     parser.add_argument("--priors", type=int, default=20, help="random priors besides the trial's")
-    parser.add_argument("--repeats", type=int, default=7, help="timing repeats (median)")
+    parser.add_argument("--repeats", type=int, default=21, help="timing repeats (median)")
     parser.add_argument("--tolerance", type=float, default=1e-3, help="GBS gap to RAM, relative")
     parser.add_argument("--seed", type=int, default=0)
 
@@ -82,7 +85,8 @@ def main(args: argparse.Namespace) -> int:
     d0 = float(np.hypot(*p0))
     r, sb = 0.1 * d0, 0.02
     priors = _priors(args.priors, rng)
-    f_ram = np.array([objective(P, ram(P, p0, r, sb), sb, d0) for P in priors])
+    f_ram = np.array([objective(P, ram(P, p0, r, sb), sb, d0) for P in priors])  # compiles
+    f_ref = np.array([objective(P, _ram_numpy(P, p0, r, sb), sb, d0) for P in priors])
     cells, gap = 8, np.inf
     rows = []
     for _ in progress(range(12), desc="grid", quiet=args.quiet):
@@ -94,6 +98,7 @@ def main(args: argparse.Namespace) -> int:
         cells *= 2
     t_ram, c_ram = _median_time(lambda P: ram(P, p0, r, sb), priors, args.repeats)
     t_gbs, c_gbs = _median_time(lambda P: gbs(P, p0, r, sb, cells), priors, args.repeats)
+    t_ref, c_ref = _median_time(lambda P: _ram_numpy(P, p0, r, sb), priors, args.repeats)
     f_grid = np.array([objective(P, gbs(P, p0, r, sb, cells), sb, d0) for P in priors])
     half = cells / 2
     ij = np.mgrid[0:cells, 0:cells] + 0.5 - half
@@ -103,10 +108,13 @@ def main(args: argparse.Namespace) -> int:
         "gbs_points": int(np.sum(np.hypot(ij[0], ij[1]) <= half)),
         "gbs_max_relative_gap": gap,
         "ram_never_worse": bool(np.all(f_ram <= f_grid + 1e-12 * np.abs(f_grid))),
+        "ram_vs_reference_max_relative_gap": float(np.max((f_ram - f_ref) / np.abs(f_ref))),
         "ram_median_wall_s": t_ram,
         "gbs_median_wall_s": t_gbs,
         "ram_median_cpu_s": c_ram,
         "gbs_median_cpu_s": c_gbs,
+        "ram_numpy_median_wall_s": t_ref,
+        "ram_numpy_median_cpu_s": c_ref,
         "speedup_wall": t_gbs / t_ram,
         "speedup_cpu": c_gbs / c_ram,
         "repeats": args.repeats,
@@ -119,11 +127,16 @@ def main(args: argparse.Namespace) -> int:
     else:
         print_table(["cells", "max relative gap"], rows)
         print_table(
-            ["solver", "median wall [ms]", "median thread CPU [ms]"],
+            ["solver", "median wall [us]", "median thread CPU [us]"],
             [
-                ["RAM", t_ram * 1e3, c_ram * 1e3],
-                [f"GBS ({cells} cells)", t_gbs * 1e3, c_gbs * 1e3],
+                ["RAM (compiled)", t_ram * 1e6, c_ram * 1e6],
+                [f"GBS ({cells} cells, {result['gbs_points']} points)", t_gbs * 1e6, c_gbs * 1e6],
+                ["RAM (numpy reference)", t_ref * 1e6, c_ref * 1e6],
             ],
         )
         print(f"GBS / RAM = {t_gbs / t_ram:.1f}x wall, {c_gbs / c_ram:.1f}x CPU")
+        gap = result["ram_vs_reference_max_relative_gap"]
+        print(
+            f"RAM vs its numpy reference: max relative objective gap {gap:.2e} (<= 0: never worse)"
+        )
     return 0

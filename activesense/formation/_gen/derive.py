@@ -19,14 +19,21 @@ It writes ``activesense/formation/_coeffs.py`` (then ``ruff format``s it), plain
     the circle as q (c^2 + s^2)) and Q = sum Q_i d^i (Eq. 2.29); a form of degree 10.
 
 With ``mul=numpy.multiply`` the same two formulas evaluate the resultants pointwise from the
-forms' values at sample angles (what the run time does).
+forms' values at sample angles (what the numpy reference does).
+
+``inactive_form_at(z2, ..., g0)``, ``active_form_at(Q4, ..., q2)``
+    the same two formulas with products written ``*``: the resultants' values at one angle
+    from the forms' values there, plain scalar arithmetic that the compiled kernel
+    (``formation/_kernel.py``) compiles with numba as it stands.
 
 Facts checked here in exact rational arithmetic on random instances (and written out as
 INACTIVE_SIGMA_DEGREE, ACTIVE_SIGMA_DEGREE): eliminating cos with cos^2 = 1 - sin^2 (Eq. 2.25)
 gives polynomials even in sin, i.e. in sigma = sin^2 theta, whose degree for the coefficients
 that Eq. (2.14) actually produces is 7 (Eq. 2.26; R_u carries the exact factor
 (c^2 + s^2)^2, so delta_8 = ... = delta_11 = 0) and 6 (Eq. 2.34); the dissertation's 11 and 8
-count arbitrary zeta_i, gamma_j.
+count arbitrary zeta_i, gamma_j. Both R_u and R_c are divisible by (c^2 + s^2)^2 exactly (also
+checked here): on the unit circle they are forms of degree 7 and 6 (INACTIVE_CIRCLE_DEGREE,
+ACTIVE_CIRCLE_DEGREE), which the compiled kernel interpolates from 8 and 7 values.
 
 References
 ----------
@@ -148,10 +155,26 @@ def sigma_polynomial(expr):
     return sp.Poly(sp.expand(E**2 - (1 - s**2) * O**2), s)
 
 
+def circle_degree(expr, deg):
+    """Degree of the form expr(c, s) of degree deg once every factor c^2 + s^2 is divided out."""
+    t = sp.symbols("t")
+    if not sp.Poly(expr, c, s).is_homogeneous or sp.Poly(expr, c, s).total_degree() != deg:
+        raise RuntimeError(f"not a form of degree {deg}")
+    poly = sp.Poly(sp.expand(expr.subs({c: 1, s: t})), t)  # dehomogenised: c^2 + s^2 -> 1 + t^2
+    k = 0
+    while True:
+        quo, rem = sp.div(poly, sp.Poly(1 + t**2, t))
+        if not rem.is_zero:
+            return deg - 2 * k
+        poly, k = quo, k + 1
+
+
 def structural_degrees(ri_expr, rc_expr, trials=3):
-    """Degrees in sigma of Eqs. (2.26) and (2.34) for the coefficients of Eq. (2.14), exactly."""
+    """Degrees in sigma of Eqs. (2.26) and (2.34) for the coefficients of Eq. (2.14), exactly,
+    and the degrees of R_u, R_c on the unit circle (factors c^2 + s^2 divided out)."""
     rnd = random.Random(7)
     out = []
+    circ = []
     for _ in range(trials):
         vals = {p: sp.Rational(rnd.randint(-90, 90), rnd.randint(1, 20)) for p in PARAMS}
         zvals = dict(zip(ZFLAT, [e.subs(vals) for e in stationarity_coeffs(PARAMS)], strict=True))
@@ -167,7 +190,19 @@ def structural_degrees(ri_expr, rc_expr, trials=3):
             if any(o != 0 for o in odd):
                 raise RuntimeError("odd power of sin in the eliminated polynomial")
         out.append((Su.degree() // 2, Sc.degree() // 2))
-    return max(o[0] for o in out), max(o[1] for o in out)
+        circ.append(
+            (
+                circle_degree(ri_expr.subs(zvals), 11),
+                # as the run time does: g homogenised on the circle, q -> q (c^2 + s^2)
+                circle_degree(rc_expr.subs(zvals).subs(q, q * (c**2 + s**2)).subs(geo), 10),
+            )
+        )
+    return (
+        max(o[0] for o in out),
+        max(o[1] for o in out),
+        max(o[0] for o in circ),
+        max(o[1] for o in circ),
+    )
 
 
 def emit(name, args, exprs, doc):
@@ -182,42 +217,47 @@ def emit(name, args, exprs, doc):
     return "\n".join(lines)
 
 
-def form_code(expr) -> str:
+def form_code(expr, scalar=False) -> str:
     """Python for an expression whose symbols stand for binary forms (numpy coefficient arrays,
     index k = power of cos): products are convolutions ``_m``, sums of equal-degree forms are
     array sums, integer factors scale. ``mul`` defaults to numpy.convolve (coefficients); with
     numpy.multiply the same code evaluates the resultant pointwise from the forms' values at
-    sample angles."""
+    sample angles. ``scalar``: products as ``*`` instead (values at one angle)."""
+
+    def mul(a, b):
+        return f"({a} * {b})" if scalar else f"mul({a}, {b})"
+
     if expr.is_Symbol:
         return str(expr)
     if expr.is_Integer:
         raise RuntimeError("bare number in a form expression")
     if expr.is_Add:
-        return "(" + " + ".join(form_code(a) for a in expr.args) + ")"
+        return "(" + " + ".join(form_code(a, scalar) for a in expr.args) + ")"
     if expr.is_Pow:
         base, e = expr.args
-        out = form_code(base)
+        out = form_code(base, scalar)
         for _ in range(int(e) - 1):
-            out = f"mul({out}, {form_code(base)})"
+            out = mul(out, form_code(base, scalar))
         return out
     if expr.is_Mul:
         coef, rest = expr.as_coeff_Mul()
         factors = sp.Mul.make_args(rest)
-        out = form_code(factors[0])
+        out = form_code(factors[0], scalar)
         for f in factors[1:]:
-            out = f"mul({out}, {form_code(f)})"
+            out = mul(out, form_code(f, scalar))
         if coef != 1:
             out = f"{sp.pycode(coef)} * {out}"
         return out
     raise RuntimeError(f"unexpected node {expr!r}")
 
 
-def emit_forms(name, args, expr, doc):
+def emit_forms(name, args, expr, doc, scalar=False):
     subs, (reduced,) = sp.cse([expr], symbols=sp.numbered_symbols("f"), optimizations="basic")
-    lines = [f"def {name}({', '.join(args)}, mul=_m):", f'    """{doc}"""']
+    sig = ", ".join(args) if scalar else f"{', '.join(args)}, mul=_m"
+    lines = [f"def {name}({sig}):", f'    """{doc}"""']
     for sym, ex in subs:
-        lines.append(f"    {sym} = {form_code(ex)}")
-    lines.append(f"    return {form_code(reduced)}")
+        lines.append(f"    {sym} = {form_code(ex, scalar)}")
+    lines.append(f"    return {form_code(reduced, scalar)}")
     return "\n".join(lines)
 
 
@@ -253,10 +293,11 @@ def main() -> int:
         f"generic resultants: {len(iexpr.args)} and {len(aexpr.args)} terms ({time.time() - t0:.1f} s)"
     )
     forms = generic_forms()
-    di, da = structural_degrees(inactive_resultant(forms), active_resultant(forms))
+    di, da, ci, ca = structural_degrees(inactive_resultant(forms), active_resultant(forms))
     print(
         f"degrees in sigma = sin^2: inactive {di} (Eq. 2.26 counts 11), active {da} (Eq. 2.34 counts 8)"
     )
+    print(f"degrees on the unit circle ((c^2 + s^2) divided out): inactive {ci}, active {ca}")
     header = (
         '"""GENERATED by activesense/formation/_gen/derive.py -- do not edit by hand.\n\n'
         "Binary forms in (c, s) = (cos theta, sin theta) are numpy arrays a with a[k] the coefficient\n"
@@ -264,7 +305,8 @@ def main() -> int:
         "formulas pointwise on values at sample angles). stationarity_forms gives zeta_i, gamma_j of\n"
         "Eqs. (2.21)-(2.22); inactive_form is R_u = Res(F_d, F_theta; d) of Eq. (2.23), a form of\n"
         "degree 11; active_form is Res(g, Q; d) of Eqs. (2.29)-(2.31) with g homogenised on the\n"
-        "circle (q -> q (c^2 + s^2)), a form of degree 10.\n\n"
+        "circle (q -> q (c^2 + s^2)), a form of degree 10. inactive_form_at and active_form_at are the\n"
+        "same formulas with products as * (values at one angle; compiled by formation/_kernel.py).\n\n"
         "References\n----------\nDissertation (shared/seed), Chapter 2, Eqs. (2.14), (2.21)-(2.34).\n"
         '"""\n\n'
         "# ruff: noqa\n\n"
@@ -272,7 +314,11 @@ def main() -> int:
         "#: degree in sigma = sin^2(theta) of Eq. (2.26) for Eq. (2.14) coefficients (11 generic)\n"
         f"INACTIVE_SIGMA_DEGREE = {di}\n"
         "#: degree in sigma of Eq. (2.34) for Eq. (2.14) coefficients (8 in the dissertation)\n"
-        f"ACTIVE_SIGMA_DEGREE = {da}\n\n\n"
+        f"ACTIVE_SIGMA_DEGREE = {da}\n"
+        "#: degree of R_u on the unit circle: R_u = (c^2 + s^2)^2 R_7 exactly (11 as a form)\n"
+        f"INACTIVE_CIRCLE_DEGREE = {ci}\n"
+        "#: degree of R_c on the unit circle: R_c = (c^2 + s^2)^2 R_6 exactly (10 as a form)\n"
+        f"ACTIVE_CIRCLE_DEGREE = {ca}\n\n\n"
     )
     body = emit(
         "stationarity_forms",
@@ -291,6 +337,20 @@ def main() -> int:
         aa,
         aexpr,
         "Res(g, Q; d), Eqs. (2.30)-(2.31), g = d^2 + p1 d + q2, Q = Q4 d^4 + ... + Q0: degree 10.",
+    )
+    body += "\n\n\n" + emit_forms(
+        "inactive_form_at",
+        ia,
+        iexpr,
+        "R_u at one angle from the forms' values there (inactive_form with products as *).",
+        scalar=True,
+    )
+    body += "\n\n\n" + emit_forms(
+        "active_form_at",
+        aa,
+        aexpr,
+        "Res(g, Q; d) at one angle from the values of Q4 .. Q0, p1, q2 there (active_form, *).",
+        scalar=True,
     )
     OUT.write_text(header + body + "\n")
     # the committed file is ruff-formatted; keep regeneration byte-identical to it
