@@ -12,21 +12,12 @@ ratio, use CPU time, which a loaded shared machine disturbs much less.
 
 from __future__ import annotations
 
-import os
-import sys
+import argparse
+import time
 
-# One BLAS thread: this is a shared 2-core machine, and OpenBLAS threads on small matrices
-# only contend (measured: dense Cholesky of a 164 x 164 matrix 3.8 ms threaded, 0.55 ms not).
-if "numpy" not in sys.modules:
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+import numpy as np
 
-import argparse  # noqa: E402
-import time  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from launch_scripts.common import (  # noqa: E402
+from launch_scripts.common import (
     add_output_arguments,
     dumps_json,
     out_dir,

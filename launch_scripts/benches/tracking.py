@@ -13,21 +13,13 @@ from numba's cache before any timing (a warm-up call), so the medians hold no JI
 
 from __future__ import annotations
 
-import os
-import sys
+import argparse
+import math
+import time
 
-# One BLAS thread: a shared 2-core machine; threads on 2x2 and 10x10 matrices only contend.
-if "numpy" not in sys.modules:
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+import numpy as np
 
-import argparse  # noqa: E402
-import math  # noqa: E402
-import time  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from launch_scripts.common import (  # noqa: E402
+from launch_scripts.common import (
     add_output_arguments,
     dumps_json,
     out_dir,

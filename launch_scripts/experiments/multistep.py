@@ -9,21 +9,14 @@ Writes CSV, PNG and JSON into --out (results/multistep/).
 
 from __future__ import annotations
 
+import argparse
 import os
-import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 
-# One BLAS thread per process: the work is small matrices, and threads only contend.
-if "numpy" not in sys.modules:
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+import numpy as np
 
-import argparse  # noqa: E402
-import time  # noqa: E402
-from concurrent.futures import ProcessPoolExecutor, as_completed  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from launch_scripts.common import (  # noqa: E402
+from launch_scripts.common import (
     add_output_arguments,
     dumps_json,
     out_dir,
