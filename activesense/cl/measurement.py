@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from activesense.cl.qr import PairBlocks
 from activesense.estimation.angles import wrap_angle
 
 
@@ -165,6 +166,28 @@ def jacobian(poses, pairs):
     H = sp.csr_matrix((vals.ravel(), cols.ravel(), indptr), shape=(2 * P, 3 * N))
     H.sort_indices()
     return H
+
+
+def jacobian_blocks(poses, pairs):
+    """``H`` of Eq. (5.6) as its 2 x 3 blocks, for :func:`modified_householder_qr_blocks`.
+
+    Same matrix as :func:`jacobian` (``jacobian_blocks(p, q).tocsr()`` equals
+    ``jacobian(p, q)``), held as a :class:`~activesense.cl.qr.PairBlocks`.
+
+    Parameters
+    ----------
+    poses : (N, 3) array_like
+    pairs : (m, 2) array_like of int
+        ``[observer, observed]``, at least one pair.
+
+    Returns
+    -------
+    PairBlocks
+    """
+    poses = _check_poses(poses)
+    pairs = _check_pairs(pairs, len(poses))
+    Psi, Ups = relative_blocks(poses, pairs)
+    return PairBlocks(pairs[:, 0], pairs[:, 1], Psi, Ups, 3 * len(poses))
 
 
 def landmark_predict(poses, robots, landmark_pos):

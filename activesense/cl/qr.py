@@ -15,6 +15,17 @@ never formed; ``R^T R = (H^T H)[perm][:, perm]`` up to round-off.
   product with ``Gamma``), the row ``s`` of ``R`` (Eq. 5.52) and the rank-one update of
   ``Gamma`` (Eq. 5.56): O(nnz(H) + n^2) per iteration, O(N^3) time and O(N^2) memory in total.
 
+* :func:`modified_householder_qr_blocks` is the same Algorithm 6, step for step, on the CL
+  Jacobian held as its 2 x 3 blocks (:class:`PairBlocks`, built by
+  :func:`activesense.cl.jacobian_blocks` or from whitened blocks in ``cl_update``): the two
+  sparse products of a step (Eqs. 5.48 and 5.51) are one fused pass over the pairs in a
+  compiled kernel (:mod:`activesense.cl._kernel`, numba: the documented deviation from
+  ARCHITECTURE.md's numpy/scipy/stdlib rule, see that module), which never stores the
+  m-vector ``u`` and reads ``H`` once per step. Relative measurements (``Upsilon =
+  [-Psi[:, :2], 0]``, Eqs. 5.4-5.5) and landmark ones (``Upsilon = 0``) take a compact 6-float
+  form; any other blocks a general 12-float one. Same R, perm and rank as the generic path to
+  round-off (tests), any ``scipy.sparse`` H still goes through :func:`modified_householder_qr`.
+
 Column norms are downdated as in Line 11 of Algorithm 5 (``c_j <- c_j - s_j^2``). Downdating
 loses relative accuracy once a column has almost vanished, so, like LAPACK's ``xLAQP2``, a
 column norm is recomputed from its explicit column when the downdated value has dropped below
@@ -199,6 +210,175 @@ class _Kernels:
         _csc_matvec(self.n, self.m, self.Hr.indptr, self.Hr.indices, self.Hr.data, v, out)
         return out
 
+    fused = False
+
+    def col_norms_sq(self):
+        Hr = self.Hr
+        return np.bincount(Hr.indices, weights=Hr.data * Hr.data, minlength=self.n).astype(float)
+
+    def top_dense(self, top):
+        return self.Hr[:top].toarray()
+
+
+class PairBlocks:
+    """A CL measurement matrix held as its 2 x 3 blocks (Eq. 5.6), for the fused kernels.
+
+    Row pair ``p`` (rows ``2p``, ``2p+1`` of ``H``) is ``[0 .. A[p] .. B[p] .. 0]`` with
+    ``A[p]`` at the columns ``3 a[p] .. 3 a[p] + 2`` and ``B[p]`` at those of robot ``b[p]``
+    (a landmark measurement: ``B[p] = 0``, any ``b[p]``; ``a[p] == b[p]`` adds the blocks).
+
+    Parameters
+    ----------
+    a, b : (P,) array_like of int
+        Robot of each block, in ``0 .. n/3 - 1``.
+    A, B : (P, 2, 3) array_like
+        The blocks.
+    n : int
+        Number of columns of ``H`` (a multiple of 3).
+    """
+
+    def __init__(self, a, b, A, B, n):
+        n = int(n)
+        if n <= 0 or n % 3:
+            raise ValueError(f"n must be a positive multiple of 3, got {n}")
+        a = np.asarray(a).reshape(-1)
+        b = np.asarray(b).reshape(-1)
+        P = len(a)
+        A = np.asarray(A, dtype=float)
+        B = np.asarray(B, dtype=float)
+        if len(b) != P or A.shape != (P, 2, 3) or B.shape != (P, 2, 3):
+            raise ValueError(
+                f"a, b must have P entries and A, B shape (P, 2, 3); got {len(a)}, {len(b)}, "
+                f"{A.shape}, {B.shape}"
+            )
+        for name, r in (("a", a), ("b", b)):
+            if P and (not np.issubdtype(r.dtype, np.integer) or r.min() < 0 or r.max() >= n // 3):
+                raise ValueError(f"{name} must hold robot indices 0..{n // 3 - 1}")
+        self.n = n
+        self.a = np.ascontiguousarray(a, dtype=np.int32)
+        self.b = np.ascontiguousarray(b, dtype=np.int32)
+        # W[p] = [A[p, 0], B[p, 0], A[p, 1], B[p, 1]]: one contiguous 12-float record per pair.
+        W = np.empty((P, 12))
+        W[:, 0:3], W[:, 3:6], W[:, 6:9], W[:, 9:12] = A[:, 0], B[:, 0], A[:, 1], B[:, 1]
+        self.W = W
+
+    @property
+    def shape(self):
+        return (2 * len(self.a), self.n)
+
+    def padded(self, rows):
+        """The same matrix with zero row pairs appended up to at least ``rows`` rows."""
+        extra = max(0, -(-(rows - self.shape[0]) // 2))
+        if not extra:
+            return self
+        out = PairBlocks.__new__(PairBlocks)
+        out.n = self.n
+        out.a = np.r_[self.a, np.zeros(extra, np.int32)]
+        out.b = np.r_[self.b, np.zeros(extra, np.int32)]
+        out.W = np.r_[self.W, np.zeros((extra, 12))]
+        return out
+
+    def _coo(self, pairs=None):
+        W = self.W if pairs is None else self.W[:pairs]
+        a = self.a[: len(W)].astype(np.int64)
+        b = self.b[: len(W)].astype(np.int64)
+        P = len(W)
+        cols6 = np.c_[3 * a, 3 * a + 1, 3 * a + 2, 3 * b, 3 * b + 1, 3 * b + 2]
+        rows = np.repeat(np.arange(2 * P), 6)
+        cols = np.tile(cols6, (1, 2)).reshape(-1)
+        return W.reshape(-1), rows, cols, P
+
+    def tocsr(self):
+        """``H`` as a scipy.sparse CSR matrix (duplicates summed, zeros dropped)."""
+        vals, rows, cols, P = self._coo()
+        H = sp.csr_matrix((vals, (rows, cols)), shape=(2 * P, self.n))
+        H.sum_duplicates()
+        H.eliminate_zeros()
+        return H
+
+    def toarray(self):
+        return self.tocsr().toarray()
+
+
+class _BlockKernels:
+    """Algorithm 6's products on :class:`PairBlocks` (compiled, :mod:`activesense.cl._kernel`)."""
+
+    fused = True
+
+    def __init__(self, Hb):
+        from activesense.cl import _kernel  # numba: imported on first use
+
+        self.k = _kernel
+        self.Hb = Hb
+        self.m, self.n = Hb.shape
+        self.y = np.zeros(self.n + 3)
+        self.gx = np.zeros(self.n + 3)  # g and the dummy robot of the landmark rows (zero)
+        self.rel = self._relative_form()
+
+    def _relative_form(self):
+        """The compact arrays of :func:`~activesense.cl._kernel.fused_step_rel`, or None.
+
+        Applies when every pair is a relative measurement (``B = [-A[:, :2], 0]`` exactly, as
+        the whitened blocks of Eqs. 5.4-5.5 are) or a landmark one (``B = 0``).
+        """
+        W = self.Hb.W.reshape(-1, 2, 6)
+        A, B = W[:, :, :3], W[:, :, 3:]
+        lm = np.all(B == 0.0, axis=(1, 2))
+        rel = np.all(B[:, :, 2] == 0.0, axis=1) & np.all(B[:, :, :2] == -A[:, :, :2], axis=(1, 2))
+        if not np.all(lm | rel):
+            return None
+        D = np.empty((len(W), 2, 3))
+        D[:, :, :2] = -A[:, :, :2]
+        D[:, :, 2] = A[:, :, 2]
+        a3 = 3 * self.Hb.a.astype(np.int64)
+        b3 = np.where(lm & ~rel, self.n, 3 * self.Hb.b.astype(np.int64))
+        D = D.reshape(-1, 6)
+        # Head: the pairs holding rows 0..n-1 (the only rows a pivot can sit on), row order.
+        ph = min(len(W), (self.n - 1) // 2 + 1)
+        order = ph + np.argsort(a3[ph:], kind="stable")  # tail, grouped by observer
+        ta = a3[order]
+        starts = np.flatnonzero(np.r_[True, ta[1:] != ta[:-1]]) if len(ta) else np.zeros(0, int)
+        ptr = np.r_[starts, len(ta)].astype(np.int64)
+        return (
+            np.ascontiguousarray(a3[:ph]),
+            np.ascontiguousarray(b3[:ph]),
+            np.ascontiguousarray(D[:ph].reshape(-1)),
+            ptr,
+            np.ascontiguousarray(ta[starts]),
+            np.ascontiguousarray(b3[order]),
+            np.ascontiguousarray(D[order].reshape(-1)),
+        )
+
+    def col_norms_sq(self):
+        Hb = self.Hb
+        return self.k.col_norms_sq(Hb.a, Hb.b, Hb.W, self.n)
+
+    def top_dense(self, top):
+        vals, rows, cols, _ = self.Hb._coo(-(-top // 2))
+        out = np.zeros((2 * (-(-top // 2)), self.n))
+        np.add.at(out, (rows, cols), vals)
+        return out[:top]
+
+    def matvec(self, g):
+        out = np.zeros(self.m)
+        Hb = self.Hb
+        self.k.matvec(Hb.a, Hb.b, Hb.W, g, out)
+        return out
+
+    def row_dot(self, g, k):
+        Hb = self.Hb
+        return float(self.k.row_dot(Hb.a, Hb.b, Hb.W, g, k))
+
+    def fused_step(self, g, k, vk):
+        """``H^T v``, ``v`` zero above row ``k``, ``vk`` on it, ``(H g)`` below; (n,)."""
+        if self.rel is not None:
+            self.gx[: self.n] = g
+            self.k.fused_step_rel(*self.rel, self.gx, k, vk, self.y)
+            return self.y[: self.n]
+        Hb = self.Hb
+        self.k.fused_step(Hb.a, Hb.b, Hb.W, g, k, vk, self.y)
+        return self.y[: self.n]
+
 
 def modified_householder_qr(H, tol=None):
     """Modified Householder QR with column pivoting, Algorithm 6 (Proposition 27).
@@ -247,18 +427,42 @@ def modified_householder_qr_info(H, tol=None, block=32):
     only the memory traffic changes); ``block=1`` applies each at once.
     """
     m, n = _check_matrix(H)
+    return _mhqr(_Kernels(H), m, n, tol, block)
+
+
+def modified_householder_qr_blocks(Hb, tol=None):
+    """:func:`modified_householder_qr` of a :class:`PairBlocks` matrix (compiled kernels).
+
+    The same Algorithm 6, step for step; only the two sparse products of each step are done
+    by one fused pass over the 2 x 3 blocks (:mod:`activesense.cl._kernel`). Gives the R,
+    perm and rank of ``modified_householder_qr(Hb.tocsr())`` to round-off.
+    """
+    R, perm, rank, _ = modified_householder_qr_blocks_info(Hb, tol)
+    return R, perm, rank
+
+
+def modified_householder_qr_blocks_info(Hb, tol=None, block=32):
+    """:func:`modified_householder_qr_blocks`, also returning a :class:`QRInfo`."""
+    if not isinstance(Hb, PairBlocks):
+        raise TypeError(f"Hb must be a PairBlocks, got {type(Hb).__name__}")
+    m, n = Hb.shape
+    if m < n:
+        raise ValueError(f"Hb must have m >= n rows, got shape {Hb.shape}")
+    return _mhqr(_BlockKernels(Hb), m, n, tol, block)
+
+
+def _mhqr(K, m, n, tol, block):
+    """The loop of Algorithm 6 on either kernel set (CSR or 2 x 3 blocks)."""
     block = int(block)
     if block < 1:
         raise ValueError(f"block must be >= 1, got {block}")
-    K = _Kernels(H)
-    Hr = K.Hr
     # Line 3: squared column norms of H, O(nnz).
-    c = np.bincount(Hr.indices, weights=Hr.data * Hr.data, minlength=n).astype(float)
+    c = K.col_norms_sq()
     c_exact = c.copy()
     tol = _default_tol(float(np.sqrt(c.max(initial=0.0))), m, n, tol)
     top = min(m, n)
     # The rows of H that receive R's rows (row l of H holds rho of Eq. 5.50): dense, n x n.
-    Htop = Hr[:top].toarray()  # columns kept in pivot-position order (swapped below)
+    Htop = K.top_dense(top)  # columns in H's order, never swapped (read through perm)
     perm = np.arange(n)  # pivot position -> column of H
     # G[:k, j]: Gamma^{(k)} column of pivot position j >= k, minus the pending updates
     # sum_t Gp[t, :k] Dp[t, j] (gamma_t delta_t^T of Eq. 5.56, not yet applied).
@@ -267,9 +471,9 @@ def modified_householder_qr_info(H, tol=None, block=32):
     Dp = np.zeros((block, n))
     t = 0
     lo = n  # first column any pending update touches
-    Rfull = np.zeros((n, n))  # rows of R, columns in pivot-position order
+    Rfull = np.zeros((n, n))  # rows of R, columns in H's order (R = Rfull[:, perm] at the end)
     g_full = np.zeros(n)  # coefficients of one column in terms of the columns of H
-    v_full = np.zeros(m)
+    v_full = None if K.fused else np.zeros(m)
     recomputed = 0
     rank = 0
 
@@ -287,7 +491,7 @@ def modified_householder_qr_info(H, tol=None, block=32):
             perm[k], perm[p] = perm[p], perm[k]
             c[k], c[p] = c[p], c[k]
             c_exact[k], c_exact[p] = c_exact[p], c_exact[k]
-            for A, rows in ((G, k), (Dp, t), (Rfull, k), (Htop, top)):
+            for A, rows in ((G, k), (Dp, t)):
                 if rows:
                     A[:rows, [k, p]] = A[:rows, [p, k]]
             lo = min(lo, k)
@@ -295,30 +499,37 @@ def modified_householder_qr_info(H, tol=None, block=32):
         # Line 8, Eq. (5.48): u = (h_l)_{-(l-1)} + H^1_{-(l-1)} gamma_l, rows k.. of H g.
         g_full[perm[:k]] = gamma
         g_full[perm[k]] = 1.0
-        v_full[:] = 0.0
-        K.matvec_into(g_full, v_full)  # H g; rows k.. are u
-        g_full[perm[: k + 1]] = 0.0
+        if K.fused:  # u is formed inside the fused pass below; its first entry now
+            u1 = K.row_dot(g_full, k)
+        else:
+            v_full[:] = 0.0
+            K.matvec_into(g_full, v_full)  # H g; rows k.. are u
+            g_full[perm[: k + 1]] = 0.0
+            u1 = float(v_full[k])
         # Line 9, Eqs. (5.24), (5.26): v differs from u in its first entry only.
         cstar = c[k]
-        u1 = float(v_full[k])
         norm = math.sqrt(cstar)
         r = -norm if u1 >= 0.0 else norm
         beta = 1.0 / (cstar + abs(u1) * norm)
         v1 = u1 - r
-        Rfull[k, k] = r
+        Rfull[k, perm[k]] = r
         rank = k + 1
         if k + 1 == n:
             break
         # Line 10, Eq. (5.51): [delta_1; delta_2] = beta H_{-(l-1)}^T v (v_full: zero above
         # row k, v1 at row k, u below).
-        v_full[:k] = 0.0
-        v_full[k] = v1
-        y = K.rmatvec(v_full)
+        if K.fused:  # one pass: u = H g (Eq. 5.48) and H^T v, v never stored
+            y = K.fused_step(g_full, k, v1)
+            g_full[perm[: k + 1]] = 0.0
+        else:
+            v_full[:k] = 0.0
+            v_full[k] = v1
+            y = K.rmatvec(v_full)
         yp = y[perm]
         yp *= beta
         d1 = yp[:k]
         d2 = yp[k + 1 :]
-        rho = Htop[k]  # columns already in pivot order
+        rho = Htop[k, perm]  # row k of H, columns in pivot order
         rho2 = rho[k + 1 :]
         if k:
             # Eqs. (5.51)-(5.52) with one pass over Gamma_bar: Gamma_bar^T [delta_1, rho_1 -
@@ -341,7 +552,7 @@ def modified_householder_qr_info(H, tol=None, block=32):
             delta = d2
             s = rho2 - v1 * d2
         G[k, k + 1 :] = -delta  # Eq. (5.56): last row of Gamma^(l)
-        Rfull[k, k + 1 :] = s  # Line 11
+        Rfull[k, perm[k + 1 :]] = s  # Line 11
         c[k + 1 :] -= s * s  # Lines 13-15
         if t == block:
             flush(k)
@@ -352,7 +563,7 @@ def modified_householder_qr_info(H, tol=None, block=32):
         if len(bad):
             flush(k)
             recomputed += _recompute_sparse(K, G, perm, c, c_exact, k, bad)
-    R = Rfull[:rank].copy()
+    R = Rfull[:rank][:, perm]
     return R, perm, rank, QRInfo(rank=rank, tol=tol, recomputed=recomputed)
 
 

@@ -9,7 +9,8 @@ round-off:
   each is taken against the running estimate through the fixed ``H``); O(N^2) per
   measurement, O(N^4) per step for all pairs.
 * ``"information"``: ``P+ = (P^{-1} + H^T H)^{-1}``, ``x+ = x + P+ H^T z~`` (Eqs. 5.9-5.10).
-* ``"qr-modified"`` / ``"qr-standard"``: ``H Pi = Q R`` by the Modified (Algorithm 6) or
+* ``"qr-modified"`` / ``"qr-standard"``: ``H Pi = Q R`` by the Modified (Algorithm 6, on the
+  2 x 3 blocks of ``H``: :func:`~activesense.cl.qr.modified_householder_qr_blocks`) or
   Standard (Algorithm 5) Householder QR, then ``P+ = P - P Pi R^T Sigma^{-1} R Pi^T P`` with
   ``Sigma = R Pi^T P Pi R^T + I`` (Eq. 5.14) and ``x+ = x + P+ H^T z~`` (Eq. 5.15).
 
@@ -25,13 +26,13 @@ Dissertation (shared/seed), Chapter 5, Sections 5.3.3-5.3.4, Eqs. (5.7)-(5.10), 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
-from scipy.stats import chi2
 
 from activesense.cl.measurement import (
     landmark_blocks,
@@ -39,7 +40,7 @@ from activesense.cl.measurement import (
     relative_blocks,
     relative_predict,
 )
-from activesense.cl.qr import householder_qr, modified_householder_qr
+from activesense.cl.qr import PairBlocks, householder_qr, modified_householder_qr_blocks
 from activesense.estimation.angles import wrap_angle
 
 METHODS = ("qr-modified", "qr-standard", "batch", "sequential", "information")
@@ -286,11 +287,17 @@ def cl_update(
         return CLUpdateResult(wrap_states(x_new), P_new, nis, accepted, -1)
     K = len(keep)
     Bw = Linv @ blocks[keep]  # whitened 2 x 6 blocks
+    # A relative measurement's blocks have Upsilon = [-Psi[:, :2], 0] (Eqs. 5.4-5.5), and so
+    # have their whitened ones; the batched product need not negate exactly, so the identity
+    # is restored (a round-off-level change) for the block form of the QR to recognize it.
+    n_rel = 0 if rel is None else len(rel)
+    is_rel = keep < n_rel
+    Bw[is_rel, :, 0:2] = -Bw[is_rel, :, 3:5]
     # CSR straight from the blocks: 6 entries per row (a landmark row repeats its observer's
     # columns against zero entries, which sum_duplicates merges), structural zeros dropped.
     idx = np.repeat(cols[keep], 2, axis=0)
     Hw = sp.csr_matrix(
-        (Bw.reshape(-1), idx.reshape(-1), np.arange(0, 12 * K + 1, 6)), shape=(2 * K, n)
+        (Bw.reshape(-1).copy(), idx.reshape(-1), np.arange(0, 12 * K + 1, 6)), shape=(2 * K, n)
     )
     Hw.sum_duplicates()
     Hw.eliminate_zeros()
@@ -311,8 +318,12 @@ def cl_update(
     else:
         if Hw.shape[0] < n:  # zero rows change neither R nor the rank; the QR wants m >= n
             Hw = sp.vstack([Hw, sp.csr_matrix((n - Hw.shape[0], n))], format="csr")
-        qr = modified_householder_qr if method == "qr-modified" else householder_qr
-        R, perm, rank = qr(Hw)
+        if method == "qr-modified":  # the 2 x 3 block form: compiled fused kernels
+            c3 = cols[keep]
+            Hb = PairBlocks(c3[:, 0] // 3, c3[:, 3] // 3, Bw[:, :, :3], Bw[:, :, 3:], n)
+            R, perm, rank = modified_householder_qr_blocks(Hb.padded(n))
+        else:
+            R, perm, rank = householder_qr(Hw)
         Rt = np.zeros_like(R)
         Rt[:, perm] = R  # R Pi^T
         RP = Rt @ P
@@ -326,7 +337,9 @@ def cl_update(
 
 @lru_cache(maxsize=64)
 def _chi2_threshold(prob: float) -> float:
-    return float(chi2.ppf(prob, df=2))
+    # The chi2(2) quantile in closed form, -2 ln(1 - p): scipy.stats would cost every robot
+    # process about 1 s of CPU and 70 MB at import for this one number.
+    return -2.0 * math.log1p(-prob)
 
 
 def _sequential(x, P, Bw, cols, rw):

@@ -1,10 +1,15 @@
 """``activesense bench cl``: speed ratios of the CL QR and update, from one run.
 
 * SuiteSparseQR / Modified Householder QR on the same all-pairs Jacobian at N = 100 and 300
-  (goal >= 5x and >= 10x; the dissertation reached about 1.3x and 1.8x);
+  (goal >= 5x and >= 10x; the dissertation reached about 1.3x and 1.8x); SuiteSparseQR gets
+  the CSR matrix, the Modified Householder QR the same matrix as its 2 x 3 blocks
+  (:func:`activesense.cl.modified_householder_qr_blocks`, the path ``cl_update`` uses);
 * the Modified Householder QR at N = 1000: runtime (goal < 60 s; dissertation 343 s) and peak
   memory (goal < 4 GB), measured in a child process (peak RSS) and with tracemalloc;
 * a full CL update at N = 100 with all pairs: sequential EKF / QR-compressed (goal >= 10x).
+
+BLAS is pinned to one thread (``--threads``, default 1: ``OPENBLAS_NUM_THREADS`` and friends
+are set before numpy is imported) so that CPU seconds are comparable across the cases.
 """
 
 from __future__ import annotations
@@ -39,20 +44,36 @@ def _median_time(fn, repeats):
     return float(np.median(wall)), float(np.median(cpu))
 
 
+def _random_jacobians(N, rng, csr=True):
+    """The all-pairs Jacobian at random poses, drawn exactly as
+    :func:`activesense.experiments.cl_qr.random_jacobian` draws them: ``(CSR or None, blocks)``.
+    SuiteSparseQR factors the CSR matrix, the Modified Householder QR the same matrix held as
+    its 2 x 3 blocks (:func:`activesense.cl.jacobian_blocks`)."""
+    import numpy as np
+
+    from activesense.cl import all_pairs, jacobian, jacobian_blocks
+
+    side = 10.0 * np.sqrt(N)
+    poses = np.c_[rng.uniform(0.0, side, (N, 2)), rng.uniform(-np.pi, np.pi, N)]
+    pairs = all_pairs(N)
+    return (jacobian(poses, pairs) if csr else None), jacobian_blocks(poses, pairs)
+
+
 def _big_child(N, queue):
     import resource
     import tracemalloc
 
     import numpy as np
 
-    from activesense.cl import modified_householder_qr
-    from activesense.experiments.cl_qr import random_jacobian
+    from activesense.cl import modified_householder_qr_blocks
+    from activesense.cl._kernel import warm_up
 
-    H = random_jacobian(N, np.random.default_rng(1000))
+    warm_up()  # load the compiled kernels (numba cache) before the clock starts
+    _, Hb = _random_jacobians(N, np.random.default_rng(1000), csr=False)
     tracemalloc.start()
     t = time.perf_counter()
     cpu = time.process_time()
-    R, perm, rank = modified_householder_qr(H)
+    R, perm, rank = modified_householder_qr_blocks(Hb)
     dt = time.perf_counter() - t
     cpu = time.process_time() - cpu
     _, peak = tracemalloc.get_traced_memory()
@@ -66,8 +87,8 @@ def _big_child(N, queue):
             "rank": int(rank),
             "tracemalloc_peak_bytes": peak,
             "peak_rss_bytes": rss,
-            "H_shape": list(H.shape),
-            "H_nnz": int(H.nnz),
+            "H_shape": list(Hb.shape),
+            "H_pairs": len(Hb.a),
         }
     )
 
@@ -83,18 +104,23 @@ def main(args: argparse.Namespace) -> int:
         RelativeObservations,
         all_pairs,
         cl_update,
-        modified_householder_qr,
+        modified_householder_qr_blocks,
         relative_predict,
     )
-    from activesense.experiments.cl_qr import factor, random_jacobian, suitesparse_available
+    from activesense.cl._kernel import warm_up
+    from activesense.experiments.cl_qr import factor, suitesparse_available
+
+    warm_up()  # load the compiled kernels (numba cache) before any clock starts
 
     results = {"threads": args.threads, "timing": "ratios of median CPU seconds (wall also kept)"}
     rows = []
     rng = np.random.default_rng(0)
     if suitesparse_available():
         for N, goal in ((100, 5.0), (300, 10.0)):
-            H = random_jacobian(N, rng)
-            w_mh, c_mh = _median_time(lambda H=H: modified_householder_qr(H), args.repeats)
+            H, Hb = _random_jacobians(N, rng)
+            w_mh, c_mh = _median_time(
+                lambda Hb=Hb: modified_householder_qr_blocks(Hb), args.repeats
+            )
             w_ss, c_ss = _median_time(
                 lambda H=H: factor("suitesparse", H), 1 if N >= 300 else args.repeats
             )
@@ -183,7 +209,8 @@ def main(args: argparse.Namespace) -> int:
         if "modified_big" in results:
             b = results["modified_big"]
             print(
-                f"MHQR N={b['N']}: H {b['H_shape']} nnz {b['H_nnz']}, {b['seconds']:.1f} s "
+                f"MHQR N={b['N']}: H {b['H_shape']} ({b['H_pairs']} 2 x 3 block pairs), "
+                f"{b['seconds']:.1f} s "
                 f"(CPU {b['cpu_seconds']:.1f} s), "
                 f"rank {b['rank']}, peak RSS {b['peak_rss_bytes'] / 1e9:.2f} GB, "
                 f"tracemalloc peak {b['tracemalloc_peak_bytes'] / 1e9:.2f} GB"

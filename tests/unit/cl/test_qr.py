@@ -135,3 +135,93 @@ def test_blocked_gamma_updates_change_nothing(block):
     assert np.allclose(R1[:, : k1 - 1], R2[:, : k2 - 1], atol=1e-11)
     with pytest.raises(ValueError, match="block"):
         modified_householder_qr_info(H, block=0)
+
+
+# --- The 2 x 3 block form (PairBlocks) and its compiled kernels against the generic path.
+
+
+def _assert_same_qr(H, Hb, kind):
+    """Block and generic Algorithm 6: same rank, pivots, R (the last pivot may break an exact
+    tie of the rank-deficient all-pairs Jacobian differently), and R^T R = H^T H (dense)."""
+    from activesense.cl import modified_householder_qr_blocks
+    from activesense.cl.qr import _BlockKernels
+
+    assert (_BlockKernels(Hb).rel is not None) == (kind == "relative")
+    Rg, pg, kg = modified_householder_qr(H)
+    Rb, pb, kb = modified_householder_qr_blocks(Hb)
+    assert kb == kg
+    assert np.array_equal(pb[: kb - 1], pg[: kg - 1])
+    scale = max(1.0, abs(Rg).max())
+    assert np.allclose(Rb[:, : kb - 1], Rg[:, : kg - 1], rtol=0, atol=1e-10 * scale)
+    assert np.allclose(np.abs(np.diag(Rb)), np.abs(np.diag(Rg)), rtol=0, atol=1e-10 * scale)
+    Hd = H.toarray()
+    G = Hd.T @ Hd
+    for R, perm in ((Rb, pb), (Rg, pg)):
+        Rt = np.zeros_like(R)
+        Rt[:, perm] = R
+        assert np.allclose(Rt.T @ Rt, G, rtol=0, atol=1e-10 * max(1.0, abs(G).max()))
+
+
+@settings(max_examples=30, deadline=None, derandomize=True)
+@given(
+    N=st.integers(2, 9),
+    frac=st.floats(0.2, 1.0),
+    n_lm=st.integers(0, 6),
+    kind=st.sampled_from(["relative", "generic"]),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_block_form_equals_generic(N, frac, n_lm, kind, seed):
+    from activesense.cl import PairBlocks, landmark_blocks, relative_blocks
+
+    rng = np.random.default_rng(seed)
+    poses = _poses(rng, N)
+    allp = all_pairs(N)
+    pairs = allp[np.sort(rng.permutation(len(allp))[: max(1, int(frac * len(allp)))])]
+    Psi, Ups = relative_blocks(poses, pairs)
+    a, b = pairs[:, 0], pairs[:, 1]
+    if n_lm:  # landmark rows: observer block only (B = 0), random observed robot index
+        obs = rng.integers(0, N, n_lm)
+        L = landmark_blocks(poses, obs, rng.uniform(-10, 10, (n_lm, 2)))
+        Psi, Ups = np.r_[Psi, L], np.r_[Ups, np.zeros_like(L)]
+        a, b = np.r_[a, obs], np.r_[b, rng.integers(0, N, n_lm)]
+    if kind == "generic":  # blocks of no particular structure: the 12-float kernel
+        Psi = Psi + rng.standard_normal(Psi.shape)
+        Ups = Ups + rng.standard_normal(Ups.shape)
+    Hb = PairBlocks(a, b, Psi, Ups, 3 * N).padded(3 * N)
+    H = Hb.tocsr()
+    Hd = np.zeros(H.shape)
+    rows = np.arange(len(a))
+    for t in range(3):  # dense reference built entry by entry, independent of tocsr
+        for q in range(2):
+            np.add.at(Hd, (2 * rows + q, 3 * a + t), Psi[:, q, t])
+            np.add.at(Hd, (2 * rows + q, 3 * b + t), Ups[:, q, t])
+    assert np.allclose(H.toarray(), Hd, rtol=0, atol=1e-14)
+    _assert_same_qr(H, Hb, kind)
+
+
+@pytest.mark.parametrize("N", [4, 12, 40])
+def test_block_form_all_pairs(N):
+    from activesense.cl import jacobian_blocks
+
+    rng = np.random.default_rng(100 + N)
+    poses = _poses(rng, N)
+    Hb = jacobian_blocks(poses, all_pairs(N))
+    H = jacobian(poses, all_pairs(N))
+    assert abs(Hb.tocsr() - H).max() == 0.0
+    _assert_same_qr(H, Hb, "relative")
+
+
+def test_block_form_rejects_bad_input():
+    from activesense.cl import PairBlocks, modified_householder_qr_blocks
+
+    z = np.zeros((1, 2, 3))
+    with pytest.raises(ValueError, match="multiple of 3"):
+        PairBlocks([0], [1], z, z, 4)
+    with pytest.raises(ValueError, match="robot indices"):
+        PairBlocks([0], [2], z, z, 6)
+    with pytest.raises(ValueError, match=r"\(P, 2, 3\)"):
+        PairBlocks([0], [1], np.zeros((1, 3, 2)), z, 6)
+    with pytest.raises(TypeError, match="PairBlocks"):
+        modified_householder_qr_blocks(sp.eye(3, format="csr"))
+    with pytest.raises(ValueError, match="m >= n"):
+        modified_householder_qr_blocks(PairBlocks([0], [1], z, z, 6))
