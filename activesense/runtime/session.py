@@ -173,20 +173,22 @@ def sim_sense(scn: Scenario, world: World, rng: np.random.Generator) -> list[Sen
     """Every robot's odometry (k-1 -> k) and noisy measurements at k, robot-id order."""
     out = []
     P = world.poses
+    rows = P.tolist()  # plain floats: the pair loop is O(N^2) scalar work
+    rng_max, s_r, s_b = scn.cl.sensing_range, scn.cl.sigma_range, scn.cl.sigma_bearing
+    normal = rng.standard_normal
     for i in scn.robot_ids:
         rel = []
         if scn.cl.enabled:
+            xi, yi, thi = rows[i]
             for j in scn.robot_ids:
                 if j == i:
                     continue
-                d = P[j, :2] - P[i, :2]
-                dist = math.hypot(d[0], d[1])
-                if dist > scn.cl.sensing_range or dist < 1e-9:
+                dx, dy = rows[j][0] - xi, rows[j][1] - yi
+                dist = math.hypot(dx, dy)
+                if dist > rng_max or dist < 1e-9:
                     continue
-                rng_m = dist + scn.cl.sigma_range * rng.standard_normal()
-                brg = wrap_angle(
-                    math.atan2(d[1], d[0]) - P[i, 2] + scn.cl.sigma_bearing * rng.standard_normal()
-                )
+                rng_m = dist + s_r * normal()
+                brg = _wrap(math.atan2(dy, dx) - thi + s_b * normal())
                 if rng_m > 0.0:  # a range sensor reports no negative range
                     rel.append([j, rng_m, brg])
         z_t = np.zeros(0)
@@ -212,6 +214,16 @@ def sim_sense(scn: Scenario, world: World, rng: np.random.Generator) -> list[Sen
             )
         )
     return out
+
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap(a: float) -> float:
+    """:func:`~activesense.estimation.angles.wrap_angle` of one float, in (-pi, pi] (Python's
+    float ``%`` is numpy's ``mod``: the same value, without the array round trip)."""
+    w = (a + math.pi) % _TWO_PI - math.pi
+    return w + _TWO_PI if w <= -math.pi else w
 
 
 def _unicycle(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray:
@@ -514,10 +526,62 @@ def fusion_step(
 
 def ring_objective(scn: Scenario, P_pred: np.ndarray, ss: np.ndarray) -> float:
     """Trace of the posterior position covariance with relative positions ``ss``, Eq. (3.26)."""
+    fast = _ring_fast(scn, P_pred, ss, -1)
+    if fast is not None:
+        q11, _, q22, det = fast
+        return (q11 + q22) / det
     from activesense.tracking import objective
 
     order = ring_members(scn)
     return float(objective(P_pred[:2, :2], ss, ring_sensors(scn, order)))
+
+
+@functools.lru_cache(maxsize=32)
+def _ring_weights(robots, target_enabled: bool) -> tuple:
+    """(a, b) information weights of the ring's robots, ring order (as :func:`ring_members`)."""
+    if robots.role != "tracker" or not target_enabled:
+        return (), ()
+    sensors = _sensors(robots)
+    return (
+        tuple(float(s.info_d) for s in sensors),
+        tuple(float(s.info_theta) for s in sensors),
+    )
+
+
+def _ring_fast(scn: Scenario, P_pred: np.ndarray, ss: np.ndarray, skip: int):
+    """Eq. (3.82) in plain floats: ``(q11, q12, q22, det)`` with P_i = [[q11, q12], [q12, q22]]
+    / det the inverse of Y = P^{-1} + sum_{j != skip} I_j (skip = -1: every robot, the
+    posterior of Eq. (3.26)), or None off the fast path's domain (the library path then
+    computes, or raises naming the bad input).
+
+    The same sums as :func:`activesense.tracking.conditional_prior` without its per-call
+    array validation and small-array numpy calls (a turn is on the ring's critical path);
+    round-off apart, the same numbers.
+    """
+    a, b = _ring_weights(scn.robots, scn.target.enabled)
+    if P_pred.shape[0] < 2 or ss.ndim != 2 or ss.shape[1] != 2 or len(ss) != len(a):
+        return None
+    (p11, p12), (p21, p22) = P_pred[0, :2].tolist(), P_pred[1, :2].tolist()
+    p12 = 0.5 * (p12 + p21)
+    det0 = p11 * p22 - p12 * p12
+    if not (p11 > 0.0 and p22 > 0.0 and det0 > 0.0 and math.isfinite(det0)):
+        return None
+    s11, s12, s22 = p22 / det0, -p12 / det0, p11 / det0
+    for j, (x, y) in enumerate(ss.tolist()):
+        if j == skip:
+            continue
+        d = x * x + y * y
+        if not (d > 0.0 and math.isfinite(d)):
+            return None
+        w = b[j] / d
+        e = (a[j] - w) / d
+        s11 += e * x * x + w
+        s22 += e * y * y + w
+        s12 += e * x * y
+    det = s11 * s22 - s12 * s12
+    if not (s11 > 0.0 and det > 0.0 and math.isfinite(det)):
+        return None
+    return s22, -s12, s11, det  # adj(Y): P_i = adj(Y) / det
 
 
 def ring_turn(
@@ -547,15 +611,28 @@ def ring_turn(
     obj : float or None
         The objective with the new proposals (None unless ``evaluate``).
     """
-    from activesense.tracking import conditional_prior, optimal_single
-
-    order = ring_members(scn)
-    sensors = ring_sensors(scn, order)
-    prior = P_pred[:2, :2]
-    others = [j for j in range(len(order)) if j != t]
-    P_i = conditional_prior(prior, ss[others].reshape(-1, 2), [sensors[j] for j in others])
     r = scn.robots.v_max * scn.dt
-    s = np.asarray(optimal_single(P_i, cs[t], r, scn.robots.rho, sensors[t]), dtype=float)
+    fast = _ring_fast(scn, P_pred, ss, t)
+    ok_c = cs.ndim == 2 and cs.shape[1] == 2 and 0 <= t < len(cs)
+    c1, c2 = cs[t].tolist() if ok_c else (math.nan, math.nan)
+    if fast is not None and math.isfinite(c1) and math.isfinite(c2):
+        from activesense.tracking.single import solve_single
+
+        q11, q12, q22, det = fast
+        a, b = _ring_weights(scn.robots, scn.target.enabled)
+        x, y, _, _, _ = solve_single(
+            q11 / det, q12 / det, q22 / det, c1, c2, float(r), float(scn.robots.rho), a[t], b[t]
+        )
+        s = np.array([x, y])
+    else:  # off the fast path: the library's validated calls (they raise on bad input)
+        from activesense.tracking import conditional_prior, optimal_single
+
+        order = ring_members(scn)
+        sensors = ring_sensors(scn, order)
+        prior = P_pred[:2, :2]
+        others = [j for j in range(len(order)) if j != t]
+        P_i = conditional_prior(prior, ss[others].reshape(-1, 2), [sensors[j] for j in others])
+        s = np.asarray(optimal_single(P_i, cs[t], r, scn.robots.rho, sensors[t]), dtype=float)
     ss = ss.copy()
     ss[t] = s
     return s, ss, (ring_objective(scn, P_pred, ss) if evaluate else None)
