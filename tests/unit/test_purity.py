@@ -20,7 +20,8 @@ def test_numerical_packages_load_no_io_modules():
         "    pkg = importlib.import_module(name)\n"
         "    for info in pkgutil.walk_packages(pkg.__path__, name + '.'):\n"
         "        importlib.import_module(info.name)\n"
-        f"print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in {FORBIDDEN!r} or m in {FORBIDDEN!r})))\n"
+        f"bad = {FORBIDDEN!r}\n"
+        "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in bad or m in bad)))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     loaded = json.loads(out.stdout.strip().splitlines()[-1])
