@@ -59,11 +59,11 @@ Dissertation (shared/seed), Chapter 2, Sections 2.4.1-2.4.3, Eqs. (2.11)-(2.34).
 from __future__ import annotations
 
 import math
-from fractions import Fraction
 
 import numpy as np
 from numba import njit
 
+from activesense.estimation.bernstein import bernstein_of_powers
 from activesense.formation import _coeffs
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
@@ -115,25 +115,7 @@ _CU, _SU, _EU, _VU = _samples(_NU)
 _CC, _SC, _EC, _VC = _samples(_NC)
 
 
-def _bernstein_of_powers():
-    """_CB[n, i, j]: Bernstein coefficient i (degree n, on [0, 1]) of (2 u - 1)^j, exactly."""
-    out = np.zeros((_NMAX + 1, _NMAX + 1, _NMAX + 1))
-    for n in range(_NMAX + 1):
-        for j in range(n + 1):
-            # (2 u - 1)^j = sum_m C(j, m) 2^m (-1)^(j - m) u^m; u^m has Bernstein coefficients
-            # C(i, m) / C(n, m), i >= m
-            for i in range(n + 1):
-                acc = Fraction(0)
-                for m in range(min(i, j) + 1):
-                    acc += Fraction(
-                        math.comb(j, m) * 2**m * (-1) ** (j - m) * math.comb(i, m),
-                        math.comb(n, m),
-                    )
-                out[n, i, j] = float(acc)
-    return out
-
-
-_CB = _bernstein_of_powers()
+_CB = bernstein_of_powers(_NMAX)  # _CB[n, i, j]: see activesense.estimation.bernstein
 
 
 # --- real roots of a polynomial on an interval -------------------------------------------

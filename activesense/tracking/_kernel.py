@@ -58,11 +58,11 @@ Eqs. (3.81)-(3.82), Algorithm 2, Appendix A.
 from __future__ import annotations
 
 import math
-from fractions import Fraction
 
 import numpy as np
 from numba import njit
 
+from activesense.estimation.bernstein import bernstein_of_powers
 from activesense.tracking.stationary import _BASIS
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
@@ -80,25 +80,7 @@ _BR = np.ascontiguousarray(_BASIS.real)
 _BI = np.ascontiguousarray(_BASIS.imag)
 
 
-def _bernstein_of_powers():
-    """_CB[n, i, j]: Bernstein coefficient i (degree n, on [0, 1]) of (2 u - 1)^j, exactly."""
-    out = np.zeros((11, 11, 11))
-    for n in range(11):
-        for j in range(n + 1):
-            # (2 u - 1)^j = sum_m C(j, m) 2^m (-1)^(j - m) u^m; u^m has Bernstein coefficients
-            # C(i, m) / C(n, m), i >= m
-            for i in range(n + 1):
-                acc = Fraction(0)
-                for m in range(min(i, j) + 1):
-                    acc += Fraction(
-                        math.comb(j, m) * 2**m * (-1) ** (j - m) * math.comb(i, m),
-                        math.comb(n, m),
-                    )
-                out[n, i, j] = float(acc)
-    return out
-
-
-_CB = _bernstein_of_powers()
+_CB = bernstein_of_powers(10)  # _CB[n, i, j]: see activesense.estimation.bernstein
 
 
 @njit(**_JIT)
