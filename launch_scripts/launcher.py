@@ -221,6 +221,8 @@ def spawn_session(scn_path: Path, sid: str, scn, endpoint: str, out: Path, args)
     ]
     if args.lease_ms:
         common_argv += ["--lease-ms", str(args.lease_ms)]
+    if not args.connect:  # our own router: direct peer links (activesense.runtime.bus)
+        common_argv += ["--mode", "peer"]
     py = [sys.executable, "-m"]
     specs = [("recorder", py + ["activesense.runtime.recorder"] + common_argv)]
     specs.append(("fusion", py + ["fusion.center"] + common_argv))
@@ -256,7 +258,7 @@ def run_distributed(scn, scn_path: Path, out: Path, args) -> int:
     else:
         import zenoh
 
-        cfg, endpoint = busmod.router_config(lease_ms=args.lease_ms)
+        cfg, endpoint = busmod.router_config(lease_ms=args.lease_ms, gossip=True)
         router = zenoh.open(cfg)
     children: list[Child] = []
     interrupted = False

@@ -1,10 +1,15 @@
 """Zenoh session set-up of every process, defined once.
 
 The launcher opens a session in router mode on a free port of 127.0.0.1 (listen endpoint set
-explicitly: Zenoh listens on every interface otherwise); every process connects to it in
-client mode. Multicast and gossip scouting are off, so nothing is discovered beyond the
-endpoints given. ``--connect tcp/HOST:PORT`` joins an existing router instead (zenohd or another
-launcher, on another machine).
+explicitly: Zenoh listens on every interface otherwise). With that embedded router the session's
+processes are Zenoh *peers*: each listens on a free port of 127.0.0.1 of its own, connects to the
+router, learns the other peers' locators from the router by gossip and connects to them
+directly, so a sample goes publisher -> subscriber in one TCP hop (through the router it is two,
+and the router's threads compete for the cores: 0.22 ms instead of 0.35-0.48 ms a hop measured
+on a ring of 10 processes here). Multicast scouting is always off; gossip is on only in that
+peer mode and only tells of 127.0.0.1 locators. ``--connect tcp/HOST:PORT`` joins an existing
+router instead (zenohd or another launcher, on another machine): every process is then a
+client of it and every sample goes through it.
 
 Received samples are handed from Zenoh's thread to the process's own thread through an
 :class:`Inbox` (a queue); every wait on it has a deadline. Sessions are opened with ``with``
@@ -48,6 +53,12 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
         help="router endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
     )
     parser.add_argument(
+        "--mode",
+        choices=("client", "peer"),
+        default="client",
+        help="client of the router (default) or peer (direct links, local sessions)",
+    )
+    parser.add_argument(
         "--lease-ms",
         type=int,
         default=None,
@@ -55,22 +66,25 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _common(cfg: zenoh.Config, lease_ms: int | None) -> None:
+def _common(cfg: zenoh.Config, lease_ms: int | None, gossip: bool = False) -> None:
     cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("scouting/gossip/enabled", "false")
+    cfg.insert_json5("scouting/gossip/enabled", "true" if gossip else "false")
+    if gossip:
+        cfg.insert_json5("scouting/gossip/multihop", "false")
     if lease_ms is not None:
         cfg.insert_json5("transport/link/tx/lease", json.dumps(int(lease_ms)))
 
 
-def router_config(port: int | None = None, host: str = "127.0.0.1", lease_ms=None):
-    """(config, endpoint) of a router listening on ``host:port`` only (free port by default)."""
+def router_config(port: int | None = None, host: str = "127.0.0.1", lease_ms=None, gossip=False):
+    """(config, endpoint) of a router listening on ``host:port`` only (free port by default);
+    ``gossip`` tells connected peers of each other (the peer mode of a local session)."""
     port = free_port(host) if port is None else int(port)
     endpoint = f"tcp/{host}:{port}"
     cfg = zenoh.Config()
     cfg.insert_json5("mode", '"router"')
     cfg.insert_json5("listen/endpoints", json.dumps([endpoint]))
     cfg.insert_json5("connect/endpoints", "[]")
-    _common(cfg, lease_ms)
+    _common(cfg, lease_ms, gossip)
     return cfg, endpoint
 
 
@@ -89,10 +103,36 @@ def client_config(connect: Iterable[str], lease_ms: int | None = None) -> zenoh.
     return cfg
 
 
+def peer_config(connect: Iterable[str], lease_ms: int | None = None) -> zenoh.Config:
+    """A peer of a local session: listens on a free port of 127.0.0.1, connects to the router at
+    ``connect`` and, through the router's gossip, directly to the session's other peers."""
+    endpoints = list(connect)
+    if not endpoints:
+        raise ValueError("peer_config: no endpoint to connect to")
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"peer"')
+    cfg.insert_json5("connect/endpoints", json.dumps(endpoints))
+    cfg.insert_json5("connect/timeout_ms", json.dumps(CONNECT_TIMEOUT_MS))
+    cfg.insert_json5("connect/exit_on_failure", "true")
+    cfg.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    _common(cfg, lease_ms, gossip=True)
+    cfg.insert_json5("scouting/gossip/autoconnect", '{"peer": ["router", "peer"]}')
+    return cfg
+
+
+def session_config(connect: Iterable[str], lease_ms: int | None = None, mode="client"):
+    """The config of a session process by its mode (``client`` or ``peer``)."""
+    if mode == "peer":
+        return peer_config(connect, lease_ms)
+    if mode != "client":
+        raise ValueError(f"mode {mode!r}: expected 'client' or 'peer'")
+    return client_config(connect, lease_ms)
+
+
 def config_from_args(args: argparse.Namespace) -> zenoh.Config:
     if not args.connect:
         raise ValueError("--connect ENDPOINT is required (the launcher passes its router's)")
-    return client_config(args.connect, args.lease_ms)
+    return session_config(args.connect, args.lease_ms, getattr(args, "mode", "client"))
 
 
 class Inbox:

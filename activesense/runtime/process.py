@@ -32,6 +32,8 @@ class ProcessConfig:
         Router endpoints.
     lease_ms : int or None
         Transport lease.
+    mode : str
+        Zenoh mode: ``client`` of the router, or ``peer`` (direct links; local sessions).
     out : str
         Output folder (recorder: session.mcap; others: unused).
     dataset : str
@@ -43,6 +45,7 @@ class ProcessConfig:
     ident: str = "0"
     connect: tuple = ()
     lease_ms: int | None = None
+    mode: str = "client"
     out: str = "."
     dataset: str = ""
 
@@ -71,6 +74,7 @@ def config_from_args(args: argparse.Namespace) -> ProcessConfig:
         ident=str(args.ident),
         connect=tuple(args.connect or ()),
         lease_ms=args.lease_ms,
+        mode=args.mode,
         out=args.out,
         dataset=args.dataset,
     )
@@ -86,7 +90,7 @@ class Context:
         self.name = f"{role}/{cfg.ident}"
         self.log = logging.getLogger(f"activesense.{role}.{cfg.ident}")
         self.codec = m.Codec(cfg.session, self.name, self.log)
-        self.bus = busmod.Bus(busmod.client_config(cfg.connect, cfg.lease_ms))
+        self.bus = busmod.Bus(busmod.session_config(cfg.connect, cfg.lease_ms, cfg.mode))
         self.timeouts = 0
 
     def __enter__(self) -> Context:
