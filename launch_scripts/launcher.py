@@ -59,6 +59,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset", default=None, help="MR.CLAM dataset folder (scenario mrclam)")
     parser.add_argument("--rate", type=float, default=None, help="real-time step rate, Hz")
     parser.add_argument("--lease-ms", type=int, default=None, help="Zenoh transport lease, ms")
+    parser.add_argument(
+        "--secure",
+        action="store_true",
+        help="TLS on every link, authenticated processes, access control (default deny)",
+    )
+    parser.add_argument(
+        "--live",
+        nargs="?",
+        type=int,
+        const=8765,
+        default=None,
+        metavar="PORT",
+        help="serve a live Foxglove WebSocket view on 127.0.0.1:PORT (default 8765)",
+    )
     parser.add_argument("--log-level", default="WARNING", help="children's log level")
     parser.add_argument("--quiet", action="store_true", help="no summary table")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -141,11 +155,12 @@ def resolve(args: argparse.Namespace):
 class Child:
     """One spawned process, in its own process group, stderr to DIR/logs/NAME.log."""
 
-    def __init__(self, name: str, argv: list[str], log_dir: Path):
+    def __init__(self, name: str, argv: list[str], log_dir: Path, env: dict | None = None):
         self.name = name
+        self.argv = argv
         self.log_path = log_dir / f"{name.replace('/', '_')}.log"
-        self._log = open(self.log_path, "wb")
-        env = dict(os.environ, ACTIVESENSE_LAUNCHER_PID=str(os.getpid()))
+        self._log = open(self.log_path, "ab")
+        env = dict(os.environ, ACTIVESENSE_LAUNCHER_PID=str(os.getpid()), **(env or {}))
         self.proc = subprocess.Popen(
             argv,
             stdin=subprocess.DEVNULL,
@@ -204,7 +219,24 @@ def stop_all(children: list[Child], grace: float = STOP_GRACE) -> None:
         c.close()
 
 
-def spawn_session(scn_path: Path, sid: str, scn, endpoint: str, out: Path, args) -> list[Child]:
+#: environment variable that tells the recorder to serve the live Foxglove view (HOST:PORT)
+LIVE_ENV = "ACTIVESENSE_LIVE"
+
+
+def spawn_session(
+    scn_path: Path,
+    sid: str,
+    scn,
+    endpoint: str,
+    out: Path,
+    args,
+    sim: tuple[str, list[str]] | None = None,
+    credentials: Path | None = None,
+) -> list[Child]:
+    """Spawn every process of the session. ``sim``: (module, extra argv) of the process that
+    stands in for the hardware (default: agents.sim, or agents.mrclam for a replay scenario);
+    ``credentials``: the folder of a secure session (its processes are clients of the router,
+    which enforces the access control)."""
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     common_argv = [
@@ -221,18 +253,21 @@ def spawn_session(scn_path: Path, sid: str, scn, endpoint: str, out: Path, args)
     ]
     if args.lease_ms:
         common_argv += ["--lease-ms", str(args.lease_ms)]
-    if not args.connect:  # our own router: direct peer links (activesense.runtime.bus)
+    if credentials is not None:
+        common_argv += ["--credentials", str(credentials)]
+    elif not args.connect:  # our own router: direct peer links (activesense.runtime.bus)
         common_argv += ["--mode", "peer"]
     py = [sys.executable, "-m"]
     specs = [("recorder", py + ["activesense.runtime.recorder"] + common_argv)]
     specs.append(("fusion", py + ["fusion.center"] + common_argv))
     for i in scn.robot_ids:
         specs.append((f"robot/{i}", py + ["agents.robot"] + common_argv + ["--id", str(i)]))
-    if scn.robots.role == "replay":
-        specs.append(("sim", py + ["agents.mrclam"] + common_argv))
-    else:
-        specs.append(("sim", py + ["agents.sim"] + common_argv))
-    return [Child(name, argv, logs) for name, argv in specs]
+    if sim is None:
+        sim = ("agents.mrclam" if scn.robots.role == "replay" else "agents.sim", [])
+    specs.append(("sim", py + [sim[0]] + common_argv + list(sim[1])))
+    live = getattr(args, "live", None)
+    envs = {"recorder": {LIVE_ENV: f"127.0.0.1:{int(live)}"}} if live else {}
+    return [Child(name, argv, logs, envs.get(name)) for name, argv in specs]
 
 
 def watch(children: list[Child]) -> list[Child]:
@@ -247,18 +282,28 @@ def watch(children: list[Child]) -> list[Child]:
         time.sleep(0.05)
 
 
-def run_distributed(scn, scn_path: Path, out: Path, args) -> int:
+def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
+    """Run the session's processes to their end; ``sim`` as in :func:`spawn_session`."""
     from activesense.runtime import bus as busmod
     from activesense.runtime import keys
 
     sid = keys.new_session_id()
     router = None
+    credentials = None
+    secure = bool(getattr(args, "secure", False) or getattr(scn, "secure", False))
+    if secure:  # a CA, certificates and the access-control policy made for this session
+        from activesense.runtime import security
+
+        credentials = security.prepare(out / "credentials", sid, scn)
     if args.connect:
         endpoint = args.connect
     else:
         import zenoh
 
-        cfg, endpoint = busmod.router_config(lease_ms=args.lease_ms, gossip=True)
+        if secure:
+            cfg, endpoint = busmod.router_config(lease_ms=args.lease_ms, credentials=credentials)
+        else:
+            cfg, endpoint = busmod.router_config(lease_ms=args.lease_ms, gossip=True)
         router = zenoh.open(cfg)
     children: list[Child] = []
     interrupted = False
@@ -270,7 +315,7 @@ def run_distributed(scn, scn_path: Path, out: Path, args) -> int:
     old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     old_term = signal.signal(signal.SIGTERM, on_term)
     try:
-        children = spawn_session(scn_path, sid, scn, endpoint, out, args)
+        children = spawn_session(scn_path, sid, scn, endpoint, out, args, sim, credentials)
         failed = watch(children)
     except KeyboardInterrupt:
         interrupted = True

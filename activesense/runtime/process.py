@@ -38,6 +38,12 @@ class ProcessConfig:
         Output folder (recorder: session.mcap; others: unused).
     dataset : str
         MR.CLAM folder (the mrclam player only).
+    recording : str
+        A recorded session.mcap (the replay player only).
+    pace : str
+        ``recorded`` (the recorded step times) or ``fast`` (the replay player only).
+    credentials : str
+        Folder of this session's credentials (``--secure``; paths only, never a secret).
     """
 
     scenario: str
@@ -48,6 +54,9 @@ class ProcessConfig:
     mode: str = "client"
     out: str = "."
     dataset: str = ""
+    recording: str = ""
+    pace: str = "fast"
+    credentials: str = ""
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -57,6 +66,9 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--id", dest="ident", default="0", help="id within the role")
     p.add_argument("--out", default=".", help="output folder")
     p.add_argument("--dataset", default="", help="MR.CLAM dataset folder (mrclam player)")
+    p.add_argument("--recording", default="", help="session.mcap to play (replay player)")
+    p.add_argument("--pace", choices=("recorded", "fast"), default="fast", help="replay pace")
+    p.add_argument("--credentials", default="", help="session credentials folder (--secure)")
     p.add_argument("--log-level", default="WARNING")
     busmod.add_config_arguments(p)
     return p
@@ -77,6 +89,9 @@ def config_from_args(args: argparse.Namespace) -> ProcessConfig:
         mode=args.mode,
         out=args.out,
         dataset=args.dataset,
+        recording=args.recording,
+        pace=args.pace,
+        credentials=args.credentials,
     )
 
 
