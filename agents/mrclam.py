@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import time
 
-from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
 from activesense.runtime import session as ss
 from activesense.runtime.process import Context, ProcessConfig, run_main
-from agents.sim import wait_for_team
+from agents.sim import wait_commands, wait_for_team
 
 
 def main(config: ProcessConfig) -> None:
@@ -28,8 +27,8 @@ def main(config: ProcessConfig) -> None:
         mail = pr.Mailbox(ctx.codec)
         mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "command"))
         ctx.announce()
-        wait_for_team(ctx)
-        robots = {pr.sender("robot", i) for i in scn.robot_ids}
+        alive = wait_for_team(ctx)
+        robots = {pr.sender("robot", i): i for i in scn.robot_ids}
         latency = []
         for k in range(scn.steps):
             t0 = time.perf_counter_ns()
@@ -39,10 +38,10 @@ def main(config: ProcessConfig) -> None:
             ):
                 ctx.send(pr.k_odometry(sid, i), pr.odometry_msg(s), k)
                 ctx.send(pr.k_measurements(sid, i), pr.measurements_msg(s), k)
-            got = mail.wait(m.Command, k, robots, ctx.deadline(k))
+            got = wait_commands(mail, alive, k, robots, ctx.deadline(k))
             if len(got) < len(robots):
                 ctx.timeouts += 1
-                ctx.log.error("step %d: no command from %s", k, sorted(robots - set(got)))
+                ctx.log.error("step %d: no command from %s", k, sorted(set(robots) - set(got)))
             latency.append(time.perf_counter_ns() - t0)
             mail.advance(k + 1)
         ctx.send(pr.k_truth(sid), pr.truth_msg(ss.mrclam_world(run, scn.steps)), scn.steps)

@@ -4,46 +4,132 @@ turn in the Gauss-Seidel ring (or plans by its role) and commands its next posit
 Roles: ``tracker`` (one-step, Algorithm 2 ring), ``multistep`` (Chapter 4 plan, first step),
 ``cl`` (drives its circle; localization only), ``formation`` (follower).
 
+Faults: every wait has the step's deadline and is cut short when a process it waits on leaves
+(Zenoh liveliness): the robot then holds its position for the step. A robot that fell behind
+(its link was down) jumps to the newest step it hears of; a restarted robot (the launcher sets
+``ACTIVESENSE_RESTARTS``) starts from the fusion center's latest posterior of it; when the
+fusion center comes back (a new instance), the robot sends it the current step's report again.
+
     python -m agents.robot --scenario S.json --session ID --id I --connect tcp/127.0.0.1:PORT
 """
 
 from __future__ import annotations
 
+import os
+import time
+
 import numpy as np
 
+from activesense.runtime import bus as busmod
 from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
 from activesense.runtime import session as ss
 from activesense.runtime.process import Context, ProcessConfig, run_main
 
+#: environment variable the launcher sets in a respawned process: how many restarts so far
+RESTARTS_ENV = "ACTIVESENSE_RESTARTS"
 
-def _ring(ctx: Context, mail: pr.Mailbox, k: int, i: int, out: ss.FusionOutput) -> np.ndarray:
-    """This robot's part of the ring at step k; returns its final proposal s_i."""
-    order = [int(j) for j in out.order]
-    mm = len(order)
-    me = order.index(i)
-    pred = pr.sender("robot", order[me - 1])
-    last = pr.sender("robot", order[-1])
-    sid = ctx.cfg.session
-    if mm == 1:
-        for turn in ss.ring_run(ctx.scn, out):
-            ctx.send(pr.k_proposal(sid, i), pr.proposal_msg(turn), k)
-        return turn.s
-    if me == 0:
-        turn = ss.ring_step(ctx.scn, out, None)
-        ctx.send(pr.k_proposal(sid, i), pr.proposal_msg(turn), k)
-        if turn.done:
+#: how often a wait looks at the liveliness of the processes it waits on, s
+POLL = 0.05
+
+
+class Left(pr.Timeout):
+    """A process this wait depends on left the session."""
+
+
+class Robot:
+    """The state of one robot process between steps."""
+
+    def __init__(self, ctx: Context, i: int):
+        self.ctx, self.scn, self.i, self.sid = ctx, ctx.scn, i, ctx.cfg.session
+        self.mail = pr.Mailbox(ctx.codec)
+        self.alive = busmod.AliveSet()
+        self.sim, self.fusion = pr.sender(*pr.SIM), pr.sender(*pr.FUSION)
+        self.fusion_instances: set[str] = set()
+        self.report: list[tuple[str, object]] = []  # this step's messages to the fusion center
+        self.k = 0
+
+    # -- waits ----------------------------------------------------------------------------
+
+    def _check(self, needed: set[tuple[str, str]]) -> None:
+        self.alive.poll()
+        gone = needed - self.alive.up()
+        if gone:
+            raise Left(f"{sorted('/'.join(g) for g in gone)} left the session")
+        fus = self.alive.members.get(pr.FUSION, set())
+        if fus - self.fusion_instances:  # the fusion center came back: tell it again
+            if self.fusion_instances:
+                self.ctx.log.warning("step %d: fusion center restarted; report sent again", self.k)
+                for key, msg in self.report:
+                    self.ctx.send(key, msg, self.k)
+            self.fusion_instances = set(fus)
+
+    def one(self, cls, sender: str, needed=(), deadline=None):
+        """One message of type ``cls`` of this step from ``sender`` (Timeout at the step's
+        deadline; Left when one of ``needed`` (role, id) leaves first)."""
+        deadline = self.ctx.deadline(self.k) if deadline is None else deadline
+        needed = set(needed)
+        while True:
+            self._check(needed)
+            now = time.monotonic()
+            try:
+                return self.mail.wait_one(cls, self.k, sender, min(deadline, now + POLL)).msg
+            except pr.Timeout:
+                if time.monotonic() >= deadline:
+                    raise
+
+    def next_turn(self, senders: set[str], needed, deadline: float) -> m.Envelope:
+        while True:
+            self._check(needed)
+            try:
+                return self.mail.next(
+                    m.Proposal, self.k, senders, min(deadline, time.monotonic() + POLL)
+                )
+            except pr.Timeout:
+                if time.monotonic() >= deadline:
+                    raise
+
+    def newest_step(self, cls) -> int | None:
+        """The newest step of which a ``cls`` message is waiting (after taking in all that
+        arrived), or None."""
+        while self.mail._take_in(0.0):
+            pass
+        steps = [k for (t, k) in self.mail._kept if t == cls.TYPE]
+        return max(steps) if steps else None
+
+    # -- the ring ---------------------------------------------------------------------------
+
+    def ring(self, out: ss.FusionOutput) -> np.ndarray | None:
+        """This robot's part of the ring at this step; its final proposal s_i (None: it is not
+        in the ring this step)."""
+        order = [int(j) for j in out.order]
+        i, sid, k = self.i, self.sid, self.k
+        if i not in order:
+            return None
+        mm, me = len(order), order.index(i)
+        if mm == 1:
+            for turn in ss.ring_run(self.scn, out):
+                self.ctx.send(pr.k_turn(sid, order, turn), pr.proposal_msg(turn), k)
             return turn.s
-    while True:
-        env = mail.next(m.Proposal, k, {pred, last}, ctx.deadline(k))
-        p = env.msg
-        if p.done:
-            return p.ss[me]
-        if env.sender == pred and p.turn == (me - 1) % mm:
-            turn = ss.ring_step(ctx.scn, out, pr.turn_of(order[me - 1], p))
-            ctx.send(pr.k_proposal(sid, i), pr.proposal_msg(turn), k)
+        if me == 0:
+            turn = ss.ring_step(self.scn, out, None)
+            self.ctx.send(pr.k_turn(sid, order, turn), pr.proposal_msg(turn), k)
             if turn.done:
                 return turn.s
+        pred = pr.sender("robot", order[me - 1])
+        members = {pr.sender("robot", j) for j in order if j != i}
+        needed = {("robot", str(j)) for j in order if j != i}
+        deadline = self.ctx.deadline(k)
+        while True:
+            env = self.next_turn(members, needed, deadline)
+            p = env.msg
+            if p.done:
+                return p.ss[me]
+            if env.sender == pred and p.turn == (me - 1) % mm:
+                turn = ss.ring_step(self.scn, out, pr.turn_of(order[me - 1], p))
+                self.ctx.send(pr.k_turn(sid, order, turn), pr.proposal_msg(turn), k)
+                if turn.done:
+                    return turn.s
 
 
 def main(config: ProcessConfig) -> None:
@@ -51,54 +137,110 @@ def main(config: ProcessConfig) -> None:
         scn, sid, i = ctx.scn, config.session, int(config.ident)
         if i not in scn.robot_ids:
             raise ValueError(f"robot id {i} not in the scenario's robots {scn.robot_ids}")
-        mail = pr.Mailbox(ctx.codec)
+        rb = Robot(ctx, i)
+        mail = rb.mail
         mail.attach(ctx.bus, pr.k_odometry(sid, i))
         mail.attach(ctx.bus, pr.k_measurements(sid, i))
         mail.attach(ctx.bus, pr.k_posterior(sid))
         if scn.target.enabled:
             mail.attach(ctx.bus, pr.k_target(sid))
-        order = ss.ring_members(scn)
-        if i in order and len(order) > 1:
-            me = order.index(i)
-            for j in {order[me - 1], order[-1]} - {i}:
+        if ss.ring_members(scn):
+            mail.attach(ctx.bus, pr.k_turns_to(sid, i))
+            for j in set(ss.ring_members(scn)) - {i}:  # the others' final turns
                 mail.attach(ctx.bus, pr.k_proposal(sid, j))
+        rb.alive.attach(ctx.bus, sid)
         ss.warm_up(scn, "robot")
-        ctx.announce()
-        sim, fusion = pr.sender(*pr.SIM), pr.sender(*pr.FUSION)
         filt = ss.robot_init(scn, i)
+        if int(os.environ.get(RESTARTS_ENV, "0") or 0) > 0:
+            filt = rejoin(rb, filt)
+        ctx.announce()
+        team = [pr.FUSION] + [("robot", j) for j in ss.ring_members(scn) if j != i]
+        if rb.alive.wait_for(team if rb.k == 0 else [pr.FUSION], scn.startup_timeout):
+            ctx.log.warning("not every process of the session is up at the start")
         follower = ss.follower_init(scn, i) if scn.robots.role == "formation" and i else None
-        for k in range(scn.steps):
+        while rb.k < scn.steps:
+            k = rb.k
             try:
-                odo = mail.wait_one(m.Odometry, k, sim, ctx.deadline(k)).msg
-                me_ = mail.wait_one(m.Measurements, k, sim, ctx.deadline(k)).msg
-                filt = ss.robot_propagate(scn, filt, odo.v, odo.omega, odo.dt)
-                ctx.send(pr.k_state(sid, i), pr.state_msg(filt), k)
-                ctx.send(pr.k_robot_meas(sid, i), pr.robot_meas_msg(pr.sensing_of(odo, me_)), k)
-                if follower is not None:
-                    follower = ss.follower_step(scn, follower, odo.v, odo.omega, odo.dt, me_.rel)
-                    ctx.send(pr.k_relpose(sid, i), pr.relpose_msg(follower), k)
+                odo = rb.one(m.Odometry, rb.sim, deadline=ctx.deadline(k))
+                me_ = rb.one(m.Measurements, rb.sim)
+            except pr.Timeout as exc:
+                if catch_up(rb, exc):
+                    continue
+                break
+            filt = ss.robot_propagate(scn, filt, odo.v, odo.omega, odo.dt)
+            rb.report = [
+                (pr.k_state(sid, i), pr.state_msg(filt)),
+                (pr.k_robot_meas(sid, i), pr.robot_meas_msg(pr.sensing_of(odo, me_))),
+            ]
+            if follower is not None:
+                follower = ss.follower_step(scn, follower, odo.v, odo.omega, odo.dt, me_.rel)
+                rb.report.append((pr.k_relpose(sid, i), pr.relpose_msg(follower)))
+            for key, msg in rb.report:
+                ctx.send(key, msg, k)
+            post = None
+            try:
                 bel = ring_s = None
                 if scn.target.enabled:
                     # The belief comes first and carries all the ring needs: the ring runs
                     # while the joint posterior is still on its way.
-                    bel = mail.wait_one(m.TargetBelief, k, fusion, ctx.deadline(k)).msg
+                    bel = rb.one(m.TargetBelief, rb.fusion)
                     if scn.robots.role == "tracker" and bel.order.size:
-                        ring_s = _ring(ctx, mail, k, i, pr.output_of(None, bel))
-                post = mail.wait_one(m.Posterior, k, fusion, ctx.deadline(k)).msg
-                filt = ss.robot_reset(filt, post.x, post.P, i)
-                out = pr.output_of(post, bel)
+                        ring_s = rb.ring(pr.output_of(None, bel))
                 if ring_s is not None:
-                    cmd = ss.command_of(out.x_pred, ring_s)
-                else:
-                    cmd = command(ctx, k, i, filt, out, follower)
+                    # the command needs the belief only: it goes before the posterior is read
+                    cmd = ss.command_of(bel.x_pred, ring_s)
+                else:  # by the role, from the fused estimate (a tracker out of the ring: hold)
+                    post = rb.one(m.Posterior, rb.fusion)
+                    fused = ss.robot_reset(filt, post.x, post.P, i)
+                    cmd = command(ctx, k, i, fused, pr.output_of(post, bel), follower)
             except pr.Timeout as exc:
                 ctx.timeouts += 1
                 ctx.log.error("step %d: %s; holding position", k, exc)
                 cmd = filt.pose[:2]
             ctx.send(pr.k_command(sid, i), pr.command_msg(cmd), k)
-            mail.advance(k + 1)
+            if post is None:
+                try:
+                    post = rb.one(m.Posterior, rb.fusion)
+                except pr.Timeout as exc:  # no posterior: Phi keeps accumulating
+                    ctx.log.error("step %d: %s; own filter not reset", k, exc)
+            if post is not None:
+                filt = ss.robot_reset(filt, post.x, post.P, i)
+            rb.k = k + 1
+            mail.advance(rb.k)
         stats = ctx.codec.stats(timeouts=ctx.timeouts)
         ctx.send(pr.k_stats(sid, "robot", i), stats, scn.steps)
+
+
+def catch_up(rb: Robot, exc: Exception) -> bool:
+    """After a wait for odometry ran out: jump to the newest step heard of (True), wait on
+    while the sim is up (True), or end (False: the sim is gone, the session is over)."""
+    newest = rb.newest_step(m.Odometry)
+    if newest is not None and newest > rb.k:
+        rb.ctx.log.warning("step %d: behind the session, jumping to step %d", rb.k, newest)
+        rb.k = newest
+        rb.mail.advance(newest)
+        return True
+    rb.alive.poll()
+    if pr.SIM in rb.alive.up():
+        rb.ctx.log.warning("step %d: %s; waiting on", rb.k, exc)
+        return True
+    return False
+
+
+def rejoin(rb: Robot, filt: ss.OwnFilter) -> ss.OwnFilter:
+    """A restarted robot: its filter from the fusion center's next posterior; it takes part
+    from the step after."""
+    deadline = time.monotonic() + rb.scn.startup_timeout + rb.scn.step_timeout
+    while time.monotonic() < deadline:
+        step = rb.newest_step(m.Posterior)
+        if step is not None:
+            env = rb.mail._kept[(m.Posterior.TYPE, step)][-1]
+            rb.k = step + 1
+            rb.mail.advance(rb.k)
+            rb.ctx.log.warning("rejoined from the posterior of step %d", step)
+            return ss.robot_reset(filt, env.msg.x, env.msg.P, rb.i)
+        time.sleep(POLL)
+    raise RuntimeError("restarted, but no posterior of the fusion center came in time")
 
 
 def command(ctx: Context, k: int, i: int, filt: ss.OwnFilter, out, follower=None):

@@ -26,11 +26,35 @@ def expected_members(scn) -> list[tuple[str, str]]:
     return [("robot", str(i)) for i in scn.robot_ids] + [pr.FUSION, pr.RECORDER]
 
 
-def wait_for_team(ctx: Context) -> None:
+#: how often a wait looks at who is up, s
+POLL = 0.05
+
+
+def wait_for_team(ctx: Context) -> busmod.AliveSet:
+    """Wait until every process of the session is up; returns the liveliness watch."""
     alive = busmod.AliveSet().attach(ctx.bus, ctx.cfg.session)
     missing = alive.wait_for(expected_members(ctx.scn), ctx.scn.startup_timeout)
     if missing:
         raise RuntimeError(f"not up after {ctx.scn.startup_timeout} s: {sorted(missing)}")
+    return alive
+
+
+def up_names(alive: busmod.AliveSet) -> set[str]:
+    alive.poll()
+    return {pr.sender(r, i) for r, i in alive.up()}
+
+
+def wait_commands(mail, alive, k: int, robots: dict, deadline: float) -> dict:
+    """Every command of step k from the robots that are up (one that leaves is not waited
+    for: it holds its position, its hardware stays where it is)."""
+    got: dict = {}
+    while True:
+        need = (set(robots) & up_names(alive)) - set(got)
+        if not need:
+            return got
+        got.update(mail.wait(m.Command, k, need, min(deadline, time.monotonic() + POLL)))
+        if time.monotonic() >= deadline:
+            return got
 
 
 def main(config: ProcessConfig) -> None:
@@ -40,7 +64,7 @@ def main(config: ProcessConfig) -> None:
         mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "command"))
         ss.warm_up(scn, "sim")
         ctx.announce()
-        wait_for_team(ctx)
+        alive = wait_for_team(ctx)
         robots = {pr.sender("robot", i): i for i in scn.robot_ids}
         rng = np.random.default_rng(scn.seed)
         world = ss.sim_init(scn, rng)
@@ -56,8 +80,8 @@ def main(config: ProcessConfig) -> None:
             for i, s in zip(scn.robot_ids, ss.sim_sense(scn, world, rng), strict=True):
                 ctx.send(pr.k_odometry(sid, i), pr.odometry_msg(s), k)
                 ctx.send(pr.k_measurements(sid, i), pr.measurements_msg(s), k)
-            got = mail.wait(m.Command, k, set(robots), ctx.deadline(k))
-            if len(got) < len(robots):
+            got = wait_commands(mail, alive, k, robots, ctx.deadline(k))
+            if len(got) < len(robots) and set(robots) - set(got) & up_names(alive):
                 ctx.timeouts += 1
                 ctx.log.error("step %d: no command from %s", k, sorted(set(robots) - set(got)))
             world = ss.sim_apply(

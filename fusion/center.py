@@ -1,63 +1,209 @@
 """The fusion center: joint CL update (Modified Householder QR), target EKF, ring set-up.
 
-Per step k it waits for every robot's propagated state and measurements (or the deadline),
-calls :func:`activesense.runtime.session.fusion_step`, publishes the joint posterior and the
-target belief (posterior at k, prior for k+1, ring order and c_i), then follows the ring to
-its end to count the sweeps.
+Per step k it waits for the propagated state and the measurements of every robot that is up
+(Zenoh liveliness; a robot that leaves is dropped from the wait at once, one that comes back
+is waited for from the next step), calls :func:`activesense.runtime.session.fusion_step`,
+restricts the ring to the robots it heard from, publishes the target belief (posterior at k,
+prior for k+1, ring order and c_i; the ring starts on it), writes its checkpoint, publishes
+the joint posterior, then follows the ring to its end to count the sweeps.
+
+The checkpoint (DIR/checkpoint/fusion.npz, replaced atomically each step) holds the belief and
+the step's outputs. A respawned fusion center (the launcher sets ``ACTIVESENSE_RESTARTS``)
+starts from it: it publishes the checkpointed step's outputs again (for robots still waiting
+on them) and goes on from the next step; the robots, seeing its new liveliness token, send it
+their report of the step again.
 
     python -m fusion.center --scenario S.json --session ID --connect tcp/127.0.0.1:PORT
 """
 
 from __future__ import annotations
 
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from activesense.runtime import bus as busmod
 from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
 from activesense.runtime import session as ss
 from activesense.runtime.process import Context, ProcessConfig, run_main
 
+RESTARTS_ENV = "ACTIVESENSE_RESTARTS"
+POLL = 0.05
+_OUT_FIELDS = ("x", "P", "x_post", "P_post", "x_pred", "P_pred", "order", "cs")
+
+
+def checkpoint_path(out_dir) -> Path:
+    return Path(out_dir) / "checkpoint" / "fusion.npz"
+
+
+def write_checkpoint(path: Path, k: int, fs: ss.FusionState, out: ss.FusionOutput, sweeps):
+    """Replace the checkpoint atomically (write a temporary file, fsync, rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    arrays = {f"fs_{n}": getattr(fs, n) for n in ("x", "P", "tx", "tP")}
+    arrays.update({f"out_{n}": getattr(out, n) for n in _OUT_FIELDS})
+    with open(tmp, "wb") as f:
+        np.savez(
+            f,
+            step=np.int64(k),
+            accepted=np.int64(out.accepted),
+            rejected=np.int64(out.rejected),
+            objective0=np.float64(out.objective0),
+            sweeps=np.asarray(sweeps, dtype=np.int64),
+            **arrays,
+        )
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def read_checkpoint(path: Path):
+    """(step, FusionState, FusionOutput, sweeps) of a checkpoint."""
+    with np.load(path) as z:
+        fs = ss.FusionState(*(z[f"fs_{n}"] for n in ("x", "P", "tx", "tP")))
+        o = {n: z[f"out_{n}"] for n in _OUT_FIELDS}
+        out = ss.FusionOutput(
+            o["x"], o["P"], int(z["accepted"]), int(z["rejected"]), o["x_post"], o["P_post"],
+            o["x_pred"], o["P_pred"], o["order"], o["cs"], float(z["objective0"]),
+        )  # fmt: skip
+        return int(z["step"]), fs, out, [int(s) for s in z["sweeps"]]
+
+
+class Fusion:
+    def __init__(self, ctx: Context):
+        self.ctx, self.scn, self.sid = ctx, ctx.scn, ctx.cfg.session
+        self.mail = pr.Mailbox(ctx.codec)
+        self.alive = busmod.AliveSet()
+        self.robots = {pr.sender("robot", i): i for i in ctx.scn.robot_ids}
+        self.up_robots: set[int] = set()
+        self.events: list[dict] = []  # robots leaving and joining: step, time
+
+    def present(self, k: int) -> set[int]:
+        """Robots up now; arrivals and departures are logged with the step."""
+        self.alive.poll()
+        up = {int(i) for (r, i) in self.alive.up() if r == "robot"} & set(self.robots.values())
+        for i in sorted(self.up_robots - up):
+            self._event("left", i, k)
+        for i in sorted(up - self.up_robots):
+            if self.events or k > 0:
+                self._event("joined", i, k)
+        self.up_robots = up
+        return up
+
+    def _event(self, what: str, i: int, k: int) -> None:
+        self.events.append({"robot": i, "event": what, "step": k, "time_ns": time.time_ns()})
+        self.ctx.log.warning("step %d: robot %d %s the session", k, i, what)
+
+    def wait_all(self, cls, k: int, want: set[int], deadline: float) -> dict[str, m.Envelope]:
+        """A ``cls`` of step k from each robot of ``want`` that stays up (sliced waits)."""
+        got: dict[str, m.Envelope] = {}
+        while True:
+            need = {pr.sender("robot", i) for i in want & self.present(k)} - set(got)
+            if not need:
+                return got
+            now = time.monotonic()
+            got.update(self.mail.wait(cls, k, need, min(deadline, now + POLL)))
+            if time.monotonic() >= deadline:
+                return got
+
+    def newest_step(self, cls) -> int | None:
+        while self.mail._take_in(0.0):
+            pass
+        steps = [k for (t, k) in self.mail._kept if t == cls.TYPE]
+        return max(steps) if steps else None
+
+    def ring_end(self, k: int, out: ss.FusionOutput, deadline: float) -> int:
+        """Sweeps of the ring at k (0: it did not finish: a member left or the deadline)."""
+        members = {int(j) for j in out.order}
+        last = pr.sender("robot", int(out.order[-1]))
+        while True:
+            if members - self.present(k):
+                return 0
+            try:
+                p = self.mail.next(
+                    m.Proposal, k, {last}, min(deadline, time.monotonic() + POLL)
+                ).msg
+            except pr.Timeout:
+                if time.monotonic() >= deadline:
+                    raise
+                continue
+            if p.done:
+                return p.sweep + 1
+
 
 def main(config: ProcessConfig) -> None:
     with Context("fusion", config) as ctx:
         scn, sid = ctx.scn, config.session
-        mail = pr.Mailbox(ctx.codec)
+        fu = Fusion(ctx)
+        mail = fu.mail
         mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "state"))
         mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "measurements"))
-        order = ss.ring_members(scn)
-        if order:
-            mail.attach(ctx.bus, pr.k_proposal(sid, order[-1]))
+        if ss.ring_members(scn):
+            mail.attach(ctx.bus, pr.k_finals(sid))
+        fu.alive.attach(ctx.bus, sid)
         ss.warm_up(scn, "fusion")
+        ckpt = checkpoint_path(config.out)
+        checkpointing = getattr(getattr(scn, "respawn", None), "checkpoint", True)
+        fs, sweeps, k = ss.fusion_init(scn), [], 0
+        restarted = int(os.environ.get(RESTARTS_ENV, "0") or 0) > 0
+        if restarted and ckpt.exists():
+            k0, fs, out, sweeps = read_checkpoint(ckpt)
+            k = k0 + 1
+            mail.advance(k)
+            ctx.log.warning("restarted from the checkpoint of step %d", k0)
         ctx.announce()
-        robots = [pr.sender("robot", i) for i in scn.robot_ids]
-        fs = ss.fusion_init(scn)
-        sweeps = []
-        for k in range(scn.steps):
-            got_s = mail.wait(m.RobotState, k, set(robots), ctx.deadline(k))
-            got_m = mail.wait(m.RobotMeasurements, k, set(robots), ctx.deadline(k))
-            missing = sorted(set(robots) - set(got_s) | set(robots) - set(got_m))
-            if missing:
+        if restarted and k > 0:  # for robots still waiting on the checkpointed step
+            if scn.target.enabled:
+                ctx.send(pr.k_target(sid), pr.belief_msg(scn, out), k - 1)
+            ctx.send(pr.k_posterior(sid), pr.posterior_msg(out), k - 1)
+        missing = fu.alive.wait_for([("robot", i) for i in scn.robot_ids], scn.startup_timeout)
+        if missing and not restarted:
+            ctx.log.warning("robots %s not up at the start", sorted(i for _, i in missing))
+        fu.up_robots = set(fu.robots.values())
+        while k < scn.steps:
+            deadline = ctx.deadline(k)
+            want = fu.present(k)
+            got_s = fu.wait_all(m.RobotState, k, want, deadline)
+            got_m = fu.wait_all(m.RobotMeasurements, k, set(fu.robots[r] for r in got_s), deadline)
+            if not got_s:
+                newest = fu.newest_step(m.RobotState)
+                if newest is not None and newest > k:
+                    ctx.log.warning("step %d: nothing heard; the robots are at step %d", k, newest)
+                    k = newest
+                    mail.advance(k)
+                    continue
+            heard = {fu.robots[r] for r in got_s if r in got_m}
+            missing = sorted(set(fu.robots.values()) - heard)
+            if missing and set(missing) & fu.up_robots:
                 ctx.timeouts += 1
-                ctx.log.error("step %d: nothing from %s by the deadline", k, missing)
-            states = [pr.filter_of(got_s[r].msg) if r in got_s else None for r in robots]
-            meas = [pr.meas_of(got_m[r].msg) if r in got_m else None for r in robots]
+                ctx.log.error("step %d: nothing from robots %s by the deadline", k, missing)
+            states = [pr.filter_of(got_s[r].msg) if r in got_s else None for r in fu.robots]
+            meas = [pr.meas_of(got_m[r].msg) if r in got_m else None for r in fu.robots]
             fs, out = ss.fusion_step(scn, fs, states, meas)
+            out = ss.ring_setup(scn, out, heard)
             if scn.target.enabled:  # first: the ring starts on it
                 ctx.send(pr.k_target(sid), pr.belief_msg(scn, out), k)
+            if checkpointing:
+                write_checkpoint(ckpt, k, fs, out, sweeps)
             ctx.send(pr.k_posterior(sid), pr.posterior_msg(out), k)
-            if order:
-                last = pr.sender("robot", order[-1])
+            if out.order.size:
                 try:
-                    while True:
-                        p = mail.next(m.Proposal, k, {last}, ctx.deadline(k)).msg
-                        if p.done:
-                            sweeps.append(p.sweep + 1)
-                            break
+                    sweeps.append(fu.ring_end(k, out, deadline))
                 except pr.Timeout as exc:
                     ctx.timeouts += 1
                     sweeps.append(0)
                     ctx.log.error("step %d: %s", k, exc)
-            mail.advance(k + 1)
+            k += 1
+            mail.advance(k)
         stats = ctx.codec.stats(sweeps=sweeps, timeouts=ctx.timeouts)
         ctx.send(pr.k_stats(sid, "fusion", 0), stats, scn.steps)
+        if fu.events:
+            import json
+
+            ctx.log.warning("membership events: %s", json.dumps(fu.events))
 
 
 if __name__ == "__main__":

@@ -94,7 +94,8 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
                 wire.send(FUS, pr.k_target(sid), pr.belief_msg(scn, out_f), k)
             wire.send(FUS, pr.k_posterior(sid), pr.posterior_msg(out_f), k)
             for t in turns:
-                wire.send(R[t.robot], pr.k_proposal(sid, t.robot), pr.proposal_msg(t), k)
+                key = pr.k_turn(sid, out_f.order, t)
+                wire.send(R[t.robot], key, pr.proposal_msg(t), k)
             if turns:
                 sweeps.append(turns[-1].sweep + 1)
             for i in scn.robot_ids:

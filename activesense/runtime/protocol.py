@@ -61,6 +61,26 @@ def k_proposal(sid, i):
     return keys.data(sid, "robot", i, "proposal")
 
 
+def k_turn(sid, order, t: ss.Turn) -> str:
+    """The key of a ring turn: addressed to the next robot of ``order`` (``robot/<i>/turn-<j>``)
+    while the ring goes on, so that a turn wakes only the robot whose turn is next; the final
+    turn goes on ``robot/<i>/proposal``, which every ring member and the fusion center hear."""
+    if t.done:
+        return k_proposal(sid, t.robot)
+    order = [int(j) for j in order]
+    return keys.data(sid, "robot", t.robot, f"turn-{order[(t.turn + 1) % len(order)]}")
+
+
+def k_turns_to(sid, j) -> str:
+    """Every ring turn addressed to robot j, whoever sent it (the ring's order may change)."""
+    return keys.streams(sid, "robot", f"turn-{int(j)}")
+
+
+def k_finals(sid) -> str:
+    """Every robot's final ring turn."""
+    return keys.streams(sid, "robot", "proposal")
+
+
 def k_command(sid, i):
     return keys.data(sid, "robot", i, "command")
 

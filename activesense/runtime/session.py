@@ -25,6 +25,7 @@ Dissertation (shared/seed/): Chapter 3 (Algorithm 2, Eqs. 3.26, 3.81-3.82), Chap
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass, field
@@ -524,21 +525,22 @@ def fusion_step(
 # --------------------------------------------------------------------------------------------
 
 
-def ring_objective(scn: Scenario, P_pred: np.ndarray, ss: np.ndarray) -> float:
-    """Trace of the posterior position covariance with relative positions ``ss``, Eq. (3.26)."""
-    fast = _ring_fast(scn, P_pred, ss, -1)
+def ring_objective(scn: Scenario, P_pred: np.ndarray, ss: np.ndarray, order=None) -> float:
+    """Trace of the posterior position covariance with relative positions ``ss`` of the ring's
+    robots ``order`` (robot ids; default every member, :func:`ring_members`), Eq. (3.26)."""
+    order = ring_members(scn) if order is None else [int(j) for j in order]
+    fast = _ring_fast(scn, P_pred, ss, -1, order)
     if fast is not None:
         q11, _, q22, det = fast
         return (q11 + q22) / det
     from activesense.tracking import objective
 
-    order = ring_members(scn)
     return float(objective(P_pred[:2, :2], ss, ring_sensors(scn, order)))
 
 
 @functools.lru_cache(maxsize=32)
 def _ring_weights(robots, target_enabled: bool) -> tuple:
-    """(a, b) information weights of the ring's robots, ring order (as :func:`ring_members`)."""
+    """(a, b) information weights of every robot, by robot id (empty off the tracker role)."""
     if robots.role != "tracker" or not target_enabled:
         return (), ()
     sensors = _sensors(robots)
@@ -548,7 +550,20 @@ def _ring_weights(robots, target_enabled: bool) -> tuple:
     )
 
 
-def _ring_fast(scn: Scenario, P_pred: np.ndarray, ss: np.ndarray, skip: int):
+def ring_setup(scn: Scenario, out: FusionOutput, present) -> FusionOutput:
+    """``out`` with the ring restricted to the robots ``present`` (ids; those the fusion center
+    heard from and sees alive), in ring order: order, c_i and the initial objective."""
+    order = [int(j) for j in out.order]
+    keep = [t for t, j in enumerate(order) if j in set(int(p) for p in present)]
+    if len(keep) == len(order):
+        return out
+    new_order = np.array([order[t] for t in keep], dtype=np.int64)
+    cs = out.cs[keep] if len(out.cs) == len(order) else np.zeros((0, 2))
+    obj0 = ring_objective(scn, out.P_pred, cs, new_order) if len(keep) else 0.0
+    return dataclasses.replace(out, order=new_order, cs=cs, objective0=obj0)
+
+
+def _ring_fast(scn: Scenario, P_pred: np.ndarray, ss: np.ndarray, skip: int, order):
     """Eq. (3.82) in plain floats: ``(q11, q12, q22, det)`` with P_i = [[q11, q12], [q12, q22]]
     / det the inverse of Y = P^{-1} + sum_{j != skip} I_j (skip = -1: every robot, the
     posterior of Eq. (3.26)), or None off the fast path's domain (the library path then
@@ -558,9 +573,12 @@ def _ring_fast(scn: Scenario, P_pred: np.ndarray, ss: np.ndarray, skip: int):
     array validation and small-array numpy calls (a turn is on the ring's critical path);
     round-off apart, the same numbers.
     """
-    a, b = _ring_weights(scn.robots, scn.target.enabled)
-    if P_pred.shape[0] < 2 or ss.ndim != 2 or ss.shape[1] != 2 or len(ss) != len(a):
+    a_id, b_id = _ring_weights(scn.robots, scn.target.enabled)
+    if P_pred.shape[0] < 2 or ss.ndim != 2 or ss.shape[1] != 2 or len(ss) != len(order):
         return None
+    if not all(0 <= j < len(a_id) for j in order):
+        return None
+    a, b = [a_id[j] for j in order], [b_id[j] for j in order]
     (p11, p12), (p21, p22) = P_pred[0, :2].tolist(), P_pred[1, :2].tolist()
     p12 = 0.5 * (p12 + p21)
     det0 = p11 * p22 - p12 * p12
@@ -585,7 +603,13 @@ def _ring_fast(scn: Scenario, P_pred: np.ndarray, ss: np.ndarray, skip: int):
 
 
 def ring_turn(
-    scn: Scenario, P_pred: np.ndarray, cs: np.ndarray, ss: np.ndarray, t: int, evaluate=True
+    scn: Scenario,
+    P_pred: np.ndarray,
+    cs: np.ndarray,
+    ss: np.ndarray,
+    t: int,
+    evaluate=True,
+    order=None,
 ):
     """Turn t of the ring: robot order[t] solves Eq. (3.81) on P_i of Eq. (3.82).
 
@@ -601,6 +625,8 @@ def ring_turn(
         Whose turn.
     evaluate : bool
         Evaluate the objective (only the stop rule needs it, at a sweep's last turn).
+    order : sequence of int, optional
+        The ring's robots (ids, ring order); default every member (:func:`ring_members`).
 
     Returns
     -------
@@ -612,7 +638,8 @@ def ring_turn(
         The objective with the new proposals (None unless ``evaluate``).
     """
     r = scn.robots.v_max * scn.dt
-    fast = _ring_fast(scn, P_pred, ss, t)
+    order = ring_members(scn) if order is None else [int(j) for j in order]
+    fast = _ring_fast(scn, P_pred, ss, t, order)
     ok_c = cs.ndim == 2 and cs.shape[1] == 2 and 0 <= t < len(cs)
     c1, c2 = cs[t].tolist() if ok_c else (math.nan, math.nan)
     if fast is not None and math.isfinite(c1) and math.isfinite(c2):
@@ -620,14 +647,14 @@ def ring_turn(
 
         q11, q12, q22, det = fast
         a, b = _ring_weights(scn.robots, scn.target.enabled)
+        me = order[t]
         x, y, _, _, _ = solve_single(
-            q11 / det, q12 / det, q22 / det, c1, c2, float(r), float(scn.robots.rho), a[t], b[t]
+            q11 / det, q12 / det, q22 / det, c1, c2, float(r), float(scn.robots.rho), a[me], b[me]
         )
         s = np.array([x, y])
     else:  # off the fast path: the library's validated calls (they raise on bad input)
         from activesense.tracking import conditional_prior, optimal_single
 
-        order = ring_members(scn)
         sensors = ring_sensors(scn, order)
         prior = P_pred[:2, :2]
         others = [j for j in range(len(order)) if j != t]
@@ -635,7 +662,7 @@ def ring_turn(
         s = np.asarray(optimal_single(P_i, cs[t], r, scn.robots.rho, sensors[t]), dtype=float)
     ss = ss.copy()
     ss[t] = s
-    return s, ss, (ring_objective(scn, P_pred, ss) if evaluate else None)
+    return s, ss, (ring_objective(scn, P_pred, ss, order) if evaluate else None)
 
 
 def ring_done(scn: Scenario, sweep: int, t: int, m: int, prev_obj: float, obj: float) -> bool:
@@ -674,7 +701,7 @@ def ring_step(scn: Scenario, out: FusionOutput, last: Turn | None) -> Turn:
     else:
         sweep, t, ss, prev = last.sweep, last.turn + 1, last.ss, last.prev_objective
     last_turn = t == m - 1
-    s, ss, obj = ring_turn(scn, out.P_pred, out.cs, ss, t, evaluate=last_turn)
+    s, ss, obj = ring_turn(scn, out.P_pred, out.cs, ss, t, last_turn, out.order)
     if not last_turn:
         obj = prev  # evaluated once per sweep, at its end (all the stop rule needs)
     done = ring_done(scn, sweep, t, m, prev, obj)

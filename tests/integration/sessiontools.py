@@ -90,8 +90,10 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
             f"robot/{i}/command",
             f"robot/{i}/stats",
         }
-        if ss.ring_members(scn):
-            want.add(f"robot/{i}/proposal")
+    ring = ss.ring_members(scn)
+    if len(ring) > 1:  # turns addressed to the next robot; the final one to all
+        want |= {f"robot/{j}/turn-{ring[t + 1]}" for t, j in enumerate(ring[:-1])}
+        want.add(f"robot/{ring[-1]}/proposal")
     if scn.target.enabled:
         want.add("fusion/0/target")
     missing = want - set(wire)
