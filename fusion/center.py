@@ -35,6 +35,18 @@ POLL = 0.05
 _OUT_FIELDS = ("x", "P", "x_post", "P_post", "x_pred", "P_pred", "order", "cs")
 
 
+#: the robots' departures and arrivals as the fusion center saw them (session folder)
+MEMBERSHIP = "membership.json"
+
+
+def write_json_atomic(path: Path, obj) -> None:
+    import json
+
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
+
+
 def checkpoint_path(out_dir) -> Path:
     return Path(out_dir) / "checkpoint" / "fusion.npz"
 
@@ -96,6 +108,7 @@ class Fusion:
     def _event(self, what: str, i: int, k: int) -> None:
         self.events.append({"robot": i, "event": what, "step": k, "time_ns": time.time_ns()})
         self.ctx.log.warning("step %d: robot %d %s the session", k, i, what)
+        write_json_atomic(Path(self.ctx.cfg.out) / MEMBERSHIP, self.events)
 
     def wait_all(self, cls, k: int, want: set[int], deadline: float) -> dict[str, m.Envelope]:
         """A ``cls`` of step k from each robot of ``want`` that stays up (sliced waits)."""
@@ -200,10 +213,6 @@ def main(config: ProcessConfig) -> None:
             mail.advance(k)
         stats = ctx.codec.stats(sweeps=sweeps, timeouts=ctx.timeouts)
         ctx.send(pr.k_stats(sid, "fusion", 0), stats, scn.steps)
-        if fu.events:
-            import json
-
-            ctx.log.warning("membership events: %s", json.dumps(fu.events))
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ Zenoh): the reference a distributed run is held to.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import subprocess
@@ -32,6 +33,8 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 #: seconds between the stop signals SIGINT -> SIGTERM -> SIGKILL
 STOP_GRACE = 3.0
+#: seconds the other processes have to finish once the sim has ended the session
+END_GRACE = 5.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -270,16 +273,88 @@ def spawn_session(
     return [Child(name, argv, logs, envs.get(name)) for name, argv in specs]
 
 
-def watch(children: list[Child]) -> list[Child]:
-    """Wait until every child has exited or one has failed; returns the failed ones."""
-    while True:
-        codes = [(c, c.poll()) for c in children]
-        failed = [c for c, rc in codes if rc not in (None, 0)]
-        if failed:
-            return failed
-        if all(rc == 0 for _, rc in codes):
-            return []
-        time.sleep(0.05)
+#: environment variable of a respawned child: how many times it was restarted
+RESTARTS_ENV = "ACTIVESENSE_RESTARTS"
+
+
+def _policy(scn, name: str) -> str:
+    """What a failure of child ``name`` does: ``on-failure`` (respawn it), ``never`` (a robot:
+    the session goes on without it) or ``stop`` (the session stops, non-zero)."""
+    rs = getattr(scn, "respawn", None)
+    if name == "fusion":
+        return getattr(rs, "fusion", "on-failure")
+    if name.startswith("robot/"):
+        return getattr(rs, "robots", "never")
+    return "stop"
+
+
+class Watch:
+    """The children of a session and what happened to them (failures, respawns, losses)."""
+
+    def __init__(self, children: list[Child], scn, log_dir: Path):
+        self.children = children
+        self.scn = scn
+        self.log_dir = log_dir
+        self.restarts: dict[str, int] = {}
+        self.events: list[dict] = []
+        self.lost: list[Child] = []
+
+    def _event(self, c: Child, what: str, rc=None) -> None:
+        e = {"process": c.name, "event": what, "time_ns": time.time_ns()}
+        if rc is not None:
+            e["exit"] = rc
+        self.events.append(e)
+        print(f"activesense run: {c.name} {what}" + (f" (exit {rc})" if rc is not None else ""),
+              file=sys.stderr)  # fmt: skip
+
+    def _respawn(self, c: Child) -> Child:
+        n = self.restarts.get(c.name, 0) + 1
+        self.restarts[c.name] = n
+        c.close()
+        new = Child(c.name, c.argv, self.log_dir, {RESTARTS_ENV: str(n)})
+        self.children[self.children.index(c)] = new
+        self._event(new, f"respawned ({n})")
+        return new
+
+    def run(self) -> list[Child]:
+        """Until every child has exited (0) or one failed beyond its policy; returns those."""
+        max_restarts = getattr(getattr(self.scn, "respawn", None), "max_restarts", 3)
+        ended = None
+        while True:
+            for c in list(self.children):
+                rc = c.poll()
+                if rc in (None, 0) or c in self.lost:
+                    continue
+                policy = _policy(self.scn, c.name)
+                self._event(c, "failed", rc)
+                if policy == "on-failure" and self.restarts.get(c.name, 0) < max_restarts:
+                    self._respawn(c)
+                elif policy == "never" and c.name.startswith("robot/"):
+                    self.lost.append(c)
+                else:
+                    return [c]
+            live = [c for c in self.children if c not in self.lost]
+            if all(c.poll() == 0 for c in live):
+                return list(self.lost)
+            sim = next((c for c in live if c.name == "sim"), None)
+            if sim is not None and sim.poll() == 0:  # the session is over: a grace to finish
+                ended = ended or time.monotonic()
+                if time.monotonic() - ended > END_GRACE:
+                    late = [c.name for c in live if c.poll() is None]
+                    print(f"activesense run: session over; stopping {late}", file=sys.stderr)
+                    return list(self.lost)
+            time.sleep(0.05)
+
+
+def watch(children: list[Child], scn=None, log_dir: Path | None = None) -> list[Child]:
+    """Wait until every child has exited or one has failed (by the scenario's respawn policy:
+    a fusion center is respawned, a robot may be let go); returns the failed ones."""
+    return Watch(children, scn, log_dir or Path(".")).run()
+
+
+def _write_events(out: Path, watcher: Watch) -> None:
+    if watcher.events:
+        common.write_json(out / "process_events.json", watcher.events)
 
 
 def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
@@ -316,7 +391,10 @@ def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
     old_term = signal.signal(signal.SIGTERM, on_term)
     try:
         children = spawn_session(scn_path, sid, scn, endpoint, out, args, sim, credentials)
-        failed = watch(children)
+        watcher = Watch(children, scn, out / "logs")
+        failed = watcher.run()
+        children = watcher.children
+        _write_events(out, watcher)
     except KeyboardInterrupt:
         interrupted = True
         failed = []
@@ -345,6 +423,9 @@ def report(out: Path, args, extra: dict | None = None) -> dict:
 
     summary = summarize(out / "session.mcap")
     summary.update(extra or {})
+    for name, key in (("membership.json", "membership"), ("process_events.json", "processes")):
+        if (out / name).exists():  # robots that left or joined; failures and respawns
+            summary[key] = json.loads((out / name).read_text())
     common.write_json(out / "summary.json", summary)
     if args.json:
         print(common.dumps_json(summary))

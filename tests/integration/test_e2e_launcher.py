@@ -112,10 +112,12 @@ def test_ctrl_c_stops_every_process(router, tmp_path):
 
 
 def test_a_failed_child_stops_the_session_non_zero(router, tmp_path):
+    """The sim has no respawn policy: its failure ends the session (a robot's does not, and
+    a fusion center's respawns it: tests/integration/test_e2e_faults.py)."""
     endpoint, box = router
     p, kids = _start_long_session(endpoint, box, tmp_path / "fail")
-    robot = next(k for k in kids if "agents.robot" in _cmdline(k))
-    os.kill(robot, signal.SIGKILL)
+    sim = next(k for k in kids if "agents.sim" in _cmdline(k))
+    os.kill(sim, signal.SIGKILL)
     rc = p.wait(timeout=60)
     assert rc == 1
     assert "failed" in p.stderr.read()
