@@ -37,6 +37,10 @@ class Left(pr.Timeout):
     """A process this wait depends on left the session."""
 
 
+class Behind(pr.Timeout):
+    """The session went past the step this robot waits on (its link was down)."""
+
+
 class Robot:
     """The state of one robot process between steps."""
 
@@ -66,11 +70,14 @@ class Robot:
 
     def one(self, cls, sender: str, needed=(), deadline=None):
         """One message of type ``cls`` of this step from ``sender`` (Timeout at the step's
-        deadline; Left when one of ``needed`` (role, id) leaves first)."""
+        deadline; Left when one of ``needed`` (role, id) leaves first; Behind when it waits
+        for odometry the session has gone past)."""
         deadline = self.ctx.deadline(self.k) if deadline is None else deadline
         needed = set(needed)
         while True:
             self._check(needed)
+            if cls is m.Odometry and (self.newest_step(cls) or 0) > self.k:
+                raise Behind(f"odometry of a later step than {self.k} came first")
             now = time.monotonic()
             try:
                 return self.mail.wait_one(cls, self.k, sender, min(deadline, now + POLL)).msg

@@ -133,13 +133,14 @@ class Fusion:
         members = {int(j) for j in out.order}
         last = pr.sender("robot", int(out.order[-1]))
         while True:
-            if members - self.present(k):
-                return 0
-            try:
+            try:  # what came first; who left only when nothing came (robots that end the
+                # session leave right after its last ring)
                 p = self.mail.next(
                     m.Proposal, k, {last}, min(deadline, time.monotonic() + POLL)
                 ).msg
             except pr.Timeout:
+                if members - self.present(k):
+                    return 0
                 if time.monotonic() >= deadline:
                     raise
                 continue

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -53,6 +54,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="ENDPOINT",
         default=None,
         help="join this Zenoh router (e.g. tcp/10.0.0.2:7447) instead of embedding one",
+    )
+    parser.add_argument(
+        "--session",
+        default=None,
+        metavar="ID",
+        help="session id (default: a new one); the same on every host of a multi-host session",
+    )
+    parser.add_argument(
+        "--only",
+        default=None,
+        metavar="NAMES",
+        help="spawn only these processes here (comma-separated: recorder, fusion, sim, "
+        "robot/I), the rest run on other hosts with the same --session and --connect",
+    )
+    parser.add_argument(
+        "--skip", default=None, metavar="NAMES", help="spawn all processes but these here"
     )
     parser.add_argument(
         "--inprocess",
@@ -140,6 +157,9 @@ def resolve(args: argparse.Namespace):
             raise scmod.ScenarioError(
                 name if name != "robots" else "robots.count", f"{value!r} out of range"
             )
+    sid = getattr(args, "session", None)
+    if sid is not None and not re.fullmatch(r"[A-Za-z0-9_\-.]+", sid):
+        raise scmod.ScenarioError("--session", f"{sid!r}: letters, digits, '_', '-', '.' only")
     scn = scn.with_overrides(
         steps=args.steps,
         seed=args.seed,
@@ -147,6 +167,11 @@ def resolve(args: argparse.Namespace):
         rate_hz=args.rate,
         dataset=args.dataset,
     )
+    names = {"recorder", "fusion", "sim"} | {f"robot/{i}" for i in scn.robot_ids}
+    for flag in ("only", "skip"):
+        bad = sorted(_names(getattr(args, flag, None)) - names)
+        if bad:
+            raise scmod.ScenarioError(f"--{flag}", f"{bad}: not processes of this session")
     return with_recording(scn) if scn.robots.role == "replay" else scn
 
 
@@ -270,7 +295,18 @@ def spawn_session(
     specs.append(("sim", py + [sim[0]] + common_argv + list(sim[1])))
     live = getattr(args, "live", None)
     envs = {"recorder": {LIVE_ENV: f"127.0.0.1:{int(live)}"}} if live else {}
+    specs = [(n, a) for n, a in specs if _selected(n, args)]
     return [Child(name, argv, logs, envs.get(name)) for name, argv in specs]
+
+
+def _names(text) -> set[str]:
+    return {t.strip() for t in str(text or "").split(",") if t.strip()}
+
+
+def _selected(name: str, args) -> bool:
+    """Is process ``name`` spawned on this host (``--only`` / ``--skip``)?"""
+    only, skip = _names(getattr(args, "only", None)), _names(getattr(args, "skip", None))
+    return (not only or name in only) and name not in skip
 
 
 #: environment variable of a respawned child: how many times it was restarted
@@ -362,7 +398,7 @@ def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
     from activesense.runtime import bus as busmod
     from activesense.runtime import keys
 
-    sid = keys.new_session_id()
+    sid = getattr(args, "session", None) or keys.new_session_id()
     router = None
     credentials = None
     secure = bool(getattr(args, "secure", False) or getattr(scn, "secure", False))

@@ -40,9 +40,15 @@ def _cmdline(pid: int) -> list[str]:
 class Session:
     """A launcher run against the test's router, with the session's step clock watched."""
 
-    def __init__(self, tmp: Path, steps: int, scenario: str = "default", env=None):
+    def __init__(self, tmp: Path, steps: int, scenario="default", env=None, extra=(), hosts=()):
+        """``extra``: more arguments of ``activesense run``; ``hosts``: more addresses the
+        router listens on (the same port)."""
         self.out = tmp / "session"
         cfg, self.endpoint = bus.router_config(lease_ms=LEASE_MS)
+        self.port = int(self.endpoint.rsplit(":", 1)[1])
+        if hosts:
+            eps = [self.endpoint] + [f"tcp/{h}:{self.port}" for h in hosts]
+            cfg.insert_json5("listen/endpoints", json.dumps(eps))
         self.router = zenoh.open(cfg)
         self.watcher = zenoh.open(bus.client_config([self.endpoint]))
         self.steps: queue.Queue = queue.Queue()
@@ -64,7 +70,7 @@ class Session:
         )
         self.proc = popen_cli(
             "run", scenario, "--steps", steps, "--rate", RATE, "--lease-ms", LEASE_MS,
-            "--connect", self.endpoint, "--out", self.out, "--quiet", env=env,
+            "--connect", self.endpoint, "--out", self.out, "--quiet", *extra, env=env,
         )  # fmt: skip
 
     def wait_step(self, k: int, timeout: float = 120.0) -> None:
