@@ -57,6 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--session",
+        dest="session_id",
         default=None,
         metavar="ID",
         help="session id (default: a new one); the same on every host of a multi-host session",
@@ -157,7 +158,7 @@ def resolve(args: argparse.Namespace):
             raise scmod.ScenarioError(
                 name if name != "robots" else "robots.count", f"{value!r} out of range"
             )
-    sid = getattr(args, "session", None)
+    sid = getattr(args, "session_id", None)
     if sid is not None and not re.fullmatch(r"[A-Za-z0-9_\-.]+", sid):
         raise scmod.ScenarioError("--session", f"{sid!r}: letters, digits, '_', '-', '.' only")
     scn = scn.with_overrides(
@@ -398,7 +399,7 @@ def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
     from activesense.runtime import bus as busmod
     from activesense.runtime import keys
 
-    sid = getattr(args, "session", None) or keys.new_session_id()
+    sid = getattr(args, "session_id", None) or keys.new_session_id()
     router = None
     credentials = None
     secure = bool(getattr(args, "secure", False) or getattr(scn, "secure", False))
