@@ -404,6 +404,9 @@ def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
     credentials = None
     secure = bool(getattr(args, "secure", False) or getattr(scn, "secure", False))
     if secure:  # a CA, certificates and the access-control policy made for this session
+        if args.connect:  # another router knows neither this session's CA nor its policy
+            print("activesense run: --secure embeds its router: drop --connect", file=sys.stderr)
+            return 2
         from activesense.runtime import security
 
         credentials = security.prepare(out / "credentials", sid, scn)

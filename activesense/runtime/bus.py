@@ -15,6 +15,12 @@ Received samples are handed from Zenoh's thread to the process's own thread thro
 :class:`Inbox` (a queue); every wait on it has a deadline. Sessions are opened with ``with``
 (:class:`Bus` is a context manager) so that the Python callbacks are undeclared at exit (a
 process with a declared callback hangs at exit otherwise, ARCHITECTURE.md "Zenoh").
+
+A secure session (``credentials``: the folder of :func:`activesense.runtime.security.prepare`)
+has the router listen on ``tls/127.0.0.1:<port>`` only, with mutual TLS, user/password
+authentication and the session's access-control policy; every process is then a client of it
+(never a peer: peers would link directly, past the router's access control) with its own
+certificate and password, read from the folder, never passed on a command line.
 """
 
 from __future__ import annotations
@@ -75,24 +81,53 @@ def _common(cfg: zenoh.Config, lease_ms: int | None, gossip: bool = False) -> No
         cfg.insert_json5("transport/link/tx/lease", json.dumps(int(lease_ms)))
 
 
-def router_config(port: int | None = None, host: str = "127.0.0.1", lease_ms=None, gossip=False):
+def _insert(cfg: zenoh.Config, settings: dict) -> None:
+    for path, value in settings.items():
+        cfg.insert_json5(path, json.dumps(value))
+
+
+def router_config(
+    port: int | None = None,
+    host: str = "127.0.0.1",
+    lease_ms=None,
+    gossip=False,
+    credentials=None,
+):
     """(config, endpoint) of a router listening on ``host:port`` only (free port by default);
-    ``gossip`` tells connected peers of each other (the peer mode of a local session)."""
+    ``gossip`` tells connected peers of each other (the peer mode of a local session);
+    ``credentials`` (a folder of :mod:`activesense.runtime.security`): listen on TLS only,
+    require a client certificate of the session's CA and a user/password of the session, and
+    enforce the session's access-control policy (no gossip then)."""
+    if credentials is not None and gossip:
+        raise ValueError("router_config: gossip lets peers link past the access control")
     port = free_port(host) if port is None else int(port)
-    endpoint = f"tcp/{host}:{port}"
+    endpoint = f"{'tls' if credentials is not None else 'tcp'}/{host}:{port}"
     cfg = zenoh.Config()
     cfg.insert_json5("mode", '"router"')
     cfg.insert_json5("listen/endpoints", json.dumps([endpoint]))
     cfg.insert_json5("connect/endpoints", "[]")
     _common(cfg, lease_ms, gossip)
+    if credentials is not None:
+        from activesense.runtime import security
+
+        _insert(cfg, security.router_settings(credentials))
     return cfg, endpoint
 
 
-def client_config(connect: Iterable[str], lease_ms: int | None = None) -> zenoh.Config:
-    """A client of the router(s) at ``connect``; never listens, never scouts."""
+def client_config(
+    connect: Iterable[str], lease_ms: int | None = None, credentials=None, role=None, ident=None
+) -> zenoh.Config:
+    """A client of the router(s) at ``connect``; never listens, never scouts. ``credentials``:
+    TLS endpoints only, with the certificate and password of process ``role``/``ident``."""
     endpoints = list(connect)
     if not endpoints:
         raise ValueError("client_config: no endpoint to connect to")
+    if credentials is not None:
+        plain = [e for e in endpoints if not str(e).startswith("tls/")]
+        if plain:
+            raise ValueError(f"client_config: {plain} not TLS: a secure client connects to tls/")
+        if role is None:
+            raise ValueError("client_config: credentials need the process's role and id")
     cfg = zenoh.Config()
     cfg.insert_json5("mode", '"client"')
     cfg.insert_json5("connect/endpoints", json.dumps(endpoints))
@@ -100,6 +135,10 @@ def client_config(connect: Iterable[str], lease_ms: int | None = None) -> zenoh.
     cfg.insert_json5("connect/exit_on_failure", "true")
     cfg.insert_json5("listen/endpoints", "[]")
     _common(cfg, lease_ms)
+    if credentials is not None:
+        from activesense.runtime import security
+
+        _insert(cfg, security.client_settings(credentials, role, "0" if ident is None else ident))
     return cfg
 
 
@@ -120,19 +159,38 @@ def peer_config(connect: Iterable[str], lease_ms: int | None = None) -> zenoh.Co
     return cfg
 
 
-def session_config(connect: Iterable[str], lease_ms: int | None = None, mode="client"):
-    """The config of a session process by its mode (``client`` or ``peer``)."""
+def session_config(
+    connect: Iterable[str],
+    lease_ms: int | None = None,
+    mode="client",
+    credentials=None,
+    role=None,
+    ident=None,
+):
+    """The config of a session process by its mode (``client`` or ``peer``); with
+    ``credentials`` (a folder, or None / "" for none) a secure client as process
+    ``role``/``ident`` (see :func:`client_config`)."""
+    credentials = credentials or None
     if mode == "peer":
+        if credentials is not None:
+            raise ValueError("mode 'peer' with credentials: a secure process is a client")
         return peer_config(connect, lease_ms)
     if mode != "client":
         raise ValueError(f"mode {mode!r}: expected 'client' or 'peer'")
-    return client_config(connect, lease_ms)
+    return client_config(connect, lease_ms, credentials, role, ident)
 
 
-def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+def config_from_args(args: argparse.Namespace, role: str | None = None) -> zenoh.Config:
     if not args.connect:
         raise ValueError("--connect ENDPOINT is required (the launcher passes its router's)")
-    return session_config(args.connect, args.lease_ms, getattr(args, "mode", "client"))
+    return session_config(
+        args.connect,
+        args.lease_ms,
+        getattr(args, "mode", "client"),
+        getattr(args, "credentials", None),
+        role,
+        getattr(args, "ident", "0"),
+    )
 
 
 class Inbox:

@@ -105,7 +105,11 @@ class Context:
         self.name = f"{role}/{cfg.ident}"
         self.log = logging.getLogger(f"activesense.{role}.{cfg.ident}")
         self.codec = m.Codec(cfg.session, self.name, self.log)
-        self.bus = busmod.Bus(busmod.session_config(cfg.connect, cfg.lease_ms, cfg.mode))
+        self.bus = busmod.Bus(
+            busmod.session_config(
+                cfg.connect, cfg.lease_ms, cfg.mode, cfg.credentials or None, role, cfg.ident
+            )
+        )
         self.timeouts = 0
 
     def __enter__(self) -> Context:

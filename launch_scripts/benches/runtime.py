@@ -7,6 +7,17 @@ and prints the per-step latency (sim step start to all commands applied) median 
 by side, with their ratio: the runtime's own overhead, measured. Then a real-time session of
 20 robot processes at 10 Hz for 600 steps, counting the steps that missed their deadline.
 
+``--secure`` also runs each latency session secure (``activesense run --secure``: mutual TLS,
+user/password, the router's access control; every process a client of the router) and prints
+the secure/plain latency ratio (median) per robot count: the price of security, measured.
+A plain session's processes are peers (direct links); a secure one's are clients of the router
+(two hops). To tell the two costs apart it also runs each session plain with every process a
+client of a plain router of its own (``--connect``), and prints secure/plain-client too: what
+TLS, authentication and access control cost on the same topology. Sessions run one after the
+other, so a change of the machine's load between them shows in these ratios; the link round
+trip (two clients ping-ponging through a plain and a secure router, the two interleaved ping by
+ping, so that both see the same load) isolates the per-message cost.
+
 Goals on the 2-core reference machine: M = 10 median under 15 ms, p99 under 40 ms; 20 robots
 hold 10 Hz for 600 steps without a missed deadline.
 """
@@ -16,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 # launcher first: it sets one BLAS thread per process before numpy loads (numpy is imported
@@ -33,33 +45,116 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--realtime-rate", type=float, default=10.0, help="Hz")
     parser.add_argument("--no-realtime", action="store_true", help="skip the real-time session")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--secure",
+        action="store_true",
+        help="also run each latency session secure and print the secure/plain latency ratio",
+    )
 
 
-def _session_args(out: Path, scenario: str, robots: int, steps: int, seed: int, rate=None):
+def _session_args(
+    out: Path,
+    scenario: str,
+    robots: int,
+    steps: int,
+    seed: int,
+    rate=None,
+    secure=False,
+    connect=None,
+):
     return argparse.Namespace(
         scenario=scenario,
         robots=robots,
         steps=steps,
         seed=seed,
         out=str(out),
-        connect=None,
+        connect=connect,
         inprocess=False,
         dataset=None,
         rate=rate,
         lease_ms=None,
+        secure=secure,
         log_level="WARNING",
         quiet=True,
         json=False,
     )
 
 
-def _distributed(out: Path, scenario, robots, steps, seed, rate=None) -> dict:
-    rc = launcher.main(_session_args(out, scenario, robots, steps, seed, rate))
+def _distributed(
+    out: Path, scenario, robots, steps, seed, rate=None, secure=False, connect=None
+) -> dict:
+    rc = launcher.main(_session_args(out, scenario, robots, steps, seed, rate, secure, connect))
     if rc != 0:
+        kind = "secure " if secure else ""
         raise RuntimeError(
-            f"distributed session with {robots} robots failed (exit {rc}), see {out}/logs"
+            f"{kind}distributed session with {robots} robots failed (exit {rc}), see {out}/logs"
         )
     return json.loads((out / "summary.json").read_text())
+
+
+def _plain_clients(out: Path, scenario, robots, steps, seed) -> dict:
+    """A plain session whose processes are clients of a plain router opened here (the
+    topology of a secure session, without TLS, authentication or access control)."""
+    import zenoh
+
+    from activesense.runtime import bus as busmod
+
+    cfg, endpoint = busmod.router_config()
+    with zenoh.open(cfg):
+        return _distributed(out, scenario, robots, steps, seed, connect=endpoint)
+
+
+#: round trips of the link measurement (after WARMUP_PINGS not counted), payload bytes
+LINK_PINGS, WARMUP_PINGS, PING_BYTES = 3000, 200, 1000
+
+
+def _link_rtt(out: Path, n: int = LINK_PINGS) -> dict:
+    """Median and p99 round trip (ms) of a sample robot -> fusion -> robot through a plain and
+    a secure router (clients, 127.0.0.1), the two interleaved ping by ping."""
+    import contextlib
+    import threading
+    import types
+
+    import numpy as np
+    import zenoh
+
+    from activesense.runtime import bus as busmod
+    from activesense.runtime import security
+
+    sid = "linkbench"
+    creds = security.prepare(out / "credentials", sid, types.SimpleNamespace(robot_ids=[1]))
+    ping, pong = f"activesense/{sid}/robot/1/ping", f"activesense/{sid}/fusion/0/pong"
+    with contextlib.ExitStack() as stack:
+        pairs = {}
+        for name, folder in (("plain", None), ("secure", creds)):
+            cfg, endpoint = busmod.router_config(credentials=folder)
+            stack.enter_context(zenoh.open(cfg))
+            a, b = (
+                stack.enter_context(
+                    busmod.Bus(busmod.session_config([endpoint], None, "client", folder, r, i))
+                )
+                for r, i in (("robot", 1), ("fusion", 0))
+            )
+            got = threading.Event()
+            b.subscribe(ping, lambda k, p, b=b: b.publish(pong, p))
+            a.subscribe(pong, lambda k, p, got=got: got.set())
+            pairs[name] = (a, got, [])
+        payload = bytes(PING_BYTES)
+        for i in range(n + WARMUP_PINGS):
+            for a, got, rtt in pairs.values():
+                got.clear()
+                t0 = time.perf_counter()
+                a.publish(ping, payload)
+                if got.wait(2.0) and i >= WARMUP_PINGS:
+                    rtt.append(time.perf_counter() - t0)
+    res = {}
+    for name, (_, _, rtt) in pairs.items():
+        ms = np.asarray(rtt) * 1e3
+        res[f"{name}_median_ms"] = float(np.median(ms))
+        res[f"{name}_p99_ms"] = float(np.percentile(ms, 99))
+        res[f"{name}_pings"] = len(ms)
+    res["secure_ratio_median"] = res["secure_median_ms"] / res["plain_median_ms"]
+    return res
 
 
 def _inprocess(scenario, robots, steps, seed):
@@ -94,14 +189,41 @@ def main(args: argparse.Namespace) -> int:
             "overhead_median_ms": d_med - i_med,
             "sweeps_mean": s.get("sweeps", {}).get("mean"),
         }
+        row = [M, d_med, d_p99, i_med, i_p99, d_med / i_med, d_med - i_med]
+        if args.secure:
+            sec = _distributed(
+                out / f"M{M}_secure", args.scenario, M, args.steps, args.seed, None, True
+            )
+            cli = _plain_clients(out / f"M{M}_client", args.scenario, M, args.steps, args.seed)
+            s_med, s_p99 = sec["latency_ms"]["median"], sec["latency_ms"]["p99"]
+            c_med = cli["latency_ms"]["median"]
+            r.update(
+                secure_median_ms=s_med,
+                secure_p99_ms=s_p99,
+                secure_ratio_median=s_med / d_med,
+                secure_ratio_p99=s_p99 / d_p99,
+                plain_client_median_ms=c_med,
+                plain_client_p99_ms=cli["latency_ms"]["p99"],
+                secure_client_ratio_median=s_med / c_med,
+            )
+            row += [s_med, s_p99, s_med / d_med, c_med, s_med / c_med]
         results["latency"].append(r)
-        rows.append([M, d_med, d_p99, i_med, i_p99, d_med / i_med, d_med - i_med])
+        rows.append(row)
         if not args.quiet:
             print(
                 f"M={M}: distributed {d_med:.2f}/{d_p99:.2f} ms, in-process "
-                f"{i_med:.2f}/{i_p99:.2f} ms",
+                f"{i_med:.2f}/{i_p99:.2f} ms"
+                + (
+                    f", secure {r['secure_median_ms']:.2f}/{r['secure_p99_ms']:.2f} ms "
+                    f"(x{r['secure_ratio_median']:.2f} median; plain clients "
+                    f"{r['plain_client_median_ms']:.2f} ms)"
+                    if args.secure
+                    else ""
+                ),
                 file=sys.stderr,
             )
+    if args.secure:
+        results["link"] = _link_rtt(out / "link")
     if not args.no_realtime:
         M, K, hz = args.realtime_robots, args.realtime_steps, args.realtime_rate
         s = _distributed(out / f"realtime_M{M}", args.scenario, M, K, args.seed, rate=hz)
@@ -127,9 +249,29 @@ def main(args: argparse.Namespace) -> int:
             "inproc p99 ms",
             "ratio (median)",
             "overhead ms",
-        ],
+        ]
+        + (
+            [
+                "secure median ms",
+                "secure p99 ms",
+                "secure/plain (median)",
+                "plain-client median ms",
+                "secure/plain-client (median)",
+            ]
+            if args.secure
+            else []
+        ),
         rows,
     )
+    link = results.get("link")
+    if link:
+        print(
+            f"\nlink round trip through the router (robot -> fusion -> robot, "
+            f"{PING_BYTES} B, {link['plain_pings']} pings interleaved): plain "
+            f"{link['plain_median_ms']:.3f} ms (p99 {link['plain_p99_ms']:.3f}), secure "
+            f"{link['secure_median_ms']:.3f} ms (p99 {link['secure_p99_ms']:.3f}): "
+            f"secure/plain {link['secure_ratio_median']:.2f} (median)"
+        )
     rt = results["realtime"]
     if rt:
         print(

@@ -76,3 +76,13 @@ def test_stale_and_future_steps(router):
 def test_client_config_needs_an_endpoint():
     with pytest.raises(ValueError):
         bus.client_config([])
+
+
+def test_no_credentials_means_a_plain_client(router):
+    """ProcessConfig.credentials is "" without --secure: a plain client, relaying as before."""
+    cfg = bus.session_config([router], credentials="", role="robot", ident="1")
+    assert cfg.get_json("transport/link/tls/connect_certificate") == "null"
+    with bus.Bus(cfg) as a, bus.Bus(bus.client_config([router])) as b:
+        alive = bus.AliveSet().attach(b, "s4")
+        a.token(keys.alive("s4", "robot", 1))
+        assert alive.wait_for([("robot", "1")], timeout=10) == set()
