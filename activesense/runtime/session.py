@@ -350,7 +350,7 @@ class FusionState:
     """The fusion center's belief: robots' joint posterior at k-1, target prior for k."""
 
     x: np.ndarray  # (N, 3)
-    P: np.ndarray  # (3N, 3N)
+    P: np.ndarray  # (3N, 3N); with a target (3N+4, 3N+4): [robots; target] jointly
     tx: np.ndarray  # (4,) target prior mean for k, or (0,)
     tP: np.ndarray  # (4, 4) or (0, 0)
 
@@ -373,6 +373,13 @@ class FusionOutput:
 
 
 def fusion_init(scn: Scenario) -> FusionState:
+    """The fusion center's prior at k = 0.
+
+    With a target, ``P`` is the joint covariance of [robot poses (3N); target (4)], the
+    target's block equal to ``tP``: the target estimate is made from the robots' estimated
+    positions, so its error is correlated with theirs, and :func:`fusion_step` carries that
+    cross-covariance from step to step (independent at k = 0).
+    """
     N = scn.robots.count
     x = np.array([spawn_pose(scn, i) for i in scn.robot_ids])
     P = np.kron(np.eye(N), np.diag(np.square(scn.robots.pose_sigma0)))
@@ -381,12 +388,88 @@ def fusion_init(scn: Scenario) -> FusionState:
         tP = np.diag(np.square(scn.target.prior_sigma))
         if scn.target.model == "static":
             tx[2:] = 0.0
+        C = np.zeros((3 * N, tx.size))  # P_RT, robots-target cross-covariance
+        P = np.block([[P, C], [C.T, tP]])
     else:
         tx, tP = np.zeros(0), np.zeros((0, 0))
     return FusionState(x, P, tx, tP)
 
 
-def _relative_observations(scn: Scenario, rels: list[np.ndarray]):
+def _second_order_noise(delta, P_delta, rows: tuple) -> np.ndarray:
+    """Second-order term of the innovation covariance of a distance / bearing measurement.
+
+    A measurement h(delta) of the relative position delta = p_target - p_sensor with
+    uncertainty P_delta has, to second order, the innovation covariance
+    H P H^T + R + R2 with R2_ab = 1/2 tr(H''_a P_delta H''_b P_delta) (the second-order
+    EKF; exact for a quadratic h and Gaussian delta). The Hessians grow as 1/d (distance)
+    and 1/d^2 (bearing): far away R2 vanishes, at a range comparable to the position
+    uncertainty it dominates, which is where the first-order EKF turns overconfident.
+
+    Parameters
+    ----------
+    delta : (2,) array_like
+        Predicted relative position (global frame), nonzero.
+    P_delta : (2, 2) array_like
+        Its covariance.
+    rows : tuple of str
+        The measurement's components in order, "range" and/or "bearing".
+
+    Returns
+    -------
+    (len(rows), len(rows)) ndarray
+
+    References
+    ----------
+    Bar-Shalom, Li and Kirubarajan, *Estimation with Applications to Tracking and
+    Navigation* (2001), Section 10.3.3 (second-order filter).
+    """
+    dx, dy = float(delta[0]), float(delta[1])
+    (p11, p12), (p21, p22) = np.asarray(P_delta, dtype=float).tolist()
+    r2 = dx * dx + dy * dy
+    xy, dd = dx * dy, dy * dy - dx * dx
+    r3, r4 = r2 * math.sqrt(r2), r2 * r2
+    hess = {  # of ||delta|| and of atan2(dy, dx), as (h11, h12, h22)
+        "range": (dy * dy / r3, -xy / r3, dx * dx / r3),
+        "bearing": (2.0 * xy / r4, dd / r4, -2.0 * xy / r4),
+    }
+    HP = []  # H'' P_delta, row-major 2 x 2
+    for name in rows:
+        h11, h12, h22 = hess[name]
+        HP.append(
+            (
+                h11 * p11 + h12 * p21,
+                h11 * p12 + h12 * p22,
+                h12 * p11 + h22 * p21,
+                h12 * p12 + h22 * p22,
+            )
+        )
+    k = len(rows)
+    out = np.empty((k, k))
+    for a in range(k):
+        A = HP[a]
+        for b in range(k):
+            B = HP[b]  # tr(A B) = A11 B11 + A12 B21 + A21 B12 + A22 B22
+            out[a, b] = 0.5 * (A[0] * B[0] + A[1] * B[2] + A[2] * B[1] + A[3] * B[3])
+    return out
+
+
+def _relative_observations(scn: Scenario, rels: list[np.ndarray], x=None):
+    """The robot-to-robot measurements of step k with their noise, and how many were left out.
+
+    With the prior poses ``x`` (N, 3), a measurement whose predicted range is under
+    3 sigma_range is left out: two robots that close (a few centimetres apart, against
+    position errors of centimetres) give a bearing whose first-order linearization claims far
+    more than it knows, and a range the sensor truncates (it reports no negative range), so
+    no Gaussian model of either holds; with them the CL EKF diverged (NEES in the thousands).
+    The rule looks at the prior, not at the measured value, so it selects no noise.
+
+    Returns
+    -------
+    obs : RelativeObservations or None
+        None when no measurement is left.
+    skipped : int
+        Measurements left out by the short-range rule.
+    """
     from activesense.cl import RelativeObservations
 
     pairs, z = [], []
@@ -395,13 +478,19 @@ def _relative_observations(scn: Scenario, rels: list[np.ndarray]):
             pairs.append([i, int(row[0])])
             z.append([row[1], row[2]])
     if not pairs:
-        return None
+        return None, 0
+    pairs = np.array(pairs, dtype=np.int64)
+    z = np.array(z, dtype=float)
+    skipped = 0
+    if x is not None:
+        delta = x[pairs[:, 1], :2] - x[pairs[:, 0], :2]
+        keep = np.hypot(delta[:, 0], delta[:, 1]) >= 3.0 * scn.cl.sigma_range
+        skipped = int((~keep).sum())
+        if not keep.any():
+            return None, skipped
+        pairs, z = pairs[keep], z[keep]
     R = np.diag([scn.cl.sigma_range**2, scn.cl.sigma_bearing**2])
-    return RelativeObservations(
-        np.array(pairs, dtype=np.int64),
-        np.array(z, dtype=float),
-        np.broadcast_to(R, (len(z), 2, 2)),
-    )
+    return RelativeObservations(pairs, z, np.broadcast_to(R, (len(z), 2, 2))), skipped
 
 
 def _landmark_observations(scn: Scenario, lms: list[np.ndarray]):
@@ -424,14 +513,47 @@ def _landmark_observations(scn: Scenario, lms: list[np.ndarray]):
     )
 
 
-def target_update(scn: Scenario, tx, tP, robot_x, robot_P, targets: list[np.ndarray]):
+def target_update(scn: Scenario, tx, tP, robot_x, robot_P, targets: list[np.ndarray], cross=None):
     """Target EKF update with every robot's target measurement, stacked (robot-id order).
 
-    Each measurement is taken from the fused robot position, whose uncertainty is folded into
-    its noise: R_i = R + H_S P_S H_S^T with H_S = -H (the Jacobian w.r.t. the sensor); the
-    robots' position errors are treated as independent of each other and of the target.
+    Each measurement is taken from robot i's fused position, whose error e_R is correlated
+    with the other robots' (CL) and with the target's own (earlier updates used the same
+    robots): the innovation r = z - h(x_T, p_i) ~ H e_T - H e_Ri + v has, with the joint
+    covariance [[P_TT, P_TR], [P_RT, P_RR]],
+
+        S = H_T P_TT H_T^T + H_T P_TR H_R^T + H_R P_RT H_T^T + H_R P_RR H_R^T + R,
+
+    H_T = [H, 0] on the target, H_R = -H on robot i's position. The robots are not updated by
+    the target measurements (a Schmidt, or "consider", update: CL stays CL); the target is,
+    with the gain K_T = (P_TT H_T^T + P_TR H_R^T) S^-1, and the cross-covariance follows:
+
+        x_T += K_T r,  P_TT -= K_T S K_T^T,  P_RT -= (P_RT H_T^T + P_RR H_R^T) K_T^T.
+
+    Parameters
+    ----------
+    tx, tP : (4,), (4, 4) ndarray
+        Target prior.
+    robot_x : (N, 3) ndarray
+        Fused robot poses.
+    robot_P : (3N, 3N) ndarray
+        Their joint covariance P_RR.
+    targets : list of (m_i,) ndarray
+        Robot i's target measurement (size 0: none).
+    cross : (3N, 4) ndarray, optional
+        P_RT (None: zero, the target independent of the robots).
+
+    Returns
+    -------
+    tx, tP, cross : the target posterior and the updated P_RT.
+
+    References
+    ----------
+    Chapter 3, Eq. (3.19) (the EKF update); Schmidt-Kalman (consider) update, e.g.
+    Simon, *Optimal State Estimation*, Section 7.4.
     """
-    Hs, rs, Rs = [], [], []
+    n_R = robot_P.shape[0]
+    C = np.zeros((n_R, tx.size)) if cross is None else np.asarray(cross, dtype=float)
+    HT, HR, rs, Rs = [], [], [], []
     for i, z in enumerate(targets):
         if z.size == 0:
             continue
@@ -440,23 +562,37 @@ def target_update(scn: Scenario, tx, tP, robot_x, robot_P, targets: list[np.ndar
         if np.hypot(*(tx[:2] - ps)) < 1e-9:
             continue
         H = meas.jacobian(tx[:2], ps, sensor)
-        Ps = robot_P[3 * i : 3 * i + 2, 3 * i : 3 * i + 2]
-        Rs.append(meas.noise_cov(sensor) + H @ Ps @ H.T)
-        Hf = np.zeros((H.shape[0], tx.size))
-        Hf[:, :2] = H
-        Hs.append(Hf)
+        Ht = np.zeros((H.shape[0], tx.size))
+        Ht[:, :2] = H
+        Hr = np.zeros((H.shape[0], n_R))
+        Hr[:, 3 * i : 3 * i + 2] = -H
+        HT.append(Ht)
+        HR.append(Hr)
+        # second-order term for the relative position's uncertainty (the robots stop at
+        # rho = 1 m from a target known to tens of centimetres: bearing is curved there)
+        a, b = slice(0, 2), slice(3 * i, 3 * i + 2)
+        P_d = tP[a, a] + robot_P[b, b] - C[b, a] - C[b, a].T
+        rows = ("range",) * sensor.kappa_d + ("bearing",) * sensor.kappa_theta
+        R2 = _second_order_noise(tx[:2] - ps, P_d, rows)
+        Rs.append(meas.noise_cov(sensor) + R2)
         rs.append(meas.residual(z, meas.measure(tx[:2], ps, sensor), sensor))
-    if not Hs:
-        return tx, tP
-    m = sum(len(r) for r in rs)
-    R = np.zeros((m, m))
+    if not HT:
+        return tx, tP, C
+    H_T, H_R, r = np.vstack(HT), np.vstack(HR), np.concatenate(rs)
+    R = np.zeros((len(r), len(r)))
     j = 0
     for Ri in Rs:
-        n = len(Ri)
-        R[j : j + n, j : j + n] = Ri
-        j += n
-    tx, tP, _ = ekf.update(tx, tP, np.concatenate(rs), np.vstack(Hs), R)
-    return tx, tP
+        R[j : j + len(Ri), j : j + len(Ri)] = Ri
+        j += len(Ri)
+    PH_T = tP @ H_T.T + C.T @ H_R.T  # cov(e_T, r)
+    PH_R = C @ H_T.T + robot_P @ H_R.T  # cov(e_R, r)
+    S = H_T @ PH_T + H_R @ PH_R + R
+    S = 0.5 * (S + S.T)
+    K = np.linalg.solve(S, PH_T.T).T  # K_T = cov(e_T, r) S^-1
+    tx = tx + K @ r
+    tP = tP - K @ S @ K.T
+    C = C - PH_R @ K.T
+    return tx, 0.5 * (tP + tP.T), C
 
 
 def fusion_step(
@@ -469,10 +605,19 @@ def fusion_step(
 
     ``states[i]`` is robot i's propagated own block (None: not heard from, kept as it was);
     ``measurements[i]`` its measurements (None: none).
+
+    With a target, the robots-target cross-covariance P_RT (kept in ``fs.P``, see
+    :func:`fusion_init`) is carried through every stage: the robots' propagation (P_iT <-
+    Phi_i P_iT), the CL update (the target follows the robots through its correlation with
+    them: the CL measurements depend on the robots alone, so p(T | R) is unchanged and
+    x_T += A (x_R^+ - x_R), P_TT += A (P_RR^+ - P_RR) A^T, P_TR = A P_RR^+ with
+    A = P_TR P_RR^-1, which is the joint EKF update's target part), the target update
+    (:func:`target_update`) and the target's prediction (P_RT <- P_RT Phi^T).
     """
     from activesense.cl import cl_update, propagate_joint
 
     N = scn.robots.count
+    n = 3 * N
     Phis = np.array([np.eye(3) if s is None else s.phi for s in states])
     covs = np.array(
         [
@@ -481,11 +626,16 @@ def fusion_step(
         ]
     )
     x = np.array([fs.x[i] if s is None else s.pose for i, s in enumerate(states)])
-    P = propagate_joint(fs.P, Phis, covs)
+    P = propagate_joint(fs.P[:n, :n], Phis, covs)
+    tx, tP = fs.tx, fs.tP
+    C = None  # P_RT, (3N, 4)
+    if tx.size:
+        C = (Phis @ fs.P[:n, n:].reshape(N, 3, tx.size)).reshape(n, tx.size)
     accepted = rejected = 0
     rels = [np.zeros((0, 3)) if m is None else m.rel for m in measurements]
     lms = [np.zeros((0, 3)) if m is None else m.landmarks for m in measurements]
-    rel = _relative_observations(scn, rels) if scn.cl.enabled else None
+    rel, skipped = _relative_observations(scn, rels, x) if scn.cl.enabled else (None, 0)
+    rejected = skipped  # left out by the short-range rule, then by the gate
     lm = _landmark_observations(scn, lms) if scn.cl.enabled else None
     if rel is not None or lm is not None:
         res = cl_update(
@@ -497,27 +647,38 @@ def fusion_step(
             scn.cl.method,
             scn.cl.gate_prob or None,
         )
-        x = np.asarray(res.x).reshape(N, 3).copy()  # headings wrapped by cl_update
-        P = np.asarray(res.P)
+        x_new = np.asarray(res.x).reshape(N, 3).copy()  # headings wrapped by cl_update
+        P_new = np.asarray(res.P)
+        if C is not None:
+            dx = x_new - x
+            dx[:, 2] = wrap_angle(dx[:, 2])
+            At = np.linalg.solve(P, C)  # A^T = P_RR^-1 P_RT
+            tx = tx + At.T @ dx.reshape(-1)
+            tP = tP - C.T @ At + At.T @ P_new @ At
+            tP = 0.5 * (tP + tP.T)
+            C = P_new @ At
+        x, P = x_new, P_new
         acc = np.asarray(res.accepted, dtype=bool)
         accepted = int(acc.sum())
-        rejected = int((~acc).sum())
-    tx, tP = fs.tx, fs.tP
+        rejected += int((~acc).sum())
     order = np.array(ring_members(scn), dtype=np.int64)
     cs = np.zeros((0, 2))
     obj0 = 0.0
     if tx.size:
         targets = [np.zeros(0) if m is None else m.target for m in measurements]
-        tx, tP = target_update(scn, tx, tP, x, P, targets)
+        tx, tP, C = target_update(scn, tx, tP, x, P, targets, C)
         Phi, Q = target_model(scn)
         x_pred, P_pred = ekf.predict(tx, tP, Phi, Q)
+        C_pred = C @ Phi.T
+        P_joint = np.block([[P, C_pred], [C_pred.T, P_pred]])
         if order.size:
             cs = x[order, :2] - x_pred[:2]
             obj0 = ring_objective(scn, P_pred, cs)
     else:
         x_pred, P_pred = tx, tP
+        P_joint = P
     out = FusionOutput(x, P, accepted, rejected, tx, tP, x_pred, P_pred, order, cs, obj0)
-    return FusionState(x, P, x_pred, P_pred), out
+    return FusionState(x, P_joint, x_pred, P_pred), out
 
 
 # --------------------------------------------------------------------------------------------
