@@ -68,16 +68,16 @@ class Robot:
                     self.ctx.send(key, msg, self.k)
             self.fusion_instances = set(fus)
 
-    def one(self, cls, sender: str, needed=(), deadline=None):
+    def one(self, cls, sender: str, needed=(), deadline=None, ahead: int = 0):
         """One message of type ``cls`` of this step from ``sender`` (Timeout at the step's
-        deadline; Left when one of ``needed`` (role, id) leaves first; Behind when it waits
-        for odometry the session has gone past)."""
+        deadline; Left when one of ``needed`` (role, id) leaves first; Behind when odometry
+        of a step beyond this one + ``ahead`` came: the session went on without this robot,
+        e.g. while its link was down)."""
         deadline = self.ctx.deadline(self.k) if deadline is None else deadline
         needed = set(needed)
         while True:
             self._check(needed)
-            if cls is m.Odometry and (self.newest_step(cls) or 0) > self.k:
-                raise Behind(f"odometry of a later step than {self.k} came first")
+            self.behind(ahead)
             now = time.monotonic()
             try:
                 return self.mail.wait_one(cls, self.k, sender, min(deadline, now + POLL)).msg
@@ -85,9 +85,18 @@ class Robot:
                 if time.monotonic() >= deadline:
                     raise
 
+    def behind(self, ahead: int = 0) -> None:
+        """Raise Behind if odometry of a step beyond this one + ``ahead`` is waiting (before
+        its command, a robot can see the next step's odometry only if the sim went on
+        without it; after its command, the next step's comes as a matter of course)."""
+        newest = self.newest_step(m.Odometry)
+        if newest is not None and newest > self.k + ahead:
+            raise Behind(f"the session is at step {newest}, this robot at {self.k}")
+
     def next_turn(self, senders: set[str], needed, deadline: float) -> m.Envelope:
         while True:
             self._check(needed)
+            self.behind()
             try:
                 return self.mail.next(
                     m.Proposal, self.k, senders, min(deadline, time.monotonic() + POLL)
@@ -207,7 +216,7 @@ def main(config: ProcessConfig) -> None:
             ctx.send(pr.k_command(sid, i), pr.command_msg(cmd), k)
             if post is None:
                 try:
-                    post = rb.one(m.Posterior, rb.fusion)
+                    post = rb.one(m.Posterior, rb.fusion, ahead=1)
                 except pr.Timeout as exc:  # no posterior: Phi keeps accumulating
                     ctx.log.error("step %d: %s; own filter not reset", k, exc)
             if post is not None:
@@ -238,7 +247,13 @@ def rejoin(rb: Robot, filt: ss.OwnFilter) -> ss.OwnFilter:
     """A restarted robot: its filter from the fusion center's next posterior; it takes part
     from the step after."""
     deadline = time.monotonic() + rb.scn.startup_timeout + rb.scn.step_timeout
+    rb.alive.wait_for([pr.SIM], rb.scn.step_timeout)
     while time.monotonic() < deadline:
+        rb.alive.poll()
+        if pr.SIM not in rb.alive.up():  # the session ended before this robot was back
+            rb.ctx.log.warning("restarted after the end of the session: nothing to rejoin")
+            rb.k = rb.scn.steps
+            return filt
         step = rb.newest_step(m.Posterior)
         if step is not None:
             env = rb.mail._kept[(m.Posterior.TYPE, step)][-1]

@@ -44,15 +44,24 @@ def up_names(alive: busmod.AliveSet) -> set[str]:
     return {pr.sender(r, i) for r, i in alive.up()}
 
 
-def wait_commands(mail, alive, k: int, robots: dict, deadline: float) -> dict:
+def wait_commands(mail, alive, k: int, robots: dict, deadline: float, suspects=()) -> dict:
     """Every command of step k from the robots that are up (one that leaves is not waited
-    for: it holds its position, its hardware stays where it is)."""
+    for: it holds its position, its hardware stays where it is); from the ``suspects`` (up,
+    but silent at an earlier deadline) what they sent by then, without waiting for them."""
     got: dict = {}
+    extra = set(suspects)
     while True:
-        need = (set(robots) & up_names(alive)) - set(got)
+        need = (set(robots) & up_names(alive)) - extra - set(got)
         if not need:
+            if extra - set(got):
+                got.update(mail.wait(m.Command, k, extra - set(got), 0.0))
             return got
-        got.update(mail.wait(m.Command, k, need, min(deadline, time.monotonic() + POLL)))
+        step = POLL if not extra else 0.002
+        got.update(
+            mail.wait(
+                m.Command, k, need | (extra - set(got)), min(deadline, time.monotonic() + step)
+            )
+        )
         if time.monotonic() >= deadline:
             return got
 
@@ -66,6 +75,7 @@ def main(config: ProcessConfig) -> None:
         ctx.announce()
         alive = wait_for_team(ctx)
         robots = {pr.sender("robot", i): i for i in scn.robot_ids}
+        suspects: set[str] = set()
         rng = np.random.default_rng(scn.seed)
         world = ss.sim_init(scn, rng)
         latency, late = [], 0
@@ -80,10 +90,13 @@ def main(config: ProcessConfig) -> None:
             for i, s in zip(scn.robot_ids, ss.sim_sense(scn, world, rng), strict=True):
                 ctx.send(pr.k_odometry(sid, i), pr.odometry_msg(s), k)
                 ctx.send(pr.k_measurements(sid, i), pr.measurements_msg(s), k)
-            got = wait_commands(mail, alive, k, robots, ctx.deadline(k))
-            if len(got) < len(robots) and set(robots) - set(got) & up_names(alive):
+            got = wait_commands(mail, alive, k, robots, ctx.deadline(k), suspects)
+            silent = (set(robots) - set(got) - suspects) & up_names(alive)
+            if silent:
                 ctx.timeouts += 1
-                ctx.log.error("step %d: no command from %s", k, sorted(set(robots) - set(got)))
+                ctx.log.error("step %d: no command from %s; not waited for until heard from "
+                              "again", k, sorted(silent))  # fmt: skip
+            suspects = ((suspects | silent) - set(got)) & up_names(alive)
             world = ss.sim_apply(
                 scn, world, {robots[n]: e.msg.position for n, e in got.items()}, rng
             )

@@ -32,6 +32,8 @@ from activesense.runtime.process import Context, ProcessConfig, run_main
 
 RESTARTS_ENV = "ACTIVESENSE_RESTARTS"
 POLL = 0.05
+#: slice of a wait while a suspect robot's messages may come too (none is waited for)
+FAST_POLL = 0.002
 _OUT_FIELDS = ("x", "P", "x_post", "P_post", "x_pred", "P_pred", "order", "cs")
 
 
@@ -92,6 +94,9 @@ class Fusion:
         self.robots = {pr.sender("robot", i): i for i in ctx.scn.robot_ids}
         self.up_robots: set[int] = set()
         self.events: list[dict] = []  # robots leaving and joining: step, time
+        # up, but silent by a deadline: not waited for until heard from again (a robot whose
+        # link came back but whose traffic does not, must not cost every step a deadline)
+        self.suspects: set[int] = set()
 
     def present(self, k: int) -> set[int]:
         """Robots up now; arrivals and departures are logged with the step."""
@@ -100,6 +105,7 @@ class Fusion:
         for i in sorted(self.up_robots - up):
             self._event("left", i, k)
         for i in sorted(up - self.up_robots):
+            self.suspects.discard(i)
             if self.events or k > 0:
                 self._event("joined", i, k)
         self.up_robots = up
@@ -110,15 +116,21 @@ class Fusion:
         self.ctx.log.warning("step %d: robot %d %s the session", k, i, what)
         write_json_atomic(Path(self.ctx.cfg.out) / MEMBERSHIP, self.events)
 
-    def wait_all(self, cls, k: int, want: set[int], deadline: float) -> dict[str, m.Envelope]:
-        """A ``cls`` of step k from each robot of ``want`` that stays up (sliced waits)."""
+    def wait_all(self, cls, k, want: set[int], deadline: float, also=()) -> dict[str, m.Envelope]:
+        """A ``cls`` of step k from each robot of ``want`` that stays up (sliced waits), and
+        from the robots of ``also`` (suspects: up but silent at an earlier deadline) what they
+        sent by then, without waiting for them."""
         got: dict[str, m.Envelope] = {}
+        extra = {pr.sender("robot", i) for i in also}
         while True:
             need = {pr.sender("robot", i) for i in want & self.present(k)} - set(got)
             if not need:
+                if extra - set(got):
+                    got.update(self.mail.wait(cls, k, extra - set(got), 0.0))
                 return got
             now = time.monotonic()
-            got.update(self.mail.wait(cls, k, need, min(deadline, now + POLL)))
+            step = POLL if not extra else FAST_POLL
+            got.update(self.mail.wait(cls, k, need | (extra - set(got)), min(deadline, now + step)))
             if time.monotonic() >= deadline:
                 return got
 
@@ -179,8 +191,9 @@ def main(config: ProcessConfig) -> None:
         fu.up_robots = set(fu.robots.values())
         while k < scn.steps:
             deadline = ctx.deadline(k)
-            want = fu.present(k)
-            got_s = fu.wait_all(m.RobotState, k, want, deadline)
+            up = fu.present(k)
+            want, suspects = up - fu.suspects, up & fu.suspects
+            got_s = fu.wait_all(m.RobotState, k, want, deadline, suspects)
             got_m = fu.wait_all(m.RobotMeasurements, k, set(fu.robots[r] for r in got_s), deadline)
             if not got_s:
                 newest = fu.newest_step(m.RobotState)
@@ -190,10 +203,12 @@ def main(config: ProcessConfig) -> None:
                     mail.advance(k)
                     continue
             heard = {fu.robots[r] for r in got_s if r in got_m}
-            missing = sorted(set(fu.robots.values()) - heard)
-            if missing and set(missing) & fu.up_robots:
+            silent = want - heard
+            if silent:
                 ctx.timeouts += 1
-                ctx.log.error("step %d: nothing from robots %s by the deadline", k, missing)
+                ctx.log.error("step %d: nothing from robots %s by the deadline; not waited "
+                              "for until heard from again", k, sorted(silent))  # fmt: skip
+            fu.suspects = (fu.suspects | silent) - heard
             states = [pr.filter_of(got_s[r].msg) if r in got_s else None for r in fu.robots]
             meas = [pr.meas_of(got_m[r].msg) if r in got_m else None for r in fu.robots]
             fs, out = ss.fusion_step(scn, fs, states, meas)

@@ -164,7 +164,7 @@ def test_a_hung_robot_is_noticed_within_2s(tmp_path):
 
 
 def test_a_restarted_robot_rejoins_from_the_fusion_estimate(tmp_path):
-    K = 70
+    K = 200  # 20 s at 10 Hz: time for the new process to start (imports, kernels) and rejoin
     s = Session(tmp_path, K)
     s.wait_step(10)
     pid = s.pid_of("agents.robot", "1")
