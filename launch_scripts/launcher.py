@@ -248,10 +248,6 @@ def stop_all(children: list[Child], grace: float = STOP_GRACE) -> None:
         c.close()
 
 
-#: environment variable that tells the recorder to serve the live Foxglove view (HOST:PORT)
-LIVE_ENV = "ACTIVESENSE_LIVE"
-
-
 def spawn_session(
     scn_path: Path,
     sid: str,
@@ -295,7 +291,13 @@ def spawn_session(
         sim = ("agents.mrclam" if scn.robots.role == "replay" else "agents.sim", [])
     specs.append(("sim", py + [sim[0]] + common_argv + list(sim[1])))
     live = getattr(args, "live", None)
-    envs = {"recorder": {LIVE_ENV: f"127.0.0.1:{int(live)}"}} if live else {}
+    envs = {}
+    if live:
+        from activesense.runtime.recorder import LIVE_ENV
+
+        envs["recorder"] = {LIVE_ENV: f"127.0.0.1:{int(live)}"}
+        print(f"activesense run: live view on ws://127.0.0.1:{int(live)} (Foxglove: Open "
+              "connection -> Foxglove WebSocket)", file=sys.stderr)  # fmt: skip
     specs = [(n, a) for n, a in specs if _selected(n, args)]
     return [Child(name, argv, logs, envs.get(name)) for name, argv in specs]
 

@@ -40,7 +40,14 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
 
     With ``out``, writes out/session.mcap with every message the processes would send.
     """
-    log = SessionLog(Path(out) / "session.mcap") if out is not None else None
+    log = None
+    if out is not None:  # self-contained like a distributed session's: the scenario inside
+        import json
+
+        from activesense.runtime.scenario import to_dict
+
+        text = json.dumps(to_dict(scn), indent=2) + "\n"
+        log = SessionLog(Path(out) / "session.mcap", scenario_json=text)
     wire = _Wire(session, log)
     sid = session
     SIM, FUS = pr.sender(*pr.SIM), pr.sender(*pr.FUSION)

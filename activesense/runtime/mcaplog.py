@@ -2,62 +2,137 @@
 
 Wire channels: topic = the Zenoh key, message encoding ``msgpack`` (in MCAP's well-known
 registry), one JSON schema per message type (schema encoding ``jsonschema``; the schema describes
-the msgpack envelope, raw array bytes marked ``contentEncoding: binary``). Visualization
-channels: JSON encoding with Foxglove's ``foxglove.SceneUpdate`` (robots, target, 3-sigma
-ellipses; truth and estimate) and ``foxglove.PosesInFrame`` (trajectories), since Foxglove does
-not decode msgpack.
+the msgpack envelope, raw array bytes marked ``contentEncoding: binary``).
 
-Small chunks (64 KiB): a recorder killed mid-session loses at most its open chunk and the file
-stays readable by a streaming reader.
+Visualization channels (message encoding ``json``, schema encoding ``jsonschema``, Foxglove's own
+schemas embedded verbatim from ``foxglove_schemas/``, since Foxglove does not decode msgpack):
+
+=============================  =======================  ==========================================
+topic                          schema                   content
+=============================  =======================  ==========================================
+``/viz/truth``                 foxglove.SceneUpdate     true robots (arrows) and target (sphere)
+``/viz/robots``                foxglove.SceneUpdate     estimated robots, 3-sigma position ellipses
+``/viz/target``                foxglove.SceneUpdate     estimated target, 3-sigma position ellipse
+``/viz/plan``                  foxglove.SceneUpdate     each robot's commanded next position (the
+                                                        ring's result), a line from its estimate
+``/viz/trajectory/NAME``       foxglove.PosesInFrame    last poses of robot_i, target (estimates),
+                                                        truth_robot_i, truth_target
+``/plot/trace``                activesense.plot.trace   per step: trace of the position covariance
+``/plot/error``                activesense.plot.error   per step: position error against the truth
+``/plot/latency``              activesense.plot.latency per step: truth sent -> last command sent
+=============================  =======================  ==========================================
+
+Chunks and flushing: messages go into a zstd chunk, closed and written when it reaches
+``chunk_size`` bytes or when its first message is ``flush_after`` seconds old (checked on every
+message and on :meth:`McapLog.tick`, which the recorder calls when idle); the file is unbuffered,
+so a closed chunk is in the kernel at once. A recorder killed by SIGKILL thus loses at most its
+open chunk (``flush_after`` seconds plus one idle tick), and the file stays readable up to its
+last closed chunk by a streaming reader.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import math
+import time
+from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from activesense.runtime import messages as m
 
-CHUNK_SIZE = 64 * 1024
+#: chunk size bound, bytes (the time bound below usually closes a chunk first)
+CHUNK_SIZE = 1024 * 1024
+#: a chunk is closed and written once its first message is this old, s
+FLUSH_AFTER_S = 0.5
 WORLD = "world"
+#: MCAP metadata record holding the resolved scenario (key ``json``: the scenario JSON text)
+SCENARIO_METADATA = "activesense.scenario"
+SCENARIO_KEY = "json"
+
+
+class _WriteThrough:
+    """A write-through view of an unbuffered file: what the writer writes (a closed chunk and
+    its indexes) reaches the kernel at once and so survives a SIGKILL. (The writer would wrap a
+    raw file in a buffer of its own.)"""
+
+    def __init__(self, raw):
+        self._raw = raw
+
+    def write(self, data) -> int:
+        view = memoryview(data)
+        while view.nbytes:
+            view = view[self._raw.write(view) :]
+        return len(data)
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def flush(self) -> None:
+        pass
 
 
 class McapLog:
-    """An MCAP writer: channels registered on first use, one message type per topic.
+    """An MCAP writer: channels registered on first use, one message type per topic, chunks
+    closed by size or age.
 
     Parameters
     ----------
     path : path-like
         The file to write (truncated).
     chunk_size : int
-        Chunk size in bytes.
+        Chunk size bound in bytes.
+    flush_after : float
+        Age (s, by ``clock``) of a chunk's first message at which the chunk is closed.
+    clock : callable
+        Monotonic clock in seconds.
     """
 
-    def __init__(self, path: str | Path, chunk_size: int = CHUNK_SIZE):
+    def __init__(
+        self,
+        path: str | Path,
+        chunk_size: int = CHUNK_SIZE,
+        flush_after: float = FLUSH_AFTER_S,
+        clock: Callable[[], float] = time.monotonic,
+    ):
+        if chunk_size < 1 or not flush_after > 0:
+            raise ValueError(
+                f"chunk_size {chunk_size!r}, flush_after {flush_after!r}: expected positive"
+            )
         self.path = Path(path)
-        self._f = open(self.path, "wb")
-        self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._f = open(self.path, "wb", buffering=0)
+        self._w = Writer(
+            _WriteThrough(self._f),
+            chunk_size=chunk_size,
+            compression=CompressionType.ZSTD,
+            # no attachments: the writer would otherwise point a summary offset at an empty
+            # attachment-index group, which an MCAP checker (pymcap-cli doctor) reports
+            index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
+        )
         self._w.start(profile="", library="activesense")
+        self.flush_after = float(flush_after)
+        self._clock = clock
+        self._open_since: float | None = None
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, tuple[int, str]] = {}
         self._seq: dict[int, int] = {}
         self._finished = False
         self.written = 0
+        self.flushes = 0
 
     # -- registration ---------------------------------------------------------------------------
     def _schema(self, name: str, encoding: str, schema) -> int:
-        """Schema id of ``name``, registered on first use (``schema``: dict or a callable
-        returning it, called only then)."""
+        """Schema id of ``name``, registered on first use (``schema``: bytes, a dict, or a
+        callable returning either, called only then)."""
         sid = self._schemas.get(name)
         if sid is None:
             doc = schema() if callable(schema) else schema
-            sid = self._w.register_schema(
-                name=name, encoding=encoding, data=json.dumps(doc).encode()
-            )
+            data = doc if isinstance(doc, bytes) else json.dumps(doc).encode()
+            sid = self._w.register_schema(name=name, encoding=encoding, data=data)
             self._schemas[name] = sid
         return sid
 
@@ -95,23 +170,57 @@ class McapLog:
             channel_id=cid, log_time=log_time, data=data, publish_time=publish_time, sequence=seq
         )
         self.written += 1
+        if self._open_since is None:
+            self._open_since = self._clock()
+        else:
+            self.tick()
 
     # -- public ---------------------------------------------------------------------------------
     def write_wire(self, topic: str, env: m.Envelope, payload: bytes, log_time: int) -> None:
         """Record a wire message verbatim on its key (``env``: its validated envelope; the body
         may be left undecoded)."""
         cls = m.MESSAGE_TYPES[env.type]
-        self._refuse_other_type(topic, cls.TYPE)
-        sid = self._schema(f"activesense.{cls.TYPE}", "jsonschema", lambda: m.json_schema(cls))
-        cid = self._channel(topic, cls.TYPE, "msgpack", sid)
+        got = self._channels.get(topic)
+        if got is None or got[1] != cls.TYPE:  # the fast path skips both lookups
+            self._refuse_other_type(topic, cls.TYPE)
+            sid = self._schema(f"activesense.{cls.TYPE}", "jsonschema", lambda: m.json_schema(cls))
+            cid = self._channel(topic, cls.TYPE, "msgpack", sid)
+        else:
+            cid = got[0]
         self._add(cid, log_time, payload, env.stamp)
 
-    def write_json(self, topic: str, schema_name: str, obj: dict, log_time: int) -> None:
-        """Record a JSON message of a Foxglove schema."""
+    def write_json(self, topic: str, schema_name: str, data, log_time: int) -> None:
+        """Record a JSON message (``data``: a dict, or its JSON text as str or bytes) of one of
+        the :func:`json_schema` schemas."""
         self._refuse_other_type(topic, schema_name)
-        sid = self._schema(schema_name, "jsonschema", FOXGLOVE_SCHEMAS[schema_name])
+        sid = self._schema(schema_name, "jsonschema", lambda: schema_bytes(schema_name))
         cid = self._channel(topic, schema_name, "json", sid)
-        self._add(cid, log_time, json.dumps(obj, separators=(",", ":")).encode(), log_time)
+        if isinstance(data, dict):
+            data = json.dumps(data, separators=(",", ":"))
+        if isinstance(data, str):
+            data = data.encode()
+        self._add(cid, log_time, data, log_time)
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Write an MCAP metadata record (outside the chunks, at once)."""
+        if self._finished:
+            raise ValueError(f"{self.path}: write after finish()")
+        self._w.add_metadata(name, data)
+
+    def tick(self, now: float | None = None) -> None:
+        """Close the open chunk if its first message is ``flush_after`` old."""
+        if self._open_since is None or self._finished:
+            return
+        if (self._clock() if now is None else now) - self._open_since >= self.flush_after:
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the open chunk and write it out now."""
+        if self._finished:
+            return
+        self._w.flush()
+        self._open_since = None
+        self.flushes += 1
 
     def finish(self) -> None:
         """Write the summary and close; safe to call twice."""
@@ -131,241 +240,281 @@ class McapLog:
 
 
 # --------------------------------------------------------------------------------------------
-# Foxglove visualization
+# Schemas of the visualization channels
 # --------------------------------------------------------------------------------------------
 
-_VEC3 = {
-    "type": "object",
-    "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}},
-}
-_QUAT = {
-    "type": "object",
-    "properties": {k: {"type": "number"} for k in "xyzw"},
-}
-_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
-_TIME = {
-    "type": "object",
-    "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer"}},
-}
-_COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"}}
-_PRIMS = {
-    "arrows": {
-        "pose": _POSE,
-        "shaft_length": {"type": "number"},
-        "shaft_diameter": {"type": "number"},
-        "head_length": {"type": "number"},
-        "head_diameter": {"type": "number"},
-        "color": _COLOR,
-    },
-    "spheres": {"pose": _POSE, "size": _VEC3, "color": _COLOR},
-    "lines": {
-        "type": {"type": "integer", "description": "0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST"},
-        "pose": _POSE,
-        "thickness": {"type": "number"},
-        "scale_invariant": {"type": "boolean"},
-        "points": {"type": "array", "items": _VEC3},
-        "color": _COLOR,
-        "colors": {"type": "array", "items": _COLOR},
-        "indices": {"type": "array", "items": {"type": "integer"}},
-    },
-    "texts": {
-        "pose": _POSE,
-        "billboard": {"type": "boolean"},
-        "font_size": {"type": "number"},
-        "scale_invariant": {"type": "boolean"},
-        "color": _COLOR,
-        "text": {"type": "string"},
-    },
-}
-_ENTITY = {
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "frame_id": {"type": "string"},
-        "id": {"type": "string"},
-        "lifetime": _TIME,
-        "frame_locked": {"type": "boolean"},
-        "metadata": {"type": "array", "items": {"type": "object"}},
-        **{
-            k: {"type": "array", "items": {"type": "object", "properties": v}}
-            for k, v in _PRIMS.items()
-        },
-        **{
-            k: {"type": "array", "items": {"type": "object"}}
-            for k in ("cubes", "cylinders", "triangles", "models")
-        },
-    },
-    "required": ["timestamp", "frame_id", "id"],
-}
-FOXGLOVE_SCHEMAS = {
-    "foxglove.SceneUpdate": {
+SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
+FOXGLOVE_TYPES = ("foxglove.SceneUpdate", "foxglove.PosesInFrame")
+
+
+def _plot_schema(name: str, description: str, fields: dict, pattern: str | None) -> dict:
+    doc = {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": "foxglove.SceneUpdate",
-        "description": "An update to the entities displayed in a 3D scene",
+        "title": name,
+        "description": description,
         "type": "object",
         "properties": {
-            "deletions": {"type": "array", "items": {"type": "object"}},
-            "entities": {"type": "array", "items": _ENTITY},
+            "step": {"type": "integer", "minimum": 0, "description": "session step k"},
+            **{k: {"type": "number", "description": v} for k, v in fields.items()},
         },
-        "required": ["deletions", "entities"],
-    },
-    "foxglove.PosesInFrame": {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": "foxglove.PosesInFrame",
-        "description": "An array of timestamped poses for an object or reference frame in 3D space",
-        "type": "object",
-        "properties": {
-            "timestamp": _TIME,
-            "frame_id": {"type": "string"},
-            "poses": {"type": "array", "items": _POSE},
-        },
-        "required": ["timestamp", "frame_id", "poses"],
-    },
+        "additionalProperties": False,
+        "required": ["step"],
+    }
+    if pattern:
+        doc["patternProperties"] = {r"^robot_[0-9]+$": {"type": "number", "description": pattern}}
+    return doc
+
+
+PLOT_SCHEMAS = {
+    "activesense.plot.trace": _plot_schema(
+        "activesense.plot.trace",
+        "Trace of the position covariance at step k (m^2): target posterior, each robot's CL "
+        "posterior (robot_<id>) and their mean",
+        {"target": "target position covariance trace, m^2", "robots_mean": "mean over robots"},
+        "robot position covariance trace, m^2",
+    ),
+    "activesense.plot.error": _plot_schema(
+        "activesense.plot.error",
+        "Position error of the estimates at step k against the ground truth (m)",
+        {"target": "target position error, m", "robots_rms": "RMS over robots, m"},
+        "robot position error, m",
+    ),
+    "activesense.plot.latency": _plot_schema(
+        "activesense.plot.latency",
+        "Step latency from the envelope stamps: the sim's truth of step k sent to the last "
+        "motion command of step k sent (ms)",
+        {"latency_ms": "latency, ms", "commands": "commands received for the step"},
+        None,
+    ),
 }
+PLOT_SCHEMAS["activesense.plot.latency"]["properties"]["commands"]["type"] = "integer"
+
+
+def json_schema(name: str) -> dict:
+    """The JSON schema of a visualization channel type (Foxglove's, or a plot schema)."""
+    return json.loads(schema_bytes(name))
+
+
+@functools.cache
+def schema_bytes(name: str) -> bytes:
+    """The schema document of ``name`` as embedded in the MCAP and sent to live clients."""
+    if name in FOXGLOVE_TYPES:
+        return (SCHEMA_DIR / f"{name.split('.', 1)[1]}.json").read_bytes()
+    if name in PLOT_SCHEMAS:
+        return json.dumps(PLOT_SCHEMAS[name]).encode()
+    raise ValueError(f"schema {name!r}: expected one of {FOXGLOVE_TYPES + tuple(PLOT_SCHEMAS)}")
+
 
 VIZ_TOPICS = {
     "/viz/truth": "foxglove.SceneUpdate",
-    "/viz/estimate": "foxglove.SceneUpdate",
+    "/viz/robots": "foxglove.SceneUpdate",
+    "/viz/target": "foxglove.SceneUpdate",
+    "/viz/plan": "foxglove.SceneUpdate",
+    "/plot/trace": "activesense.plot.trace",
+    "/plot/error": "activesense.plot.error",
+    "/plot/latency": "activesense.plot.latency",
 }
+TRAJECTORY_PREFIX = "/viz/trajectory/"
 
 
-def _t(ns: int) -> dict:
-    return {"sec": int(ns // 1_000_000_000), "nsec": int(ns % 1_000_000_000)}
+# --------------------------------------------------------------------------------------------
+# Scene building, as JSON text: the scenes are made of a few templates filled with numbers
+# (json.dumps of nested dicts cost the recorder 2-3x more CPU per message in all)
+# --------------------------------------------------------------------------------------------
 
 
-def _pose(x: float, y: float, theta: float = 0.0) -> dict:
-    return {
-        "position": {"x": float(x), "y": float(y), "z": 0.0},
-        "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(theta / 2), "w": math.cos(theta / 2)},
-    }
+def _num(v) -> str:
+    """A JSON number (inputs are validated finite)."""
+    return repr(float(v))
 
 
-def _color(r, g, b, a=1.0) -> dict:
-    return {"r": r, "g": g, "b": b, "a": a}
+def _time_json(ns: int) -> str:
+    return f'{{"sec":{int(ns // 1_000_000_000)},"nsec":{int(ns % 1_000_000_000)}}}'
+
+
+def _pose_json(x: float, y: float, theta: float = 0.0) -> str:
+    """foxglove.Pose of a planar pose: position (x, y, 0), rotation theta about z."""
+    return (
+        f'{{"position":{{"x":{_num(x)},"y":{_num(y)},"z":0.0}},"orientation":'
+        f'{{"x":0.0,"y":0.0,"z":{_num(math.sin(theta / 2))},"w":{_num(math.cos(theta / 2))}}}}}'
+    )
+
+
+def _color(r, g, b, a=1.0) -> str:
+    return f'{{"r":{_num(r)},"g":{_num(g)},"b":{_num(b)},"a":{_num(a)}}}'
+
+
+_IDENTITY = _pose_json(0.0, 0.0)
+_UNIT = np.linspace(0.0, 2 * np.pi, 36, endpoint=False)
+_COS, _SIN = np.cos(_UNIT), np.sin(_UNIT)
+
+
+def _ellipse_xy(mean, cov, nsigma: float = 3.0, n: int = 36) -> tuple[np.ndarray, np.ndarray]:
+    """x and y of n points of the ``nsigma`` ellipse of a 2-D Gaussian: mean + nsigma L u, u on
+    the unit circle, L L^T = cov (closed-form 2 x 2 Cholesky factor; any square root of cov
+    maps the unit circle onto the same ellipse; eigenvalues for a singular cov)."""
+    a, b, c = float(cov[0][0]), 0.5 * (float(cov[0][1]) + float(cov[1][0])), float(cov[1][1])
+    if n == 36:
+        cs, sn = _COS, _SIN
+    else:
+        t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+        cs, sn = np.cos(t), np.sin(t)
+    if a > 0.0 and c - b * b / a > 0.0:
+        l11 = math.sqrt(a)
+        l21 = b / l11
+        l22 = math.sqrt(c - l21 * l21)
+        dx, dy = l11 * cs, l21 * cs + l22 * sn
+    else:
+        w, V = np.linalg.eigh(np.array([[a, b], [b, c]]))
+        w = np.sqrt(np.clip(w, 0.0, None))
+        dx = V[0, 0] * w[0] * cs + V[0, 1] * w[1] * sn
+        dy = V[1, 0] * w[0] * cs + V[1, 1] * w[1] * sn
+    return float(mean[0]) + nsigma * dx, float(mean[1]) + nsigma * dy
 
 
 def ellipse_points(mean, cov, nsigma: float = 3.0, n: int = 36) -> list[dict]:
-    """Points of the ``nsigma`` ellipse of a 2-D Gaussian (closed loop)."""
-    c = np.asarray(cov, dtype=float)[:2, :2]
-    w, V = np.linalg.eigh(0.5 * (c + c.T))
-    w = np.sqrt(np.clip(w, 0.0, None))
-    a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
-    pts = (V @ (nsigma * w[:, None] * np.vstack([np.cos(a), np.sin(a)]))).T + np.asarray(mean)[:2]
-    return [{"x": float(p[0]), "y": float(p[1]), "z": 0.0} for p in pts]
+    """Points (foxglove.Point3 dicts) of the ``nsigma`` ellipse of a 2-D Gaussian, a closed
+    loop: the points p with (p - mean)^T cov^-1 (p - mean) = nsigma^2."""
+    xs, ys = _ellipse_xy(mean, np.asarray(cov, dtype=float)[:2, :2], nsigma, n)
+    return [{"x": float(x), "y": float(y), "z": 0.0} for x, y in zip(xs, ys, strict=True)]
 
 
-def _entity(ident: str, ns: int, **prims) -> dict:
-    e = {
-        "timestamp": _t(ns),
-        "frame_id": WORLD,
-        "id": ident,
-        "lifetime": {"sec": 0, "nsec": 0},
-        "frame_locked": False,
-        "metadata": [],
-        "arrows": [],
-        "cubes": [],
-        "spheres": [],
-        "cylinders": [],
-        "lines": [],
-        "triangles": [],
-        "texts": [],
-        "models": [],
-    }
-    e.update(prims)
-    return e
+def _points_json(xs, ys) -> str:
+    return ",".join(
+        f'{{"x":{x!r},"y":{y!r},"z":0.0}}' for x, y in zip(xs.tolist(), ys.tolist(), strict=True)
+    )
 
 
-def _arrow(x, y, th, color) -> dict:
-    return {
-        "pose": _pose(x, y, th),
-        "shaft_length": 0.5,
-        "shaft_diameter": 0.12,
-        "head_length": 0.25,
-        "head_diameter": 0.3,
-        "color": color,
-    }
+def _entity(ident: str, ns: int, arrows=(), spheres=(), lines=(), texts=()) -> str:
+    """A foxglove.SceneEntity in the world frame, kept until replaced (lifetime 0)."""
+    return (
+        f'{{"timestamp":{_time_json(ns)},"frame_id":"{WORLD}","id":{json.dumps(ident)},'
+        f'"lifetime":{{"sec":0,"nsec":0}},"frame_locked":false,"metadata":[],'
+        f'"arrows":[{",".join(arrows)}],"cubes":[],"spheres":[{",".join(spheres)}],'
+        f'"cylinders":[],"lines":[{",".join(lines)}],"triangles":[],'
+        f'"texts":[{",".join(texts)}],"models":[]}}'
+    )
 
 
-def _sphere(x, y, size, color) -> dict:
-    return {"pose": _pose(x, y), "size": {"x": size, "y": size, "z": size}, "color": color}
+def _arrow(x, y, th, color: str) -> str:
+    return (
+        f'{{"pose":{_pose_json(x, y, th)},"shaft_length":0.5,"shaft_diameter":0.12,'
+        f'"head_length":0.25,"head_diameter":0.3,"color":{color}}}'
+    )
 
 
-def _loop(points, color, thickness=0.04) -> dict:
-    return {
-        "type": 1,
-        "pose": _pose(0, 0),
-        "thickness": thickness,
-        "scale_invariant": False,
-        "points": points,
-        "color": color,
-        "colors": [],
-        "indices": [],
-    }
+def _sphere(x, y, size: float, color: str) -> str:
+    s = _num(size)
+    return f'{{"pose":{_pose_json(x, y)},"size":{{"x":{s},"y":{s},"z":{s}}},"color":{color}}}'
 
 
-def _label(x, y, s, color) -> dict:
-    return {
-        "pose": _pose(x, y + 0.6),
-        "billboard": True,
-        "font_size": 0.4,
-        "scale_invariant": False,
-        "color": color,
-        "text": s,
-    }
+def _line(points_json: str, color: str, kind: int, thickness: float = 0.04) -> str:
+    """kind: 0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST."""
+    return (
+        f'{{"type":{int(kind)},"pose":{_IDENTITY},"thickness":{_num(thickness)},'
+        f'"scale_invariant":false,"points":[{points_json}],"color":{color},'
+        f'"colors":[],"indices":[]}}'
+    )
+
+
+def _label(x, y, s: str, color: str) -> str:
+    return (
+        f'{{"pose":{_pose_json(x, float(y) + 0.6)},"billboard":true,"font_size":0.4,'
+        f'"scale_invariant":false,"color":{color},"text":{json.dumps(s)}}}'
+    )
+
+
+def _scene(*entities: str) -> str:
+    """A foxglove.SceneUpdate replacing ``entities`` (by id, per topic)."""
+    return f'{{"deletions":[],"entities":[{",".join(entities)}]}}'
 
 
 TRUTH_COLOR = _color(0.2, 0.8, 0.2)
 EST_COLOR = _color(0.2, 0.4, 1.0)
 TARGET_COLOR = _color(1.0, 0.3, 0.2)
+PLAN_COLOR = _color(1.0, 0.6, 0.0)
+
+
+#: emit(topic, schema name, JSON text, log time ns)
+Emit = Callable[[str, str, str, int], None]
 
 
 class Visualizer:
-    """Turns wire messages into Foxglove scene updates and trajectories, written to a log."""
+    """Turns decoded wire messages into the visualization channels, as they arrive.
+
+    Scenes are emitted per message; the plot channels once per step k, when the sim's truth of
+    step k + 2 arrives, or at :meth:`close`. (The truth of k + 1 is sent once every command of
+    step k reached the sim, but the recorder may get a command after it, over another link: a
+    step of slack.) Errors need the truth of the step, traces and latency do not. A message of
+    a step whose plots were emitted is still drawn, and counted in ``late``.
+    """
 
     #: poses kept per trajectory (bounded, so a long session does not grow quadratically)
     window = 250
     #: a trajectory message every this many updates (each carries the whole window)
     every = 5
 
-    def __init__(self, log: McapLog):
-        self.log = log
-        self._tracks: dict[str, list[dict]] = {}
+    def __init__(self, emit: Emit):
+        self.emit = emit
+        self._tracks: dict[str, deque] = {}
         self._count: dict[str, int] = {}
+        self._steps: dict[int, dict] = {}  # step -> plot fields gathered so far
+        self._truth: dict[int, m.Truth] = {}
+        self._est: dict[int, tuple[float, float]] = {}  # robot id -> latest estimated position
+        self._closed = -1  # plots emitted for every step up to this one
+        self._last_ns = 0
+        self.late = 0
 
     def _trajectory(self, name: str, ns: int, x, y, th=0.0) -> None:
-        poses = self._tracks.setdefault(name, [])
-        poses.append(_pose(x, y, th))
-        del poses[: -self.window]
+        poses = self._tracks.get(name)
+        if poses is None:
+            poses = self._tracks[name] = deque(maxlen=self.window)
+        poses.append(_pose_json(x, y, th))
         self._count[name] = n = self._count.get(name, 0) + 1
-        if n % self.every != 1 and self.every > 1:
+        if self.every > 1 and n % self.every != 1:
             return
-        self.log.write_json(
-            f"/viz/trajectory/{name}",
+        self.emit(
+            TRAJECTORY_PREFIX + name,
             "foxglove.PosesInFrame",
-            {"timestamp": _t(ns), "frame_id": WORLD, "poses": poses},
+            f'{{"timestamp":{_time_json(ns)},"frame_id":"{WORLD}","poses":[{",".join(poses)}]}}',
             ns,
         )
 
+    def _step(self, k: int) -> dict | None:
+        if k <= self._closed:
+            self.late += 1
+            return None
+        rec = self._steps.get(k)
+        if rec is None:
+            rec = self._steps[k] = {"trace": {}, "est": {}}
+        return rec
+
     def feed(self, env: m.Envelope, log_time: int) -> None:
-        msg = env.msg
-        ns = log_time
+        """Draw one decoded message (types other than those drawn are ignored)."""
+        msg, ns, k = env.msg, log_time, env.step
+        self._last_ns = max(self._last_ns, ns)
         if isinstance(msg, m.Truth):
+            self._close_before(k - 1, ns)
+            self._truth[k] = msg
+            rec = self._step(k)
+            if rec is not None:
+                rec["t0"] = env.stamp
             ents = []
             for i, p in zip(msg.ids, msg.poses, strict=True):
-                ents.append(_entity(f"truth/robot_{i}", ns, arrows=[_arrow(*p, TRUTH_COLOR)]))
-                self._trajectory(f"truth_robot_{i}", ns, *p)
+                ents.append(_entity(f"truth/robot_{int(i)}", ns, arrows=[_arrow(*p, TRUTH_COLOR)]))
+                self._trajectory(f"truth_robot_{int(i)}", ns, *p)
             if msg.target.size:
                 t = msg.target
                 ents.append(
                     _entity("truth/target", ns, spheres=[_sphere(t[0], t[1], 0.4, TRUTH_COLOR)])
                 )
                 self._trajectory("truth_target", ns, t[0], t[1])
-            self.log.write_json(
-                "/viz/truth", "foxglove.SceneUpdate", {"deletions": [], "entities": ents}, ns
-            )
+            self.emit("/viz/truth", "foxglove.SceneUpdate", _scene(*ents), ns)
         elif isinstance(msg, m.Posterior):
+            rec = self._step(k)
             ents = []
             for j, i in enumerate(msg.ids):
+                i = int(i)
                 p = msg.x[j]
                 cov = msg.P[3 * j : 3 * j + 2, 3 * j : 3 * j + 2]
                 ents.append(
@@ -373,67 +522,167 @@ class Visualizer:
                         f"estimate/robot_{i}",
                         ns,
                         arrows=[_arrow(*p, EST_COLOR)],
-                        lines=[_loop(ellipse_points(p, cov), EST_COLOR)],
+                        lines=[_line(_points_json(*_ellipse_xy(p, cov)), EST_COLOR, 1)],
                         texts=[_label(p[0], p[1], f"robot {i}", EST_COLOR)],
                     )
                 )
                 self._trajectory(f"robot_{i}", ns, *p)
-            self.log.write_json(
-                "/viz/robots", "foxglove.SceneUpdate", {"deletions": [], "entities": ents}, ns
-            )
+                self._est[i] = (float(p[0]), float(p[1]))
+                if rec is not None:
+                    rec["trace"][f"robot_{i}"] = float(cov[0, 0] + cov[1, 1])
+                    rec["est"][i] = (float(p[0]), float(p[1]))
+            self.emit("/viz/robots", "foxglove.SceneUpdate", _scene(*ents), ns)
         elif isinstance(msg, m.TargetBelief):
-            x = msg.x_post
+            x, P = msg.x_post, msg.P_post
             ent = _entity(
                 "estimate/target",
                 ns,
                 spheres=[_sphere(x[0], x[1], 0.4, TARGET_COLOR)],
-                lines=[_loop(ellipse_points(x, msg.P_post), TARGET_COLOR)],
+                lines=[_line(_points_json(*_ellipse_xy(x, P)), TARGET_COLOR, 1)],
                 texts=[_label(x[0], x[1], "target", TARGET_COLOR)],
             )
-            self.log.write_json(
-                "/viz/target", "foxglove.SceneUpdate", {"deletions": [], "entities": [ent]}, ns
-            )
+            self.emit("/viz/target", "foxglove.SceneUpdate", _scene(ent), ns)
             self._trajectory("target", ns, x[0], x[1])
+            rec = self._step(k)
+            if rec is not None:
+                rec["trace"]["target"] = float(P[0, 0] + P[1, 1])
+                rec["target_est"] = (float(x[0]), float(x[1]))
+        elif isinstance(msg, m.Command):
+            i = int(env.sender.rsplit("/", 1)[1])
+            px, py = float(msg.position[0]), float(msg.position[1])
+            lines = []
+            if i in self._est:
+                ex, ey = self._est[i]
+                pts = _points_json(np.array([ex, px]), np.array([ey, py]))
+                lines.append(_line(pts, PLAN_COLOR, 0, thickness=0.03))
+            ent = _entity(
+                f"plan/robot_{i}", ns, spheres=[_sphere(px, py, 0.25, PLAN_COLOR)], lines=lines
+            )
+            self.emit("/viz/plan", "foxglove.SceneUpdate", _scene(ent), ns)
+            rec = self._step(k)
+            if rec is not None:
+                rec["t1"] = max(rec.get("t1", env.stamp), env.stamp)
+                rec["commands"] = rec.get("commands", 0) + 1
+
+    def _close_before(self, k: int, ns: int) -> None:
+        """Emit the plots of every open step before ``k``."""
+        for s in sorted(s for s in self._steps if s < k):
+            self._emit_plots(s, self._steps.pop(s), ns)
+            self._closed = max(self._closed, s)
+        for s in [s for s in self._truth if s < k]:
+            del self._truth[s]
+
+    def _emit_plots(self, k: int, rec: dict, ns: int) -> None:
+        # errors against the truth of the step, here: the sim's truth of step k and the
+        # estimates of step k travel different links and may arrive in either order
+        tr, err = rec["trace"], {}
+        truth = self._truth.get(k)
+        if truth is not None:
+            true_xy = {int(i): p for i, p in zip(truth.ids, truth.poses, strict=True)}
+            for i, (x, y) in sorted(rec["est"].items()):
+                if i in true_xy:
+                    err[f"robot_{i}"] = math.hypot(x - true_xy[i][0], y - true_xy[i][1])
+            if "target_est" in rec and truth.target.size:
+                x, y = rec["target_est"]
+                err["target"] = math.hypot(x - truth.target[0], y - truth.target[1])
+        robots = [v for n, v in tr.items() if n.startswith("robot_")]
+        if robots:
+            tr["robots_mean"] = float(np.mean(robots))
+        robots = [v for n, v in err.items() if n.startswith("robot_")]
+        if robots:
+            err["robots_rms"] = float(np.sqrt(np.mean(np.square(robots))))
+        for topic, fields in (("/plot/trace", tr), ("/plot/error", err)):
+            if fields:
+                self.emit(topic, VIZ_TOPICS[topic], json.dumps({"step": k, **fields}), ns)
+        if "t0" in rec and "t1" in rec:
+            obj = {
+                "step": k,
+                "latency_ms": (rec["t1"] - rec["t0"]) / 1e6,
+                "commands": rec["commands"],
+            }
+            self.emit("/plot/latency", VIZ_TOPICS["/plot/latency"], json.dumps(obj), ns)
+
+    def close(self) -> None:
+        """Emit the plots of the steps still open."""
+        self._close_before(math.inf, self._last_ns)
 
 
 class SessionLog:
-    """The recorder's writer: wire messages verbatim, plus their visualization.
+    """The recorder's writer: wire messages verbatim, plus their visualization, written as
+    they arrive (to the MCAP and, given ``live``, to a live view).
 
-    With ``defer_viz`` the visualization channels are written at :meth:`finish` from the
-    messages kept until then (with their original log times), so that building them costs the
-    session nothing while it runs: on a small machine the recorder competes with the step's
-    processes for CPU. A recorder killed before finishing then loses the (derived)
-    visualization, never the wire messages of its closed chunks.
+    Parameters
+    ----------
+    path : path-like
+        The session.mcap to write.
+    chunk_size, flush_after : int, float
+        Chunk policy of :class:`McapLog`.
+    scenario_json : str, optional
+        The resolved scenario's JSON text, stored as the metadata record
+        ``activesense.scenario`` (key ``json``) at once.
+    live : object, optional
+        A sink with ``log(topic, schema_name, data: bytes, log_time)`` and ``close()``
+        (:class:`activesense.runtime.live.LiveView`) that gets every visualization message.
     """
 
-    #: message types the visualization is made of (only these need decoding)
-    VIZ_TYPES = ("truth", "posterior", "target_belief")
+    #: message types the visualization is made of (only these need their bodies decoded)
+    VIZ_TYPES = frozenset(("truth", "posterior", "target_belief", "command"))
 
-    def __init__(self, path: str | Path, chunk_size: int = CHUNK_SIZE, defer_viz: bool = False):
-        self.mcap = McapLog(path, chunk_size)
-        self.viz = Visualizer(self.mcap)
-        self.defer_viz = defer_viz
-        self._kept: list[tuple[m.Envelope, int]] = []
+    def __init__(
+        self,
+        path: str | Path,
+        chunk_size: int = CHUNK_SIZE,
+        flush_after: float = FLUSH_AFTER_S,
+        scenario_json: str | None = None,
+        live=None,
+    ):
+        self.mcap = McapLog(path, chunk_size, flush_after)
+        self.live = live
+        self.live_error: str | None = None
+        self.viz = Visualizer(self._emit)
         self._finished = False
+        if scenario_json is not None:
+            self.add_scenario(scenario_json)
+
+    def add_scenario(self, scenario_json: str) -> None:
+        """Store the scenario JSON text as the ``activesense.scenario`` metadata record."""
+        json.loads(scenario_json)  # refuse what a replay could not read back
+        self.mcap.add_metadata(SCENARIO_METADATA, {SCENARIO_KEY: scenario_json})
+
+    def _emit(self, topic: str, schema_name: str, text: str, log_time: int) -> None:
+        data = text.encode()
+        self.mcap.write_json(topic, schema_name, data, log_time)
+        if self.live is not None:
+            try:
+                self.live.log(topic, schema_name, data, log_time)
+            except Exception as exc:  # noqa: BLE001 - the live view never stops the recording
+                self.live_error = f"{type(exc).__name__}: {exc}"
+                self.live = None
 
     def record(self, topic: str, env: m.Envelope, payload: bytes, log_time: int) -> None:
+        """Write a wire message; draw it if it is of a drawn type (its body decoded here if
+        ``env`` came without; a body that fails validation raises ValueError after the message
+        itself was written)."""
         self.mcap.write_wire(topic, env, payload, log_time)
         if env.type in self.VIZ_TYPES:
             if env.msg is None:
                 env = m.unpack(payload)
-            if self.defer_viz:
-                self._kept.append((env, log_time))
-            else:
-                self.viz.feed(env, log_time)
+            self.viz.feed(env, log_time)
+
+    def tick(self) -> None:
+        """Close the open chunk if it is old enough (call when idle)."""
+        self.mcap.tick()
 
     def finish(self) -> None:
-        """Write the deferred visualization and close; safe to call twice."""
+        """Emit the last plots, write the summary and close; safe to call twice."""
         if self._finished:
             return
         self._finished = True
         try:
-            for env, t in self._kept:
-                self.viz.feed(env, t)
-            self._kept.clear()
+            self.viz.close()
         finally:
-            self.mcap.finish()
+            try:
+                self.mcap.finish()
+            finally:
+                if self.live is not None:
+                    self.live.close()

@@ -1,27 +1,44 @@
 """The recorder process: every wire message of the session into DIR/session.mcap.
 
-Subscribes to every data key of the session, validates each message (rejecting and counting
-what fails), writes it verbatim on its key and its Foxglove visualization, and stops when
-every process has sent its end-of-session statistics (or on SIGINT/SIGTERM). The file is
-finished in every case.
+Subscribes to every data key of the session, validates each envelope (rejecting and counting
+what fails), writes each message verbatim on its key and, for the types it draws (truth,
+posterior, target belief, command: only their bodies are decoded), its Foxglove visualization,
+all incrementally as they arrive (:class:`~activesense.runtime.mcaplog.SessionLog`: chunks
+closed at 1 MiB or 0.5 s, so a SIGKILL loses at most about 0.6 s and leaves a file readable up to
+its last closed chunk). The resolved scenario goes into the file first, as the metadata record
+``activesense.scenario`` (key ``json``). It stops when every process has sent its end-of-session
+statistics, or on SIGINT/SIGTERM (it then writes what it has already received, for up to
+``DRAIN_S``); in both cases it finishes the file (summary, statistics, indexes).
+
+With ``ACTIVESENSE_LIVE=HOST:PORT`` in its environment it also serves the visualization live
+over the Foxglove WebSocket protocol (:mod:`activesense.runtime.live`).
 
     python -m activesense.runtime.recorder --scenario S.json --session ID --out DIR --connect ...
 """
 
 from __future__ import annotations
 
+import json
 import os
+import signal
 import time
 from pathlib import Path
 
 from activesense.runtime import keys
 from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
+from activesense.runtime import scenario as scmod
 from activesense.runtime.bus import Inbox
 from activesense.runtime.mcaplog import SessionLog
 from activesense.runtime.process import Context, ProcessConfig, run_main
 
 MCAP_NAME = "session.mcap"
+#: environment variable that turns the live view on: HOST:PORT (loopback only)
+LIVE_ENV = "ACTIVESENSE_LIVE"
+#: wait of the idle loop, s: how often an open chunk's age is checked without traffic
+IDLE_TICK_S = 0.1
+#: on SIGINT/SIGTERM, messages already received are still written for at most this long, s
+DRAIN_S = 1.0
 
 
 def expected_stats(scn) -> set[str]:
@@ -36,44 +53,102 @@ def expected_stats(scn) -> set[str]:
 NICENESS = 10
 
 
+class _StopFlag:
+    """SIGINT/SIGTERM set a flag instead of raising, so that no write is cut in the middle
+    and the file is always finished."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handler)
+
+    def _handler(self, signum, frame) -> None:
+        self.signum = signum
+
+
+def scenario_text(config: ProcessConfig, scn) -> str:
+    """The resolved scenario as JSON text: the launcher's file verbatim, or a TOML one as the
+    JSON of the loaded scenario."""
+    path = Path(config.scenario)
+    if path.suffix == ".json" and path.is_file():
+        return path.read_text()
+    return json.dumps(scmod.to_dict(scn), indent=2) + "\n"
+
+
+def _open_live(ctx: Context):
+    endpoint = os.environ.get(LIVE_ENV)
+    if not endpoint:
+        return None
+    try:
+        from activesense.runtime.live import open_live
+
+        live = open_live(endpoint)
+    except Exception as exc:  # noqa: BLE001 - no live view, the recording goes on
+        ctx.log.error("live view on %s not started: %s: %s", endpoint, type(exc).__name__, exc)
+        return None
+    ctx.log.info("live Foxglove view on ws://%s", endpoint)
+    return live
+
+
 def main(config: ProcessConfig) -> None:
+    stop = _StopFlag()
     try:
         os.nice(NICENESS)
     except OSError:  # pragma: no cover - not permitted: run at normal priority
         pass
     with Context("recorder", config) as ctx:
         scn, sid = ctx.scn, config.session
-        log = SessionLog(Path(config.out) / MCAP_NAME, defer_viz=True)
+        live = _open_live(ctx)
+        log = SessionLog(
+            Path(config.out) / MCAP_NAME, scenario_json=scenario_text(config, scn), live=live
+        )
+        want = expected_stats(scn)
+        seen: set[str] = set()
+
+        def handle(key: str, payload: bytes) -> None:
+            # the envelope is validated here; bodies by their receivers (and by the
+            # visualization, for the few types it draws)
+            env = ctx.codec.decode(payload, body=False)
+            if env is None:
+                return
+            try:
+                log.record(key, env, payload, time.time_ns())
+            except ValueError as exc:
+                ctx.codec.reject(str(exc))
+                return
+            if env.type == m.Stats.TYPE:
+                seen.add(env.sender)
+
         try:
             box = Inbox()
             ctx.bus.subscribe(keys.session_all(sid), lambda k, p: box.put((k, p)))
             ctx.announce()
-            want = expected_stats(scn)
-            seen: set[str] = set()
             limit = time.monotonic() + scn.startup_timeout + scn.steps * scn.step_timeout * 4
-            while not want <= seen and time.monotonic() < limit:
-                item = box.get(time.monotonic() + 1.0)
+            while not want <= seen and stop.signum is None and time.monotonic() < limit:
+                item = box.get(time.monotonic() + IDLE_TICK_S)
                 if item is None:
+                    log.tick()
                     continue
-                key, payload = item
-                # the envelope is validated here; bodies by their receivers (and by the
-                # visualization, for the few types it draws)
-                env = ctx.codec.decode(payload, body=False)
-                if env is None:
-                    continue
-                try:
-                    log.record(key, env, payload, time.time_ns())
-                except ValueError as exc:
-                    ctx.codec.reject(str(exc))
-                    continue
-                if env.type == m.Stats.TYPE:
-                    seen.add(env.sender)
-            if not want <= seen:
+                handle(*item)
+            if stop.signum is not None:
+                drain_until = time.monotonic() + DRAIN_S
+                while time.monotonic() < drain_until:
+                    item = box.get(0.0)
+                    if item is None:
+                        break
+                    handle(*item)
+            elif not want <= seen:
                 ctx.log.error("stopped without the statistics of %s", sorted(want - seen))
         finally:
             payload = m.encode(ctx.codec.stats(), session=sid, step=scn.steps, sender=ctx.name)
             log.record(pr.k_stats(sid, "recorder", 0), m.unpack(payload), payload, time.time_ns())
             log.finish()
+            if log.live_error:
+                ctx.log.error("live view stopped: %s", log.live_error)
+            if log.viz.late:
+                ctx.log.warning("%d messages arrived after their step's plots", log.viz.late)
+    if stop.signum is not None:
+        raise KeyboardInterrupt(f"signal {stop.signum}")  # run_main exits 130
 
 
 if __name__ == "__main__":

@@ -99,7 +99,8 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
     missing = want - set(wire)
     assert not missing, f"missing channels {sorted(missing)}"
     assert all(enc == "msgpack" for enc, _ in wire.values())
-    viz = {"/viz/truth", "/viz/robots"} | {f"/viz/trajectory/robot_{i}" for i in ids}
+    viz = {"/viz/truth", "/viz/robots", "/viz/plan", "/plot/trace", "/plot/error"}
+    viz |= {f"/viz/trajectory/robot_{i}" for i in ids}
     if scn.target.enabled:
         viz |= {"/viz/target", "/viz/trajectory/target"}
     assert viz <= set(topics), f"missing viz channels {sorted(viz - set(topics))}"
