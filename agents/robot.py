@@ -108,10 +108,7 @@ class Robot:
     def newest_step(self, cls) -> int | None:
         """The newest step of which a ``cls`` message is waiting (after taking in all that
         arrived), or None."""
-        while self.mail._take_in(0.0):
-            pass
-        steps = [k for (t, k) in self.mail._kept if t == cls.TYPE]
-        return max(steps) if steps else None
+        return self.mail.newest_step(cls)
 
     # -- the ring ---------------------------------------------------------------------------
 
@@ -231,6 +228,8 @@ def catch_up(rb: Robot, exc: Exception) -> bool:
     """After a wait for odometry ran out: jump to the newest step heard of (True), wait on
     while the sim is up (True), or end (False: the sim is gone, the session is over)."""
     newest = rb.newest_step(m.Odometry)
+    if newest is None and (rb.mail.ahead or -1) > rb.k:  # so far ahead the mailbox kept none
+        newest = rb.mail.ahead + 1
     if newest is not None and newest > rb.k:
         rb.ctx.log.warning("step %d: behind the session, jumping to step %d", rb.k, newest)
         rb.k = newest

@@ -135,10 +135,7 @@ class Fusion:
                 return got
 
     def newest_step(self, cls) -> int | None:
-        while self.mail._take_in(0.0):
-            pass
-        steps = [k for (t, k) in self.mail._kept if t == cls.TYPE]
-        return max(steps) if steps else None
+        return self.mail.newest_step(cls)
 
     def ring_end(self, k: int, out: ss.FusionOutput, deadline: float) -> int:
         """Sweeps of the ring at k (0: it did not finish: a member left or the deadline)."""

@@ -2,19 +2,63 @@
 a wait of the step protocol.
 
 :class:`Mailbox` decodes and validates every sample (through the codec, which counts what it
-rejects and why), keeps messages of later steps for later, rejects stale ones, duplicates and
-strangers, and waits with a deadline.
+rejects and why), keeps messages of later steps for later, and waits with a deadline. What it
+rejects itself, relative to the process's current step (its floor) and to what it already
+holds, each counted by reason in the codec:
+
+- ``stale-step``: a step below the floor (on arrival, or kept and never waited for);
+- ``future-step``: a step more than ``window`` steps ahead of the floor, so that the store of
+  messages kept for later stays bounded (a process that joins a running session, ``joining``,
+  takes any step until its first :meth:`Mailbox.advance`, keeping the newest ``window`` steps).
+  The newest step of such a message that was valid otherwise is kept in ``Mailbox.ahead``: a
+  process that fell behind by more than the window learns where the session is;
+- ``duplicate``: the same payload twice (same type, sender and stamp, same bytes), or a
+  second message of a type a sender sends once per step;
+- ``key``: a sender that does not match the key the message came on (``hw`` keys carry the
+  sim's messages);
+- ``unexpected-sender``: a message of the waited type and step from someone not waited for;
+- ``kept-full``: more than ``max_kept`` messages kept for later.
+
+None of these changes what the valid messages around them give: the waits return the same
+messages as without them (tests/runtime/test_runtime_mailbox.py).
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 from activesense.runtime import messages as m
 
+#: steps ahead of the current one a message may be (kept for later); beyond: rejected (and
+#: MAX_KEPT bounds the count). The lockstep protocol needs 1 (a fast process's next step); a
+#: robot whose link came back after a while jumps to the newest step it hears of, which must
+#: be within the window: 128 steps is 12.8 s of outage at 10 Hz (further behind, it learns the
+#: session's step from ``Mailbox.ahead``).
+FUTURE_WINDOW = 128
+
+#: messages kept for later steps at most (per process)
+MAX_KEPT = 10_000
+
+#: set by the launcher in a respawned process (its restarts so far): its Mailbox joins
+RESTARTS_ENV = "ACTIVESENSE_RESTARTS"
+
 
 class Timeout(RuntimeError):
     """A wait of the step protocol passed its deadline."""
+
+
+def _key_matches(key, sender: str) -> bool:
+    """Does ``sender`` publish on data key ``key`` (``activesense/<s>/<role>/<id>/<stream>``)?
+    ``hw`` keys carry the sim's (or a hardware driver's, ``hw/<id>``) messages. Keys of
+    another form are not checked."""
+    parts = str(key).split("/")
+    if len(parts) != 5 or parts[0] != "activesense":
+        return True
+    role, ident = parts[2], parts[3]
+    if role == "hw":
+        return sender == "sim/0" or sender == f"hw/{ident}"
+    return sender == f"{role}/{ident}"
 
 
 class Mailbox:
@@ -24,28 +68,99 @@ class Mailbox:
     ----------
     codec : Codec
         Decodes, validates and counts.
+    window : int or None
+        Steps ahead of the current one accepted (kept for later); None: no bound.
+    max_kept : int
+        Messages kept for later at most.
+    joining : bool or None
+        The process joins a running session (a restart): until its first :meth:`advance` it
+        takes messages of any step (the codec still bounds them by the session's last step),
+        keeping those of the newest ``window`` steps only. None (default): joining when the
+        launcher has respawned this process (``ACTIVESENSE_RESTARTS`` > 0).
     """
 
-    def __init__(self, codec: m.Codec):
+    def __init__(
+        self,
+        codec: m.Codec,
+        window: int | None = FUTURE_WINDOW,
+        max_kept: int = MAX_KEPT,
+        joining: bool | None = None,
+    ):
         from activesense.runtime.bus import Inbox
 
+        if window is not None and (isinstance(window, bool) or int(window) < 1):
+            raise ValueError(f"window {window!r}: expected an integer >= 1 or None")
         self.codec = codec
         self.box = Inbox()
         self._kept: dict[tuple, list] = {}
+        self._n_kept = 0
+        self._seen: dict[int, dict[tuple, bytes]] = {}  # step -> (type, sender, stamp) -> bytes
         self.floor = 0  # messages of steps below are stale
+        self.ahead: int | None = None  # newest step of a valid message beyond the window
+        self.window = None if window is None else int(window)
+        self.max_kept = int(max_kept)
+        if joining is None:
+            joining = (os.environ.get(RESTARTS_ENV, "0") or "0").strip() not in ("0", "")
+        self.joining = bool(joining)
 
     def attach(self, bus, key: str) -> None:
         bus.subscribe(key, lambda k, p: self.box.put((k, p)))
 
     def _take_in(self, deadline: float) -> bool:
+        """Take in the next sample (by the deadline); False if none came."""
         item = self.box.get(deadline)
         if item is None:
             return False
-        _, payload = item
-        env = self.codec.decode(payload, min_step=self.floor)
-        if env is not None:
-            self._kept.setdefault((env.type, env.step), []).append(env)
+        self.put(*item)
         return True
+
+    def put(self, key, payload) -> m.Envelope | None:
+        """Decode one sample that came on ``key`` and keep it for its wait; returns it, or
+        None when rejected (counted by reason in the codec)."""
+        env = self.codec.decode(payload, min_step=self.floor)
+        if env is None:
+            return None
+        if key is not None and not _key_matches(key, env.sender):
+            self.codec.revoke("key", f"{env.type} from {env.sender!r} on {key!r}")
+            return None
+        if self.window is not None and not self.joining and env.step > self.floor + self.window:
+            self.ahead = env.step if self.ahead is None else max(self.ahead, env.step)
+            self.codec.revoke(
+                "future-step", f"{env.type} of step {env.step} > {self.floor} + {self.window}"
+            )
+            return None
+        seen = self._seen.setdefault(env.step, {})
+        ident = (env.type, env.sender, env.stamp)
+        prev = seen.get(ident)
+        if prev is not None and prev == payload:
+            self.codec.revoke(
+                "duplicate", f"{env.type} from {env.sender} at step {env.step}, again"
+            )
+            return None
+        if self._n_kept >= self.max_kept:
+            self.codec.revoke("kept-full", f"{self._n_kept} messages kept")
+            return None
+        if prev is None:
+            seen[ident] = payload
+        self._kept.setdefault((env.type, env.step), []).append(env)
+        self._n_kept += 1
+        if self.joining and self.window is not None:
+            self._keep_newest(self.window)
+        return env
+
+    def _keep_newest(self, n_steps: int) -> None:
+        steps = sorted({k for _, k in self._kept})
+        for old in steps[:-n_steps]:
+            for key in [key for key in self._kept if key[1] == old]:
+                for env in self._kept.pop(key):
+                    self._n_kept -= 1
+                    self.codec.revoke("stale-step", f"{env.type} of step {old}: newer kept")
+            self._seen.pop(old, None)
+
+    def _pop(self, cls, step: int) -> list:
+        envs = self._kept.pop((cls.TYPE, step), [])
+        self._n_kept -= len(envs)
+        return envs
 
     def wait(self, cls, step: int, senders: set[str], deadline: float) -> dict[str, m.Envelope]:
         """One message of type ``cls`` at ``step`` from every one of ``senders``; returns what
@@ -53,11 +168,15 @@ class Mailbox:
         got: dict[str, m.Envelope] = {}
         want = set(senders)
         while True:
-            for env in self._kept.pop((cls.TYPE, step), []):
+            for env in self._pop(cls, step):
                 if env.sender not in want:
-                    self.codec.reject(f"{cls.TYPE} from unexpected sender {env.sender!r}")
+                    self.codec.revoke(
+                        "unexpected-sender", f"{cls.TYPE} from {env.sender!r} at step {step}"
+                    )
                 elif env.sender in got:
-                    self.codec.reject(f"duplicate {cls.TYPE} from {env.sender} at step {step}")
+                    self.codec.revoke(
+                        "duplicate", f"a second {cls.TYPE} from {env.sender} at step {step}"
+                    )
                 else:
                     got[env.sender] = env
             if want <= set(got):
@@ -70,12 +189,15 @@ class Mailbox:
 
         Raises :class:`Timeout` at the deadline."""
         while True:
-            kept = self._kept.get((cls.TYPE, step), [])
+            kept = self._kept.get((cls.TYPE, step))
             while kept:
                 env = kept.pop(0)
+                self._n_kept -= 1
                 if env.sender in senders:
                     return env
-                self.codec.reject(f"{cls.TYPE} from unexpected sender {env.sender!r}")
+                self.codec.revoke(
+                    "unexpected-sender", f"{cls.TYPE} from {env.sender!r} at step {step}"
+                )
             if not self._take_in(deadline) and time.monotonic() >= deadline:
                 raise Timeout(f"no {cls.TYPE} of step {step} from {sorted(senders)} in time")
 
@@ -85,12 +207,27 @@ class Mailbox:
             raise Timeout(f"no {cls.TYPE} of step {step} from {sender_name} by the deadline")
         return got[sender_name]
 
+    def newest_step(self, cls) -> int | None:
+        """The newest step of which a ``cls`` message is kept, after taking in every sample
+        that has arrived; None if there is none."""
+        while self._take_in(0.0):
+            pass
+        steps = [k for (t, k) in self._kept if t == cls.TYPE]
+        return max(steps) if steps else None
+
     def advance(self, step: int) -> None:
-        """Steps below ``step`` are over: drop what was kept for them, reject what comes."""
+        """Steps below ``step`` are over: drop what was kept for them, reject what comes (and
+        end ``joining``: the window applies from here on)."""
         self.floor = step
+        self.joining = False
         for key in [k for k in self._kept if k[1] < step]:
             for env in self._kept.pop(key):
-                self.codec.reject(f"stale {env.type} of step {env.step} from {env.sender}")
+                self._n_kept -= 1
+                self.codec.revoke(
+                    "stale-step", f"{env.type} of step {env.step} from {env.sender}, not taken"
+                )
+        for k in [k for k in self._seen if k < step]:
+            del self._seen[k]
 
 
 class Outbox:

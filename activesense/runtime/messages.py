@@ -10,9 +10,16 @@ message type is a frozen dataclass whose fields carry a :class:`Spec` (kind, sha
 codec derives encoding, decoding, validation and the JSON schema (for the MCAP log) from it.
 Symbolic dimensions (``"n"``) must agree between the fields of one message.
 
-A receiver calls :meth:`Codec.decode`; a message that fails (wrong type, session, step, shape,
-dtype, non-finite value) is rejected and counted, with a log line naming the reason, and
-``None`` is returned: it never raises on bad input.
+A receiver calls :meth:`Codec.decode`; it never raises on bad input. A message that fails is
+rejected with one of :data:`REASONS`, counted by reason (the counts travel in the process's
+:class:`Stats` at the end of the session) and logged (the first of each reason, then the 10th,
+100th, ...), and ``None`` is returned. The checks, in order: payload size (before unpacking),
+msgpack, envelope (version, type, session, step, stamp, sender), the sender and the step
+against what the codec knows of its session (:class:`Policy`: members, last step), the body
+against the schema (fields, kinds, dtypes, shapes, finite values), then each type's value
+checks (covariances symmetric positive definite, ranges, durations and counts non-negative,
+robot and landmark ids of the session). Stale, future and duplicate messages relative to a
+process's current step are the :class:`~activesense.runtime.mailbox.Mailbox`'s to reject.
 
 References: ARCHITECTURE.md, "Messages and logs".
 """
@@ -24,7 +31,6 @@ import functools
 import json
 import logging
 import math
-import re
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -36,10 +42,6 @@ import numpy as np
 SCHEMA_VERSION = 1
 
 log = logging.getLogger("activesense.runtime.messages")
-
-
-class MessageError(ValueError):
-    """A message that cannot be decoded or does not match its schema."""
 
 
 @dataclass(frozen=True)
@@ -264,6 +266,127 @@ class Stats:
 
 
 # --------------------------------------------------------------------------------------------
+# Rejection reasons
+# --------------------------------------------------------------------------------------------
+
+#: every reason a message is rejected for (the keys of the counts in :class:`Stats`)
+REASONS: dict[str, str] = {
+    "oversize": "payload larger than the limit (checked before unpacking)",
+    "truncated": "payload ends inside a msgpack value",
+    "not-msgpack": "payload is not one msgpack document",
+    "envelope": "envelope not a map, a field missing or of the wrong type, or unknown fields",
+    "version": "another schema version",
+    "unknown-type": "unknown message type",
+    "session": "a message of another session",
+    "sender": "sender not a member of the session, or of a role that does not send this type",
+    "stale-step": "step below the receiver's current step (or negative)",
+    "future-step": "step beyond the receiver's window ahead, or beyond the session's last step",
+    "wrong-step": "step other than the one asked for",
+    "wrong-message": "message type other than the one asked for",
+    "fields": "body not a map, or body fields missing or unknown",
+    "type": "a value of the wrong type",
+    "dtype": "array of the wrong dtype",
+    "shape": "array of the wrong shape (or data length, or dimensions that disagree)",
+    "non-finite": "NaN or infinite value",
+    "covariance": "covariance not symmetric positive definite (e.g. a zero or negative variance)",
+    "range": "value out of its range (negative duration, range, count or objective, ...)",
+    "robot-id": "robot id not of the session's robots (or not an integer, or repeated)",
+    "landmark-id": "landmark id not of the map (or not an integer)",
+    "duplicate": "the same message twice",
+    "unexpected-sender": "a message from a sender the receiver does not wait for",
+    "key": "sender does not match the key the message came on",
+    "kept-full": "the receiver's store of messages kept for later steps is full",
+    "invalid": "any other failure",
+}
+
+#: message type -> roles that may send it (checked when the Codec knows the session's members)
+SENDER_ROLES: dict[str, tuple[str, ...]] = {
+    "odometry": ("sim", "hw"),
+    "measurements": ("sim", "hw"),
+    "truth": ("sim",),
+    "robot_state": ("robot",),
+    "robot_measurements": ("robot",),
+    "posterior": ("fusion",),
+    "target_belief": ("fusion",),
+    "proposal": ("robot",),
+    "command": ("robot",),
+    "relative_pose": ("robot",),
+    "stats": ("robot", "fusion", "sim", "recorder", "hw"),
+}
+
+#: default largest payload, bytes (a Codec made for a scenario computes its own)
+MAX_PAYLOAD = 4 << 20
+
+
+class MessageError(ValueError):
+    """A message that cannot be decoded or does not match its schema.
+
+    ``reason`` is one of :data:`REASONS`; ``detail`` says what was wrong (str() is
+    ``"reason: detail"``).
+    """
+
+    def __init__(self, reason: str, detail: str = ""):
+        if reason not in REASONS:  # a free-form message: kept whole as the detail
+            reason, detail = "invalid", f"{reason}{': ' if detail else ''}{detail}"
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+        self.detail = detail
+
+
+def split_reason(text: str) -> tuple[str, str]:
+    """``(reason, detail)`` of a rejection text ``"reason: detail"`` (``"invalid"`` when the
+    text does not start with a known reason)."""
+    head, sep, rest = str(text).partition(": ")
+    if head in REASONS:
+        return head, rest
+    return "invalid", str(text)
+
+
+@dataclass(frozen=True)
+class Policy:
+    """What a receiver knows of its session, for the checks that need it (None: not checked).
+
+    Attributes
+    ----------
+    members : frozenset of str or None
+        The senders of the session (``role/id``).
+    robots : frozenset of int or None
+        The session's robot ids (ids in bodies: Measurements.rel, Posterior.ids, ...).
+    landmarks : int or None
+        Number of landmarks of the map (ids 0 .. landmarks - 1).
+    max_step : int or None
+        The session's last step (its statistics' step).
+    max_payload : int or None
+        Largest payload accepted, bytes.
+    """
+
+    members: frozenset | None = None
+    robots: frozenset | None = None
+    landmarks: int | None = None
+    max_step: int | None = None
+    max_payload: int | None = MAX_PAYLOAD
+
+
+_OPEN = Policy()
+
+
+def session_members(robot_ids) -> frozenset:
+    """The senders of a session with these robots: ``robot/i``, ``sim/0``, ``fusion/0``,
+    ``recorder/0``."""
+    return frozenset([f"robot/{int(i)}" for i in robot_ids] + ["sim/0", "fusion/0", "recorder/0"])
+
+
+def payload_limit(n_robots: int, steps: int, n_landmarks: int = 0) -> int:
+    """A payload bound for a session: 4x its largest legal message (the joint posterior, the
+    per-step statistics or a measurement message), at least 1 MiB."""
+    d = 3 * int(n_robots)
+    posterior = 8 * (d * d + d + n_robots)
+    stats = 16 * (int(steps) + 1) + 8192
+    meas = 24 * (4 * int(n_robots) + 4 * int(n_landmarks))
+    return max(1 << 20, 4 * (max(posterior, stats, meas) + 1024))
+
+
+# --------------------------------------------------------------------------------------------
 # Codec
 # --------------------------------------------------------------------------------------------
 
@@ -325,112 +448,172 @@ def _wire_dtype(dtype: str) -> np.dtype:
     return np.dtype(dtype).newbyteorder("<")
 
 
-def _dec_array(name: str, raw: Any, spec: Spec, dims: dict) -> np.ndarray:
-    if not isinstance(raw, dict) or len(raw) != 3:
-        raise MessageError(f"field {name!r}: expected an array map dtype/shape/data")
-    try:
-        dt, shape, data = raw["dtype"], raw["shape"], raw["data"]
-    except KeyError:
-        raise MessageError(f"field {name!r}: expected an array map dtype/shape/data") from None
-    want = _wire_dtype(spec.dtype)
-    if dt != want.str:
-        raise MessageError(f"field {name!r}: dtype {dt!r}, expected {want.str!r}")
-    if (
-        not isinstance(shape, list)
-        or len(shape) != len(spec.shape)
-        or not all(type(n) is int and n >= 0 for n in shape)
-    ):
-        raise MessageError(f"field {name!r}: shape {shape!r}, expected {list(spec.shape)}")
-    for got, exp in zip(shape, spec.shape, strict=True):
+_ARRAY, _FLOAT, _INT, _BOOL, _STR = range(5)
+_KINDS = {"array": _ARRAY, "float": _FLOAT, "int": _INT, "bool": _BOOL, "str": _STR}
+
+
+@functools.cache
+def _plan(cls) -> tuple:
+    """The decoding plan of a message type: per field (name, kind, shape, wire dtype, its
+    str, itemsize, float?), the set of names, and the value checks."""
+    fields = []
+    for name, spec in _specs(cls):
+        want = _wire_dtype(spec.dtype) if spec.kind == "array" else None
+        fields.append(
+            (
+                name,
+                _KINDS[spec.kind],
+                spec.shape,
+                want,
+                want.str if want is not None else "",
+                want.itemsize if want is not None else 0,
+                want is not None and want.kind == "f",
+            )
+        )
+    return tuple(fields), frozenset(n for n, *_ in fields), _CHECKS.get(cls.TYPE)
+
+
+def _dec_array(name: str, raw: Any, shape_spec, want, want_str, itemsize, dims) -> np.ndarray:
+    if type(raw) is not dict or len(raw) != 3:
+        raise MessageError("type", f"field {name!r}: expected an array map dtype/shape/data")
+    dt, shape, data = raw.get("dtype"), raw.get("shape"), raw.get("data")
+    if shape is None or data is None or dt is None:
+        raise MessageError("type", f"field {name!r}: expected an array map dtype/shape/data")
+    if dt != want_str:
+        raise MessageError("dtype", f"field {name!r}: dtype {dt!r}, expected {want_str!r}")
+    if type(shape) is not list or len(shape) != len(shape_spec):
+        raise MessageError("shape", f"field {name!r}: shape {shape!r}, expected {shape_spec}")
+    count = 1
+    for got, exp in zip(shape, shape_spec):  # noqa: B905 (lengths checked above)
+        if type(got) is not int or got < 0:
+            raise MessageError("shape", f"field {name!r}: shape {shape!r}")
         if type(exp) is int:
             if got != exp:
-                raise MessageError(f"field {name!r}: shape {shape}, expected {list(spec.shape)}")
-        elif dims.setdefault(exp, got) != got:
-            raise MessageError(f"field {name!r}: dimension {exp}={got}, elsewhere {dims[exp]}")
-    if not isinstance(data, bytes) or len(data) != want.itemsize * math.prod(shape):
-        raise MessageError(f"field {name!r}: {len(data)} data bytes for shape {shape}")
+                raise MessageError("shape", f"field {name!r}: shape {shape}, expected {shape_spec}")
+        else:
+            prev = dims.setdefault(exp, got)
+            if prev != got:
+                raise MessageError(
+                    "shape", f"field {name!r}: dimension {exp}={got}, elsewhere {prev}"
+                )
+        count *= got
+    if type(data) is not bytes:
+        raise MessageError("type", f"field {name!r}: data is not bytes")
+    if len(data) != itemsize * count:
+        raise MessageError("shape", f"field {name!r}: {len(data)} data bytes for shape {shape}")
     a = np.frombuffer(data, dtype=want).reshape(shape)
-    a = a.astype(want.newbyteorder("=")) if not want.isnative else a.copy()
-    # A finite sum proves every element finite; only an overflowing sum needs the full check.
-    if a.dtype.kind == "f" and a.size:
-        with np.errstate(over="ignore", invalid="ignore"):
-            total = a.sum()
-        if not math.isfinite(total) and not np.isfinite(a).all():
-            raise MessageError(f"field {name!r}: non-finite values")
-    return a
+    return a.copy() if want.isnative else a.astype(want.newbyteorder("="))
 
 
-def from_body(cls, body: Any):
-    """The message object of a wire body; raises :class:`MessageError` on any mismatch."""
-    sp = _specs(cls)
-    if not isinstance(body, dict):
-        raise MessageError("body is not a map")
-    if len(body) != len(sp) or any(n not in body for n, _ in sp):
-        names = {n for n, _ in sp}
+def from_body(cls, body: Any, policy: Policy | None = None):
+    """The message object of a wire body; raises :class:`MessageError` on any mismatch: the
+    schema (fields, kinds, dtypes, shapes), finite values, and the type's value checks
+    (covariances symmetric positive definite, ranges, ids; those that need the session's
+    robots or map only with a ``policy`` that knows them)."""
+    fields, names, check = _plan(cls)
+    if type(body) is not dict:
+        raise MessageError("fields", "body is not a map")
+    if len(body) != len(fields) or not names.issuperset(body):
         missing = sorted(names - set(body))
-        extra = sorted(set(body) - names)
-        raise MessageError(f"{cls.TYPE}: missing fields {missing}, unknown fields {extra}")
+        extra = sorted(map(str, set(body) - names))
+        raise MessageError("fields", f"{cls.TYPE}: missing fields {missing}, unknown {extra}")
     dims: dict = {}
     vals = {}
-    for name, spec in sp:
+    for name, kind, shape_spec, want, want_str, itemsize, is_float in fields:
         v = body[name]
-        if spec.kind == "array":
-            vals[name] = _dec_array(name, v, spec, dims)
-        elif spec.kind == "float":
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise MessageError(f"field {name!r}: {v!r} is not a number")
-            if not np.isfinite(v):
-                raise MessageError(f"field {name!r}: non-finite {v!r}")
-            vals[name] = float(v)
-        elif spec.kind == "int":
-            if isinstance(v, bool) or not isinstance(v, int):
-                raise MessageError(f"field {name!r}: {v!r} is not an integer")
+        if kind == _ARRAY:
+            a = _dec_array(name, v, shape_spec, want, want_str, itemsize, dims)
+            if is_float and a.size and not np.isfinite(a).all():
+                raise MessageError("non-finite", f"field {name!r}: non-finite values")
+            vals[name] = a
+        elif kind == _FLOAT:
+            tv = type(v)
+            if tv is float:
+                if not math.isfinite(v):
+                    raise MessageError("non-finite", f"field {name!r}: {v!r}")
+            elif tv is int:
+                v = float(v)
+            else:
+                raise MessageError("type", f"field {name!r}: {v!r} is not a number")
             vals[name] = v
-        elif spec.kind == "bool":
-            if not isinstance(v, bool):
-                raise MessageError(f"field {name!r}: {v!r} is not a bool")
+        elif kind == _INT:
+            if type(v) is not int:
+                raise MessageError("type", f"field {name!r}: {v!r} is not an integer")
+            vals[name] = v
+        elif kind == _BOOL:
+            if type(v) is not bool:
+                raise MessageError("type", f"field {name!r}: {v!r} is not a bool")
             vals[name] = v
         else:
-            if not isinstance(v, str):
-                raise MessageError(f"field {name!r}: {v!r} is not a string")
+            if type(v) is not str:
+                raise MessageError("type", f"field {name!r}: {v!r} is not a string")
             vals[name] = v
-    return cls(**vals)
+    msg = object.__new__(cls)  # every field is set: the frozen __init__'s work, without it
+    msg.__dict__.update(vals)
+    if check is not None:
+        check(msg, policy or _OPEN)
+    return msg
+
+
+_ENV_KEYS = frozenset(("v", "type", "session", "step", "stamp", "sender", "body"))
+
+
+def _envelope(payload: Any, limit: int | None) -> tuple[dict, type]:
+    """The envelope map and the message class, validated (body left undecoded)."""
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise MessageError("not-msgpack", f"payload is a {type(payload).__name__}, not bytes")
+    if limit is not None and len(payload) > limit:
+        raise MessageError("oversize", f"{len(payload)} bytes, limit {limit}")
+    try:
+        env = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several types on garbage
+        text = str(exc)
+        if isinstance(exc, ValueError) and ("incomplete" in text or "exceeds max" in text):
+            raise MessageError("truncated", text) from None
+        raise MessageError("not-msgpack", f"{exc.__class__.__name__}: {text}") from None
+    if type(env) is not dict:
+        raise MessageError("envelope", "envelope is not a map")
+    v = env.get("v")
+    if type(v) is not int or v != SCHEMA_VERSION:
+        raise MessageError("version", f"schema version {v!r}, expected {SCHEMA_VERSION}")
+    typ = env.get("type")
+    cls = MESSAGE_TYPES.get(typ) if type(typ) is str else None
+    if cls is None:
+        raise MessageError("unknown-type", f"unknown message type {typ!r}")
+    if (
+        type(env.get("session")) is not str
+        or type(env.get("step")) is not int
+        or type(env.get("stamp")) is not int
+        or type(env.get("sender")) is not str
+        or len(env) != 7
+        or not _ENV_KEYS.issuperset(env)
+    ):
+        bad = {k: env.get(k) for k in ("session", "step", "stamp", "sender")}
+        raise MessageError("envelope", f"envelope {bad!r} (keys {sorted(map(str, env))})")
+    if env["step"] < 0:
+        raise MessageError("stale-step", f"negative step {env['step']}")
+    return env, cls
 
 
 def unpack_header(payload: bytes) -> Envelope:
     """The envelope only (``msg`` is None): validated version, type, session, step, stamp and
     sender, the body left undecoded. For a recorder that stores messages verbatim."""
-    return _unpack(payload, body=False)
+    env, _ = _envelope(payload, None)
+    return Envelope(env["type"], env["session"], env["step"], env["stamp"], env["sender"], None)
 
 
-def unpack(payload: bytes) -> Envelope:
+def unpack(payload: bytes, policy: Policy | None = None) -> Envelope:
     """Decode and validate; raises :class:`MessageError` with the reason."""
-    return _unpack(payload, body=True)
+    env, cls = _envelope(payload, None if policy is None else policy.max_payload)
+    msg = from_body(cls, env["body"], policy)
+    return Envelope(env["type"], env["session"], env["step"], env["stamp"], env["sender"], msg)
 
 
-def _unpack(payload: bytes, body: bool) -> Envelope:
-    try:
-        env = msgpack.unpackb(payload, raw=False, strict_map_key=True)
-    except Exception as exc:  # msgpack raises several types on garbage
-        raise MessageError(f"not msgpack: {exc.__class__.__name__}") from None
-    if not isinstance(env, dict):
-        raise MessageError("envelope is not a map")
-    if env.get("v") != SCHEMA_VERSION:
-        raise MessageError(f"schema version {env.get('v')!r}, expected {SCHEMA_VERSION}")
-    cls = MESSAGE_TYPES.get(env.get("type"))
-    if cls is None:
-        raise MessageError(f"unknown message type {env.get('type')!r}")
-    for k, t in (("session", str), ("step", int), ("stamp", int), ("sender", str)):
-        if not isinstance(env.get(k), t) or isinstance(env.get(k), bool):
-            raise MessageError(f"envelope field {k!r}: {env.get(k)!r}")
-    return Envelope(
-        env["type"],
-        env["session"],
-        env["step"],
-        env["stamp"],
-        env["sender"],
-        from_body(cls, env.get("body")) if body else None,
-    )
+#: logged rejections of one reason: the first, then the 10th, 100th, ... (with the count)
+def _log_this(n: int) -> bool:
+    while n >= 10 and n % 10 == 0:
+        n //= 10
+    return n == 1
 
 
 class Codec:
@@ -442,9 +625,37 @@ class Codec:
         The session id; messages of other sessions are rejected.
     sender : str
         This process's name, ``role/id``, written in every envelope.
+    logger : logging.Logger, optional
+        Where rejections are logged (rate-limited: the first of each reason, then the 10th,
+        100th, ... with the count so far).
+    members : iterable of str, optional
+        The session's senders (``role/id``, :func:`session_members`); with it, a message from
+        anyone else, or of a type its role does not send (:data:`SENDER_ROLES`), is rejected.
+        Default: not checked.
+    robot_ids : iterable of int, optional
+        The session's robot ids; ids in bodies outside them are rejected. Default: not checked.
+    landmarks : int, optional
+        Number of landmarks of the map; landmark ids outside are rejected. Default: not checked.
+    max_step : int, optional
+        The session's last step (its statistics'); later steps are rejected. Default: none.
+    max_payload : int, optional
+        Largest payload accepted, bytes, checked before unpacking (default :data:`MAX_PAYLOAD`).
+
+    Use :meth:`for_scenario` to set all of them from a scenario.
     """
 
-    def __init__(self, session: str, sender: str, logger: logging.Logger | None = None):
+    def __init__(
+        self,
+        session: str,
+        sender: str,
+        logger: logging.Logger | None = None,
+        *,
+        members=None,
+        robot_ids=None,
+        landmarks: int | None = None,
+        max_step: int | None = None,
+        max_payload: int | None = MAX_PAYLOAD,
+    ):
         self.session = session
         self.sender = sender
         self.sent = 0
@@ -452,6 +663,28 @@ class Codec:
         self.rejected = 0
         self.reasons: Counter = Counter()
         self.log = logger or log
+        self.policy = Policy(
+            members=None if members is None else frozenset(map(str, members)),
+            robots=None if robot_ids is None else frozenset(int(i) for i in robot_ids),
+            landmarks=None if landmarks is None else int(landmarks),
+            max_step=None if max_step is None else int(max_step),
+            max_payload=None if max_payload is None else int(max_payload),
+        )
+
+    @classmethod
+    def for_scenario(cls, scn, session: str, sender: str, logger=None) -> Codec:
+        """The codec of a process of a session of scenario ``scn``: members, robot ids, map
+        size, last step and payload limit from it."""
+        return cls(
+            session,
+            sender,
+            logger,
+            members=session_members(scn.robot_ids),
+            robot_ids=scn.robot_ids,
+            landmarks=len(scn.landmarks),
+            max_step=scn.steps,
+            max_payload=payload_limit(scn.robots.count, scn.steps, len(scn.landmarks)),
+        )
 
     def encode(self, msg, step: int, stamp: int | None = None) -> bytes:
         self.sent += 1
@@ -464,43 +697,236 @@ class Codec:
         step: int | None = None,
         min_step: int | None = None,
         body: bool = True,
+        max_step: int | None = None,
     ) -> Envelope | None:
-        """The envelope, or None (rejected, counted and logged) when it fails validation.
+        """The envelope, or None (rejected, counted by reason and logged) when it fails
+        validation; never raises.
 
-        ``body=False`` checks the envelope only (``msg`` None; ``expected`` not checked)."""
+        ``step``: the step asked for; ``min_step`` / ``max_step``: the window of steps
+        accepted (below: stale, above: future). ``body=False`` checks the envelope only
+        (``msg`` None; ``expected`` not checked)."""
+        pol = self.policy
         try:
-            env = _unpack(payload, body)
-            if env.session != self.session:
-                raise MessageError(f"session {env.session!r}, expected {self.session!r}")
-            if body and expected is not None and not isinstance(env.msg, expected):
-                raise MessageError(f"type {env.type!r} where {expected!r} was expected")
-            if step is not None and env.step != step:
-                raise MessageError(f"step {env.step}, expected {step}")
-            if min_step is not None and env.step < min_step:
-                raise MessageError(f"stale step {env.step} < {min_step}")
+            env, cls = _envelope(payload, pol.max_payload)
+            k, sender = env["step"], env["sender"]
+            if env["session"] != self.session:
+                raise MessageError("session", f"{env['session']!r}, expected {self.session!r}")
+            if pol.members is not None:
+                if sender not in pol.members:
+                    raise MessageError("sender", f"{sender!r} is not of the session")
+                if sender.partition("/")[0] not in SENDER_ROLES[cls.TYPE]:
+                    raise MessageError("sender", f"a {cls.TYPE} from {sender!r}")
+            if pol.max_step is not None and k > pol.max_step:
+                raise MessageError("future-step", f"step {k} after the last, {pol.max_step}")
+            if step is not None and k != step:
+                raise MessageError("wrong-step", f"step {k}, expected {step}")
+            if min_step is not None and k < min_step:
+                raise MessageError("stale-step", f"step {k} < {min_step}")
+            if max_step is not None and k > max_step:
+                raise MessageError("future-step", f"step {k} > {max_step}")
+            if body and expected is not None and not issubclass(cls, expected):
+                raise MessageError("wrong-message", f"{cls.TYPE!r} where {expected!r} expected")
+            msg = from_body(cls, env["body"], pol) if body else None
         except MessageError as exc:
-            self.reject(str(exc))
+            self.reject(exc.reason, exc.detail)
+            return None
+        except Exception as exc:  # a bug, not the input: still never raise on a message
+            self.reject("invalid", f"{exc.__class__.__name__}: {exc}")
             return None
         self.received += 1
-        return env
+        out = object.__new__(Envelope)  # Envelope(...) without the frozen __init__'s cost
+        out.__dict__.update(
+            type=cls.TYPE,
+            session=env["session"],
+            step=k,
+            stamp=env["stamp"],
+            sender=sender,
+            msg=msg,
+        )
+        return out
 
-    def reject(self, reason: str) -> None:
+    def reject(self, reason: str, detail: str = "") -> None:
+        """Count (by reason) and log a rejected message. ``reason``: one of :data:`REASONS`, or
+        a text ``"reason: detail"`` (a free text is counted as ``invalid``)."""
+        if reason not in REASONS:
+            reason, more = split_reason(reason)
+            detail = f"{more}; {detail}" if detail else more
         self.rejected += 1
-        self.reasons[re.sub(r"-?\d+(\.\d+)?", "N", reason)[:80]] += 1
-        self.log.warning("rejected message: %s", reason)
+        self.reasons[reason] += 1
+        n = self.reasons[reason]
+        if _log_this(n):
+            self.log.warning("rejected message (%s, %d so far): %s", reason, n, detail)
+
+    def revoke(self, reason: str, detail: str = "") -> None:
+        """Reject a message that :meth:`decode` had accepted (a receiver's own checks: a
+        duplicate, an unexpected sender, a stale step): it counts as rejected, not received."""
+        self.received -= 1
+        self.reject(reason, detail)
 
     def stats(self, latency_ns=(), sweeps=(), timeouts: int = 0, late: int = 0) -> Stats:
         return Stats(
             sent=self.sent,
             received=self.received,
             rejected=self.rejected,
-            reasons=json.dumps(dict(self.reasons)),
+            reasons=json.dumps(dict(sorted(self.reasons.items()))),
             timeouts=int(timeouts),
             late=int(late),
             cpu_s=time.process_time(),
             latency_ns=np.asarray(latency_ns, dtype=np.int64).reshape(-1),
             sweeps=np.asarray(sweeps, dtype=np.int64).reshape(-1),
         )
+
+
+# --------------------------------------------------------------------------------------------
+# Value checks of each message type (after the schema): raise MessageError(reason, detail)
+# --------------------------------------------------------------------------------------------
+
+_potrf = None
+
+
+def _cholesky_info(P: np.ndarray) -> int:
+    global _potrf
+    if _potrf is None:
+        from scipy.linalg import lapack
+
+        _potrf = lapack.dpotrf
+    return int(_potrf(P, lower=1, clean=0)[1])
+
+
+#: relative asymmetry tolerated in a covariance (round-off of a filter's update)
+SYM_RTOL = 1e-9
+
+
+def _check_cov(name: str, P: np.ndarray) -> None:
+    """Symmetric (to SYM_RTOL of its largest variance) and positive definite (Cholesky)."""
+    if not P.size:
+        return
+    if not (P == P.T).all():
+        asym = float(np.abs(P - P.T).max())
+        scale = float(np.abs(np.diagonal(P)).max())
+        if not asym <= SYM_RTOL * scale:
+            raise MessageError("covariance", f"field {name!r}: not symmetric ({asym:.3g})")
+    if _cholesky_info(P) != 0:
+        raise MessageError("covariance", f"field {name!r}: not positive definite")
+
+
+def _check_ids(name: str, ids: list, robots: frozenset | None, unique: bool = True) -> None:
+    for x in ids:
+        if x != x // 1 or x < 0:
+            raise MessageError("robot-id", f"field {name!r}: id {x!r} is not an index")
+        if robots is not None and int(x) not in robots:
+            raise MessageError("robot-id", f"field {name!r}: robot {x!r} not of the session")
+    if unique and len(set(ids)) != len(ids):
+        raise MessageError("robot-id", f"field {name!r}: repeated ids {ids}")
+
+
+def _check_rows(name: str, rows: np.ndarray, pol: Policy, landmark: bool) -> None:
+    """[id, range, bearing] rows: ids known, ranges > 0."""
+    if not rows.size:
+        return
+    for row in rows.tolist():
+        j, rng = row[0], row[1]
+        if landmark:
+            if j != j // 1 or j < 0 or (pol.landmarks is not None and j >= pol.landmarks):
+                raise MessageError("landmark-id", f"field {name!r}: landmark {j!r} not of the map")
+        elif j != j // 1 or j < 0 or (pol.robots is not None and int(j) not in pol.robots):
+            raise MessageError("robot-id", f"field {name!r}: robot {j!r} not of the session")
+        if not rng > 0.0:
+            raise MessageError("range", f"field {name!r}: range {rng!r} <= 0")
+
+
+def _nonneg(name: str, v) -> None:
+    if not v >= 0:
+        raise MessageError("range", f"field {name!r}: {v!r} < 0")
+
+
+def _check_odometry(msg: Odometry, pol: Policy) -> None:
+    if msg.dt.size and not (msg.dt >= 0.0).all():
+        raise MessageError("range", "field 'dt': negative tick duration")
+
+
+def _check_measurements(msg, pol: Policy) -> None:
+    _check_rows("rel", msg.rel, pol, False)
+    _check_rows("landmarks", msg.landmarks, pol, True)
+    if msg.target.size > 2:
+        raise MessageError("shape", f"field 'target': {msg.target.size} values, at most 2")
+
+
+def _check_truth(msg: Truth, pol: Policy) -> None:
+    _check_ids("ids", msg.ids.tolist(), pol.robots)
+    if msg.target.size not in (0, 4):
+        raise MessageError("shape", f"field 'target': {msg.target.size} values, expected 0 or 4")
+
+
+def _check_state(msg: RobotState, pol: Policy) -> None:
+    _check_cov("cov", msg.cov)
+
+
+def _check_posterior(msg: Posterior, pol: Policy) -> None:
+    n = msg.ids.size
+    if msg.P.shape[0] != 3 * n:
+        raise MessageError("shape", f"field 'P': {msg.P.shape[0]} rows for {n} robots")
+    _check_ids("ids", msg.ids.tolist(), pol.robots)
+    _check_cov("P", msg.P)
+    _nonneg("accepted", msg.accepted)
+    _nonneg("rejected", msg.rejected)
+
+
+def _check_belief(msg: TargetBelief, pol: Policy) -> None:
+    t = msg.x_post.size
+    if t not in (0, 4):
+        raise MessageError("shape", f"target state of {t} values, expected 0 or 4")
+    _check_cov("P_post", msg.P_post)
+    _check_cov("P_pred", msg.P_pred)
+    _check_ids("order", msg.order.tolist(), pol.robots)
+    _nonneg("objective0", msg.objective0)
+    if msg.max_sweeps < 1:
+        raise MessageError("range", f"field 'max_sweeps': {msg.max_sweeps} < 1")
+    if not 0.0 < msg.rtol < 1.0:
+        raise MessageError("range", f"field 'rtol': {msg.rtol} not in (0, 1)")
+
+
+def _check_proposal(msg: Proposal, pol: Policy) -> None:
+    _nonneg("sweep", msg.sweep)
+    if not 0 <= msg.turn < len(msg.ss):
+        raise MessageError("range", f"field 'turn': {msg.turn} not in [0, {len(msg.ss)})")
+    _nonneg("objective", msg.objective)
+    _nonneg("prev_objective", msg.prev_objective)
+
+
+def _check_relpose(msg: RelativePose, pol: Policy) -> None:
+    _check_cov("P", msg.P)
+
+
+def _check_stats(msg: Stats, pol: Policy) -> None:
+    for name in ("sent", "received", "rejected", "timeouts", "late", "cpu_s"):
+        _nonneg(name, getattr(msg, name))
+    for name in ("latency_ns", "sweeps"):
+        a = getattr(msg, name)
+        if a.size and a.min() < 0:
+            raise MessageError("range", f"field {name!r}: negative values")
+    try:
+        reasons = json.loads(msg.reasons)
+    except ValueError:
+        raise MessageError("type", "field 'reasons': not JSON") from None
+    if type(reasons) is not dict or not all(
+        type(v) is int and v >= 0 and len(k) <= 64 for k, v in reasons.items()
+    ):
+        raise MessageError("type", "field 'reasons': not a map reason -> count")
+
+
+_CHECKS = {
+    "odometry": _check_odometry,
+    "measurements": _check_measurements,
+    "robot_measurements": _check_measurements,
+    "truth": _check_truth,
+    "robot_state": _check_state,
+    "posterior": _check_posterior,
+    "target_belief": _check_belief,
+    "proposal": _check_proposal,
+    "relative_pose": _check_relpose,
+    "stats": _check_stats,
+}
 
 
 # --------------------------------------------------------------------------------------------
@@ -568,7 +994,15 @@ def empty(*shape) -> np.ndarray:
 __all__ = [
     "SCHEMA_VERSION",
     "MESSAGE_TYPES",
+    "MAX_PAYLOAD",
+    "REASONS",
+    "SENDER_ROLES",
     "Codec",
+    "Policy",
+    "payload_limit",
+    "session_members",
+    "split_reason",
+    "unpack_header",
     "Envelope",
     "MessageError",
     "encode",

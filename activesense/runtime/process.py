@@ -104,7 +104,7 @@ class Context:
         self.scn = scmod.load(cfg.scenario)
         self.name = f"{role}/{cfg.ident}"
         self.log = logging.getLogger(f"activesense.{role}.{cfg.ident}")
-        self.codec = m.Codec(cfg.session, self.name, self.log)
+        self.codec = m.Codec.for_scenario(self.scn, cfg.session, self.name, self.log)
         self.bus = busmod.Bus(
             busmod.session_config(
                 cfg.connect, cfg.lease_ms, cfg.mode, cfg.credentials or None, role, cfg.ident

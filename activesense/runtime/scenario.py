@@ -17,6 +17,10 @@ from pathlib import Path
 from typing import Any
 
 MODALITIES = ("distance", "bearing", "both")
+RESPAWN = ("never", "on-failure")
+#: the CL update methods of :func:`activesense.cl.cl_update` (its ``METHODS``; a test holds
+#: the two equal, without importing the numerical package here)
+CL_METHODS = ("qr-modified", "qr-standard", "batch", "sequential", "information")
 ROLES = ("tracker", "multistep", "formation", "cl", "replay")
 TARGET_MODELS = ("cv", "static")
 
@@ -75,9 +79,9 @@ class CLSpec:
     sigma_bearing: float = _f("robot-to-robot bearing noise, rad", 0.02, _pos)
     sensing_range: float = _f("robot-to-robot sensing range, m", 50.0, _pos)
     method: str = _f(
-        "CL update method",
+        f"CL update method: one of {', '.join(CL_METHODS)}",
         "qr-modified",
-        lambda v: None if isinstance(v, str) and v else "expected a method name",
+        lambda v: None if v in CL_METHODS else f"expected one of {CL_METHODS}",
     )
     gate_prob: float = _f(
         "chi-square gate probability, 0 = no gate",
@@ -136,6 +140,32 @@ class FormationSpec:
     radius_frac: float = _f("deviation radius r as a fraction of ||p0|| (0.1 in Ch. 2)", 0.1, _frac)
 
 
+def _choice(options):
+    return lambda v: None if v in options else f"expected one of {options}"
+
+
+@dataclass(frozen=True)
+class RespawnSpec:
+    """What the launcher does when a process of the session fails."""
+
+    fusion: str = _f(
+        "the fusion center: never (the session fails) or on-failure (restarted from its last "
+        "checkpoint, up to max_restarts times)",
+        "on-failure",
+        _choice(RESPAWN),
+    )
+    robots: str = _f(
+        "a robot process: never (the session fails) or on-failure (restarted; it rejoins from "
+        "the fusion center's latest posterior of it)",
+        "never",
+        _choice(RESPAWN),
+    )
+    max_restarts: int = _f("restarts of one process at most (then the session fails)", 3, _nonneg)
+    checkpoint: bool = _f(
+        "the fusion center writes its checkpoint (its belief) each step, for a restart", True
+    )
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One session: the team, the target, the CL and ring parameters, the clock."""
@@ -156,6 +186,12 @@ class Scenario:
     ring: RingSpec = field(default_factory=RingSpec, metadata={"doc": "[ring]"})
     robots: RobotsSpec = field(default_factory=RobotsSpec, metadata={"doc": "[robots]"})
     formation: FormationSpec = field(default_factory=FormationSpec, metadata={"doc": "[formation]"})
+    respawn: RespawnSpec = field(default_factory=RespawnSpec, metadata={"doc": "[respawn]"})
+    secure: bool = _f(
+        "a secure session (what `activesense run --secure` asks for): TLS on every link, "
+        "authenticated processes, access control (default deny)",
+        False,
+    )
     dataset: str = _f("MR.CLAM dataset folder (robots role replay)", "")
     initial_poses: tuple = _f(
         "known initial poses [[x, y, theta], ...], one per robot (empty: the spawn circle)",
@@ -329,10 +365,14 @@ def load(name_or_path: str | Path) -> Scenario:
     if not p.exists():
         raise ScenarioError("<scenario>", f"no file {str(p)!r}")
     try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError("<scenario>", f"{p}: cannot read it ({exc})") from None
+    try:
         if p.suffix == ".json":
-            d = json.loads(p.read_text())
+            d = json.loads(text)
         else:
-            d = tomllib.loads(p.read_text())
+            d = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
         raise ScenarioError("<scenario>", f"{p}: {exc}") from None
     return from_dict(d)

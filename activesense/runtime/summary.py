@@ -1,13 +1,18 @@
 """Reads a session.mcap back: the messages by type and step, and the session summary.
 
 Summary: target RMSE and final trace, per-robot CL RMSE, step latency median and p99,
-messages sent and rejected per process, Gauss-Seidel sweeps per step.
+messages sent and rejected per process (rejected in total and by reason,
+:data:`activesense.runtime.messages.REASONS`), Gauss-Seidel sweeps per step.
+
+A log may hold messages that do not decode (the recorder stores what the wire carried, its
+envelope checked only): they are left out of the summary and counted (``invalid_in_log``), as
+are messages of steps after the session's end (the step of the sim's statistics).
 """
 
 from __future__ import annotations
 
 import json
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -18,19 +23,23 @@ from activesense.runtime import messages as m
 
 def read(path: str | Path, types=None, viz: bool = True) -> dict:
     """``{"wire": [(topic, Envelope)], "json": {topic: [obj]}, "channels": {topic: (encoding,
-    schema name)}}``, in log order. ``types``: decode only these wire message types (the
-    channel's metadata names it); ``viz``: also decode the JSON visualization messages."""
-    wire, js, channels = [], defaultdict(list), {}
+    schema name)}, "invalid": [(topic, reason)]}``, in log order. ``types``: decode only these
+    wire message types (the channel's metadata names it); ``viz``: also decode the JSON
+    visualization messages. Wire messages that do not decode go to ``invalid``."""
+    wire, js, channels, invalid = [], defaultdict(list), {}, []
     with open(path, "rb") as f:
         reader = make_reader(f)
         for schema, channel, msg in reader.iter_messages(log_time_order=False):
             channels[channel.topic] = (channel.message_encoding, schema.name if schema else "")
             if channel.message_encoding == "msgpack":
                 if types is None or channel.metadata.get("type") in types:
-                    wire.append((channel.topic, m.unpack(msg.data)))
+                    try:
+                        wire.append((channel.topic, m.unpack(msg.data)))
+                    except m.MessageError as exc:
+                        invalid.append((channel.topic, exc.reason))
             elif viz:
                 js[channel.topic].append(json.loads(msg.data))
-    return {"wire": wire, "json": dict(js), "channels": channels}
+    return {"wire": wire, "json": dict(js), "channels": channels, "invalid": invalid}
 
 
 def by_type(wire) -> dict:
@@ -51,7 +60,11 @@ SUMMARY_TYPES = ("truth", "posterior", "target_belief", "relative_pose", "stats"
 
 def summarize(path: str | Path) -> dict:
     rec = read(path, types=SUMMARY_TYPES, viz=False)
-    t = by_type(rec["wire"])
+    wire = rec["wire"]
+    ends = [env.step for _, env in wire if env.type == "stats" and env.sender == "sim/0"]
+    if ends:  # the session ends at its statistics' step: later ones are not of it
+        wire = [(k, env) for k, env in wire if env.step <= min(ends)]
+    t = by_type(wire)
     truth = {s: e[0].msg for (_, s), e in t["truth"].items()}
     post = {s: e[0].msg for (_, s), e in t["posterior"].items()}
     bel = {s: e[0].msg for (_, s), e in t["target_belief"].items()}
@@ -90,6 +103,14 @@ def summarize(path: str | Path) -> dict:
         rel.setdefault(str(i), []).append(np.hypot(*(es[0].msg.x[:2] - true_rel)))
     if rel:
         out["follower_rel_rmse"] = {i: _rmse(e) for i, e in sorted(rel.items())}
+    if rec["invalid"] or len(wire) < len(rec["wire"]):
+        out["invalid_in_log"] = {
+            "count": len(rec["invalid"]) + len(rec["wire"]) - len(wire),
+            "by_reason": dict(
+                Counter(r for _, r in rec["invalid"])
+                + Counter({"future-step": len(rec["wire"]) - len(wire)})
+            ),
+        }
     stats = {s: e[0].msg for (s, _), e in t["stats"].items()}
     sim = stats.get("sim/0")
     if sim is not None and sim.latency_ns.size:
@@ -105,6 +126,7 @@ def summarize(path: str | Path) -> dict:
             "sent": st.sent,
             "received": st.received,
             "rejected": st.rejected,
+            "rejected_by_reason": _reasons(st.reasons),
             "timeouts": st.timeouts,
             "cpu_s": round(st.cpu_s, 3),
         }
@@ -119,6 +141,15 @@ def summarize(path: str | Path) -> dict:
             "histogram": {str(v): int((sw == v).sum()) for v in np.unique(sw)},
         }
     return out
+
+
+def _reasons(text: str) -> dict:
+    """The reason -> count map of a Stats message ({} if it does not parse)."""
+    try:
+        d = json.loads(text)
+    except ValueError:
+        return {}
+    return {str(k): int(v) for k, v in sorted(d.items())} if isinstance(d, dict) else {}
 
 
 def table(summary: dict) -> tuple[list[str], list[list]]:
@@ -139,4 +170,13 @@ def table(summary: dict) -> tuple[list[str], list[list]]:
         rows.append(["GSR sweeps per step (max)", summary["sweeps"]["max"]])
     for s, c in summary.get("messages", {}).items():
         rows.append([f"{s} sent/rejected", f"{c['sent']}/{c['rejected']}"])
+    total: Counter = Counter()
+    for c in summary.get("messages", {}).values():
+        total.update(c.get("rejected_by_reason", {}))
+    if total:
+        rows.append(["rejected, all processes", sum(total.values())])
+        text = ", ".join(f"{r} {n}" for r, n in sorted(total.items(), key=lambda x: -x[1]))
+        rows.append(["rejected by reason", text])
+    if "invalid_in_log" in summary:
+        rows.append(["log messages left out (invalid)", summary["invalid_in_log"]["count"]])
     return ["quantity", "value"], rows

@@ -11,27 +11,94 @@ from hypothesis.extra import numpy as hnp
 
 from activesense.runtime import messages as m
 
+ROBOTS = (0, 1, 2, 3)
+LANDMARKS = 5
+
+
+def _pd(rng, d):
+    """A random symmetric positive definite d x d matrix."""
+    A = rng.standard_normal((d, d))
+    return A @ A.T + 0.1 * np.eye(d)
+
+
+def _rows(rng, ids, k):
+    """k rows [id, range > 0, bearing] with ids drawn from ``ids``."""
+    return np.column_stack(
+        [rng.choice(ids, size=k), rng.uniform(0.1, 50.0, k), rng.uniform(-np.pi, np.pi, k)]
+    ).reshape(k, 3)
+
+
+def valid_example(cls, rng, n=3):
+    """A random message of type ``cls`` that passes every check of a codec whose session has
+    robots ROBOTS and a map of LANDMARKS landmarks (n: the size of its symbolic dimensions)."""
+    f = rng.standard_normal
+    ids = np.sort(rng.choice(ROBOTS, size=min(n, len(ROBOTS)), replace=False)).astype(np.int64)
+    if cls is m.Odometry:
+        return m.Odometry(v=f(n), omega=f(n), dt=rng.uniform(0.0, 0.5, n))
+    if cls in (m.Measurements, m.RobotMeasurements):
+        return cls(
+            rel=_rows(rng, list(ROBOTS), n),
+            target=rng.uniform(0.1, 3.0, int(rng.integers(0, 3))),
+            landmarks=_rows(rng, list(range(LANDMARKS)), int(rng.integers(0, n + 1))),
+        )
+    if cls is m.Truth:
+        return m.Truth(ids=ids, poses=f((ids.size, 3)), target=f(4))
+    if cls is m.RobotState:
+        return m.RobotState(pose=f(3), cov=_pd(rng, 3), phi=f((3, 3)))
+    if cls is m.Posterior:
+        d = 3 * ids.size
+        return m.Posterior(
+            ids=ids,
+            x=f((ids.size, 3)),
+            P=_pd(rng, d),
+            accepted=int(rng.integers(0, 9)),
+            rejected=int(rng.integers(0, 9)),
+        )
+    if cls is m.TargetBelief:
+        order = rng.permutation(ids).astype(np.int64)
+        return m.TargetBelief(
+            x_post=f(4),
+            P_post=_pd(rng, 4),
+            x_pred=f(4),
+            P_pred=_pd(rng, 4),
+            order=order,
+            cs=f((order.size, 2)),
+            objective0=float(rng.uniform(0, 9)),
+            max_sweeps=int(rng.integers(1, 5)),
+            rtol=float(rng.uniform(0.001, 0.5)),
+        )
+    if cls is m.Proposal:
+        mm = max(1, ids.size)
+        return m.Proposal(
+            sweep=int(rng.integers(0, 4)),
+            turn=int(rng.integers(0, mm)),
+            s=f(2),
+            ss=f((mm, 2)),
+            objective=float(rng.uniform(0, 9)),
+            prev_objective=float(rng.uniform(0, 9)),
+            done=bool(rng.integers(0, 2)),
+        )
+    if cls is m.Command:
+        return m.Command(position=f(2))
+    if cls is m.RelativePose:
+        return m.RelativePose(x=f(3), P=_pd(rng, 3))
+    if cls is m.Stats:
+        return m.Stats(
+            sent=int(rng.integers(0, 99)),
+            received=int(rng.integers(0, 99)),
+            rejected=int(rng.integers(0, 99)),
+            reasons=json.dumps({"duplicate": 2}),
+            timeouts=0,
+            late=1,
+            cpu_s=float(rng.uniform(0, 9)),
+            latency_ns=rng.integers(0, 10**9, n).astype(np.int64),
+            sweeps=rng.integers(0, 5, n).astype(np.int64),
+        )
+    raise AssertionError(f"no example of {cls.TYPE}: add one")
+
 
 def _example(cls, rng, n=3):
-    vals = {}
-    for name, spec in m.specs(cls).items():
-        if spec.kind == "array":
-            shape = tuple(n if isinstance(d, str) else d for d in spec.shape)
-            if spec.dtype == "i8":
-                vals[name] = rng.integers(-5, 5, size=shape).astype(np.int64)
-            else:
-                vals[name] = rng.standard_normal(shape)
-        elif spec.kind == "float":
-            vals[name] = float(rng.standard_normal())
-        elif spec.kind == "int":
-            vals[name] = int(rng.integers(0, 100))
-        elif spec.kind == "bool":
-            vals[name] = True
-        else:
-            vals[name] = "x"
-    if cls is m.Posterior:
-        vals["P"] = rng.standard_normal((3 * n, 3 * n))
-    return cls(**vals)
+    return valid_example(cls, rng, n)
 
 
 @pytest.mark.parametrize("cls", list(m.MESSAGE_TYPES.values()), ids=list(m.MESSAGE_TYPES))

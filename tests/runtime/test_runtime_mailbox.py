@@ -1,0 +1,293 @@
+"""Mailbox: bad messages interleaved into a recorded valid stream change nothing of what the
+waits return; stale, future (beyond the window), duplicate, key-mismatched messages and an
+overfull store are rejected by reason; a joining process keeps the newest steps only."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+from test_runtime_fuzz import MUTATORS
+
+from activesense.runtime import inprocess
+from activesense.runtime import messages as m
+from activesense.runtime import scenario as sc
+from activesense.runtime.mailbox import FUTURE_WINDOW, Mailbox, Timeout
+
+SESSION = "inprocess"
+STEPS = 5
+
+quiet = logging.getLogger("test.mailbox")
+quiet.propagate = False
+quiet.addHandler(logging.NullHandler())
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """Every wire message of a short default session, (key, payload) in log order."""
+    out = tmp_path_factory.mktemp("stream")
+    scn = sc.load("default").with_overrides(steps=STEPS, seed=2)
+    inprocess.run(scn, out, session=SESSION)
+    items = []
+    with open(out / "session.mcap", "rb") as f:
+        for _, channel, msg in make_reader(f).iter_messages(log_time_order=False):
+            if channel.message_encoding == "msgpack":
+                items.append((channel.topic, msg.data))
+    return scn, items
+
+
+def _codec(scn) -> m.Codec:
+    return m.Codec.for_scenario(scn, SESSION, "recorder/0", quiet)
+
+
+def _by_step(items):
+    out: dict[int, list] = {}
+    for key, payload in items:
+        out.setdefault(m.unpack(payload).step, []).append((key, payload))
+    return out
+
+
+def _script(items):
+    """The waits a receiver of the whole stream makes, per step: ``wait`` for every type sent
+    once per sender, ``next`` as many times as messages were sent of a type some sender sends
+    more than once (proposals; the sim's odometry and measurements, one per robot)."""
+    ops: dict[int, list] = {}
+    for _, payload in items:
+        env = m.unpack(payload)
+        ops.setdefault(env.step, []).append((env.type, env.sender))
+    script = {}
+    for k, pairs in ops.items():
+        counts = Counter(pairs)
+        steps_ops = []
+        for typ in dict.fromkeys(t for t, _ in pairs):
+            senders = {s for t, s in pairs if t == typ}
+            if any(counts[(typ, s)] > 1 for s in senders):
+                steps_ops.append(("next", typ, senders, sum(counts[(typ, s)] for s in senders)))
+            else:
+                steps_ops.append(("wait", typ, senders, 1))
+        script[k] = steps_ops
+    return script
+
+
+def _fingerprint(env: m.Envelope) -> tuple:
+    body = m.to_body(env.msg)
+    return (env.type, env.session, env.step, env.stamp, env.sender, repr(sorted(body.items())))
+
+
+def _run(mail: Mailbox, steps: dict[int, list], script: dict[int, list]) -> list:
+    """Feed each step's samples, then make that step's waits; what every wait returned."""
+    results = []
+    for k in sorted(steps):
+        for item in steps[k]:
+            mail.box.put(item)
+        for op, typ, senders, count in script.get(k, []):
+            cls = m.MESSAGE_TYPES[typ]
+            if op == "wait":
+                got = mail.wait(cls, k, senders, time.monotonic())
+                results.append((k, typ, sorted((s, _fingerprint(e)) for s, e in got.items())))
+            else:
+                for _ in range(count):
+                    env = mail.next(cls, k, senders, time.monotonic())
+                    results.append((k, typ, _fingerprint(env)))
+        while mail._take_in(0.0):  # what came after the step's last wanted message
+            pass
+        mail.advance(k + 1)
+    return results
+
+
+def _junk(draw, steps: dict[int, list], k: int, scn) -> list:
+    """Bad samples for step k: malformed payloads (every fuzz kind, on valid messages of this
+    and earlier steps), exact duplicates, stale and future copies, key mismatches."""
+    pool = [it for j in sorted(steps) if j <= k for it in steps[j]]
+    junk = []
+    for _ in range(draw(st.integers(5, 25))):
+        key, payload = draw(st.sampled_from(pool))
+        env = m.unpack(payload)
+        cls = m.MESSAGE_TYPES[env.type]
+        kind = draw(st.sampled_from([*MUTATORS, "duplicate", "future", "stale", "key"]))
+        if kind == "duplicate":
+            junk.append((key, payload))
+            continue
+        if kind in ("future", "stale"):
+            step = k + FUTURE_WINDOW + draw(st.integers(1, 3)) if kind == "future" else None
+            if step is None:
+                if k == 0:
+                    continue
+                step = draw(st.integers(0, k - 1))
+            bad = m.encode(env.msg, session=SESSION, step=step, sender=env.sender)
+            junk.append((key, bad))
+            continue
+        if kind == "key":
+            other = [kk for kk, p in pool if m.unpack(p).sender != env.sender]
+            junk.append((draw(st.sampled_from(other)), payload))
+            continue
+        got = _MUT[kind](draw, cls, env.msg, env.step, payload)
+        if got is None or got[2]:  # not applicable, or a decode option: not a payload fault
+            continue
+        junk.append((key, _retarget(got[0])))
+    return junk
+
+
+def _retarget(payload: bytes) -> bytes:
+    """The fuzz payloads are of session 'fz' and its senders: make the valid parts ours."""
+    import msgpack
+
+    try:
+        env = msgpack.unpackb(payload)
+    except Exception:
+        return payload
+    if isinstance(env, dict) and env.get("session") == "fz":
+        env["session"] = SESSION
+    return msgpack.packb(env, use_bin_type=True)
+
+
+_MUT = MUTATORS
+
+
+@pytest.fixture(scope="module")
+def clean(recorded):
+    scn, items = recorded
+    mail = Mailbox(_codec(scn))
+    steps = _by_step(items)
+    res = _run(mail, steps, _script(items))
+    assert mail.codec.rejected == 0 and mail.codec.received == len(items)
+    return res
+
+
+def test_recorded_stream_alone(recorded, clean):
+    scn, items = recorded
+    n_waits = sum(len(r[2]) if isinstance(r[2], list) else 1 for r in clean)
+    assert n_waits == len(items)  # every message was returned by exactly one wait
+
+
+@settings(
+    max_examples=12,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=list(HealthCheck),
+)
+@given(data=st.data())
+def test_bad_messages_change_nothing_of_the_valid_stream(recorded, clean, data):
+    scn, items = recorded
+    steps = _by_step(items)
+    mixed: dict[int, list] = {}
+    n_bad = 0
+    for k in sorted(steps):
+        junk = _junk(data.draw, steps, k, scn)
+        n_bad += len(junk)
+        seq = list(steps[k])
+        for item in junk:  # each at a random place among the step's valid samples; a copy
+            # comes after its original (a rogue copies what it saw)
+            lo = seq.index(item) + 1 if item in seq else 0
+            seq.insert(data.draw(st.integers(lo, len(seq))), item)
+        mixed[k] = seq
+    mail = Mailbox(_codec(scn))
+    assert _run(mail, mixed, _script(items)) == clean
+    # every bad sample rejected once (an exact duplicate: it, or the original after it)
+    assert mail.codec.rejected == n_bad, dict(mail.codec.reasons)
+    assert mail.codec.received == len(items)
+
+
+# --------------------------------------------------------------------------------------------
+# The Mailbox's own rejections
+# --------------------------------------------------------------------------------------------
+
+
+def _cmd(k, sender="robot/0", x=1.0, stamp=None):
+    return m.encode(
+        m.Command(position=np.array([x, 0.0])), session="s", step=k, sender=sender, stamp=stamp
+    )
+
+
+def _mail(**kw):
+    codec = m.Codec(
+        "s",
+        "sim/0",
+        quiet,
+        members=m.session_members(range(3)),
+        robot_ids=range(3),
+        max_step=1000,
+    )
+    return Mailbox(codec, **kw)
+
+
+KEY0 = "activesense/s/robot/0/command"
+
+
+def test_window_bounds_the_future():
+    mail = _mail(window=4)
+    assert mail.put(KEY0, _cmd(4)) is not None  # floor 0 + 4: kept
+    assert mail.ahead is None
+    assert mail.put(KEY0, _cmd(5)) is None
+    assert mail.codec.reasons == Counter({"future-step": 1}) and mail.ahead == 5
+    assert mail.put(KEY0, b"\xc1") is None and mail.ahead == 5  # only valid ones tell
+    mail.advance(2)
+    assert mail.put(KEY0, _cmd(6)) is not None and mail.put(KEY0, _cmd(1)) is None
+    assert mail.codec.reasons["stale-step"] == 1
+    assert mail.wait_one(m.Command, 4, "robot/0", time.monotonic()).step == 4
+    assert mail.codec.received == 2 and mail.codec.rejected == 3
+
+
+def test_duplicates_key_mismatch_and_strangers():
+    mail = _mail()
+    p = _cmd(0)
+    assert mail.put(KEY0, p) is not None
+    assert mail.put(KEY0, p) is None  # exact duplicate
+    assert mail.put("activesense/s/robot/1/command", _cmd(0)) is None  # robot/0 on robot/1's key
+    assert mail.put("activesense/s/hw/0/odometry", _cmd(0, x=2.0)) is None
+    assert mail.put(KEY0, _cmd(0, x=3.0)) is not None  # another command of step 0
+    assert mail.put("activesense/s/robot/2/command", _cmd(0, "robot/2")) is not None
+    got = mail.wait(m.Command, 0, {"robot/0"}, time.monotonic())
+    assert got["robot/0"].msg.position[0] == 1.0  # the first; the second: duplicate
+    assert mail.codec.reasons == Counter({"duplicate": 2, "key": 2, "unexpected-sender": 1})
+    assert mail.codec.received == 1 and mail._n_kept == 0
+    mail.advance(1)
+    assert mail.put(KEY0, p) is None and mail.codec.reasons["stale-step"] == 1
+
+
+def test_the_same_payload_after_it_was_taken_is_a_duplicate():
+    mail = _mail()
+    p = _cmd(0)
+    mail.put(KEY0, p)
+    assert mail.next(m.Command, 0, {"robot/0"}, time.monotonic()).step == 0
+    assert mail.put(KEY0, p) is None and mail.codec.reasons == Counter({"duplicate": 1})
+    with pytest.raises(Timeout):
+        mail.next(m.Command, 0, {"robot/0"}, time.monotonic())
+
+
+def test_kept_store_is_bounded():
+    mail = _mail(max_kept=3)
+    for i in range(5):
+        mail.put(KEY0, _cmd(1, x=float(i)))
+    assert mail._n_kept == 3 and mail.codec.reasons == Counter({"kept-full": 2})
+    mail.advance(2)  # the three never waited for: stale
+    assert mail._n_kept == 0 and mail.codec.reasons["stale-step"] == 3
+    assert mail.codec.received == 0 and mail.codec.rejected == 5
+
+
+def test_joining_takes_any_step_and_keeps_the_newest():
+    mail = _mail(window=2, joining=True)
+    for k in (40, 41, 90, 91, 92):
+        assert mail.put(KEY0, _cmd(k)) is not None
+    assert sorted(k for _, k in mail._kept) == [91, 92]
+    assert mail.codec.reasons == Counter({"stale-step": 3})
+    assert mail.newest_step(m.Command) == 92
+    mail.advance(92)  # joined: the window applies again
+    assert mail.put(KEY0, _cmd(95)) is None and mail.codec.reasons["future-step"] == 1
+    assert mail.put(KEY0, _cmd(1001)) is None  # the session's last step is 1000
+
+
+def test_a_respawned_process_joins(monkeypatch):
+    monkeypatch.setenv("ACTIVESENSE_RESTARTS", "1")
+    assert _mail().joining and _mail().put(KEY0, _cmd(500)) is not None
+    monkeypatch.setenv("ACTIVESENSE_RESTARTS", "0")
+    assert not _mail().joining and _mail().put(KEY0, _cmd(500)) is None
+    monkeypatch.delenv("ACTIVESENSE_RESTARTS")
+    assert not _mail().joining
