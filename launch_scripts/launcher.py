@@ -391,6 +391,25 @@ def watch(children: list[Child], scn=None, log_dir: Path | None = None) -> list[
     return Watch(children, scn, log_dir or Path(".")).run()
 
 
+def _kernels_cached() -> bool:
+    """Have the numba kernels (cache=True) been compiled on this machine already?"""
+    root = Path(__file__).resolve().parents[1] / "activesense"
+    return all(any((root / pkg / "__pycache__").glob("_kernel*.nbi")) for pkg in ("cl", "tracking"))
+
+
+def compile_kernels_once(scn) -> None:
+    """On a machine where the kernels were never compiled, compile them here, once, before
+    the processes start (each would otherwise compile the same kernels at the same time)."""
+    if _kernels_cached():
+        return
+    from activesense.runtime import session as ss
+
+    print("activesense run: compiling the numba kernels (first run here, once) ...",
+          file=sys.stderr)  # fmt: skip
+    for role in ("sim", "robot"):  # the robot's warm-up runs the fusion step too
+        ss.warm_up(scn, role)
+
+
 def _write_events(out: Path, watcher: Watch) -> None:
     if watcher.events:
         common.write_json(out / "process_events.json", watcher.events)
@@ -432,6 +451,7 @@ def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
     old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     old_term = signal.signal(signal.SIGTERM, on_term)
     try:
+        compile_kernels_once(scn)
         children = spawn_session(scn_path, sid, scn, endpoint, out, args, sim, credentials)
         watcher = Watch(children, scn, out / "logs")
         failed = watcher.run()

@@ -13,6 +13,12 @@ Relative and landmark measurements take the compact form of :func:`fused_step_re
 and one index per pair, 56 bytes, against about 230 bytes and two passes for the two CSR
 products of the generic path: at N = 1000, about 10 ms per step instead of about 28 ms).
 
+Above the per-step kernels, the whole loop of Algorithm 6 is compiled as one function
+(:func:`mhqr`; ``activesense.cl.qr._mhqr`` drives the same steps from Python and is its
+reference), and so is the measurement side of the QR-compressed update (:func:`cl_whiten`:
+blocks, residuals, NIS, gate, whitening), so that ``cl_update(method="qr-modified")`` at the
+team sizes of the runtime (N = 3..20) is a handful of calls instead of a few hundred.
+
 Dependency note (documented deviation, shared with ``tracking/_kernel.py`` and
 ``formation/_kernel.py``): ARCHITECTURE.md lets the numerical packages import only numpy, scipy
 and the standard library. numba is pure computation (no I/O, no clocks, no messaging); its only
@@ -234,6 +240,502 @@ def fused_step_rel(ha, hb, hD, ptr, obs, tb, tD, g, k, vk, y):
         y[ia + 2] += sh
 
 
+_EPS = np.finfo(np.float64).eps
+_RECOMPUTE = np.sqrt(_EPS)  # xLAQP2's tol3z, as in activesense.cl.qr
+
+
+@njit(**_JIT)
+def relative_form(a, b, W, n):
+    """The arrays of :func:`fused_step_rel` built from the blocks, or ``ok = False``.
+
+    Compiled form of ``activesense.cl.qr._BlockKernels._relative_form``: applies when every
+    pair is a relative measurement (``B = [-A[:, :2], 0]`` exactly) or a landmark one
+    (``B = 0``, observed robot replaced by the dummy robot ``n / 3``). Head: the first
+    ``min(P, (n - 1) // 2 + 1)`` pairs in row order; tail: the rest, stably sorted by observer
+    (a counting sort), in runs ``ptr[r]:ptr[r + 1]`` of observer ``obs[r]``.
+
+    Returns ``(ok, ha, hb, hD, ptr, obs, tb, tD)``.
+    """
+    P = a.shape[0]
+    ok = True
+    for p in range(P):
+        w = W[p]
+        lm = w[3] == 0.0 and w[4] == 0.0 and w[5] == 0.0
+        lm = lm and w[9] == 0.0 and w[10] == 0.0 and w[11] == 0.0
+        rel = w[5] == 0.0 and w[11] == 0.0 and w[3] == -w[0] and w[4] == -w[1]
+        rel = rel and w[9] == -w[6] and w[10] == -w[7]
+        if not (lm or rel):
+            ok = False
+            break
+    if not ok:
+        e = np.zeros(0, dtype=np.int64)
+        return False, e, e, np.zeros(0), np.zeros(1, dtype=np.int64), e, e, np.zeros(0)
+    a3 = np.empty(P, dtype=np.int64)
+    b3 = np.empty(P, dtype=np.int64)
+    D = np.empty(6 * P)
+    for p in range(P):
+        w = W[p]
+        lm = w[3] == 0.0 and w[4] == 0.0 and w[5] == 0.0
+        lm = lm and w[9] == 0.0 and w[10] == 0.0 and w[11] == 0.0
+        rel = w[5] == 0.0 and w[11] == 0.0 and w[3] == -w[0] and w[4] == -w[1]
+        rel = rel and w[9] == -w[6] and w[10] == -w[7]
+        a3[p] = 3 * a[p]
+        b3[p] = n if (lm and not rel) else 3 * b[p]
+        o = 6 * p
+        D[o] = -w[0]
+        D[o + 1] = -w[1]
+        D[o + 2] = w[2]
+        D[o + 3] = -w[6]
+        D[o + 4] = -w[7]
+        D[o + 5] = w[8]
+    ph = min(P, (n - 1) // 2 + 1)
+    nr = n // 3
+    count = np.zeros(nr + 1, dtype=np.int64)
+    for p in range(ph, P):
+        count[a3[p] // 3 + 1] += 1
+    runs = 0
+    for r in range(nr):
+        if count[r + 1]:
+            runs += 1
+        count[r + 1] += count[r]
+    obs = np.empty(runs, dtype=np.int64)
+    ptr = np.empty(runs + 1, dtype=np.int64)
+    q = 0
+    for r in range(nr):
+        if count[r + 1] > count[r]:
+            obs[q] = 3 * r
+            ptr[q] = count[r]
+            q += 1
+    ptr[runs] = P - ph
+    nt = P - ph
+    tb = np.empty(nt, dtype=np.int64)
+    tD = np.empty(6 * nt)
+    for p in range(ph, P):
+        r = a3[p] // 3
+        d = count[r]
+        count[r] += 1
+        tb[d] = b3[p]
+        for i in range(6):
+            tD[6 * d + i] = D[6 * p + i]
+    return True, a3[:ph].copy(), b3[:ph].copy(), D[: 6 * ph].copy(), ptr, obs, tb, tD
+
+
+@njit(**_JIT)
+def _top_dense(a, b, W, n, top):
+    """Rows ``0 .. top - 1`` of ``H``, dense (``top`` x ``n``), duplicate columns summed."""
+    out = np.zeros((top, n))
+    for r in range(top):
+        p = r // 2
+        o = 6 * (r % 2)
+        ia = 3 * a[p]
+        ib = 3 * b[p]
+        w = W[p]
+        for t in range(3):
+            out[r, ia + t] += w[o + t]
+            out[r, ib + t] += w[o + 3 + t]
+    return out
+
+
+@njit(**_JIT)
+def _tail_sq(a, b, W, g, k):
+    """``||(H g)[k + 1:]||^2`` without forming ``H g``."""
+    s = 0.0
+    for p in range((k + 1) // 2, a.shape[0]):
+        ia = 3 * a[p]
+        ib = 3 * b[p]
+        w = W[p]
+        for q in range(2):
+            if 2 * p + q <= k:
+                continue
+            o = 6 * q
+            u = (
+                w[o] * g[ia]
+                + w[o + 1] * g[ia + 1]
+                + w[o + 2] * g[ia + 2]
+                + w[o + 3] * g[ib]
+                + w[o + 4] * g[ib + 1]
+                + w[o + 5] * g[ib + 2]
+            )
+            s += u * u
+    return s
+
+
+@njit(**_JIT)
+def _flush(G, Gp, Dp, t, rows, lo):
+    """Apply the pending rank-one updates: ``G[:rows, lo:] -= Gp[:t, :rows]^T Dp[:t, lo:]``.
+
+    The product is one BLAS ``dgemm`` (as in the Python loop): a rank-``t`` update written
+    as loops runs 4-8 times slower at N = 1000 (about 55 ms against 7 ms per flush).
+    """
+    if rows == 0 or lo >= G.shape[1]:
+        return
+    A = np.ascontiguousarray(Gp[:t, :rows].T)
+    B = np.ascontiguousarray(Dp[:t, lo:])
+    C = np.dot(A, B)
+    n = G.shape[1]
+    for i in range(rows):
+        for j in range(lo, n):
+            G[i, j] -= C[i, j - lo]
+
+
+@njit(**_JIT)
+def _gamma_t_x(G, X0, X1, b0, b1, k):
+    """``[b0, b1][k + 1:] = G[:k, k + 1:]^T [X0, X1][:k]``, four rows of ``G`` per pass (the
+    accumulators are read and written once per four rows: faster than BLAS dgemm here)."""
+    n = G.shape[1]
+    for j in range(k + 1, n):
+        b0[j] = 0.0
+        b1[j] = 0.0
+    i = 0
+    while i + 3 < k:
+        p0, p1, p2, p3 = X0[i], X0[i + 1], X0[i + 2], X0[i + 3]
+        q0, q1, q2, q3 = X1[i], X1[i + 1], X1[i + 2], X1[i + 3]
+        for j in range(k + 1, n):
+            g0 = G[i, j]
+            g1 = G[i + 1, j]
+            g2 = G[i + 2, j]
+            g3 = G[i + 3, j]
+            b0[j] += (g0 * p0 + g1 * p1) + (g2 * p2 + g3 * p3)
+            b1[j] += (g0 * q0 + g1 * q1) + (g2 * q2 + g3 * q3)
+        i += 4
+    while i < k:
+        x0 = X0[i]
+        x1 = X1[i]
+        for j in range(k + 1, n):
+            b0[j] += G[i, j] * x0
+            b1[j] += G[i, j] * x1
+        i += 1
+
+
+@njit(**_JIT)
+def mhqr(a, b, W, n, tol, block):
+    """Algorithm 6 on the 2 x 3 blocks, the whole loop compiled.
+
+    The same steps, in the same order, as ``activesense.cl.qr._mhqr`` with the block kernels
+    (its reference): Businger-Golub pivoting on the downdated norms (Line 7), ``u_1`` and
+    the fused pass ``H^T v`` (Eqs. 5.48, 5.51), ``delta`` and the row ``s`` of ``R`` (Eqs.
+    5.51-5.52) with the rank-one updates of ``Gamma`` (Eq. 5.56) queued ``block`` at a time,
+    the norm downdate (Lines 13-15) and xLAQP2's recomputation. Only the summation order of
+    the dense products differs (loops instead of BLAS).
+
+    Parameters
+    ----------
+    a, b : (P,) int32 ndarray
+        Robots of the blocks (:class:`~activesense.cl.qr.PairBlocks`), ``2 P >= n``.
+    W : (P, 12) ndarray
+        The blocks, ``[A[0], B[0], A[1], B[1]]`` per pair.
+    n : int
+        Columns of ``H`` (a multiple of 3).
+    tol : float
+        Column-norm threshold; negative: the default ``max(m, n) eps max(1, max_j ||h_j||)``.
+    block : int
+        Pending rank-one updates of ``Gamma`` applied together (>= 1).
+
+    Returns
+    -------
+    RPt : (n, n) ndarray
+        ``R Pi^T``: the rows of ``R`` with the columns in ``H``'s order (``R =
+        RPt[:rank][:, perm]``, ``H[:, perm] = Q R``), rows ``rank..`` zero; the update of
+        Eq. (5.14) uses it as it is.
+    perm : (n,) int64 ndarray
+    rank, recomputed : int
+    tol : float
+        The threshold used.
+    """
+    m = 2 * a.shape[0]
+    c = col_norms_sq(a, b, W, n)
+    ok, ha, hb, hD, ptr, obs, tb, tD = relative_form(a, b, W, n)
+    if tol < 0.0:
+        cmax = 0.0
+        for j in range(n):
+            cmax = max(cmax, c[j])
+        tol = max(m, n) * _EPS * max(np.sqrt(cmax), 1.0)
+    tol2 = tol * tol
+    c_exact = c.copy()
+    top = min(m, n)
+    Htop = _top_dense(a, b, W, n, top)
+    perm = np.arange(n)
+    G = np.zeros((n, n))
+    Gp = np.zeros((block, n))
+    Dp = np.zeros((block, n))
+    t = 0
+    lo = n
+    Rfull = np.zeros((n, n))
+    g = np.zeros(n + 3)  # the last 3: the dummy robot of the landmark rows, always 0
+    y = np.zeros(n + 3)
+    yp = np.zeros(n)
+    gamma = np.zeros(n)
+    X0 = np.zeros(n)
+    X1 = np.zeros(n)
+    b0 = np.zeros(n)
+    b1 = np.zeros(n)
+    recomputed = 0
+    rank = 0
+    for k in range(n):
+        p = k
+        best = c[k]
+        for j in range(k + 1, n):
+            if c[j] > best:
+                best = c[j]
+                p = j
+        if not np.sqrt(max(c[p], 0.0)) > tol:
+            break
+        if p != k:  # Line 7
+            perm[k], perm[p] = perm[p], perm[k]
+            c[k], c[p] = c[p], c[k]
+            c_exact[k], c_exact[p] = c_exact[p], c_exact[k]
+            for i in range(k):
+                G[i, k], G[i, p] = G[i, p], G[i, k]
+            for tt in range(t):
+                Dp[tt, k], Dp[tt, p] = Dp[tt, p], Dp[tt, k]
+            lo = min(lo, k)
+        for i in range(k):
+            gamma[i] = G[i, k]
+        for tt in range(t):
+            d = Dp[tt, k]
+            if d != 0.0:
+                for i in range(k):
+                    gamma[i] -= Gp[tt, i] * d
+        # Line 8, Eq. (5.48): g = [gamma; 1] in H's column order; u_1 = row k of H g.
+        for i in range(k):
+            g[perm[i]] = gamma[i]
+        g[perm[k]] = 1.0
+        u1 = row_dot(a, b, W, g, k)
+        # Line 9, Eqs. (5.24), (5.26)
+        cstar = c[k]
+        norm = np.sqrt(cstar)
+        r = -norm if u1 >= 0.0 else norm
+        beta = 1.0 / (cstar + abs(u1) * norm)
+        v1 = u1 - r
+        Rfull[k, perm[k]] = r
+        rank = k + 1
+        if k + 1 == n:
+            break
+        # Line 10, Eq. (5.51): one fused pass, y = H^T v.
+        if ok:
+            fused_step_rel(ha, hb, hD, ptr, obs, tb, tD, g, k, v1, y)
+        else:
+            fused_step(a, b, W, g, k, v1, y)
+        for i in range(k + 1):
+            g[perm[i]] = 0.0
+        for j in range(n):
+            yp[j] = beta * y[perm[j]]
+        if k:
+            # Eqs. (5.51)-(5.52): Gamma_bar^T [delta_1, rho_1 - v1 delta_1], pending applied.
+            for i in range(k):
+                X0[i] = yp[i]
+                X1[i] = Htop[k, perm[i]] - v1 * yp[i]
+            _gamma_t_x(G, X0, X1, b0, b1, k)
+            for tt in range(t):
+                z0 = 0.0
+                z1 = 0.0
+                for i in range(k):
+                    z0 += Gp[tt, i] * X0[i]
+                    z1 += Gp[tt, i] * X1[i]
+                for j in range(k + 1, n):
+                    b0[j] -= Dp[tt, j] * z0
+                    b1[j] -= Dp[tt, j] * z1
+            # Line 12, Eq. (5.56): the rank-one modification gamma delta^T, queued.
+            for i in range(k):
+                Gp[t, i] = gamma[i]
+            for i in range(k, n):
+                Gp[t, i] = 0.0
+            for j in range(k + 1):
+                Dp[t, j] = 0.0
+            for j in range(k + 1, n):
+                delta = yp[j] + b0[j]
+                s = Htop[k, perm[j]] - v1 * yp[j] + b1[j]
+                Dp[t, j] = delta
+                G[k, j] = -delta  # Eq. (5.56): last row of Gamma^(l)
+                Rfull[k, perm[j]] = s  # Line 11
+                c[j] -= s * s  # Lines 13-15
+            t += 1
+            lo = min(lo, k + 1)
+        else:
+            for j in range(k + 1, n):
+                s = Htop[k, perm[j]] - v1 * yp[j]
+                G[k, j] = -yp[j]
+                Rfull[k, perm[j]] = s
+                c[j] -= s * s
+        if t == block:
+            _flush(G, Gp, Dp, t, k, lo)
+            t = 0
+            lo = n
+        # xLAQP2: recompute norms that lost accuracy to downdating (see activesense.cl.qr).
+        for j in range(k + 1, n):
+            if c[j] <= _RECOMPUTE * c_exact[j] and c_exact[j] > tol2:
+                if t:
+                    _flush(G, Gp, Dp, t, k, lo)
+                    t = 0
+                    lo = n
+                for i in range(k + 1):
+                    g[perm[i]] = G[i, j]
+                g[perm[j]] = 1.0
+                c[j] = _tail_sq(a, b, W, g, k)
+                c_exact[j] = c[j]
+                for i in range(k + 1):
+                    g[perm[i]] = 0.0
+                g[perm[j]] = 0.0
+                recomputed += 1
+    return Rfull, perm, rank, recomputed, tol
+
+
+_PI = np.pi
+_TWO_PI = 2.0 * np.pi
+
+
+@njit(**_JIT)
+def _wrap(a):
+    """``activesense.estimation.angles.wrap_angle`` of one float: (-pi, pi]."""
+    w = (a + _PI) % _TWO_PI - _PI  # numba's float % is numpy's mod (Python semantics)
+    return w + _TWO_PI if w <= -_PI else w
+
+
+@njit(**_JIT)
+def cl_whiten(x, P, obs, tgt, n_rel, lm_pos, z, Rn, thr):
+    """The measurement side of the QR-compressed CL update, one pass over the measurements.
+
+    Per measurement ``k`` (relative ones ``k < n_rel``: robot ``obs[k]`` sees robot
+    ``tgt[k]``; landmark ones: robot ``obs[k]`` sees the point ``lm_pos[k - n_rel]``): the
+    blocks ``Psi``, ``Upsilon`` of Eqs. (5.4)-(5.5) at the prior (``Upsilon = 0`` for a
+    landmark), the residual ``z - h`` with the bearing wrapped (Eq. 5.2), the NIS
+    ``r^T (H_k P H_k^T + C_k)^{-1} r`` against the prior and the gate ``nis <= thr``; for an
+    accepted one the whitening by ``L_k^{-1}``, ``C_k = L_k L_k^T`` (Cholesky), with the
+    relative identity ``Psi_w[:, :2] = -Upsilon_w[:, :2]`` kept exact. The same quantities as
+    the numpy path of ``activesense.cl.update.cl_update`` (its reference in the tests).
+
+    Returns
+    -------
+    ok : bool
+        False if a measurement joins two coincident positions (nothing else is valid then).
+    nis : (M,) ndarray
+    accepted : (M,) bool ndarray
+    a, b : (Pp,) int32 ndarray; W : (Pp, 12) ndarray
+        The accepted whitened blocks as :class:`~activesense.cl.qr.PairBlocks` arrays
+        (landmark rows: ``b = a``, ``B = 0``), zero pairs appended up to ``2 Pp >= n`` rows.
+    rw : (2 K,) ndarray
+        The accepted whitened residuals.
+    Htr : (n,) ndarray
+        ``H_w^T r_w`` (Eq. 5.15).
+    """
+    n = x.shape[0]
+    M = obs.shape[0]
+    nis = np.zeros(M)
+    acc = np.zeros(M, dtype=np.bool_)
+    blk = np.zeros((M, 12))
+    res = np.zeros((M, 2))
+    ok = True
+    K = 0
+    for k in range(M):
+        ia = 3 * obs[k]
+        rel = k < n_rel
+        if rel:
+            ib = 3 * tgt[k]
+            tx = x[ib]
+            ty = x[ib + 1]
+        else:
+            ib = ia
+            tx = lm_pos[k - n_rel, 0]
+            ty = lm_pos[k - n_rel, 1]
+        dx = tx - x[ia]
+        dy = ty - x[ia + 1]
+        r2 = dx * dx + dy * dy
+        if not r2 > 0.0:
+            ok = False
+            break
+        r = np.sqrt(r2)
+        e0 = dx / r
+        e1 = dy / r
+        q0 = -dy / r2
+        q1 = dx / r2
+        res[k, 0] = z[k, 0] - np.hypot(dx, dy)
+        res[k, 1] = _wrap(z[k, 1] - _wrap(np.arctan2(dy, dx) - x[ia + 2]))
+        # H_k (2 x 6 on the columns [ia..ia+2, ib..ib+2]) and S = H_k P_sub H_k^T + C_k.
+        h = blk[k]
+        h[0] = -e0
+        h[1] = -e1
+        h[6] = -q0
+        h[7] = -q1
+        h[8] = -1.0
+        if rel:
+            h[3] = e0
+            h[4] = e1
+            h[9] = q0
+            h[10] = q1
+        T = np.zeros((2, 6))
+        for q in range(2):
+            for j in range(6):
+                cj = ia + j if j < 3 else ib + j - 3
+                acc_ = 0.0
+                for i in range(6):
+                    ci = ia + i if i < 3 else ib + i - 3
+                    acc_ += h[6 * q + i] * P[ci, cj]
+                T[q, j] = acc_
+        S00 = Rn[k, 0, 0]
+        S01 = Rn[k, 0, 1]
+        S10 = Rn[k, 1, 0]
+        S11 = Rn[k, 1, 1]
+        for j in range(6):
+            S00 += T[0, j] * h[j]
+            S01 += T[0, j] * h[6 + j]
+            S10 += T[1, j] * h[j]
+            S11 += T[1, j] * h[6 + j]
+        det = S00 * S11 - S01 * S10
+        r0 = res[k, 0]
+        r1 = res[k, 1]
+        nis[k] = (r0 * (S11 * r0 - S01 * r1) + r1 * (S00 * r1 - S10 * r0)) / det
+        acc[k] = nis[k] <= thr
+        K += acc[k]
+    Pp = max(K, (n + 1) // 2)
+    a_out = np.zeros(Pp, dtype=np.int32)
+    b_out = np.zeros(Pp, dtype=np.int32)
+    W = np.zeros((Pp, 12))
+    rw = np.zeros(2 * K)
+    Htr = np.zeros(n)
+    if not ok:
+        return False, nis, acc, a_out, b_out, W, rw, Htr
+    p = 0
+    for k in range(M):
+        if not acc[k]:
+            continue
+        ia = 3 * obs[k]
+        rel = k < n_rel
+        ib = 3 * tgt[k] if rel else ia
+        # C_k = L L^T, L^{-1} = [[l0, 0], [l1, l2]].
+        c00 = np.sqrt(Rn[k, 0, 0])
+        c10 = Rn[k, 1, 0] / c00
+        c11 = np.sqrt(Rn[k, 1, 1] - c10 * c10)
+        l0 = 1.0 / c00
+        l1 = -c10 / (c00 * c11)
+        l2 = 1.0 / c11
+        h = blk[k]
+        w = W[p]
+        for j in range(6):
+            w[j] = l0 * h[j]
+            w[6 + j] = l1 * h[j] + l2 * h[6 + j]
+        if rel:
+            w[0] = -w[3]
+            w[1] = -w[4]
+            w[6] = -w[9]
+            w[7] = -w[10]
+        else:
+            for j in range(3, 6):
+                w[j] = 0.0
+                w[6 + j] = 0.0
+        v0 = l0 * res[k, 0]
+        v1 = l1 * res[k, 0] + l2 * res[k, 1]
+        rw[2 * p] = v0
+        rw[2 * p + 1] = v1
+        for j in range(3):
+            Htr[ia + j] += w[j] * v0 + w[6 + j] * v1
+            if rel:
+                Htr[ib + j] += w[3 + j] * v0 + w[9 + j] * v1
+        a_out[p] = obs[k]
+        b_out[p] = ib // 3
+        p += 1
+    return True, nis, acc, a_out, b_out, W, rw, Htr
+
+
 def warm_up():
     """Compile (or load from the cache) every kernel on a tiny problem."""
     a = np.zeros(1, dtype=np.int32)
@@ -250,3 +752,17 @@ def warm_up():
     y = np.zeros(9)
     g = np.ones(9)
     fused_step_rel(i3, i3 + 3, D, np.array([0, 1]), i3, i3 + 3, D, g, 0, 1.0, y)
+    a2 = np.array([0, 0], dtype=np.int32)
+    b2 = np.array([1, 1], dtype=np.int32)
+    W2 = np.zeros((2, 12))
+    W2[:, 0] = W2[:, 8] = 1.0
+    W2[:, 3] = -1.0
+    mhqr(a2, b2, W2, 6, -1.0, 32)  # the relative form
+    W2[:, 5] = 1.0
+    mhqr(a2, b2, W2, 6, -1.0, 32)  # the general one (the same compiled code)
+    x = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+    i1 = np.zeros(2, dtype=np.int64)
+    i1[1] = 1
+    Rn = np.zeros((2, 2, 2))
+    Rn[:, 0, 0] = Rn[:, 1, 1] = 1.0
+    cl_whiten(x, np.eye(6), i1, i1[::-1].copy(), 1, np.ones((1, 2)), np.ones((2, 2)), Rn, np.inf)

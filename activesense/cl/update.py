@@ -14,6 +14,10 @@ round-off:
   Standard (Algorithm 5) Householder QR, then ``P+ = P - P Pi R^T Sigma^{-1} R Pi^T P`` with
   ``Sigma = R Pi^T P Pi R^T + I`` (Eq. 5.14) and ``x+ = x + P+ H^T z~`` (Eq. 5.15).
 
+``"qr-modified"`` runs compiled end to end (``_qr_modified``: blocks, residuals, NIS, gate
+and whitening in one pass, then the whole Algorithm 6 in one call, then Eq. 5.14 with LAPACK);
+the numpy path below computes the same and is its reference in the tests.
+
 The measurement noise of each measurement is whitened first (``C_n = I`` as in the
 dissertation), so any 2 x 2 positive definite ``R`` per measurement is accepted. Bearing
 residuals are wrapped to (-pi, pi]. Optional chi-square gating drops a measurement whose own
@@ -33,6 +37,8 @@ from functools import lru_cache
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
 
 from activesense.cl.measurement import (
     landmark_blocks,
@@ -262,6 +268,10 @@ def cl_update(
                 f"lm indices out of range: robots < {N}, landmarks < {len(landmarks)}, got "
                 f"{lm.robots.max()} and {lm.landmarks.max()}"
             )
+    if method == "qr-modified":
+        out = _qr_modified(x, P, rel, lm, landmarks, gate_prob)
+        if out is not None:
+            return out
     poses = x.reshape(N, 3)
     blocks, cols, resid, noise = _blocks_and_cols(poses, rel, lm, landmarks)
     M = len(resid)
@@ -333,6 +343,73 @@ def cl_update(
         x_new = x + P_new @ (Hw.T @ np.r_[rw, np.zeros(Hw.shape[0] - len(rw))])  # Eq. (5.15)
     P_new = 0.5 * (P_new + P_new.T)
     return CLUpdateResult(wrap_states(x_new), P_new, nis, accepted, int(rank))
+
+
+def _c(a):
+    """``a`` as a writable C-contiguous float64 array (one compiled signature of the kernels)."""
+    if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, dtype=np.float64, order="C")
+
+
+def _qr_modified(x, P, rel, lm, landmarks, gate_prob):
+    """``method="qr-modified"`` with the measurement side and Algorithm 6 compiled.
+
+    The same computation as the general path below (which the tests hold it to): blocks,
+    residuals, NIS, gate and whitening in one pass (:func:`activesense.cl._kernel.cl_whiten`),
+    the whole Modified Householder QR in one call (:func:`activesense.cl._kernel.mhqr`, as
+    :func:`~activesense.cl.qr.modified_householder_qr_blocks`), then Eqs. (5.14)-(5.15) with
+    LAPACK's Cholesky. Returns None when a measurement joins two coincident positions: the
+    general path then raises its error.
+    """
+    from activesense.cl import _kernel  # numba: imported on first use
+
+    n_rel = 0 if rel is None else len(rel)
+    n_lm = 0 if lm is None else len(lm)
+    M = n_rel + n_lm
+    if M == 0:
+        return CLUpdateResult(x.copy(), P.copy(), np.zeros(0), np.zeros(0, bool), 0)
+    if n_lm:
+        obs = np.concatenate([rel.pairs[:, 0], lm.robots]) if n_rel else lm.robots
+        tgt = np.concatenate([rel.pairs[:, 1], lm.robots]) if n_rel else lm.robots
+        z = np.concatenate([rel.z, lm.z]) if n_rel else lm.z
+        Rn = np.concatenate([rel.R, lm.R]) if n_rel else lm.R
+        lm_pos = _c(landmarks[lm.landmarks])
+    else:
+        obs, tgt, z, Rn = rel.pairs[:, 0], rel.pairs[:, 1], rel.z, rel.R
+        lm_pos = _NO_LANDMARKS
+    thr = np.inf if gate_prob is None else _chi2_threshold(float(gate_prob))
+    Pc = _c(P)
+    ok, nis, accepted, a, b, W, rw, Htr = _kernel.cl_whiten(
+        _c(x), Pc, _i64(obs), _i64(tgt), n_rel, lm_pos, _c(z), _c(Rn), thr
+    )
+    if not ok:
+        return None
+    if not len(rw):
+        return CLUpdateResult(wrap_states(x), P.copy(), nis, accepted, 0)
+    n = len(x)
+    Rt, _, rank, _, _ = _kernel.mhqr(a, b, W, n, -1.0, 32)
+    Rt = Rt[:rank]  # R Pi^T
+    RP = Rt @ Pc
+    Sigma = RP @ Rt.T  # Eq. (5.14)
+    Sigma.flat[:: rank + 1] += 1.0
+    cS, info = _potrf(Sigma, lower=False, overwrite_a=True)
+    if info:
+        raise np.linalg.LinAlgError(f"Sigma of Eq. (5.14) is not positive definite (potrf {info})")
+    Kt, _ = _potrs(cS, RP, lower=False)
+    P_new = Pc - RP.T @ Kt
+    x_new = x + P_new @ Htr  # Eq. (5.15)
+    P_new += P_new.T
+    P_new *= 0.5
+    x_new[2::3] = wrap_angle(x_new[2::3])
+    return CLUpdateResult(x_new, P_new, nis, accepted, int(rank))
+
+
+_NO_LANDMARKS = np.zeros((0, 2))
+
+
+def _i64(a):
+    return a if a.dtype == np.int64 and a.flags.c_contiguous else np.ascontiguousarray(a, np.int64)
 
 
 @lru_cache(maxsize=64)

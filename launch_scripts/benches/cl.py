@@ -6,7 +6,10 @@
   (:func:`activesense.cl.modified_householder_qr_blocks`, the path ``cl_update`` uses);
 * the Modified Householder QR at N = 1000: runtime (goal < 60 s; dissertation 343 s) and peak
   memory (goal < 4 GB), measured in a child process (peak RSS) and with tracemalloc;
-* a full CL update at N = 100 with all pairs: sequential EKF / QR-compressed (goal >= 10x).
+* a full CL update at N = 100 with all pairs: sequential EKF / QR-compressed (goal >= 10x);
+* the fusion center's call at N = 3, 10, 20 (all pairs, the runtime's noise, chi2 gate):
+  ``cl_update`` batch EKF / qr-modified, median of ``--small-calls`` calls each (no goal: the
+  runtime's step budget is 15 ms end to end; the QR update should stay well under 1 ms).
 
 BLAS is pinned to one thread (``--threads``, default 1: ``OPENBLAS_NUM_THREADS`` and friends
 are set before numpy is imported) so that CPU seconds are comparable across the cases.
@@ -27,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--big-n", type=int, default=1000, help="team size of the large MHQR run")
     parser.add_argument("--skip-big", action="store_true", help="skip the N = 1000 run")
     parser.add_argument("--threads", type=int, default=1, help="BLAS threads (default 1)")
+    parser.add_argument(
+        "--small-calls", type=int, default=200, help="calls per case of the small-N rows"
+    )
     add_output_arguments(parser, "results/bench-cl")
 
 
@@ -172,6 +178,36 @@ def main(args: argparse.Namespace) -> int:
     rows.append(
         ["sequential EKF / QR update, N=100", c_seq, c_qr, c_seq / c_qr, w_seq / w_qr, ">= 10x"]
     )
+    # The fusion center's call at runtime team sizes (activesense.runtime.session.fusion_step):
+    # all pairs within range, the scenario's noise broadcast, chi2 gate at 0.99.
+    for N in (3, 10, 20):
+        x = np.c_[rng.uniform(0, 20, (N, 2)), rng.uniform(-np.pi, np.pi, N)].ravel()
+        A = rng.standard_normal((3 * N, 3 * N)) * 0.05
+        P = A @ A.T + 0.01 * np.eye(3 * N)
+        pairs = all_pairs(N)
+        z = relative_predict(x.reshape(N, 3), pairs) + rng.normal(0, 0.02, (len(pairs), 2))
+        R = np.broadcast_to(np.diag([0.05**2, 0.02**2]), (len(pairs), 2, 2))
+        rel = RelativeObservations(pairs, z, R)
+        for method in ("qr-modified", "batch"):  # warm: caches, first-call imports
+            cl_update(x, P, rel, method=method, gate_prob=0.99)
+        w_qr, c_qr = _median_time(
+            lambda x=x, P=P, rel=rel: cl_update(x, P, rel, method="qr-modified", gate_prob=0.99),
+            args.small_calls,
+        )
+        w_b, c_b = _median_time(
+            lambda x=x, P=P, rel=rel: cl_update(x, P, rel, method="batch", gate_prob=0.99),
+            args.small_calls,
+        )
+        results[f"update_small_N{N}"] = {
+            "batch_cpu_s": c_b,
+            "qr_modified_cpu_s": c_qr,
+            "batch_wall_s": w_b,
+            "qr_modified_wall_s": w_qr,
+            "ratio_cpu": c_b / c_qr,
+            "ratio_wall": w_b / w_qr,
+            "calls": args.small_calls,
+        }
+        rows.append([f"batch EKF / QR update, N={N}", c_b, c_qr, c_b / c_qr, w_b / w_qr, "-"])
     if not args.skip_big:
         ctx = mp.get_context("spawn")
         q = ctx.Queue()

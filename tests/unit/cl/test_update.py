@@ -177,3 +177,94 @@ def test_no_measurements_returns_prior():
     x, P = np.array([0.0, 0, 0, 1, 0, 0]), np.eye(6)
     res = cl_update(x, P)
     assert np.array_equal(res.x, x) and np.array_equal(res.P, P) and res.rank == 0
+
+
+# --- The compiled qr-modified path (update._qr_modified) against the general numpy path.
+
+
+def _general_path(monkeypatch, *args, **kw):
+    """cl_update by its general numpy path (blocks, NIS, gate and whitening in numpy, CSR
+    H, scipy Cholesky), the compiled shortcut ``_qr_modified`` disabled."""
+    from activesense.cl import update
+
+    with monkeypatch.context() as m:
+        m.setattr(update, "_qr_modified", lambda *a: None)
+        return update.cl_update(*args, **kw)
+
+
+@pytest.mark.parametrize("gate", [None, 0.9], ids=["no-gate", "gate"])
+@pytest.mark.parametrize(
+    "case",
+    [dict(), dict(n_pairs=7), dict(n_pairs=3, n_lm=0), dict(n_pairs=0), dict(N=12, n_lm=6)],
+    ids=["all", "subset", "few", "lm-only", "N12"],
+)
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_compiled_qr_path_equals_general_path(monkeypatch, case, gate, seed):
+    x, P, rel, lm, L = _problem(seed, **case)
+    if case.get("n_pairs") == 0:
+        rel = RelativeObservations(np.zeros((0, 2), int), [], [])
+    fast = cl_update(x, P, rel, lm, L, method="qr-modified", gate_prob=gate)
+    ref = _general_path(monkeypatch, x, P, rel, lm, L, method="qr-modified", gate_prob=gate)
+    assert np.array_equal(fast.accepted, ref.accepted)
+    assert np.allclose(fast.nis, ref.nis, rtol=1e-10, atol=0)
+    assert fast.rank == ref.rank
+    assert np.abs(fast.x - ref.x).max() < 1e-11
+    assert np.abs(fast.P - ref.P).max() < 1e-11
+    assert np.array_equal(fast.P, fast.P.T)
+    if gate is not None:
+        batch = cl_update(x, P, rel, lm, L, method="batch", gate_prob=gate)
+        assert np.abs(fast.x - batch.x).max() < 1e-9 and np.abs(fast.P - batch.P).max() < 1e-9
+
+
+def test_runtime_input_layouts():
+    """The runtime's inputs (read-only broadcast noise, pairs as a column view, P from a
+    transpose): same result as plain contiguous copies, inputs untouched."""
+    x, P, rel, lm, L = _problem(4, N=6, n_lm=0)
+    R = np.broadcast_to(np.diag([0.05**2, 0.02**2]), (len(rel), 2, 2))
+    rel_b = RelativeObservations(rel.pairs, rel.z, R)
+    rel_c = RelativeObservations(rel.pairs.copy(), rel.z.copy(), np.array(R))
+    Pt = np.asfortranarray(P)
+    x0, P0 = x.copy(), P.copy()
+    a = cl_update(x, Pt, rel_b, method="qr-modified", gate_prob=0.99)
+    b = cl_update(x.copy(), P.copy(), rel_c, method="qr-modified", gate_prob=0.99)
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.P, b.P)
+    assert np.array_equal(x, x0) and np.array_equal(P, P0)
+
+
+def test_qr_modified_coincident_robots_raise():
+    x = np.array([1.0, 2.0, 0.0, 1.0, 2.0, 0.3])
+    rel = RelativeObservations([[0, 1]], [[1.0, 0.0]], [np.eye(2)])
+    with pytest.raises(ValueError, match="coincident"):
+        cl_update(x, np.eye(6), rel, method="qr-modified")
+
+
+def test_runtime_warm_up_compiles_the_cl_kernels():
+    """session.warm_up("fusion") loads (or compiles) the kernels cl_update calls, with the
+    argument types of the session's own calls: no compilation is left for step 0."""
+    import subprocess
+    import sys
+
+    code = """
+import numpy as np
+from activesense.cl import _kernel as k
+from activesense.runtime import scenario, session as ss
+scn = scenario.load("default").with_overrides({"cl.gate_prob": 0.99}, robots_count=5)
+fns = (k.cl_whiten, k.mhqr)
+assert all(not f.signatures for f in fns)
+ss.warm_up(scn, "fusion")
+after = [len(f.signatures) for f in fns]
+rng = np.random.default_rng(7)
+world = ss.sim_init(scn, rng)
+fs = ss.fusion_init(scn)
+filters = [ss.robot_init(scn, i) for i in scn.robot_ids]
+one = (np.array([0.1]), np.array([0.01]), np.array([0.1]))
+for _ in range(3):
+    filters = [ss.robot_propagate(scn, f, *one) for f in filters]
+    fs, out = ss.fusion_step(scn, fs, filters, ss.sim_sense(scn, world, rng))
+    assert out.accepted > 0
+print(after, [len(f.signatures) for f in fns])
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=True
+    ).stdout.split("\n")[-2]
+    assert out == "[1, 1] [1, 1]", out
