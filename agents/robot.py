@@ -75,15 +75,15 @@ class Robot:
         e.g. while its link was down)."""
         deadline = self.ctx.deadline(self.k) if deadline is None else deadline
         needed = set(needed)
-        while True:
-            self._check(needed)
-            self.behind(ahead)
+        while True:  # who left and where the session is: looked at only while nothing comes
             now = time.monotonic()
             try:
                 return self.mail.wait_one(cls, self.k, sender, min(deadline, now + POLL)).msg
             except pr.Timeout:
                 if time.monotonic() >= deadline:
                     raise
+            self._check(needed)
+            self.behind(ahead)
 
     def behind(self, ahead: int = 0) -> None:
         """Raise Behind if odometry of a step beyond this one + ``ahead`` is waiting (before
@@ -95,8 +95,6 @@ class Robot:
 
     def next_turn(self, senders: set[str], needed, deadline: float) -> m.Envelope:
         while True:
-            self._check(needed)
-            self.behind()
             try:
                 return self.mail.next(
                     m.Proposal, self.k, senders, min(deadline, time.monotonic() + POLL)
@@ -104,6 +102,8 @@ class Robot:
             except pr.Timeout:
                 if time.monotonic() >= deadline:
                     raise
+            self._check(needed)
+            self.behind()
 
     def newest_step(self, cls) -> int | None:
         """The newest step of which a ``cls`` message is waiting (after taking in all that

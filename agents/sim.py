@@ -28,6 +28,9 @@ def expected_members(scn) -> list[tuple[str, str]]:
 
 #: how often a wait looks at who is up, s
 POLL = 0.05
+#: how long a suspect robot (up, but silent by an earlier deadline) is waited for once the
+#: others' commands are in, s
+SUSPECT_GRACE = 0.2
 
 
 def wait_for_team(ctx: Context) -> busmod.AliveSet:
@@ -53,8 +56,9 @@ def wait_commands(mail, alive, k: int, robots: dict, deadline: float, suspects=(
     while True:
         need = (set(robots) & up_names(alive)) - extra - set(got)
         if not need:
-            if extra - set(got):
-                got.update(mail.wait(m.Command, k, extra - set(got), 0.0))
+            if extra - set(got):  # a short grace for the suspects, then on without them
+                until = min(deadline, time.monotonic() + SUSPECT_GRACE)
+                got.update(mail.wait(m.Command, k, extra - set(got), until))
             return got
         step = POLL if not extra else 0.002
         got.update(

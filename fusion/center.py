@@ -32,8 +32,11 @@ from activesense.runtime.process import Context, ProcessConfig, run_main
 
 RESTARTS_ENV = "ACTIVESENSE_RESTARTS"
 POLL = 0.05
-#: slice of a wait while a suspect robot's messages may come too (none is waited for)
+#: slice of a wait while a suspect robot's messages may come too
 FAST_POLL = 0.002
+#: how long a suspect (up, but silent by an earlier deadline) is waited for once the others
+#: are in, s: it is heard from again as soon as it answers, and costs at most this a step
+SUSPECT_GRACE = 0.2
 _OUT_FIELDS = ("x", "P", "x_post", "P_post", "x_pred", "P_pred", "order", "cs")
 
 
@@ -125,8 +128,9 @@ class Fusion:
         while True:
             need = {pr.sender("robot", i) for i in want & self.present(k)} - set(got)
             if not need:
-                if extra - set(got):
-                    got.update(self.mail.wait(cls, k, extra - set(got), 0.0))
+                if extra - set(got):  # a short grace for the suspects, then on without them
+                    until = min(deadline, time.monotonic() + SUSPECT_GRACE)
+                    got.update(self.mail.wait(cls, k, extra - set(got), until))
                 return got
             now = time.monotonic()
             step = POLL if not extra else FAST_POLL
@@ -150,6 +154,9 @@ class Fusion:
             except pr.Timeout:
                 if members - self.present(k):
                     return 0
+                newest = self.newest_step(m.RobotState)
+                if newest is not None and newest > k:  # the ring ended while this process was
+                    return 0  # down (a respawn): the robots report the next step already
                 if time.monotonic() >= deadline:
                     raise
                 continue

@@ -410,6 +410,55 @@ def compile_kernels_once(scn) -> None:
         ss.warm_up(scn, role)
 
 
+class StepProgress:
+    """A progress bar of the session's steps on stderr, from the sim's truth messages seen by
+    the embedded router (nothing without one, or with ``quiet``)."""
+
+    def __init__(self, router, sid: str, total: int, quiet: bool):
+        import threading
+
+        self.step = -1
+        self.stop = threading.Event()
+        self.thread = None
+        self.sub = None
+        if router is None or quiet or total < 1:
+            return
+        from activesense.runtime import messages as m
+        from activesense.runtime import protocol as pr
+
+        def on_truth(sample) -> None:
+            try:
+                self.step = max(self.step, m.unpack_header(sample.payload.to_bytes()).step)
+            except Exception:  # noqa: BLE001 - the bar only: the session's checks count it
+                pass
+
+        self.sub = router.declare_subscriber(pr.k_truth(sid), on_truth)
+        self.thread = threading.Thread(target=self._draw, args=(total,), daemon=True)
+        self.thread.start()
+
+    def _draw(self, total: int) -> None:
+        def steps():
+            done = 0
+            while done < total and not self.stop.is_set():
+                while done < min(self.step, total):
+                    done += 1
+                    yield done
+                self.stop.wait(0.1)
+
+        for _ in common.progress(steps(), total=total, desc="session"):
+            pass
+
+    def close(self) -> None:
+        self.stop.set()
+        if self.thread is not None:
+            self.thread.join(timeout=1.0)
+        if self.sub is not None:
+            try:
+                self.sub.undeclare()
+            except Exception:  # noqa: BLE001 - the router may be closing
+                pass
+
+
 def _write_events(out: Path, watcher: Watch) -> None:
     if watcher.events:
         common.write_json(out / "process_events.json", watcher.events)
@@ -452,9 +501,13 @@ def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
     old_term = signal.signal(signal.SIGTERM, on_term)
     try:
         compile_kernels_once(scn)
+        bar = StepProgress(router, sid, scn.steps, quiet=args.quiet or args.json)
         children = spawn_session(scn_path, sid, scn, endpoint, out, args, sim, credentials)
         watcher = Watch(children, scn, out / "logs")
-        failed = watcher.run()
+        try:
+            failed = watcher.run()
+        finally:
+            bar.close()
         children = watcher.children
         _write_events(out, watcher)
     except KeyboardInterrupt:

@@ -193,14 +193,31 @@ def config_from_args(args: argparse.Namespace, role: str | None = None) -> zenoh
     )
 
 
-class Inbox:
-    """Samples of one subscription, handed to the process's thread; waits have deadlines."""
+#: samples an inbox holds before it drops what comes (a process far behind, or a flood)
+INBOX_LIMIT = 20_000
 
-    def __init__(self):
-        self._q: queue.Queue = queue.Queue()
+
+class Inbox:
+    """Samples of one subscription, handed to the process's thread; waits have deadlines.
+
+    Bounded: when ``limit`` samples are waiting, a new one is dropped (never blocking Zenoh's
+    thread), counted in ``dropped`` and logged (the first, then every tenfold)."""
+
+    def __init__(self, limit: int = INBOX_LIMIT):
+        self._q: queue.Queue = queue.Queue(maxsize=int(limit))
+        self.dropped = 0
 
     def put(self, item) -> None:
-        self._q.put(item)
+        try:
+            self._q.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+            if self.dropped in (1, 10, 100, 1000, 10_000) or self.dropped % 100_000 == 0:
+                import logging
+
+                logging.getLogger("activesense.runtime.bus").error(
+                    "inbox full (%d samples): %d dropped so far", self._q.maxsize, self.dropped
+                )
 
     def get(self, deadline: float):
         """Next item, or None when ``deadline`` (time.monotonic()) passes first."""

@@ -86,3 +86,12 @@ def test_no_credentials_means_a_plain_client(router):
         alive = bus.AliveSet().attach(b, "s4")
         a.token(keys.alive("s4", "robot", 1))
         assert alive.wait_for([("robot", "1")], timeout=10) == set()
+
+
+def test_an_inbox_is_bounded_and_counts_what_it_drops():
+    box = bus.Inbox(limit=3)
+    for i in range(5):
+        box.put(i)
+    assert box.dropped == 2
+    got = [box.get(time.monotonic() + 0.1) for _ in range(4)]
+    assert got == [0, 1, 2, None]
