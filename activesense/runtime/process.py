@@ -120,7 +120,15 @@ class Context:
         self.bus.close()
 
     def announce(self) -> None:
-        """Declare this process's liveliness token (after its subscriptions)."""
+        """Declare this process's liveliness token (after its subscriptions and warm-up).
+
+        Everything loaded so far (numpy, scipy, numba, zenoh: hundreds of thousands of
+        objects) is moved out of the garbage collector's generations first (``gc.freeze``):
+        a full collection over them costs tens of milliseconds, in the middle of a step."""
+        import gc
+
+        gc.collect()
+        gc.freeze()
         self.bus.token(keys.alive(self.cfg.session, self.role, self.cfg.ident))
 
     def deadline(self, step: int) -> float:
