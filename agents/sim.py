@@ -49,25 +49,12 @@ def up_names(alive: busmod.AliveSet) -> set[str]:
 
 def wait_commands(mail, alive, k: int, robots: dict, deadline: float, suspects=()) -> dict:
     """Every command of step k from the robots that are up (one that leaves is not waited
-    for: it holds its position, its hardware stays where it is); from the ``suspects`` (up,
-    but silent at an earlier deadline) what they sent by then, without waiting for them."""
-    got: dict = {}
-    extra = set(suspects)
-    while True:
-        need = (set(robots) & up_names(alive)) - extra - set(got)
-        if not need:
-            if extra - set(got):  # a short grace for the suspects, then on without them
-                until = min(deadline, time.monotonic() + SUSPECT_GRACE)
-                got.update(mail.wait(m.Command, k, extra - set(got), until))
-            return got
-        step = POLL if not extra else 0.002
-        got.update(
-            mail.wait(
-                m.Command, k, need | (extra - set(got)), min(deadline, time.monotonic() + step)
-            )
-        )
-        if time.monotonic() >= deadline:
-            return got
+    for: it holds its position, its hardware stays where it is), and from the ``suspects``
+    what they send by then (:meth:`activesense.runtime.mailbox.Mailbox.wait_up`)."""
+    return mail.wait_up(
+        m.Command, k, lambda: set(robots) & up_names(alive), deadline, suspects, POLL,
+        SUSPECT_GRACE,
+    )  # fmt: skip
 
 
 def main(config: ProcessConfig) -> None:

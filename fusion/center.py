@@ -32,8 +32,6 @@ from activesense.runtime.process import Context, ProcessConfig, run_main
 
 RESTARTS_ENV = "ACTIVESENSE_RESTARTS"
 POLL = 0.05
-#: slice of a wait while a suspect robot's messages may come too
-FAST_POLL = 0.002
 #: how long a suspect (up, but silent by an earlier deadline) is waited for once the others
 #: are in, s: it is heard from again as soon as it answers, and costs at most this a step
 SUSPECT_GRACE = 0.2
@@ -120,23 +118,17 @@ class Fusion:
         write_json_atomic(Path(self.ctx.cfg.out) / MEMBERSHIP, self.events)
 
     def wait_all(self, cls, k, want: set[int], deadline: float, also=()) -> dict[str, m.Envelope]:
-        """A ``cls`` of step k from each robot of ``want`` that stays up (sliced waits), and
-        from the robots of ``also`` (suspects: up but silent at an earlier deadline) what they
-        sent by then, without waiting for them."""
-        got: dict[str, m.Envelope] = {}
-        extra = {pr.sender("robot", i) for i in also}
-        while True:
-            need = {pr.sender("robot", i) for i in want & self.present(k)} - set(got)
-            if not need:
-                if extra - set(got):  # a short grace for the suspects, then on without them
-                    until = min(deadline, time.monotonic() + SUSPECT_GRACE)
-                    got.update(self.mail.wait(cls, k, extra - set(got), until))
-                return got
-            now = time.monotonic()
-            step = POLL if not extra else FAST_POLL
-            got.update(self.mail.wait(cls, k, need | (extra - set(got)), min(deadline, now + step)))
-            if time.monotonic() >= deadline:
-                return got
+        """A ``cls`` of step k from each robot of ``want`` that stays up, and from the robots
+        of ``also`` (suspects) what they send by then (:meth:`Mailbox.wait_up`)."""
+        return self.mail.wait_up(
+            cls,
+            k,
+            lambda: {pr.sender("robot", i) for i in want & self.present(k)},
+            deadline,
+            {pr.sender("robot", i) for i in also},
+            POLL,
+            SUSPECT_GRACE,
+        )
 
     def newest_step(self, cls) -> int | None:
         return self.mail.newest_step(cls)

@@ -184,6 +184,30 @@ class Mailbox:
             if not self._take_in(deadline) and time.monotonic() >= deadline:
                 return got
 
+    def wait_up(
+        self, cls, step: int, up, deadline: float, suspects=(), poll=0.05, grace=0.2
+    ) -> dict[str, m.Envelope]:
+        """One ``cls`` of ``step`` from every sender of ``up()`` (called again every ``poll``
+        s: who is up now, so that one that leaves is no longer waited for), and from the
+        ``suspects`` (up, but silent by an earlier deadline) what they send by then and at
+        most ``grace`` s after the others: they are heard from again as soon as they answer,
+        and cost at most ``grace`` a step until then."""
+        got: dict[str, m.Envelope] = {}
+        extra = set(suspects)
+        while True:
+            need = set(up()) - extra - set(got)
+            if not need:
+                if extra - set(got):
+                    until = min(deadline, time.monotonic() + grace)
+                    got.update(self.wait(cls, step, extra - set(got), until))
+                return got
+            # the suspects are in the set, so what they sent is taken, not turned away
+            slice_ = poll if not extra else min(poll, 0.002)
+            senders = need | (extra - set(got))
+            got.update(self.wait(cls, step, senders, min(deadline, time.monotonic() + slice_)))
+            if time.monotonic() >= deadline:
+                return got
+
     def next(self, cls, step: int, senders: set[str], deadline: float) -> m.Envelope:
         """The next message (arrival order) of type ``cls`` at ``step`` from any of ``senders``.
 

@@ -291,3 +291,30 @@ def test_a_respawned_process_joins(monkeypatch):
     assert not _mail().joining and _mail().put(KEY0, _cmd(500)) is None
     monkeypatch.delenv("ACTIVESENSE_RESTARTS")
     assert not _mail().joining
+
+
+def test_wait_up_drops_who_leaves_and_gives_suspects_a_grace_only():
+    """The sim's and the fusion center's wait: senders that leave are not waited for, a silent
+    suspect costs the grace and no more, a suspect that did send is taken."""
+    codec = m.Codec("s", "sim/0", quiet)
+    mail = Mailbox(codec)
+    cmd = m.Command(position=np.zeros(2))
+    for i in (0, 1, 3):
+        mail.put(None, m.encode(cmd, session="s", step=0, sender=f"robot/{i}"))
+    up = {"robot/0", "robot/1", "robot/2", "robot/3", "robot/4"}
+    calls = []
+
+    def who_is_up():  # robot/2 leaves while the wait goes on
+        calls.append(1)
+        if len(calls) > 2:
+            up.discard("robot/2")
+        return up - {"robot/3", "robot/4"}
+
+    t0 = time.monotonic()
+    got = mail.wait_up(
+        m.Command, 0, who_is_up, t0 + 5.0, suspects={"robot/3", "robot/4"}, poll=0.01, grace=0.2
+    )
+    took = time.monotonic() - t0
+    assert set(got) == {"robot/0", "robot/1", "robot/3"}  # robot/3 (suspect) had sent
+    assert 0.2 <= took < 1.0  # robot/2 stopped being waited for; robot/4 got the grace only
+    assert codec.rejected == 0
