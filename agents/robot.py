@@ -15,7 +15,6 @@ fusion center comes back (a new instance), the robot sends it the current step's
 
 from __future__ import annotations
 
-import os
 import time
 
 import numpy as np
@@ -24,10 +23,8 @@ from activesense.runtime import bus as busmod
 from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
 from activesense.runtime import session as ss
+from activesense.runtime.mailbox import restarts
 from activesense.runtime.process import Context, ProcessConfig, run_main
-
-#: environment variable the launcher sets in a respawned process: how many restarts so far
-RESTARTS_ENV = "ACTIVESENSE_RESTARTS"
 
 #: how often a wait looks at the liveliness of the processes it waits on, s
 POLL = 0.05
@@ -89,7 +86,7 @@ class Robot:
         """Raise Behind if odometry of a step beyond this one + ``ahead`` is waiting (before
         its command, a robot can see the next step's odometry only if the sim went on
         without it; after its command, the next step's comes as a matter of course)."""
-        newest = self.newest_step(m.Odometry)
+        newest = self.mail.newest_step(m.Odometry)
         if newest is not None and newest > self.k + ahead:
             raise Behind(f"the session is at step {newest}, this robot at {self.k}")
 
@@ -104,11 +101,6 @@ class Robot:
                     raise
             self._check(needed)
             self.behind()
-
-    def newest_step(self, cls) -> int | None:
-        """The newest step of which a ``cls`` message is waiting (after taking in all that
-        arrived), or None."""
-        return self.mail.newest_step(cls)
 
     # -- the ring ---------------------------------------------------------------------------
 
@@ -164,7 +156,7 @@ def main(config: ProcessConfig) -> None:
         rb.alive.attach(ctx.bus, sid)
         ss.warm_up(scn, "robot")
         filt = ss.robot_init(scn, i)
-        if int(os.environ.get(RESTARTS_ENV, "0") or 0) > 0:
+        if restarts() > 0:
             filt = rejoin(rb, filt)
         ctx.announce()
         team = [pr.FUSION] + [("robot", j) for j in ss.ring_members(scn) if j != i]
@@ -227,7 +219,7 @@ def main(config: ProcessConfig) -> None:
 def catch_up(rb: Robot, exc: Exception) -> bool:
     """After a wait for odometry ran out: jump to the newest step heard of (True), wait on
     while the sim is up (True), or end (False: the sim is gone, the session is over)."""
-    newest = rb.newest_step(m.Odometry)
+    newest = rb.mail.newest_step(m.Odometry)
     if newest is None and (rb.mail.ahead or -1) > rb.k:  # so far ahead the mailbox kept none
         newest = rb.mail.ahead + 1
     if newest is not None and newest > rb.k:
@@ -253,9 +245,9 @@ def rejoin(rb: Robot, filt: ss.OwnFilter) -> ss.OwnFilter:
             rb.ctx.log.warning("restarted after the end of the session: nothing to rejoin")
             rb.k = rb.scn.steps
             return filt
-        step = rb.newest_step(m.Posterior)
-        if step is not None:
-            env = rb.mail._kept[(m.Posterior.TYPE, step)][-1]
+        env = rb.mail.newest(m.Posterior)
+        if env is not None:
+            step = env.step
             rb.k = step + 1
             rb.mail.advance(rb.k)
             rb.ctx.log.warning("rejoined from the posterior of step %d", step)

@@ -28,9 +28,9 @@ from activesense.runtime import bus as busmod
 from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
 from activesense.runtime import session as ss
+from activesense.runtime.mailbox import restarts
 from activesense.runtime.process import Context, ProcessConfig, run_main
 
-RESTARTS_ENV = "ACTIVESENSE_RESTARTS"
 POLL = 0.05
 #: how long a suspect (up, but silent by an earlier deadline) is waited for once the others
 #: are in, s: it is heard from again as soon as it answers, and costs at most this a step
@@ -130,9 +130,6 @@ class Fusion:
             SUSPECT_GRACE,
         )
 
-    def newest_step(self, cls) -> int | None:
-        return self.mail.newest_step(cls)
-
     def ring_end(self, k: int, out: ss.FusionOutput, deadline: float) -> int:
         """Sweeps of the ring at k (0: it did not finish: a member left or the deadline)."""
         members = {int(j) for j in out.order}
@@ -146,7 +143,7 @@ class Fusion:
             except pr.Timeout:
                 if members - self.present(k):
                     return 0
-                newest = self.newest_step(m.RobotState)
+                newest = self.mail.newest_step(m.RobotState)
                 if newest is not None and newest > k:  # the ring ended while this process was
                     return 0  # down (a respawn): the robots report the next step already
                 if time.monotonic() >= deadline:
@@ -170,7 +167,7 @@ def main(config: ProcessConfig) -> None:
         ckpt = checkpoint_path(config.out)
         checkpointing = getattr(getattr(scn, "respawn", None), "checkpoint", True)
         fs, sweeps, k = ss.fusion_init(scn), [], 0
-        restarted = int(os.environ.get(RESTARTS_ENV, "0") or 0) > 0
+        restarted = restarts() > 0
         if restarted and ckpt.exists():
             k0, fs, out, sweeps = read_checkpoint(ckpt)
             k = k0 + 1
@@ -192,7 +189,7 @@ def main(config: ProcessConfig) -> None:
             got_s = fu.wait_all(m.RobotState, k, want, deadline, suspects)
             got_m = fu.wait_all(m.RobotMeasurements, k, set(fu.robots[r] for r in got_s), deadline)
             if not got_s:
-                newest = fu.newest_step(m.RobotState)
+                newest = mail.newest_step(m.RobotState)
                 if newest is not None and newest > k:
                     ctx.log.warning("step %d: nothing heard; the robots are at step %d", k, newest)
                     k = newest

@@ -312,10 +312,6 @@ def _selected(name: str, args) -> bool:
     return (not only or name in only) and name not in skip
 
 
-#: environment variable of a respawned child: how many times it was restarted
-RESTARTS_ENV = "ACTIVESENSE_RESTARTS"
-
-
 def _policy(scn, name: str) -> str:
     """What a failure of child ``name`` does: ``on-failure`` (respawn it), ``never`` (a robot:
     the session goes on without it) or ``stop`` (the session stops, non-zero)."""
@@ -350,6 +346,8 @@ class Watch:
         n = self.restarts.get(c.name, 0) + 1
         self.restarts[c.name] = n
         c.close()
+        from activesense.runtime.mailbox import RESTARTS_ENV
+
         new = Child(c.name, c.argv, self.log_dir, {RESTARTS_ENV: str(n)})
         self.children[self.children.index(c)] = new
         self._event(new, f"respawned ({n})")

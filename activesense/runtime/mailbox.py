@@ -44,6 +44,14 @@ MAX_KEPT = 10_000
 RESTARTS_ENV = "ACTIVESENSE_RESTARTS"
 
 
+def restarts() -> int:
+    """How many times the launcher has respawned this process (0: its first run)."""
+    try:
+        return max(0, int(os.environ.get(RESTARTS_ENV, "0") or 0))
+    except ValueError:
+        return 0
+
+
 class Timeout(RuntimeError):
     """A wait of the step protocol passed its deadline."""
 
@@ -100,7 +108,7 @@ class Mailbox:
         self.window = None if window is None else int(window)
         self.max_kept = int(max_kept)
         if joining is None:
-            joining = (os.environ.get(RESTARTS_ENV, "0") or "0").strip() not in ("0", "")
+            joining = restarts() > 0
         self.joining = bool(joining)
 
     def attach(self, bus, key: str) -> None:
@@ -230,6 +238,12 @@ class Mailbox:
         if sender_name not in got:
             raise Timeout(f"no {cls.TYPE} of step {step} from {sender_name} by the deadline")
         return got[sender_name]
+
+    def newest(self, cls) -> m.Envelope | None:
+        """The newest kept ``cls`` message (of the newest step), after taking in every sample
+        that has arrived; None if there is none."""
+        step = self.newest_step(cls)
+        return None if step is None else self._kept[(cls.TYPE, step)][-1]
 
     def newest_step(self, cls) -> int | None:
         """The newest step of which a ``cls`` message is kept, after taking in every sample
