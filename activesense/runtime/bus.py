@@ -200,33 +200,38 @@ INBOX_LIMIT = 20_000
 class Inbox:
     """Samples of one subscription, handed to the process's thread; waits have deadlines.
 
-    Bounded: when ``limit`` samples are waiting, a new one is dropped (never blocking Zenoh's
-    thread), counted in ``dropped`` and logged (the first, then every tenfold)."""
+    A :class:`queue.SimpleQueue` (put and get in C: a sample costs Zenoh's callback thread
+    and the waiting thread no Python-level lock or condition). Bounded: when ``limit``
+    samples are waiting, a new one is dropped (never blocking Zenoh's thread), counted in
+    ``dropped`` and logged (the first, then every tenfold); with several Zenoh threads
+    putting at once the bound may be passed by one sample per thread."""
 
     def __init__(self, limit: int = INBOX_LIMIT):
-        self._q: queue.Queue = queue.Queue(maxsize=int(limit))
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self.limit = int(limit)
         self.dropped = 0
 
     def put(self, item) -> None:
-        try:
-            self._q.put_nowait(item)
-        except queue.Full:
-            self.dropped += 1
-            if self.dropped in (1, 10, 100, 1000, 10_000) or self.dropped % 100_000 == 0:
-                import logging
+        if self._q.qsize() < self.limit:
+            self._q.put(item)
+            return
+        self.dropped += 1
+        if self.dropped in (1, 10, 100, 1000, 10_000) or self.dropped % 100_000 == 0:
+            import logging
 
-                logging.getLogger("activesense.runtime.bus").error(
-                    "inbox full (%d samples): %d dropped so far", self._q.maxsize, self.dropped
-                )
+            logging.getLogger("activesense.runtime.bus").error(
+                "inbox full (%d samples): %d dropped so far", self.limit, self.dropped
+            )
 
     def get(self, deadline: float):
         """Next item, or None when ``deadline`` (time.monotonic()) passes first."""
+        try:
+            return self._q.get_nowait()
+        except queue.Empty:
+            pass
         timeout = deadline - time.monotonic()
         if timeout <= 0:
-            try:
-                return self._q.get_nowait()
-            except queue.Empty:
-                return None
+            return None
         try:
             return self._q.get(timeout=timeout)
         except queue.Empty:

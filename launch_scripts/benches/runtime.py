@@ -4,8 +4,13 @@ steps run in one process.
 For M = 3, 10, 20 robots (default scenario, trackers with CL), runs a distributed session
 (real processes, embedded router on 127.0.0.1) and its ``--inprocess`` twin with the same seed,
 and prints the per-step latency (sim step start to all commands applied) median and p99 side
-by side, with their ratio: the runtime's own overhead, measured. Then a real-time session of
-20 robot processes at 10 Hz for 600 steps, counting the steps that missed their deadline.
+by side, with their ratio: the runtime's own overhead, measured. Beside each it runs the
+session's transport floor (:mod:`launch_scripts.benches.floor`): the same processes exchanging
+the same messages (the session's payload sizes, its sweeps per step) over the same Zenoh
+configuration with no work at all; distributed / floor is what the runtime's own code costs
+above what the transport and the processes' wake-ups cost by themselves on this machine. Then
+a real-time session of 20 robot processes at 10 Hz for 600 steps, counting the steps that
+missed their deadline, and the floor of that session in real time too (``--no-floor``: none).
 
 ``--secure`` also runs each latency session secure (``activesense run --secure``: mutual TLS,
 user/password, the router's access control; every process a client of the router) and prints
@@ -45,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--realtime-rate", type=float, default=10.0, help="Hz")
     parser.add_argument("--no-realtime", action="store_true", help="skip the real-time session")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--no-floor", action="store_true", help="skip the transport floor beside each session"
+    )
     parser.add_argument(
         "--secure",
         action="store_true",
@@ -167,6 +175,53 @@ def _inprocess(scenario, robots, steps, seed):
     return np.asarray(inprocess.run(scn, None)["latency_ns"]) / 1e6
 
 
+#: samples of the wake-up measurement
+WAKE_SAMPLES = 200
+
+
+def _wake_cost() -> dict:
+    """Median time (us) of one message encode and decode (a robot's state, through its codec)
+    in a hot loop and right after a 10 ms sleep: what the same code costs a process that has
+    just been woken, as every process of a session is at each message."""
+    import numpy as np
+
+    from activesense.runtime import messages as m
+    from activesense.runtime import protocol as pr
+    from activesense.runtime import scenario as scmod
+    from activesense.runtime import session as ss
+
+    scn = scmod.load("default")
+    codec = m.Codec.for_scenario(scn, "wake", "robot/0")
+    msg = pr.state_msg(ss.robot_init(scn, 0))
+
+    def work():
+        codec.decode(codec.encode(msg, 1))
+
+    def timed(pause: float) -> float:
+        ts = []
+        for _ in range(WAKE_SAMPLES):
+            if pause:
+                time.sleep(pause)
+            t0 = time.perf_counter()
+            work()
+            ts.append(time.perf_counter() - t0)
+        return float(np.median(ts)) * 1e6
+
+    hot, woken = timed(0.0), timed(0.01)
+    return {"hot_us": hot, "after_sleep_us": woken, "ratio": woken / hot}
+
+
+def _floor(session_dir: Path, robots: int, steps: int, rate=None):
+    """Per-step latency (ms, an array) of the transport floor of the session in
+    ``session_dir`` (its payload sizes and sweeps per step)."""
+    import numpy as np
+
+    from launch_scripts.benches import floor
+
+    profile = floor.session_profile(session_dir / "session.mcap")
+    return np.asarray(floor.run(robots, steps, profile, session_dir / "floor", rate)) * 1e3
+
+
 def main(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -190,6 +245,11 @@ def main(args: argparse.Namespace) -> int:
             "sweeps_mean": s.get("sweeps", {}).get("mean"),
         }
         row = [M, d_med, d_p99, i_med, i_p99, d_med / i_med, d_med - i_med]
+        if not args.no_floor:
+            f_lat = _floor(out / f"M{M}", M, args.steps)
+            f_med, f_p99 = float(np.median(f_lat)), float(np.percentile(f_lat, 99))
+            r.update(floor_median_ms=f_med, floor_p99_ms=f_p99, floor_ratio_median=d_med / f_med)
+            row += [f_med, f_p99, d_med / f_med]
         if args.secure:
             sec = _distributed(
                 out / f"M{M}_secure", args.scenario, M, args.steps, args.seed, None, True
@@ -222,6 +282,7 @@ def main(args: argparse.Namespace) -> int:
                 ),
                 file=sys.stderr,
             )
+    results["wake"] = _wake_cost()
     if args.secure:
         results["link"] = _link_rtt(out / "link")
     if not args.no_realtime:
@@ -236,6 +297,14 @@ def main(args: argparse.Namespace) -> int:
             "p99_ms": s["latency_ms"]["p99"],
             "max_ms": s["latency_ms"]["max"],
         }
+        if not args.no_floor:
+            f_lat = _floor(out / f"realtime_M{M}", M, K, rate=hz)
+            results["realtime"].update(
+                floor_late_steps=int(np.sum(f_lat > 1e3 / hz)),
+                floor_median_ms=float(np.median(f_lat)),
+                floor_p99_ms=float(np.percentile(f_lat, 99)),
+                floor_max_ms=float(np.max(f_lat)),
+            )
     common.write_json(out / "bench_runtime.json", results)
     if args.json:
         print(common.dumps_json(results))
@@ -250,6 +319,7 @@ def main(args: argparse.Namespace) -> int:
             "ratio (median)",
             "overhead ms",
         ]
+        + ([] if args.no_floor else ["floor median ms", "floor p99 ms", "dist/floor (median)"])
         + (
             [
                 "secure median ms",
@@ -272,6 +342,11 @@ def main(args: argparse.Namespace) -> int:
             f"{link['secure_median_ms']:.3f} ms (p99 {link['secure_p99_ms']:.3f}): "
             f"secure/plain {link['secure_ratio_median']:.2f} (median)"
         )
+    w = results["wake"]
+    print(
+        f"\none message encoded and decoded (a robot state): {w['hot_us']:.1f} us in a hot "
+        f"loop, {w['after_sleep_us']:.1f} us right after a 10 ms sleep (x{w['ratio']:.1f})"
+    )
     rt = results["realtime"]
     if rt:
         print(
@@ -279,5 +354,11 @@ def main(args: argparse.Namespace) -> int:
             f"steps: {rt['late_steps']} missed deadlines (step latency median "
             f"{rt['median_ms']:.1f} ms, p99 {rt['p99_ms']:.1f} ms, max {rt['max_ms']:.1f} ms)"
         )
+        if "floor_late_steps" in rt:
+            print(
+                f"its transport floor in real time: {rt['floor_late_steps']} missed deadlines "
+                f"(median {rt['floor_median_ms']:.1f} ms, p99 {rt['floor_p99_ms']:.1f} ms, max "
+                f"{rt['floor_max_ms']:.1f} ms)"
+            )
     print(f"\nwrote {out / 'bench_runtime.json'}")
     return 0

@@ -1,0 +1,316 @@
+"""The transport floor of a session: the step protocol's messages over Zenoh with no work.
+
+``activesense bench runtime`` runs it beside every distributed session: the same processes (a
+sim, a fusion center, one per robot, a niced recorder that takes in everything), the same
+Zenoh configuration (peers of an embedded router on 127.0.0.1, :mod:`activesense.runtime.bus`),
+the same messages in the same order (odometry and measurements per robot, two reports each,
+the target belief and the joint posterior, one ring turn per robot per sweep addressed to the
+next, the final turn to all, one command each), with each stream's payload as large as the
+session's own (median bytes, from its MCAP) and each step as many sweeps as the session's ring
+made at that step, but no numerics, no validation and no logging: a process only waits for its
+messages and publishes bytes. Its per-step latency, measured like the session's (sim step start
+to every command in), is what the transport and the processes' wake-ups cost by themselves on
+the machine: the part of a step the runtime's own code cannot remove.
+
+    python -m launch_scripts.benches.floor ROLE ID SPEC.json   (spawned by :func:`run`)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+#: the streams of the protocol (see :func:`stream_of`)
+STREAMS = (
+    "truth", "odometry", "hw_measurements", "state", "robot_measurements", "belief",
+    "posterior", "turn", "final", "command",
+)  # fmt: skip
+#: steps at the start left out of the statistics (links and caches warming up)
+WARMUP_STEPS = 5
+_HEAD = struct.Struct("<q")  # the step number, first in every payload
+
+
+def session_profile(mcap_path) -> dict:
+    """Median payload bytes per stream (:func:`stream_of`) and the ring's sweeps per step, from
+    a session's MCAP; ``counts``: its messages per stream before its last step's end."""
+    import numpy as np
+    from mcap.reader import make_reader
+
+    from activesense.runtime import messages as m
+
+    sizes: dict[str, list[int]] = {s: [] for s in STREAMS}
+    sweeps, wire = None, []
+    with open(mcap_path, "rb") as f:
+        for _, channel, msg in make_reader(f).iter_messages():
+            if not channel.topic.startswith("activesense/"):
+                continue
+            try:
+                env = m.unpack_header(msg.data)
+            except m.MessageError:
+                continue
+            if env.type == "stats" and env.sender == "fusion/0":
+                sweeps = [int(x) for x in m.unpack(msg.data).msg.sweeps]
+            stream = stream_of(channel.topic)
+            if stream is not None:
+                sizes[stream].append(len(msg.data))
+                wire.append((stream, env.step))
+    steps = len(sweeps or [])
+    counts: dict[str, int] = {}
+    for stream, k in wire:
+        if k < steps:  # not the sim's closing truth
+            counts[stream] = counts.get(stream, 0) + 1
+    med = {s: int(np.median(v)) if v else 64 for s, v in sizes.items()}
+    return {"sizes": med, "sweeps": sweeps or [], "counts": counts}
+
+
+def _payload(step: int, size: int) -> bytes:
+    return _HEAD.pack(step) + bytes(max(0, size - _HEAD.size))
+
+
+def _step_of(payload: bytes) -> int:
+    return _HEAD.unpack_from(payload)[0]
+
+
+class _Node:
+    """One skeleton process: a Zenoh peer with a SimpleQueue inbox and cached publishers."""
+
+    def __init__(self, spec: dict, name: str, keys: list[str]):
+        import zenoh
+
+        from activesense.runtime import bus as busmod
+
+        self.zenoh = zenoh
+        self.prefix = f"activesense-floor/{spec['session']}"
+        self.session = zenoh.open(busmod.peer_config([spec["endpoint"]]))
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.kept: list[tuple[str, int]] = []
+        self.subs = [
+            self.session.declare_subscriber(
+                f"{self.prefix}/{k}",
+                lambda s: self.inbox.put((str(s.key_expr), s.payload.to_bytes())),
+            )
+            for k in keys
+        ]
+        self.pubs: dict = {}
+        self.token = self.session.liveliness().declare_token(f"{self.prefix}/alive/{name}")
+
+    def put(self, key: str, step: int, size: int) -> None:
+        pub = self.pubs.get(key)
+        if pub is None:
+            pub = self.pubs[key] = self.session.declare_publisher(
+                f"{self.prefix}/{key}",
+                congestion_control=self.zenoh.CongestionControl.BLOCK,
+                express=True,
+            )
+        pub.put(_payload(step, size))
+
+    def wait(self, step: int, match) -> str:
+        """The key of the next message of ``step`` whose key ``match``es (later ones kept)."""
+        for j, (k, s) in enumerate(self.kept):
+            if s == step and match(k):
+                del self.kept[j]
+                return k
+        while True:
+            k, p = self.inbox.get(timeout=30.0)
+            s = _step_of(p)
+            if s == step and match(k):
+                return k
+            if s >= step:
+                self.kept.append((k, s))
+
+    def wait_up(self, n: int, timeout: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if len(list(self.session.liveliness().get(f"{self.prefix}/alive/*", timeout=1.0))) >= n:
+                return
+            time.sleep(0.05)
+        raise RuntimeError(f"floor: fewer than {n} processes up after {timeout} s")
+
+    def close(self) -> None:
+        self.token.undeclare()
+        self.session.close()
+
+
+def _sim(spec: dict) -> None:
+    M, sz, steps = spec["robots"], spec["sizes"], spec["steps"]
+    node = _Node(spec, "sim", [f"robot/{i}/command" for i in range(M)])
+    node.wait_up(M + 3)
+    period = 1.0 / spec["rate"] if spec.get("rate") else 0.0
+    lat = []
+    t_start = time.perf_counter() + 0.1
+    for k in range(steps):
+        if period:
+            tick = t_start + k * period
+            while (now := time.perf_counter()) < tick:
+                time.sleep(min(0.01, tick - now))
+        t0 = time.perf_counter()
+        node.put("sim/0/truth", k, sz["truth"])
+        for i in range(M):
+            node.put(f"hw/{i}/odometry", k, sz["odometry"])
+            node.put(f"hw/{i}/measurements", k, sz["hw_measurements"])
+        for _ in range(M):
+            node.wait(k, lambda key: key.endswith("/command"))
+        lat.append(time.perf_counter() - t0)
+    Path(spec["result"]).write_text(json.dumps({"latency_s": lat}))
+    node.close()
+
+
+def _fusion(spec: dict) -> None:
+    M, sz = spec["robots"], spec["sizes"]
+    node = _Node(spec, "fusion", ["robot/*/state", "robot/*/measurements", "robot/*/proposal"])
+    node.wait_up(M + 3)
+    for k in range(spec["steps"]):
+        for _ in range(2 * M):
+            node.wait(k, lambda key: key.endswith("/state") or key.endswith("/measurements"))
+        node.put("fusion/0/target", k, sz["belief"])
+        node.put("fusion/0/posterior", k, sz["posterior"])
+        if spec["sweeps"][k]:
+            node.wait(k, lambda key: key.endswith("/proposal"))
+    node.close()
+
+
+def _robot(spec: dict, i: int) -> None:
+    M, sz = spec["robots"], spec["sizes"]
+    keys = [f"hw/{i}/odometry", f"hw/{i}/measurements", "fusion/0/target", "fusion/0/posterior"]
+    keys += [f"robot/*/turn-{i}", "robot/*/proposal"]
+    node = _Node(spec, f"robot-{i}", keys)
+    node.wait_up(M + 3)
+    nxt = (i + 1) % M
+    for k in range(spec["steps"]):
+        sweeps = spec["sweeps"][k]
+        node.wait(k, lambda key: key.endswith(f"hw/{i}/odometry"))
+        node.wait(k, lambda key: key.endswith(f"hw/{i}/measurements"))
+        node.put(f"robot/{i}/state", k, sz["state"])
+        node.put(f"robot/{i}/measurements", k, sz["robot_measurements"])
+        node.wait(k, lambda key: key.endswith("fusion/0/target"))
+        final = sweeps * M - 1  # the last turn: the ring's last robot at the last sweep
+        for t in range(i, sweeps * M, M):  # turn t of the ring is robot t mod M's
+            if t > 0:  # the turn before comes from the predecessor
+                node.wait(k, lambda key: key.endswith(f"/turn-{i}"))
+            if t == final:
+                node.put(f"robot/{i}/proposal", k, sz["final"])
+            else:
+                node.put(f"robot/{i}/turn-{nxt}", k, sz["turn"])
+        if sweeps and i != M - 1:  # the final turn (the ring's end), unless it was this robot's
+            node.wait(k, lambda key: key.endswith("/proposal"))
+        node.put(f"robot/{i}/command", k, sz["command"])
+        node.wait(k, lambda key: key.endswith("fusion/0/posterior"))
+    node.close()
+
+
+def stream_of(key: str) -> str | None:
+    """The stream of the protocol a key ``.../<role>/<id>/<stream>`` is on (None: another)."""
+    parts = key.split("/")
+    if len(parts) < 3:
+        return None
+    role, stream = parts[-3], parts[-1]
+    if stream.startswith("turn-"):
+        return "turn"
+    return {
+        ("sim", "truth"): "truth",
+        ("hw", "odometry"): "odometry",
+        ("hw", "measurements"): "hw_measurements",
+        ("robot", "state"): "state",
+        ("robot", "measurements"): "robot_measurements",
+        ("fusion", "target"): "belief",
+        ("fusion", "posterior"): "posterior",
+        ("robot", "proposal"): "final",
+        ("robot", "command"): "command",
+    }.get((role, stream))
+
+
+def _recorder(spec: dict) -> None:
+    """Takes in everything (as the session's recorder, niced alike) and counts it by stream."""
+    os.nice(10)
+    M, last = spec["robots"], spec["steps"] - 1
+    node = _Node(spec, "recorder", ["**"])
+    node.wait_up(M + 3)
+    counts: dict[str, int] = {}
+    last_commands = 0
+    posterior_in = False
+    while last_commands < M or not posterior_in:  # up to the last step's commands
+        key, p = node.inbox.get(timeout=60.0)
+        stream = stream_of(key)
+        counts[stream] = counts.get(stream, 0) + 1
+        if _step_of(p) == last:
+            last_commands += stream == "command"
+            posterior_in |= stream == "posterior"
+    Path(spec["result"]).with_name("floor_counts.json").write_text(json.dumps(counts))
+    node.close()
+
+
+def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = None):
+    """Per-step latency (s, a list) of the skeleton with ``robots`` robots for ``steps`` steps
+    (payload sizes and sweeps per step from :func:`session_profile`; ``rate`` Hz: real time,
+    else back to back)."""
+    import zenoh
+
+    from activesense.runtime import bus as busmod
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    sweeps = list(profile["sweeps"])[:steps]
+    fill = max(sweeps) if sweeps else 2
+    sweeps += [fill] * (steps - len(sweeps))
+    cfg, endpoint = busmod.router_config(gossip=True)
+    spec = {
+        "session": f"floor{os.getpid()}",
+        "endpoint": endpoint,
+        "robots": int(robots),
+        "steps": int(steps),
+        "sizes": profile["sizes"],
+        "sweeps": sweeps,
+        "rate": rate,
+        "result": str(out / "floor_result.json"),
+    }
+    spec_path = out / "floor_spec.json"
+    spec_path.write_text(json.dumps(spec))
+    names = ["recorder", "fusion", "sim"] + [f"robot-{i}" for i in range(robots)]
+    with zenoh.open(cfg):
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-m", "launch_scripts.benches.floor", n, str(spec_path)],
+                stdout=subprocess.DEVNULL,
+                stderr=open(out / f"floor_{n}.log", "wb"),
+            )
+            for n in names
+        ]
+        try:
+            limit = 120 + steps * 1.0
+            for p in procs:
+                p.wait(timeout=limit)
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+    bad = [n for n, p in zip(names, procs, strict=True) if p.returncode != 0]
+    if bad:
+        raise RuntimeError(f"floor: {bad} failed, see {out}/floor_*.log")
+    lat = json.loads(Path(spec["result"]).read_text())["latency_s"]
+    return lat[WARMUP_STEPS:] if len(lat) > 2 * WARMUP_STEPS else lat
+
+
+def main(argv: list[str]) -> None:
+    name, spec_path = argv
+    spec = json.loads(Path(spec_path).read_text())
+    if name == "sim":
+        _sim(spec)
+    elif name == "fusion":
+        _fusion(spec)
+    elif name == "recorder":
+        _recorder(spec)
+    elif name.startswith("robot-"):
+        _robot(spec, int(name.split("-", 1)[1]))
+    else:
+        raise SystemExit(f"floor: unknown process {name!r}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

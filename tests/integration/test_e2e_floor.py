@@ -1,0 +1,73 @@
+"""The transport floor of ``activesense bench runtime`` sends what a real session sends."""
+
+import json
+import math
+from collections import Counter
+
+import numpy as np
+from mcap.reader import make_reader
+from sessiontools import run_cli
+
+from activesense.runtime import messages as m
+from launch_scripts.benches import floor
+
+STEPS = 14
+
+
+def _wire(path):
+    """(topic, step, bytes) of every wire message of a session's MCAP, read here directly."""
+    out = []
+    with open(path, "rb") as f:
+        for _, ch, msg in make_reader(f).iter_messages():
+            if ch.topic.startswith("activesense/"):
+                out.append((ch.topic, m.unpack(msg.data).step, len(msg.data)))
+    return out
+
+
+def _stream(topic: str) -> str | None:
+    role, stream = topic.split("/")[2], topic.split("/")[4]
+    if stream.startswith("turn-"):
+        return "turn"
+    if stream == "proposal":
+        return "final"
+    if stream == "measurements":
+        return "hw_measurements" if role == "hw" else "robot_measurements"
+    names = {"truth": "truth", "odometry": "odometry", "state": "state", "target": "belief"}
+    names.update(posterior="posterior", command="command")
+    return names.get(stream)
+
+
+def test_stream_of_names_every_stream_of_the_protocol():
+    sid = "activesense/s1"
+    assert floor.stream_of(f"{sid}/robot/3/turn-4") == "turn"
+    assert floor.stream_of(f"{sid}/robot/3/proposal") == "final"
+    assert floor.stream_of(f"{sid}/hw/3/measurements") == "hw_measurements"
+    assert floor.stream_of(f"{sid}/robot/3/measurements") == "robot_measurements"
+    assert floor.stream_of(f"{sid}/fusion/0/target") == "belief"
+    assert floor.stream_of(f"{sid}/robot/3/stats") is None
+
+
+def test_the_floor_sends_the_sessions_messages_with_their_sizes(tmp_path):
+    out = tmp_path / "s"
+    r = run_cli("run", "--robots", 3, "--steps", STEPS, "--seed", 2, "--out", out, "--quiet")
+    assert r.returncode == 0, r.stderr
+    wire = _wire(out / "session.mcap")
+    want = Counter(_stream(t) for t, k, _ in wire if k < STEPS and _stream(t))
+    sizes = {}
+    for t, _, n in wire:
+        sizes.setdefault(_stream(t), []).append(n)
+
+    prof = floor.session_profile(out / "session.mcap")
+    assert prof["counts"] == dict(want)
+    assert len(prof["sweeps"]) == STEPS
+    hist = json.loads((out / "summary.json").read_text())["sweeps"]["histogram"]
+    assert Counter(str(s) for s in prof["sweeps"]) == Counter(hist)
+    for stream in ("posterior", "turn", "state", "command"):
+        assert prof["sizes"][stream] == int(np.median(sizes[stream]))
+
+    lat = floor.run(3, STEPS, prof, tmp_path / "floor")
+    # every message of the session went over the floor's wire too, stream by stream
+    got = json.loads((tmp_path / "floor" / "floor_counts.json").read_text())
+    assert got == dict(want)
+    assert len(lat) == STEPS - floor.WARMUP_STEPS
+    assert all(math.isfinite(x) and x > 0 for x in lat)
