@@ -272,14 +272,15 @@ def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = 
     spec_path = out / "floor_spec.json"
     spec_path.write_text(json.dumps(spec))
     names = ["recorder", "fusion", "sim"] + [f"robot-{i}" for i in range(robots)]
+    logs = [open(out / f"floor_{n}.log", "wb") for n in names]  # noqa: SIM115 (closed below)
     with zenoh.open(cfg):
         procs = [
             subprocess.Popen(
                 [sys.executable, "-m", "launch_scripts.benches.floor", n, str(spec_path)],
                 stdout=subprocess.DEVNULL,
-                stderr=open(out / f"floor_{n}.log", "wb"),
+                stderr=log,
             )
-            for n in names
+            for n, log in zip(names, logs, strict=True)
         ]
         try:
             limit = 120 + steps * 1.0
@@ -290,6 +291,8 @@ def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = 
                 if p.poll() is None:
                     p.kill()
                     p.wait()
+            for log in logs:
+                log.close()
     bad = [n for n, p in zip(names, procs, strict=True) if p.returncode != 0]
     if bad:
         raise RuntimeError(f"floor: {bad} failed, see {out}/floor_*.log")
