@@ -15,7 +15,7 @@ import time
 from activesense.runtime import protocol as pr
 from activesense.runtime import session as ss
 from activesense.runtime.process import Context, ProcessConfig, run_main
-from agents.sim import wait_commands, wait_for_team
+from agents.sim import open_player, player_commands
 
 
 def main(config: ProcessConfig) -> None:
@@ -24,11 +24,7 @@ def main(config: ProcessConfig) -> None:
         run = ss.mrclam_run(scn)
         if len(run.times) <= scn.steps:
             raise ValueError(f"the dataset covers {len(run.times) - 1} steps, not {scn.steps}")
-        mail = pr.Mailbox(ctx.codec)
-        mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "command"))
-        ctx.announce()
-        alive = wait_for_team(ctx)
-        robots = {pr.sender("robot", i): i for i in scn.robot_ids}
+        mail, alive, robots = open_player(ctx)
         latency = []
         for k in range(scn.steps):
             t0 = time.perf_counter_ns()
@@ -38,10 +34,7 @@ def main(config: ProcessConfig) -> None:
             ):
                 ctx.send(pr.k_odometry(sid, i), pr.odometry_msg(s), k)
                 ctx.send(pr.k_measurements(sid, i), pr.measurements_msg(s), k)
-            got = wait_commands(mail, alive, k, robots, ctx.deadline(k))
-            if len(got) < len(robots):
-                ctx.timeouts += 1
-                ctx.log.error("step %d: no command from %s", k, sorted(set(robots) - set(got)))
+            player_commands(ctx, mail, alive, k, robots)
             latency.append(time.perf_counter_ns() - t0)
             mail.advance(k + 1)
         ctx.send(pr.k_truth(sid), pr.truth_msg(ss.mrclam_world(run, scn.steps)), scn.steps)

@@ -26,7 +26,7 @@ from activesense.runtime import keys
 from activesense.runtime import protocol as pr
 from activesense.runtime import sessionfile as sf
 from activesense.runtime.process import Context, ProcessConfig, run_main
-from agents.sim import wait_commands, wait_for_team
+from agents.sim import open_player, player_commands
 
 PROGRESS_NAME = "replay.progress"
 
@@ -55,11 +55,7 @@ def main(config: ProcessConfig) -> None:
                 f"{config.recording} has hardware messages of {rec.hw_steps} steps, not {scn.steps}"
             )
         progress = Path(config.out) / PROGRESS_NAME
-        mail = pr.Mailbox(ctx.codec)
-        mail.attach(ctx.bus, keys.streams(sid, "robot", "command"))
-        ctx.announce()
-        alive = wait_for_team(ctx)
-        robots = {pr.sender("robot", i): i for i in scn.robot_ids}
+        mail, alive, robots = open_player(ctx)
         latency = []
         t_start = time.monotonic()
         stamp0 = rec.stamps.get(0, 0)
@@ -71,10 +67,7 @@ def main(config: ProcessConfig) -> None:
             for stream, msg in sorted(rec.hw[k], key=_order):
                 role, ident, name = stream.split("/")
                 ctx.send(keys.data(sid, role, ident, name), msg, k)
-            got = wait_commands(mail, alive, k, robots, ctx.deadline(k))
-            if len(got) < len(robots):
-                ctx.timeouts += 1
-                ctx.log.error("step %d: no command from %s", k, sorted(set(robots) - set(got)))
+            player_commands(ctx, mail, alive, k, robots)
             latency.append(time.perf_counter_ns() - t0)
             mail.advance(k + 1)
             _progress(progress, k + 1)

@@ -57,6 +57,27 @@ def wait_commands(mail, alive, k: int, robots: dict, deadline: float, suspects=(
     )  # fmt: skip
 
 
+def open_player(ctx: Context):
+    """The set-up of a player of recorded hardware data (:mod:`agents.mrclam`,
+    :mod:`agents.replay`): its inbox of the robots' commands, announced, once every process
+    of the session is up. Returns ``(mail, alive, robots)``, robots by sender name."""
+    mail = pr.Mailbox(ctx.codec)
+    mail.attach(ctx.bus, pr.keys.streams(ctx.cfg.session, "robot", "command"))
+    ctx.announce()
+    alive = wait_for_team(ctx)
+    return mail, alive, {pr.sender("robot", i): i for i in ctx.scn.robot_ids}
+
+
+def player_commands(ctx: Context, mail, alive, k: int, robots: dict) -> dict:
+    """A player's commands of step k (recorded data cannot obey them: the lockstep holds);
+    a robot that sent none is counted as a timeout and logged."""
+    got = wait_commands(mail, alive, k, robots, ctx.deadline(k))
+    if len(got) < len(robots):
+        ctx.timeouts += 1
+        ctx.log.error("step %d: no command from %s", k, sorted(set(robots) - set(got)))
+    return got
+
+
 def main(config: ProcessConfig) -> None:
     with Context("sim", config) as ctx:
         scn, sid = ctx.scn, config.session

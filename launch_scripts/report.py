@@ -177,20 +177,30 @@ def _panels(plt, s: dict):
     return fig, ax0, ax1
 
 
+def _robots_panel(ax, s: dict, t, field: str, title: str, log: bool = False) -> None:
+    """Every robot's ``field`` over ``t`` on ``ax`` (log scale with ``log``)."""
+    draw = ax.semilogy if log else ax.plot
+    for n, (i, e) in enumerate(s["robots"].items()):
+        draw(t, e[field], color=ROBOT_COLORS[n % len(ROBOT_COLORS)], label=f"{i}")
+    ax.set_title(title)
+    ax.legend(title="robot", fontsize=8)
+
+
+def _finish(fig, xlabel: str, ylabel: str, which: str = "major") -> None:
+    for ax in fig.axes:
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3, which=which)
+
+
 def fig_covariance(plt, s: dict, path: Path, dt: float | None) -> Path:
     t, xl = _time_axis(s, dt)
     fig, ax_t, ax_r = _panels(plt, s)
     if ax_t is not None:
         ax_t.semilogy(t, s["target"]["trace"], color=TARGET_COLOR, lw=1.5)
         ax_t.set_title("target: trace of the position covariance")
-    for n, (i, e) in enumerate(s["robots"].items()):
-        ax_r.semilogy(t, e["trace"], color=ROBOT_COLORS[n % len(ROBOT_COLORS)], label=f"{i}")
-    ax_r.set_title("robots (CL): trace of the position covariance")
-    ax_r.legend(title="robot", fontsize=8)
-    for ax in fig.axes:
-        ax.set_xlabel(xl)
-        ax.set_ylabel("m$^2$")
-        ax.grid(alpha=0.3, which="both")
+    _robots_panel(ax_r, s, t, "trace", "robots (CL): trace of the position covariance", log=True)
+    _finish(fig, xl, "m$^2$", which="both")
     return _save(plt, fig, path)
 
 
@@ -205,14 +215,8 @@ def fig_error(plt, s: dict, path: Path, dt: float | None) -> Path:
         )
         ax_t.legend(fontsize=8)
         ax_t.set_title("target: position error")
-    for n, (i, e) in enumerate(s["robots"].items()):
-        ax_r.plot(t, e["err"], color=ROBOT_COLORS[n % len(ROBOT_COLORS)], label=f"{i}")
-    ax_r.set_title("robots (CL): position error")
-    ax_r.legend(title="robot", fontsize=8)
-    for ax in fig.axes:
-        ax.set_xlabel(xl)
-        ax.set_ylabel("m")
-        ax.grid(alpha=0.3)
+    _robots_panel(ax_r, s, t, "err", "robots (CL): position error")
+    _finish(fig, xl, "m")
     return _save(plt, fig, path)
 
 

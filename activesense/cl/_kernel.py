@@ -257,7 +257,7 @@ def relative_form(a, b, W, n):
     Returns ``(ok, ha, hb, hD, ptr, obs, tb, tD)``.
     """
     P = a.shape[0]
-    ok = True
+    landmark = np.empty(P, dtype=np.bool_)  # B = 0 (and not also a relative one)
     for p in range(P):
         w = W[p]
         lm = w[3] == 0.0 and w[4] == 0.0 and w[5] == 0.0
@@ -265,22 +265,16 @@ def relative_form(a, b, W, n):
         rel = w[5] == 0.0 and w[11] == 0.0 and w[3] == -w[0] and w[4] == -w[1]
         rel = rel and w[9] == -w[6] and w[10] == -w[7]
         if not (lm or rel):
-            ok = False
-            break
-    if not ok:
-        e = np.zeros(0, dtype=np.int64)
-        return False, e, e, np.zeros(0), np.zeros(1, dtype=np.int64), e, e, np.zeros(0)
+            e = np.zeros(0, dtype=np.int64)
+            return False, e, e, np.zeros(0), np.zeros(1, dtype=np.int64), e, e, np.zeros(0)
+        landmark[p] = lm and not rel
     a3 = np.empty(P, dtype=np.int64)
     b3 = np.empty(P, dtype=np.int64)
     D = np.empty(6 * P)
     for p in range(P):
         w = W[p]
-        lm = w[3] == 0.0 and w[4] == 0.0 and w[5] == 0.0
-        lm = lm and w[9] == 0.0 and w[10] == 0.0 and w[11] == 0.0
-        rel = w[5] == 0.0 and w[11] == 0.0 and w[3] == -w[0] and w[4] == -w[1]
-        rel = rel and w[9] == -w[6] and w[10] == -w[7]
         a3[p] = 3 * a[p]
-        b3[p] = n if (lm and not rel) else 3 * b[p]
+        b3[p] = n if landmark[p] else 3 * b[p]
         o = 6 * p
         D[o] = -w[0]
         D[o + 1] = -w[1]

@@ -10,12 +10,7 @@ import sys
 
 import numpy as np
 
-from activesense.experiments.consistency import (  # noqa: F401
-    PROB,
-    bounds,
-    run_study,
-    verdict,
-)
+from activesense.experiments.consistency import PROB, run_study
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
