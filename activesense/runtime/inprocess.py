@@ -36,7 +36,8 @@ class _Wire:
 
 
 def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess") -> dict:
-    """Run ``scn`` in this process; returns per-step latencies (ns) and the sweeps.
+    """Run ``scn`` in this process; returns per-step latencies (ns), the CPU time of those
+    library calls per step (``cpu_ns``, this thread's) and the sweeps.
 
     With ``out``, writes out/session.mcap with every message the processes would send.
     """
@@ -62,20 +63,21 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
         fs = ss.fusion_init(scn)
         formation = scn.robots.role == "formation"
         followers = {i: ss.follower_init(scn, i) for i in scn.robot_ids if formation and i}
-        latency, sweeps = [], []
+        latency, sweeps, cpu_ns = [], [], []
         for k in range(scn.steps):
-            spent = 0
-            t0 = time.perf_counter_ns()
+            spent = cpu = 0
+            t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
             if replay is None:
                 sensing = ss.sim_sense(scn, world, rng)
             else:
                 sensing = ss.mrclam_sensing(replay, k, scn.robots.count)
             spent += time.perf_counter_ns() - t0
+            cpu += time.thread_time_ns() - c0
             wire.send(SIM, pr.k_truth(sid), pr.truth_msg(world), k)
             for i, s in zip(scn.robot_ids, sensing, strict=True):
                 wire.send(SIM, pr.k_odometry(sid, i), pr.odometry_msg(s), k)
                 wire.send(SIM, pr.k_measurements(sid, i), pr.measurements_msg(s), k)
-            t0 = time.perf_counter_ns()
+            t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
             filters = [
                 ss.robot_propagate(scn, f, s.v, s.omega, s.dt)
                 for f, s in zip(filters, sensing, strict=True)
@@ -84,12 +86,13 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
                 s = sensing[i]
                 followers[i] = ss.follower_step(scn, f, s.v, s.omega, s.dt, s.rel)
             spent += time.perf_counter_ns() - t0
+            cpu += time.thread_time_ns() - c0
             for i in scn.robot_ids:
                 wire.send(R[i], pr.k_state(sid, i), pr.state_msg(filters[i]), k)
                 wire.send(R[i], pr.k_robot_meas(sid, i), pr.robot_meas_msg(sensing[i]), k)
                 if i in followers:
                     wire.send(R[i], pr.k_relpose(sid, i), pr.relpose_msg(followers[i]), k)
-            t0 = time.perf_counter_ns()
+            t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
             fs, out_f = ss.fusion_step(scn, fs, filters, sensing)
             filters = [ss.robot_reset(f, out_f.x, out_f.P, i) for i, f in enumerate(filters)]
             turns = ss.ring_run(scn, out_f)
@@ -97,6 +100,7 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
             for i in scn.robot_ids:
                 cmds[i] = _command(scn, k, i, filters[i], out_f, turns, followers.get(i))
             spent += time.perf_counter_ns() - t0
+            cpu += time.thread_time_ns() - c0
             if scn.target.enabled:
                 wire.send(FUS, pr.k_target(sid), pr.belief_msg(scn, out_f), k)
             wire.send(FUS, pr.k_posterior(sid), pr.posterior_msg(out_f), k)
@@ -107,13 +111,15 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
                 sweeps.append(turns[-1].sweep + 1)
             for i in scn.robot_ids:
                 wire.send(R[i], pr.k_command(sid, i), pr.command_msg(cmds[i]), k)
-            t0 = time.perf_counter_ns()
+            t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
             if replay is None:
                 world = ss.sim_apply(scn, world, cmds, rng)
             else:
                 world = ss.mrclam_world(replay, k + 1)
             spent += time.perf_counter_ns() - t0
+            cpu += time.thread_time_ns() - c0
             latency.append(spent)
+            cpu_ns.append(cpu)
         wire.send(SIM, pr.k_truth(sid), pr.truth_msg(world), scn.steps)
         for name, codec in list(wire.codecs.items()):
             extra = {}
@@ -123,7 +129,7 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
                 extra["sweeps"] = sweeps
             role, ident = name.split("/")
             wire.send(name, pr.k_stats(sid, role, ident), codec.stats(**extra), scn.steps)
-        return {"latency_ns": latency, "sweeps": sweeps}
+        return {"latency_ns": latency, "sweeps": sweeps, "cpu_ns": cpu_ns}
     finally:
         if log is not None:
             log.finish()

@@ -98,6 +98,7 @@ class _Node:
             for k in keys
         ]
         self.pubs: dict = {}
+        self.received = 0  # samples taken from the inbox (deliveries to this process)
         self.token = self.session.liveliness().declare_token(f"{self.prefix}/alive/{name}")
 
     def put(self, key: str, step: int, size: int) -> None:
@@ -118,6 +119,7 @@ class _Node:
                 return k
         while True:
             k, p = self.inbox.get(timeout=30.0)
+            self.received += 1
             s = _step_of(p)
             if s == step and match(k):
                 return k
@@ -132,7 +134,11 @@ class _Node:
             time.sleep(0.05)
         raise RuntimeError(f"floor: fewer than {n} processes up after {timeout} s")
 
-    def close(self) -> None:
+    def close(self, spec: dict | None = None, name: str = "") -> None:
+        if spec is not None:  # the deliveries of the bench's CPU per delivered message
+            Path(spec["result"]).with_name(f"floor_received_{name}.json").write_text(
+                json.dumps({"received": self.received})
+            )
         self.token.undeclare()
         self.session.close()
 
@@ -157,8 +163,9 @@ def _sim(spec: dict) -> None:
         for _ in range(M):
             node.wait(k, lambda key: key.endswith("/command"))
         lat.append(time.perf_counter() - t0)
+    node.put("sim/0/truth", steps, sz["truth"])  # closing truth, as the session's sim sends
     Path(spec["result"]).write_text(json.dumps({"latency_s": lat}))
-    node.close()
+    node.close(spec, "sim")
 
 
 def _fusion(spec: dict) -> None:
@@ -172,7 +179,7 @@ def _fusion(spec: dict) -> None:
         node.put("fusion/0/posterior", k, sz["posterior"])
         if spec["sweeps"][k]:
             node.wait(k, lambda key: key.endswith("/proposal"))
-    node.close()
+    node.close(spec, "fusion")
 
 
 def _robot(spec: dict, i: int) -> None:
@@ -201,7 +208,7 @@ def _robot(spec: dict, i: int) -> None:
             node.wait(k, lambda key: key.endswith("/proposal"))
         node.put(f"robot/{i}/command", k, sz["command"])
         node.wait(k, lambda key: key.endswith("fusion/0/posterior"))
-    node.close()
+    node.close(spec, f"robot-{i}")
 
 
 def stream_of(key: str) -> str | None:
@@ -236,13 +243,36 @@ def _recorder(spec: dict) -> None:
     posterior_in = False
     while last_commands < M or not posterior_in:  # up to the last step's commands
         key, p = node.inbox.get(timeout=60.0)
+        node.received += 1
         stream = stream_of(key)
         counts[stream] = counts.get(stream, 0) + 1
         if _step_of(p) == last:
             last_commands += stream == "command"
             posterior_in |= stream == "posterior"
     Path(spec["result"]).with_name("floor_counts.json").write_text(json.dumps(counts))
-    node.close()
+    node.close(spec, "recorder")
+
+
+#: the floor's CPU per step per process (written by :func:`run` beside its other files)
+CPU_FILE = "floor_cpu.json"
+
+
+def _cpu_probe(router, spec: dict, names: list[str], procs):
+    """CPU of the floor's processes (and of this one, the router's) between the truth of step
+    WARMUP_STEPS and the closing truth, as the launcher measures a session's."""
+    if spec["steps"] <= 2 * WARMUP_STEPS:
+        return None
+    from activesense.runtime import cpu
+
+    pids = {_kind_name(n): p.pid for n, p in zip(names, procs, strict=True)}
+    pids["launcher"] = os.getpid()
+    key = f"activesense-floor/{spec['session']}/sim/0/truth"
+    return cpu.CpuProbe(router, key, _step_of, lambda: pids, WARMUP_STEPS, spec["steps"])
+
+
+def _kind_name(name: str) -> str:
+    """A floor process's name as the session's (``robot-3`` -> ``robot/3``)."""
+    return name.replace("-", "/", 1) if name.startswith("robot-") else name
 
 
 def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = None):
@@ -273,7 +303,7 @@ def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = 
     spec_path.write_text(json.dumps(spec))
     names = ["recorder", "fusion", "sim"] + [f"robot-{i}" for i in range(robots)]
     logs = [open(out / f"floor_{n}.log", "wb") for n in names]  # noqa: SIM115 (closed below)
-    with zenoh.open(cfg):
+    with zenoh.open(cfg) as router:
         procs = [
             subprocess.Popen(
                 [sys.executable, "-m", "launch_scripts.benches.floor", n, str(spec_path)],
@@ -282,11 +312,22 @@ def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = 
             )
             for n, log in zip(names, logs, strict=True)
         ]
+        probe = _cpu_probe(router, spec, names, procs)
         try:
             limit = 120 + steps * 1.0
             for p in procs:
                 p.wait(timeout=limit)
         finally:
+            if probe is not None:
+                probe.close()
+                if probe.result() is not None:
+                    received = 0
+                    for n in names:
+                        f = out / f"floor_received_{n}.json"
+                        if f.exists():
+                            received += json.loads(f.read_text())["received"]
+                    cpu = dict(probe.result(), received=received, total_steps=int(steps))
+                    (out / CPU_FILE).write_text(json.dumps(cpu))
             for p in procs:
                 if p.poll() is None:
                     p.kill()

@@ -172,7 +172,59 @@ def _inprocess(scenario, robots, steps, seed):
     from activesense.runtime import scenario as scmod
 
     scn = scmod.load(scenario).with_overrides(steps=steps, robots_count=robots, seed=seed)
-    return np.asarray(inprocess.run(scn, None)["latency_ns"]) / 1e6
+    res = inprocess.run(scn, None)
+    cpu = np.asarray(res["cpu_ns"][CPU_WARMUP:] or res["cpu_ns"]) / 1e6
+    return np.asarray(res["latency_ns"]) / 1e6, float(np.mean(cpu))
+
+
+#: steps at the start of the in-process twin left out of its CPU per step (as the sessions')
+CPU_WARMUP = 5
+
+#: the issue's goals: distributed <= GOAL x (floor + in-process), latency and CPU; late steps
+GOAL_RATIO, GOAL_LATE_FRACTION = 1.5, 0.01
+
+
+def _cpu(session_dir: Path, summary: dict | None = None) -> dict | None:
+    """The session's (or, with ``summary`` None, its floor's) CPU per step, by kind of
+    process (:func:`activesense.runtime.cpu.summarize`), or None if it was not measured."""
+    from activesense.runtime import cpu
+
+    if summary is not None:
+        path = session_dir / "cpu.json"
+        if not path.exists():
+            return None
+        res = json.loads(path.read_text())
+        msgs = summary.get("messages", {}) or {}
+        steps = max(1, int(summary.get("steps") or 1))
+        received = sum(int(v.get("received", 0)) + int(v.get("rejected", 0)) for v in msgs.values())
+        return cpu.summarize(res, received / steps)
+    path = session_dir / "floor" / "floor_cpu.json"
+    if not path.exists():
+        return None
+    res = json.loads(path.read_text())
+    return cpu.summarize(res, res.get("received", 0) / max(1, int(res.get("total_steps", 0)) or 1))
+
+
+def _cpu_rows(M: int, sess: dict | None, flo: dict | None, inproc_ms: float) -> list[list]:
+    """Rows of the CPU table: per kind of process, main / other / total ms per step, session
+    and floor side by side."""
+    rows = []
+    kinds = sorted(set((sess or {}).get("kinds", {})) | set((flo or {}).get("kinds", {})))
+    for kind in kinds:
+        a = (sess or {}).get("kinds", {}).get(kind, {})
+        b = (flo or {}).get("kinds", {}).get(kind, {})
+        rows.append([
+            M, f"{kind} x{a.get('count', b.get('count', 0))}",
+            a.get("main_ms"), a.get("other_ms"), a.get("total_ms"),
+            b.get("main_ms"), b.get("other_ms"), b.get("total_ms"),
+        ])  # fmt: skip
+    rows.append([
+        M, "all", (sess or {}).get("main_ms"), (sess or {}).get("other_ms"),
+        (sess or {}).get("total_ms"), (flo or {}).get("main_ms"), (flo or {}).get("other_ms"),
+        (flo or {}).get("total_ms"),
+    ])  # fmt: skip
+    rows.append([M, "in-process twin (numerics)", inproc_ms, 0.0, inproc_ms, None, None, None])
+    return rows
 
 
 #: samples of the wake-up measurement
@@ -228,9 +280,10 @@ def main(args: argparse.Namespace) -> int:
     out = common.out_dir(args.out)
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     rows, results = [], {"latency": [], "realtime": None}
+    cpu_rows, goal_rows = [], []
     for M in sizes:
         s = _distributed(out / f"M{M}", args.scenario, M, args.steps, args.seed)
-        ref = _inprocess(args.scenario, M, args.steps, args.seed)
+        ref, ref_cpu = _inprocess(args.scenario, M, args.steps, args.seed)
         d_med, d_p99 = s["latency_ms"]["median"], s["latency_ms"]["p99"]
         i_med, i_p99 = float(np.median(ref)), float(np.percentile(ref, 99))
         r = {
@@ -250,6 +303,21 @@ def main(args: argparse.Namespace) -> int:
             f_med, f_p99 = float(np.median(f_lat)), float(np.percentile(f_lat, 99))
             r.update(floor_median_ms=f_med, floor_p99_ms=f_p99, floor_ratio_median=d_med / f_med)
             row += [f_med, f_p99, d_med / f_med]
+            s_cpu, f_cpu = _cpu(out / f"M{M}", s), _cpu(out / f"M{M}")
+            r.update(cpu_session=s_cpu, cpu_floor=f_cpu, cpu_inprocess_ms=ref_cpu)
+            cpu_rows += _cpu_rows(M, s_cpu, f_cpu, ref_cpu)
+            goals = {
+                "latency_median": d_med / (f_med + i_med),
+                "latency_p99": d_p99 / (f_p99 + i_p99),
+            }
+            if s_cpu and f_cpu:
+                goals["cpu"] = s_cpu["total_ms"] / (f_cpu["total_ms"] + ref_cpu)
+            r["goals"] = goals
+            goal_rows.append([
+                M, goals["latency_median"], goals["latency_p99"], goals.get("cpu"),
+                (s_cpu or {}).get("us_per_delivery"), (f_cpu or {}).get("us_per_delivery"),
+                (s_cpu or {}).get("deliveries_per_step"), (f_cpu or {}).get("deliveries_per_step"),
+            ])  # fmt: skip
         if args.secure:
             sec = _distributed(
                 out / f"M{M}_secure", args.scenario, M, args.steps, args.seed, None, True
@@ -296,6 +364,8 @@ def main(args: argparse.Namespace) -> int:
             "median_ms": s["latency_ms"]["median"],
             "p99_ms": s["latency_ms"]["p99"],
             "max_ms": s["latency_ms"]["max"],
+            "late_fraction": (s.get("late_steps") or 0) / max(1, K),
+            "late_goal": GOAL_LATE_FRACTION,
         }
         if not args.no_floor:
             f_lat = _floor(out / f"realtime_M{M}", M, K, rate=hz)
@@ -333,6 +403,21 @@ def main(args: argparse.Namespace) -> int:
         ),
         rows,
     )
+    if cpu_rows:
+        print("\nCPU per step (ms; own CPU time of each process's threads between steps "
+              f"{CPU_WARMUP} and the last, from /proc; main = the Python thread, other = "
+              "Zenoh's and the libraries'; robots added up)")  # fmt: skip
+        common.print_table(
+            ["robots", "process", "main ms", "other ms", "total ms",
+             "floor main ms", "floor other ms", "floor total ms"],
+            cpu_rows,
+        )  # fmt: skip
+        print(f"\ngoals (at most {GOAL_RATIO}): distributed / (floor + in-process)")
+        common.print_table(
+            ["robots", "latency median", "latency p99", "cpu", "us/delivery",
+             "floor us/delivery", "deliveries/step", "floor deliveries/step"],
+            goal_rows,
+        )  # fmt: skip
     link = results.get("link")
     if link:
         print(

@@ -1,0 +1,173 @@
+"""CPU time of a session's processes, per thread, read from ``/proc`` (Linux).
+
+``/proc/<pid>/task/<tid>/schedstat`` gives each thread's time on a CPU in nanoseconds (its first
+field); a process's main thread is the one whose tid is its pid (the Python interpreter's own
+thread), every other thread is Zenoh's (rx, tx, net, acc) or a library's. :class:`CpuProbe` takes
+two snapshots of a set of processes at two steps of a session (the sim's truth of a step, as
+seen on a Zenoh session in the same process), so that start-up and shut-down are left out, and
+gives each process's CPU per step, split main / other.
+
+Where ``/proc`` has no ``schedstat`` the clock ticks of ``/proc/<pid>/task/<tid>/stat`` (utime
++ stime, 10 ms resolution) are used instead.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+_TICK_NS = 1e9 / (os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100)
+
+
+def _thread_ns(task: Path) -> int | None:
+    try:
+        return int((task / "schedstat").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        return int((int(fields[11]) + int(fields[12])) * _TICK_NS)  # utime, stime
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def thread_times(pid: int) -> tuple[int, int] | None:
+    """(main thread ns, other threads ns) of process ``pid`` so far; None if it is gone.
+
+    Threads that already ended are not counted (their time is lost to the snapshot)."""
+    base = Path(f"/proc/{int(pid)}/task")
+    try:
+        tids = os.listdir(base)
+    except OSError:
+        return None
+    main = other = 0
+    for tid in tids:
+        ns = _thread_ns(base / tid)
+        if ns is None:
+            continue
+        if int(tid) == int(pid):
+            main += ns
+        else:
+            other += ns
+    return main, other
+
+
+def snapshot(pids: dict[str, int]) -> dict[str, tuple[int, int, int]]:
+    """``name -> (pid, main ns, other ns)`` of every process of ``pids`` still there."""
+    out = {}
+    for name, pid in pids.items():
+        t = thread_times(pid)
+        if t is not None:
+            out[name] = (int(pid), t[0], t[1])
+    return out
+
+
+def per_step(first: dict, last: dict, steps: int) -> dict[str, dict]:
+    """CPU per step (ms) of each process between two snapshots ``steps`` steps apart: main
+    thread, other threads, all. A process whose pid changed between them (respawned) or
+    that is missing from either is left out."""
+    res = {}
+    for name, (pid, m0, o0) in first.items():
+        got = last.get(name)
+        if got is None or got[0] != pid or steps < 1:
+            continue
+        _, m1, o1 = got
+        main, other = (m1 - m0) / 1e6 / steps, (o1 - o0) / 1e6 / steps
+        res[name] = {"main_ms": main, "other_ms": other, "total_ms": main + other}
+    return res
+
+
+class CpuProbe:
+    """Snapshots of processes' CPU when the sim's truth of two steps is seen.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        A session that sees the truth messages (the embedded router).
+    key : str
+        The key of the truth messages.
+    step_of : callable
+        ``payload bytes -> step`` (raises on a bad payload, which is ignored).
+    pids : callable
+        ``() -> {name: pid}``: the processes to measure, looked up at each snapshot (the
+        launcher's children, this process included if it is to be measured).
+    first, last : int
+        Steps at whose truth the snapshots are taken (the truth of ``last`` is sent once every
+        command of step ``last - 1`` is in: the sim's closing truth for ``last`` = steps).
+    """
+
+    def __init__(self, session, key: str, step_of, pids, first: int, last: int):
+        self.first, self.last = int(first), int(last)
+        self._pids = pids
+        self._step_of = step_of
+        self.snaps: dict[int, tuple[float, dict]] = {}
+        self._lock = threading.Lock()
+        self.sub = session.declare_subscriber(key, self._on_sample)
+
+    def _on_sample(self, sample) -> None:
+        try:
+            k = int(self._step_of(sample.payload.to_bytes()))
+        except Exception:  # noqa: BLE001 - not a truth message: the session's checks count it
+            return
+        if k not in (self.first, self.last):
+            return
+        with self._lock:
+            if k in self.snaps:
+                return
+            self.snaps[k] = (time.monotonic(), snapshot(self._pids()))
+
+    def close(self) -> None:
+        try:
+            self.sub.undeclare()
+        except Exception:  # noqa: BLE001 - the router may be closing
+            pass
+
+    def result(self) -> dict | None:
+        """``{"steps", "wall_s", "processes": {name: {main_ms, other_ms, total_ms}}}`` per
+        step between the two snapshots, or None if either is missing."""
+        a, b = self.snaps.get(self.first), self.snaps.get(self.last)
+        if a is None or b is None:
+            return None
+        steps = self.last - self.first
+        return {
+            "first_step": self.first,
+            "last_step": self.last,
+            "steps": steps,
+            "wall_s": b[0] - a[0],
+            "processes": per_step(a[1], b[1], steps),
+        }
+
+
+def kind_of(name: str) -> str:
+    """The kind of a process by its name: ``robot/3`` -> ``robot``, ``sim`` -> ``sim``."""
+    return name.split("/", 1)[0]
+
+
+def summarize(res: dict, deliveries_per_step: float | None = None) -> dict:
+    """Per kind of process (robots added up, with their mean): main, other and total CPU per
+    step, the whole session's, and its CPU per delivered message (``deliveries_per_step``:
+    samples taken in by every process in a step)."""
+    kinds: dict[str, dict] = {}
+    for name, v in res["processes"].items():
+        k = kinds.setdefault(kind_of(name), {"count": 0, "main_ms": 0.0, "other_ms": 0.0})
+        k["count"] += 1
+        k["main_ms"] += v["main_ms"]
+        k["other_ms"] += v["other_ms"]
+    for k in kinds.values():
+        k["total_ms"] = k["main_ms"] + k["other_ms"]
+        k["each_ms"] = k["total_ms"] / k["count"]
+    total = sum(k["total_ms"] for k in kinds.values())
+    out = {
+        "kinds": kinds,
+        "total_ms": total,
+        "main_ms": sum(k["main_ms"] for k in kinds.values()),
+        "other_ms": sum(k["other_ms"] for k in kinds.values()),
+        "steps": res["steps"],
+        "wall_ms_per_step": res["wall_s"] * 1e3 / max(1, res["steps"]),
+    }
+    if deliveries_per_step:
+        out["deliveries_per_step"] = deliveries_per_step
+        out["us_per_delivery"] = total * 1e3 / deliveries_per_step
+    return out
