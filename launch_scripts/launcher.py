@@ -36,6 +36,10 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 STOP_GRACE = 3.0
 #: seconds the other processes have to finish once the sim has ended the session
 END_GRACE = 5.0
+#: after that grace, a recorder still drawing its deferred visualization is waited for while
+#: its file grows (at most this long after the session's end, s), and stopped when it has not
+#: grown for RECORDER_STALL_S
+RECORDER_FINISH_S, RECORDER_STALL_S = 600.0, 5.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -333,6 +337,7 @@ class Watch:
         self.restarts: dict[str, int] = {}
         self.events: list[dict] = []
         self.lost: list[Child] = []
+        self._mcap_size = (-1, time.monotonic())  # the recorder's file: size, when it changed
 
     def _event(self, c: Child, what: str, rc=None) -> None:
         e = {"process": c.name, "event": what, "time_ns": time.time_ns()}
@@ -352,6 +357,26 @@ class Watch:
         self.children[self.children.index(c)] = new
         self._event(new, f"respawned ({n})")
         return new
+
+    def _recorder_finishing(self, ended: float) -> bool:
+        """Is the recorder still finishing its file (drawing the visualization it deferred,
+        :class:`activesense.runtime.mcaplog.SessionLog`)? Yes while the file grows, up to
+        RECORDER_FINISH_S after the session's end."""
+        if time.monotonic() - ended > RECORDER_FINISH_S:
+            return False
+        from activesense.runtime.mcaplog import VIZ_SPOOL_SUFFIX
+
+        mcap = self.log_dir.parent / "session.mcap"
+        if not mcap.with_name(mcap.name + VIZ_SPOOL_SUFFIX).exists():
+            return False  # nothing left to draw: it is stuck, not busy
+        try:
+            size = mcap.stat().st_size
+        except OSError:
+            return False
+        now = time.monotonic()
+        if size != self._mcap_size[0]:
+            self._mcap_size = (size, now)
+        return now - self._mcap_size[1] < RECORDER_STALL_S
 
     def run(self) -> list[Child]:
         """Until every child has exited (0) or one failed beyond its policy; returns those."""
@@ -378,6 +403,9 @@ class Watch:
                 ended = ended or time.monotonic()
                 if time.monotonic() - ended > END_GRACE:
                     late = [c.name for c in live if c.poll() is None]
+                    if late == ["recorder"] and self._recorder_finishing(ended):
+                        time.sleep(0.05)
+                        continue
                     print(f"activesense run: session over; stopping {late}", file=sys.stderr)
                     return list(self.lost)
             time.sleep(0.05)
@@ -457,6 +485,32 @@ class StepProgress:
                 pass
 
 
+#: the session's CPU per step per process (DIR/cpu.json, :func:`cpu_probe`)
+CPU_FILE = "cpu.json"
+#: steps at the start of a session left out of its CPU per step (start-up, links warming up)
+CPU_WARMUP_STEPS = 5
+
+
+def cpu_probe(router, sid: str, steps: int, watcher: Watch):
+    """CPU of every child (and of this process, which hosts the router) between the sim's
+    truth of step :data:`CPU_WARMUP_STEPS` and its closing truth (:mod:`activesense.runtime.cpu`);
+    None without an embedded router or for a session too short to leave its start-up out."""
+    if router is None or steps <= 2 * CPU_WARMUP_STEPS:
+        return None
+    from activesense.runtime import cpu
+    from activesense.runtime import messages as m
+    from activesense.runtime import protocol as pr
+
+    def pids() -> dict[str, int]:
+        out = {c.name: c.proc.pid for c in watcher.children}
+        out["launcher"] = os.getpid()
+        return out
+
+    return cpu.CpuProbe(
+        router, pr.k_truth(sid), lambda p: m.unpack_header(p).step, pids, CPU_WARMUP_STEPS, steps
+    )
+
+
 def _write_events(out: Path, watcher: Watch) -> None:
     if watcher.events:
         common.write_json(out / "process_events.json", watcher.events)
@@ -502,12 +556,17 @@ def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
         bar = StepProgress(router, sid, scn.steps, quiet=args.quiet or args.json)
         children = spawn_session(scn_path, sid, scn, endpoint, out, args, sim, credentials)
         watcher = Watch(children, scn, out / "logs")
+        probe = cpu_probe(router, sid, scn.steps, watcher)
         try:
             failed = watcher.run()
         finally:
             bar.close()
+            if probe is not None:
+                probe.close()
         children = watcher.children
         _write_events(out, watcher)
+        if probe is not None and probe.result() is not None:
+            common.write_json(out / CPU_FILE, probe.result())
     except KeyboardInterrupt:
         interrupted = True
         failed = []

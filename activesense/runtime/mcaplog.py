@@ -22,7 +22,7 @@ topic                          schema                   content
 ``/plot/latency``              activesense.plot.latency per step: truth sent -> last command sent
 =============================  =======================  ==========================================
 
-Chunks and flushing: messages go into a zstd chunk, closed and written when it reaches
+Chunks and flushing: messages go into an lz4 chunk, closed and written when it reaches
 ``chunk_size`` bytes or when its first message is ``flush_after`` seconds old (checked on every
 message and on :meth:`McapLog.tick`, which the recorder calls when idle); the file is unbuffered,
 so a closed chunk is in the kernel at once. A recorder killed by SIGKILL thus loses at most its
@@ -35,6 +35,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -44,6 +45,12 @@ import numpy as np
 from mcap.writer import CompressionType, IndexType, Writer
 
 from activesense.runtime import messages as m
+
+#: suffix of the spool of messages to draw when the file is finished (SessionLog.defer_viz)
+VIZ_SPOOL_SUFFIX = ".viz-spool"
+#: write buffer of that spool, bytes
+SPOOL_BUFFER = 1 << 20
+_SPOOL_HEAD = struct.Struct("<Iq")  # payload bytes, log time (ns)
 
 #: chunk size bound, bytes (the time bound below usually closes a chunk first)
 CHUNK_SIZE = 1024 * 1024
@@ -108,7 +115,7 @@ class McapLog:
         self._w = Writer(
             _WriteThrough(self._f),
             chunk_size=chunk_size,
-            compression=CompressionType.ZSTD,
+            compression=CompressionType.LZ4,
             # no attachments: the writer would otherwise point a summary offset at an empty
             # attachment-index group, which an MCAP checker (pymcap-cli doctor) reports
             index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
@@ -623,6 +630,15 @@ class SessionLog:
     live : object, optional
         A sink with ``log(topic, schema_name, data: bytes, log_time)`` and ``close()``
         (:class:`activesense.runtime.live.LiveView`) that gets every visualization message.
+    defer_viz : bool, optional
+        Draw the visualization when the file is finished rather than as messages arrive
+        (default: when there is no ``live`` view). The messages it is drawn from are spooled
+        to a file beside ``path`` as they come (one buffered append, no decoding), and read
+        back by :meth:`finish`: during a session the recorder then only validates envelopes
+        and writes wire messages, the Foxglove conversion costs the session's steps nothing,
+        and memory stays flat. A recorder killed before :meth:`finish` leaves every wire
+        message of its closed chunks but no visualization (``activesense report`` draws from
+        the wire messages anyway).
     """
 
     #: message types the visualization is made of (only these need their bodies decoded)
@@ -635,12 +651,17 @@ class SessionLog:
         flush_after: float = FLUSH_AFTER_S,
         scenario_json: str | None = None,
         live=None,
+        defer_viz: bool | None = None,
     ):
         self.mcap = McapLog(path, chunk_size, flush_after)
         self.live = live
         self.live_error: str | None = None
         self.viz = Visualizer(self._emit)
         self._finished = False
+        self._spool = None
+        if defer_viz if defer_viz is not None else live is None:
+            self._spool_path = Path(path).with_name(Path(path).name + VIZ_SPOOL_SUFFIX)
+            self._spool = open(self._spool_path, "w+b", buffering=SPOOL_BUFFER)  # noqa: SIM115
         if scenario_json is not None:
             self.add_scenario(scenario_json)
 
@@ -665,9 +686,37 @@ class SessionLog:
         itself was written)."""
         self.mcap.write_wire(topic, env, payload, log_time)
         if env.type in self.VIZ_TYPES:
+            if self._spool is not None:
+                self._spool.write(_SPOOL_HEAD.pack(len(payload), log_time))
+                self._spool.write(payload)
+                return
             if env.msg is None:
                 env = m.unpack(payload)
             self.viz.feed(env, log_time)
+
+    def _draw_spooled(self) -> None:
+        """Feed the spooled messages to the visualization, in their order of arrival."""
+        spool, self._spool = self._spool, None
+        try:
+            spool.flush()
+            spool.seek(0)
+            while True:
+                head = spool.read(_SPOOL_HEAD.size)
+                if len(head) < _SPOOL_HEAD.size:
+                    break
+                n, log_time = _SPOOL_HEAD.unpack(head)
+                payload = spool.read(n)
+                try:
+                    env = m.unpack(payload)
+                except m.MessageError:  # its envelope was checked; its body is not drawable
+                    continue
+                self.viz.feed(env, log_time)
+        finally:
+            spool.close()
+            try:
+                self._spool_path.unlink()
+            except OSError:
+                pass
 
     def tick(self) -> None:
         """Close the open chunk if it is old enough (call when idle)."""
@@ -679,6 +728,8 @@ class SessionLog:
             return
         self._finished = True
         try:
+            if self._spool is not None:
+                self._draw_spooled()
             self.viz.close()
         finally:
             try:

@@ -260,9 +260,11 @@ def test_sigkill_leaves_a_file_readable_up_to_its_last_closed_chunk(tmp_path):
     for i in scn.robot_ids:
         got = _wire_steps(msgs, f"robot/{i}/command")
         assert all(got.get(k) == 1 for k in range(at + 1)), (i, got)
+    # the visualization is drawn when the file is finished (SessionLog.defer_viz): a killed
+    # recorder's file holds the wire messages only, and the spool it drew from is left behind
     viz = Counter(ch.topic for ch, _, _ in msgs if ch.message_encoding == "json")
-    assert viz["/viz/truth"] >= at + 1 and viz["/plot/trace"] >= at  # drawn as it went
-    assert {"/viz/robots", "/viz/target", "/viz/plan", "/plot/latency"} <= set(viz)
+    assert not viz, viz
+    assert (out / "session.mcap.viz-spool").exists()
     # the scenario record comes first, so even a killed recorder's file is self-contained
     assert sessionfile.scenario_dict(out / "session.mcap")["steps"] == 2000
     # the third-party tool recovers it too (exit 3: output written, the input was truncated)
