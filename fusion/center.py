@@ -7,7 +7,7 @@ restricts the ring to the robots it heard from, publishes the target belief (pos
 prior for k+1, ring order and c_i; the ring starts on it), writes its checkpoint, publishes
 the joint posterior, then follows the ring to its end to count the sweeps.
 
-The checkpoint (DIR/checkpoint/fusion.npz, replaced atomically each step) holds the belief and
+The checkpoint (DIR/checkpoint/fusion.ckpt, replaced atomically each step) holds the belief and
 the step's outputs. A respawned fusion center (the launcher sets ``ACTIVESENSE_RESTARTS``)
 starts from it: it publishes the checkpointed step's outputs again (for robots still waiting
 on them) and goes on from the next step; the robots, seeing its new liveliness token, send it
@@ -51,40 +51,81 @@ def write_json_atomic(path: Path, obj) -> None:
 
 
 def checkpoint_path(out_dir) -> Path:
-    return Path(out_dir) / "checkpoint" / "fusion.npz"
+    return Path(out_dir) / "checkpoint" / CHECKPOINT_NAME
 
 
-def write_checkpoint(path: Path, k: int, fs: ss.FusionState, out: ss.FusionOutput, sweeps):
-    """Replace the checkpoint atomically (write a temporary file, fsync, rename)."""
+#: the checkpoint's file (msgpack: arrays as dtype, shape and little-endian bytes)
+CHECKPOINT_NAME = "fusion.ckpt"
+#: fsync the checkpoint before its rename: survives a power loss, not only a crash
+#: (``[respawn] checkpoint_fsync``; off by default: it costs the fusion center a disk flush
+#: every step, and a respawn only has to survive the process's own death)
+CHECKPOINT_FSYNC = False
+
+
+def _arr(a) -> list:
+    a = np.ascontiguousarray(a)
+    a = a.astype(a.dtype.newbyteorder("<"))
+    return [a.dtype.str, list(a.shape), a.tobytes()]
+
+
+def _unarr(v) -> np.ndarray:
+    dtype, shape, data = v
+    return (
+        np.frombuffer(data, dtype=np.dtype(dtype))
+        .reshape(shape)
+        .astype(np.dtype(dtype).newbyteorder("="))
+    )
+
+
+def write_checkpoint(
+    path: Path, k: int, fs: ss.FusionState, out: ss.FusionOutput, sweeps, fsync=None
+) -> None:
+    """Replace the checkpoint atomically: one write of a temporary file, then a rename.
+
+    A process crash (SIGKILL included) at any point leaves either the old or the new
+    checkpoint whole: the rename is atomic and the data written before it is in the
+    kernel's page cache, which outlives the process. Surviving a power loss or a kernel crash
+    also needs the data on the disk before the rename (``fsync``, default
+    :data:`CHECKPOINT_FSYNC`)."""
+    import msgpack
+
+    fsync = CHECKPOINT_FSYNC if fsync is None else bool(fsync)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    arrays = {f"fs_{n}": getattr(fs, n) for n in ("x", "P", "tx", "tP")}
-    arrays.update({f"out_{n}": getattr(out, n) for n in _OUT_FIELDS})
-    with open(tmp, "wb") as f:
-        np.savez(
-            f,
-            step=np.int64(k),
-            accepted=np.int64(out.accepted),
-            rejected=np.int64(out.rejected),
-            objective0=np.float64(out.objective0),
-            sweeps=np.asarray(sweeps, dtype=np.int64),
-            **arrays,
-        )
-        f.flush()
-        os.fsync(f.fileno())
+    tmp = path.with_name(path.name + ".tmp")
+    doc = {
+        "step": int(k),
+        "accepted": int(out.accepted),
+        "rejected": int(out.rejected),
+        "objective0": float(out.objective0),
+        "sweeps": [int(x) for x in sweeps],
+        "fs": {n: _arr(getattr(fs, n)) for n in ("x", "P", "tx", "tP")},
+        "out": {n: _arr(getattr(out, n)) for n in _OUT_FIELDS},
+    }
+    data = msgpack.packb(doc, use_bin_type=True)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view) :]
+        if fsync:
+            os.fsync(fd)
+    finally:
+        os.close(fd)
     os.replace(tmp, path)
 
 
 def read_checkpoint(path: Path):
     """(step, FusionState, FusionOutput, sweeps) of a checkpoint."""
-    with np.load(path) as z:
-        fs = ss.FusionState(*(z[f"fs_{n}"] for n in ("x", "P", "tx", "tP")))
-        o = {n: z[f"out_{n}"] for n in _OUT_FIELDS}
-        out = ss.FusionOutput(
-            o["x"], o["P"], int(z["accepted"]), int(z["rejected"]), o["x_post"], o["P_post"],
-            o["x_pred"], o["P_pred"], o["order"], o["cs"], float(z["objective0"]),
-        )  # fmt: skip
-        return int(z["step"]), fs, out, [int(s) for s in z["sweeps"]]
+    import msgpack
+
+    z = msgpack.unpackb(Path(path).read_bytes(), raw=False)
+    fs = ss.FusionState(*(_unarr(z["fs"][n]) for n in ("x", "P", "tx", "tP")))
+    o = {n: _unarr(z["out"][n]) for n in _OUT_FIELDS}
+    out = ss.FusionOutput(
+        o["x"], o["P"], int(z["accepted"]), int(z["rejected"]), o["x_post"], o["P_post"],
+        o["x_pred"], o["P_pred"], o["order"], o["cs"], float(z["objective0"]),
+    )  # fmt: skip
+    return int(z["step"]), fs, out, [int(s) for s in z["sweeps"]]
 
 
 class Fusion:
