@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import msgpack
+import msgspec
 import numpy as np
 
 SCHEMA_VERSION = 1
@@ -609,6 +610,125 @@ def unpack(payload: bytes, policy: Policy | None = None) -> Envelope:
     return Envelope(env["type"], env["session"], env["step"], env["stamp"], env["sender"], msg)
 
 
+# --------------------------------------------------------------------------------------------
+# The fast path of decoding: the same acceptance, validated in C where msgspec can
+# --------------------------------------------------------------------------------------------
+
+
+class _WireArray(msgspec.Struct, forbid_unknown_fields=True):
+    dtype: str
+    shape: list[int]
+    data: bytes
+
+
+class _WireEnvelope(msgspec.Struct, forbid_unknown_fields=True):
+    v: int
+    type: str
+    session: str
+    step: int
+    stamp: int
+    sender: str
+    body: msgspec.Raw
+
+
+_ENVELOPE_DECODER = msgspec.msgpack.Decoder(_WireEnvelope)
+_SCALAR_TYPES = {_FLOAT: float, _INT: int, _BOOL: bool, _STR: str}
+
+
+@functools.cache
+def _fast_plan(cls) -> tuple:
+    """msgspec's decoder of the body of ``cls`` (its fields' types: arrays as dtype/shape/data
+    maps, scalars by kind, every field required, no other) and the decoding plan."""
+    fields, _, check = _plan(cls)
+    struct = msgspec.defstruct(
+        f"_Wire_{cls.TYPE}",
+        [(n, _WireArray if kind == _ARRAY else _SCALAR_TYPES[kind]) for n, kind, *_ in fields],
+        forbid_unknown_fields=True,
+    )
+    return msgspec.msgpack.Decoder(struct), fields, check
+
+
+#: float arrays up to this many values are checked finite by math.fsum (no numpy call)
+_FSUM_MAX = 64
+
+
+def _finite(data: bytes, count: int) -> bool:
+    """Are the ``count`` native float64 values of ``data`` all finite? (fsum's result is inf
+    or nan when any value is, and it raises on an overflow of finite values: declined.)"""
+    if count <= _FSUM_MAX:
+        try:
+            return math.isfinite(math.fsum(memoryview(data).cast("d")))
+        except OverflowError:
+            return False
+    return bool(np.isfinite(np.frombuffer(data, dtype=np.float64)).all())
+
+
+class _Fallback(Exception):
+    """The fast path declines: the reference path decides (and says why it rejects)."""
+
+
+def _fast_envelope(payload, limit: int | None):
+    """The envelope (body left raw) and the message class, or _Fallback."""
+    if type(payload) is not bytes or (limit is not None and len(payload) > limit):
+        raise _Fallback
+    try:
+        env = _ENVELOPE_DECODER.decode(payload)
+    except Exception:  # noqa: BLE001 - msgspec's errors: the reference path names the reason
+        raise _Fallback from None
+    cls = MESSAGE_TYPES.get(env.type)
+    if env.v != SCHEMA_VERSION or cls is None or env.step < 0:
+        raise _Fallback
+    return env, cls
+
+
+def _fast_body(cls, raw, policy: Policy):
+    """The message object of a raw body, accepted exactly when :func:`from_body` accepts it
+    (with the same values); anything else raises _Fallback."""
+    decoder, fields, check = _fast_plan(cls)
+    try:
+        body = decoder.decode(raw)
+    except Exception:  # noqa: BLE001
+        raise _Fallback from None
+    dims: dict = {}
+    vals = {}
+    for name, kind, shape_spec, want, want_str, itemsize, is_float in fields:
+        v = getattr(body, name)
+        if kind == _ARRAY:
+            shape = v.shape
+            if v.dtype != want_str or len(shape) != len(shape_spec):
+                raise _Fallback
+            count = 1
+            for got, exp in zip(shape, shape_spec):  # noqa: B905 (lengths checked above)
+                if got < 0:
+                    raise _Fallback
+                if type(exp) is int:
+                    if got != exp:
+                        raise _Fallback
+                elif dims.setdefault(exp, got) != got:
+                    raise _Fallback
+                count *= got
+            data = v.data
+            if len(data) != itemsize * count or not want.isnative:
+                raise _Fallback
+            if is_float and count and not _finite(data, count):
+                raise _Fallback
+            vals[name] = np.ndarray(shape, want, bytearray(data))  # its own, writeable
+        elif kind == _FLOAT:
+            if not math.isfinite(v):
+                raise _Fallback
+            vals[name] = float(v)
+        else:
+            vals[name] = v
+    msg = object.__new__(cls)
+    msg.__dict__.update(vals)
+    if check is not None:
+        try:
+            check(msg, policy)
+        except MessageError:
+            raise _Fallback from None
+    return msg
+
+
 #: logged rejections of one reason: the first, then the 10th, 100th, ... (with the count)
 def _log_this(n: int) -> bool:
     while n >= 10 and n % 10 == 0:
@@ -706,8 +826,17 @@ class Codec:
         accepted (below: stale, above: future). ``body=False`` checks the envelope only
         (``msg`` None; ``expected`` not checked)."""
         pol = self.policy
+        msg = None
         try:
-            env, cls = _envelope(payload, pol.max_payload)
+            try:  # valid messages: validated in C where it can; the rest below, as before
+                fast, cls = _fast_envelope(payload, pol.max_payload)
+                if body and (expected is None or issubclass(cls, expected)):
+                    msg = _fast_body(cls, fast.body, pol)
+                env = {"session": fast.session, "step": fast.step, "stamp": fast.stamp,
+                       "sender": fast.sender}  # fmt: skip
+            except _Fallback:
+                fast = None
+                env, cls = _envelope(payload, pol.max_payload)
             k, sender = env["step"], env["sender"]
             if env["session"] != self.session:
                 raise MessageError("session", f"{env['session']!r}, expected {self.session!r}")
@@ -726,7 +855,8 @@ class Codec:
                 raise MessageError("future-step", f"step {k} > {max_step}")
             if body and expected is not None and not issubclass(cls, expected):
                 raise MessageError("wrong-message", f"{cls.TYPE!r} where {expected!r} expected")
-            msg = from_body(cls, env["body"], pol) if body else None
+            if body and msg is None:
+                msg = from_body(cls, env["body"], pol)
         except MessageError as exc:
             self.reject(exc.reason, exc.detail)
             return None
@@ -797,9 +927,42 @@ def _cholesky_info(P: np.ndarray) -> int:
 SYM_RTOL = 1e-9
 
 
+#: a closed-form Cholesky pivot of a small covariance below this fraction of its largest
+#: variance is left to LAPACK (so that rounding never decides differently from dpotrf)
+_PIVOT_MARGIN = 1e-9
+
+
+def _small_pd(P: np.ndarray) -> bool:
+    """True when a 1x1, 2x2 or 3x3 ``P`` is exactly symmetric and clearly positive definite
+    (every Cholesky pivot above _PIVOT_MARGIN of its largest variance); False: undecided."""
+    n = P.shape[0]
+    a = P.tolist()
+    if n == 1:
+        return a[0][0] > 0.0
+    if n == 2:
+        (a11, a12), (a21, a22) = a
+        if a12 != a21 or not a11 > 0.0:
+            return False
+        tol = _PIVOT_MARGIN * max(a11, abs(a22))
+        return a11 > tol and a22 - a12 * a12 / a11 > tol
+    (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = a
+    if a12 != a21 or a13 != a31 or a23 != a32 or not a11 > 0.0:
+        return False
+    tol = _PIVOT_MARGIN * max(a11, abs(a22), abs(a33))
+    l21, l31 = a12 / a11, a13 / a11
+    d2 = a22 - l21 * a12
+    if not (a11 > tol and d2 > tol):
+        return False
+    l32 = (a23 - l31 * a12) / d2
+    return a33 - l31 * a13 - l32 * l32 * d2 > tol
+
+
 def _check_cov(name: str, P: np.ndarray) -> None:
-    """Symmetric (to SYM_RTOL of its largest variance) and positive definite (Cholesky)."""
+    """Symmetric (to SYM_RTOL of its largest variance) and positive definite (Cholesky; a
+    small one that is clearly so in closed form, without a LAPACK call)."""
     if not P.size:
+        return
+    if P.shape[0] <= 3 and _small_pd(P):
         return
     if not (P == P.T).all():
         asym = float(np.abs(P - P.T).max())
