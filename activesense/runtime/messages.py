@@ -409,22 +409,40 @@ def _enc_array(a: np.ndarray, spec: Spec) -> dict:
     return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
 
 
+@functools.cache
+def _enc_plan(cls) -> tuple:
+    """Per field of ``cls``: (name, kind, wire dtype, its str, spec)."""
+    out = []
+    for name, spec in _specs(cls):
+        want = _wire_dtype(spec.dtype) if spec.kind == "array" else None
+        out.append((name, _KINDS[spec.kind], want, want.str if want is not None else "", spec))
+    return tuple(out)
+
+
 def to_body(msg) -> dict:
     """The wire body of a message object (arrays as dtype/shape/bytes)."""
     body = {}
-    for name, spec in _specs(type(msg)):
+    for name, kind, want, want_str, spec in _enc_plan(type(msg)):
         v = getattr(msg, name)
-        if spec.kind == "array":
-            body[name] = _enc_array(np.asarray(v), spec)
-        elif spec.kind == "float":
+        if kind == _ARRAY:
+            if type(v) is np.ndarray and v.dtype == want and v.flags.c_contiguous:
+                body[name] = {"dtype": want_str, "shape": list(v.shape), "data": v.tobytes()}
+            else:
+                body[name] = _enc_array(np.asarray(v), spec)
+        elif kind == _FLOAT:
             body[name] = float(v)
-        elif spec.kind == "int":
+        elif kind == _INT:
             body[name] = int(v)
-        elif spec.kind == "bool":
+        elif kind == _BOOL:
             body[name] = bool(v)
         else:
             body[name] = str(v)
     return body
+
+
+#: msgpack encoder of envelopes (msgspec: the same bytes as ``msgpack.packb(..,
+#: use_bin_type=True)`` for these maps of str, int, float, bool and bytes, in their order)
+_ENCODER = msgspec.msgpack.Encoder()
 
 
 def encode(msg, *, session: str, step: int, sender: str, stamp: int | None = None) -> bytes:
@@ -441,7 +459,7 @@ def encode(msg, *, session: str, step: int, sender: str, stamp: int | None = Non
         "sender": sender,
         "body": to_body(msg),
     }
-    return msgpack.packb(env, use_bin_type=True)
+    return _ENCODER.encode(env)
 
 
 @functools.cache

@@ -127,3 +127,36 @@ def test_check_cov_rejects_what_lapack_rejects():
         with pytest.raises(m.MessageError) as exc:
             m._check_cov("P", np.array(P))
         assert exc.value.reason == "covariance"
+
+
+@pytest.mark.parametrize("typ", TYPES)
+def test_encoding_is_msgpacks_own_bytes(typ):
+    """The encoder (msgspec, a plan per type) writes what msgpack.packb writes for the same
+    envelope built field by field from the schema (the reference to_body of arrays)."""
+    import msgpack
+
+    cls = m.MESSAGE_TYPES[typ]
+    for seed in range(30):
+        msg, payload = valid_payload(cls, seed, 1 + seed % 4, 1 + seed % 30)
+        env = msgpack.unpackb(payload, raw=False)
+        ref = {}
+        for name, spec in m.specs(cls).items():
+            v = getattr(msg, name)
+            if spec.kind == "array":
+                a = np.ascontiguousarray(v, dtype=np.dtype(spec.dtype).newbyteorder("<"))
+                ref[name] = {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
+            else:
+                ref[name] = {"float": float, "int": int, "bool": bool, "str": str}[spec.kind](v)
+        env["body"] = ref
+        assert payload == msgpack.packb(env, use_bin_type=True), (typ, seed)
+        # a non-contiguous or other-dtype array takes the converting path, same bytes
+        for name, spec in m.specs(cls).items():
+            v = getattr(msg, name)
+            if spec.kind == "array" and v.ndim == 2 and v.shape[0] == v.shape[1] and v.size:
+                swapped = dict(msg.__dict__, **{name: np.asfortranarray(v)})
+                alt = object.__new__(cls)
+                alt.__dict__.update(swapped)
+                st = env["stamp"]
+                got = m.encode(alt, session=env["session"], step=env["step"],
+                               sender=env["sender"], stamp=st)  # fmt: skip
+                assert got == payload, (typ, name)
