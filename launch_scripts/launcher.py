@@ -418,9 +418,16 @@ def watch(children: list[Child], scn=None, log_dir: Path | None = None) -> list[
 
 
 def _kernels_cached() -> bool:
-    """Have the numba kernels (cache=True) been compiled on this machine already?"""
+    """Have the numba kernels (cache=True) of ``cl/_kernel.py`` and ``tracking/_kernel.py``
+    been compiled on this machine since their source last changed? (numba keys its cache on
+    the source file's time stamp: an edited kernel module's old cache is stale.)"""
     root = Path(__file__).resolve().parents[1] / "activesense"
-    return all(any((root / pkg / "__pycache__").glob("_kernel*.nbi")) for pkg in ("cl", "tracking"))
+    for pkg in ("cl", "tracking"):
+        src = (root / pkg / "_kernel.py").stat().st_mtime
+        index = (root / pkg / "__pycache__").glob("_kernel.*.nbi")
+        if not any(f.stat().st_mtime >= src for f in index):
+            return False
+    return True
 
 
 def compile_kernels_once(scn) -> None:

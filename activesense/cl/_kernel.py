@@ -760,3 +760,32 @@ def warm_up():
     Rn = np.zeros((2, 2, 2))
     Rn[:, 0, 0] = Rn[:, 1, 1] = 1.0
     cl_whiten(x, np.eye(6), i1, i1[::-1].copy(), 1, np.ones((1, 2)), np.ones((2, 2)), Rn, np.inf)
+
+
+@njit(**_JIT)
+def propagate_ticks(pose, cov, phi, v, omega, dt, Q):
+    """Every odometry tick of one robot's own block at once: the loop of
+    :func:`activesense.cl.motion.propagate_robot` (its reference in the tests), Eq. (5.1).
+
+    Per tick, with ``Phi = [[1, 0, -v dt s], [0, 1, v dt c], [0, 0, 1]]`` and
+    ``G = [[dt c, 0], [dt s, 0], [0, dt]]`` at the tick's start heading:
+    ``P <- sym(Phi P Phi^T + G Q G^T)``, ``Phi_acc <- Phi Phi_acc``, and the pose moves by
+    ``v dt (c, s)`` with its heading wrapped after ``+ omega dt``. Returns new arrays."""
+    p = pose.copy()
+    P = cov.copy()
+    A = phi.copy()
+    F = np.eye(3)
+    G = np.zeros((3, 2))
+    for j in range(v.shape[0]):
+        vj, wj, dj = v[j], omega[j], dt[j]
+        c, s = np.cos(p[2]), np.sin(p[2])
+        F[0, 2] = -vj * dj * s
+        F[1, 2] = vj * dj * c
+        G[0, 0] = dj * c
+        G[1, 0] = dj * s
+        G[2, 1] = dj
+        P = F @ P @ F.T + G @ Q @ G.T
+        P = 0.5 * (P + P.T)
+        A = F @ A
+        p = np.array([p[0] + vj * dj * c, p[1] + vj * dj * s, _wrap(p[2] + wj * dj)])
+    return p, P, A

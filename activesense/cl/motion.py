@@ -23,6 +23,8 @@ import math
 
 import numpy as np
 
+from activesense.estimation.angles import wrap_scalar
+
 
 def _check_pose(pose, name="pose"):
     pose = np.asarray(pose, dtype=float)
@@ -37,14 +39,6 @@ def _check_scalar(value, name, positive=False):
         kind = "a finite number >= 0" if positive else "a finite number"
         raise ValueError(f"{name} must be {kind}, got {value!r}")
     return value
-
-
-def _wrap(a: float) -> float:
-    """Scalar wrap to (-pi, pi], same convention as :func:`wrap_angle`."""
-    w = math.fmod(a + math.pi, 2.0 * math.pi)
-    w = w + 2.0 * math.pi if w < 0.0 else w
-    w -= math.pi
-    return w + 2.0 * math.pi if w <= -math.pi else w
 
 
 def propagate_pose(pose, v, omega, dt):
@@ -74,7 +68,7 @@ def propagate_pose(pose, v, omega, dt):
     dt = _check_scalar(dt, "dt", positive=True)
     x, y, phi = pose
     return np.array(
-        [x + v * dt * math.cos(phi), y + v * dt * math.sin(phi), _wrap(phi + omega * dt)]
+        [x + v * dt * math.cos(phi), y + v * dt * math.sin(phi), wrap_scalar(phi + omega * dt)]
     )
 
 
@@ -193,3 +187,50 @@ def propagate_joint(P, Phis, own_covs):
     out[idx, idx] = own_covs
     out = out.transpose(0, 2, 1, 3).reshape(3 * N, 3 * N)
     return 0.5 * (out + out.T)
+
+
+def propagate_robot_ticks(pose, cov, Phi_acc, v, omega, dt, odo_cov, backend: str = "numba"):
+    """Every odometry tick of one robot's own block since the last fusion step, Eq. (5.1).
+
+    :func:`propagate_robot` applied tick by tick (``backend="numpy"``, the reference), or the
+    same loop compiled (``backend="numba"``, :func:`activesense.cl._kernel.propagate_ticks`;
+    equal to round-off). The inputs are checked once here, not per tick.
+
+    Parameters
+    ----------
+    pose, cov, Phi_acc, odo_cov
+        As in :func:`propagate_robot`.
+    v, omega, dt : (n,) array_like
+        The ticks' odometry (m/s, rad/s) and durations (s, >= 0); n may be 0.
+    backend : {"numba", "numpy"}
+
+    Returns
+    -------
+    pose : (3,) ndarray
+    cov : (3, 3) ndarray
+    Phi_acc : (3, 3) ndarray
+
+    References
+    ----------
+    Dissertation, Chapter 5, Eq. (5.1).
+    """
+    pose = _check_pose(pose)
+    cov = _check_cov(cov, 3, "cov")
+    Phi_acc = _check_cov(Phi_acc, 3, "Phi_acc")
+    odo_cov = _check_cov(odo_cov, 2, "odo_cov")
+    v, omega, dt = (np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (v, omega, dt))
+    if not v.shape == omega.shape == dt.shape:
+        raise ValueError(f"v, omega, dt: shapes {v.shape}, {omega.shape}, {dt.shape} differ")
+    if v.size and not (
+        math.isfinite(float(np.sum(v) + np.sum(omega) + np.sum(dt))) and dt.min() >= 0
+    ):
+        raise ValueError("v, omega, dt must be finite, with dt >= 0")
+    if backend == "numpy":
+        for vj, wj, dj in zip(v, omega, dt, strict=True):
+            pose, cov, Phi_acc = propagate_robot(pose, cov, Phi_acc, vj, wj, dj, odo_cov)
+        return pose, cov, Phi_acc
+    if backend != "numba":
+        raise ValueError(f"backend {backend!r}: expected 'numba' or 'numpy'")
+    from activesense.cl import _kernel  # numba: imported on first use
+
+    return _kernel.propagate_ticks(pose, cov, Phi_acc, v, omega, dt, odo_cov)

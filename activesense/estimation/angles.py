@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -22,3 +24,13 @@ def wrap_angle(a):
     # mod maps +pi to -pi: the interval is half-open on the other side, so flip it.
     w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
     return w if np.ndim(w) else float(w)
+
+
+def wrap_scalar(a: float) -> float:
+    """:func:`wrap_angle` of one float, without numpy: Python's float ``%`` is numpy's ``mod``
+    (the result takes the divisor's sign), so the value is the same, bit for bit."""
+    w = (a + math.pi) % _TWO_PI - math.pi
+    return w + _TWO_PI if w <= -math.pi else w
+
+
+_TWO_PI = 2.0 * math.pi

@@ -293,6 +293,14 @@ class Bus:
         self.subscribe(key, lambda k, p: box.put((k, p)))
         return box
 
+    def batches(self, key: str, capacity: int = INBOX_LIMIT) -> Batches:
+        """A :class:`Batches` of every sample on ``key``: kept by Zenoh in a FIFO channel of
+        ``capacity`` samples, taken by this process's thread when it chooses (no Python runs
+        on Zenoh's threads, no thread is woken per sample)."""
+        sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(int(capacity)))
+        self._subs.append(sub)
+        return Batches(sub)
+
     def token(self, key: str) -> None:
         """Declare a liveliness token for the life of the session."""
         self._tokens.append(self.session.liveliness().declare_token(key))
@@ -308,6 +316,35 @@ class Bus:
                 keys.alive_all(session_id), on_sample, history=True
             )
         )
+
+
+#: a :class:`Batches` reader (the recorder) takes what came every this many seconds: it is off
+#: the step's critical path, so one wake-up per batch, not per message; an idle recorder checks
+#: its open chunk's age as often
+BATCH_TICK_S = 0.01
+
+
+class Batches:
+    """Samples of one subscription, taken in batches by the process's own thread.
+
+    For a process off the step's critical path (the recorder): it sleeps ``tick`` s, then
+    takes everything that came meanwhile in one go, instead of being woken for each sample.
+    When the channel is full (a process ``capacity`` samples behind), Zenoh's receiving thread
+    waits for room rather than dropping: nothing is lost, the senders slow down."""
+
+    def __init__(self, sub):
+        self._sub = sub
+
+    def take(self, limit: int = 10_000) -> list[tuple[str, bytes]]:
+        """Up to ``limit`` waiting samples as ``(key, payload)``, oldest first (none: [])."""
+        out = []
+        recv = self._sub.try_recv
+        while len(out) < limit:
+            s = recv()
+            if s is None:
+                break
+            out.append((str(s.key_expr), s.payload.to_bytes()))
+        return out
 
 
 class AliveSet:

@@ -951,8 +951,9 @@ _PIVOT_MARGIN = 1e-9
 
 
 def _small_pd(P: np.ndarray) -> bool:
-    """True when a 1x1, 2x2 or 3x3 ``P`` is exactly symmetric and clearly positive definite
-    (every Cholesky pivot above _PIVOT_MARGIN of its largest variance); False: undecided."""
+    """True when a small ``P`` (up to SMALL_COV_MAX = 3 rows) is exactly symmetric
+    and clearly positive definite (every Cholesky pivot above _PIVOT_MARGIN of its largest
+    variance); False: undecided (LAPACK decides)."""
     n = P.shape[0]
     a = P.tolist()
     if n == 1:
@@ -975,12 +976,16 @@ def _small_pd(P: np.ndarray) -> bool:
     return a33 - l31 * a13 - l32 * l32 * d2 > tol
 
 
+#: covariances up to this size are checked in closed form first (:func:`_small_pd`)
+SMALL_COV_MAX = 3
+
+
 def _check_cov(name: str, P: np.ndarray) -> None:
     """Symmetric (to SYM_RTOL of its largest variance) and positive definite (Cholesky; a
     small one that is clearly so in closed form, without a LAPACK call)."""
     if not P.size:
         return
-    if P.shape[0] <= 3 and _small_pd(P):
+    if P.shape[0] <= SMALL_COV_MAX and _small_pd(P):
         return
     if not (P == P.T).all():
         asym = float(np.abs(P - P.T).max())

@@ -1,14 +1,17 @@
 """The recorder process: every wire message of the session into DIR/session.mcap.
 
-Subscribes to every data key of the session, validates each envelope (rejecting and counting
-what fails), writes each message verbatim on its key and, for the types it draws (truth,
-posterior, target belief, command: only their bodies are decoded), its Foxglove visualization,
-all incrementally as they arrive (:class:`~activesense.runtime.mcaplog.SessionLog`: chunks
-closed at 1 MiB or 0.5 s, so a SIGKILL loses at most about 0.6 s and leaves a file readable up to
-its last closed chunk). The resolved scenario goes into the file first, as the metadata record
-``activesense.scenario`` (key ``json``). It stops when every process has sent its end-of-session
-statistics, or on SIGINT/SIGTERM (it then writes what it has already received, for up to
-``DRAIN_S``); in both cases it finishes the file (summary, statistics, indexes).
+Subscribes to every data key of the session through a FIFO channel that it empties every
+``BATCH_TICK_S`` (no Python on Zenoh's threads, one wake-up per batch: it is off the step's
+critical path), validates each envelope (rejecting and counting what fails) and writes each
+message verbatim on its key as it takes it (:class:`~activesense.runtime.mcaplog.SessionLog`:
+chunks closed at 1 MiB or 0.5 s, so a SIGKILL loses at most about 0.6 s and leaves a file
+readable up to its last closed chunk). The Foxglove visualization (truth, posterior, target
+belief, command: only their bodies are decoded) is drawn when the file is finished, from the
+messages spooled for it; with a live view, as they arrive. The resolved scenario goes into the
+file first, as the metadata record ``activesense.scenario`` (key ``json``). It stops when every
+process has sent its end-of-session statistics, or on SIGINT/SIGTERM (it then writes what it
+has already received, for up to ``DRAIN_S``); in both cases it finishes the file (summary,
+statistics, indexes).
 
 With ``ACTIVESENSE_LIVE=HOST:PORT`` in its environment it also serves the visualization live
 over the Foxglove WebSocket protocol (:mod:`activesense.runtime.live`).
@@ -28,15 +31,13 @@ from activesense.runtime import keys
 from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
 from activesense.runtime import scenario as scmod
-from activesense.runtime.bus import Inbox
+from activesense.runtime.bus import BATCH_TICK_S
 from activesense.runtime.mcaplog import SessionLog
 from activesense.runtime.process import Context, ProcessConfig, run_main
 
 MCAP_NAME = "session.mcap"
 #: environment variable that turns the live view on: HOST:PORT (loopback only)
 LIVE_ENV = "ACTIVESENSE_LIVE"
-#: wait of the idle loop, s: how often an open chunk's age is checked without traffic
-IDLE_TICK_S = 0.1
 #: on SIGINT/SIGTERM, messages already received are still written for at most this long, s
 DRAIN_S = 1.0
 
@@ -120,23 +121,24 @@ def main(config: ProcessConfig) -> None:
                 seen.add(env.sender)
 
         try:
-            box = Inbox()
-            ctx.bus.subscribe(keys.session_all(sid), lambda k, p: box.put((k, p)))
+            box = ctx.bus.batches(keys.session_all(sid))
             ctx.announce()
             limit = time.monotonic() + scn.startup_timeout + scn.steps * scn.step_timeout * 4
             while not want <= seen and stop.signum is None and time.monotonic() < limit:
-                item = box.get(time.monotonic() + IDLE_TICK_S)
-                if item is None:
+                batch = box.take()
+                for item in batch:
+                    handle(*item)
+                if not batch:
                     log.tick()
-                    continue
-                handle(*item)
+                    time.sleep(BATCH_TICK_S)
             if stop.signum is not None:
                 drain_until = time.monotonic() + DRAIN_S
                 while time.monotonic() < drain_until:
-                    item = box.get(0.0)
-                    if item is None:
+                    batch = box.take()
+                    if not batch:
                         break
-                    handle(*item)
+                    for item in batch:
+                        handle(*item)
             elif not want <= seen:
                 ctx.log.error("stopped without the statistics of %s", sorted(want - seen))
         finally:

@@ -34,7 +34,7 @@ import numpy as np
 
 from activesense.estimation import ekf
 from activesense.estimation import measurement as meas
-from activesense.estimation.angles import wrap_angle
+from activesense.estimation.angles import wrap_angle, wrap_scalar
 from activesense.estimation.target import cv_model
 from activesense.runtime.scenario import Scenario
 
@@ -189,7 +189,7 @@ def sim_sense(scn: Scenario, world: World, rng: np.random.Generator) -> list[Sen
                 if dist > rng_max or dist < 1e-9:
                     continue
                 rng_m = dist + s_r * normal()
-                brg = _wrap(math.atan2(dy, dx) - thi + s_b * normal())
+                brg = wrap_scalar(math.atan2(dy, dx) - thi + s_b * normal())
                 if rng_m > 0.0:  # a range sensor reports no negative range
                     rel.append([j, rng_m, brg])
         z_t = np.zeros(0)
@@ -217,16 +217,6 @@ def sim_sense(scn: Scenario, world: World, rng: np.random.Generator) -> list[Sen
     return out
 
 
-_TWO_PI = 2.0 * math.pi
-
-
-def _wrap(a: float) -> float:
-    """:func:`~activesense.estimation.angles.wrap_angle` of one float, in (-pi, pi] (Python's
-    float ``%`` is numpy's ``mod``: the same value, without the array round trip)."""
-    w = (a + math.pi) % _TWO_PI - math.pi
-    return w + _TWO_PI if w <= -math.pi else w
-
-
 def _unicycle(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray:
     """Exact unicycle motion over dt at constant (v, w)."""
     x, y, th = pose
@@ -237,7 +227,7 @@ def _unicycle(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray:
         [
             x + v / w * (math.sin(th2) - math.sin(th)),
             y - v / w * (math.cos(th2) - math.cos(th)),
-            wrap_angle(th2),
+            wrap_scalar(th2),
         ]
     )
 
@@ -261,7 +251,7 @@ def motion_plan(scn: Scenario, pose: np.ndarray, goal: np.ndarray) -> tuple:
     w = np.zeros(n)
     if dist < 1e-9:
         return v, w
-    phi = wrap_angle(math.atan2(d[1], d[0]) - pose[2])
+    phi = wrap_scalar(math.atan2(d[1], d[0]) - pose[2])
     if n == 1:
         w[0] = 2.0 * phi / tick
         v[0] = (dist * phi / math.sin(phi) if abs(phi) > 1e-9 else dist) / tick
@@ -324,13 +314,11 @@ def robot_init(scn: Scenario, i: int) -> OwnFilter:
 
 def robot_propagate(scn: Scenario, filt: OwnFilter, v, omega, dt) -> OwnFilter:
     """One EKF propagation per odometry tick (the odometry's own rate), Chapter 5."""
-    from activesense.cl import propagate_robot
+    from activesense.cl.motion import propagate_robot_ticks
 
-    pose, cov, phi = filt.pose, filt.cov, filt.phi
-    Q = odo_cov(scn)
-    for vj, wj, dj in zip(v, omega, dt, strict=True):
-        pose, cov, phi = propagate_robot(pose, cov, phi, float(vj), float(wj), float(dj), Q)
-    return OwnFilter(pose, cov, phi)
+    return OwnFilter(
+        *propagate_robot_ticks(filt.pose, filt.cov, filt.phi, v, omega, dt, odo_cov(scn))
+    )
 
 
 def robot_reset(filt: OwnFilter, post_x: np.ndarray, post_P: np.ndarray, j: int) -> OwnFilter:

@@ -234,21 +234,39 @@ def stream_of(key: str) -> str | None:
 
 def _recorder(spec: dict) -> None:
     """Takes in everything (as the session's recorder, niced alike) and counts it by stream."""
+    from activesense.runtime.bus import BATCH_TICK_S, Batches
+
     os.nice(10)
     M, last = spec["robots"], spec["steps"] - 1
-    node = _Node(spec, "recorder", ["**"])
+    node = _Node(spec, "recorder", [])
+    # as the session's recorder takes them: a FIFO channel emptied every BATCH_TICK_S
+    box = Batches(
+        node.session.declare_subscriber(
+            f"{node.prefix}/**", node.zenoh.handlers.FifoChannel(20_000)
+        )
+    )
     node.wait_up(M + 3)
     counts: dict[str, int] = {}
     last_commands = 0
     posterior_in = False
+    idle_since = time.monotonic()
     while last_commands < M or not posterior_in:  # up to the last step's commands
-        key, p = node.inbox.get(timeout=60.0)
-        node.received += 1
-        stream = stream_of(key)
-        counts[stream] = counts.get(stream, 0) + 1
-        if _step_of(p) == last:
-            last_commands += stream == "command"
-            posterior_in |= stream == "posterior"
+        batch = box.take()
+        if not batch:
+            if time.monotonic() - idle_since > 60.0:
+                raise RuntimeError("floor recorder: nothing for 60 s")
+            time.sleep(BATCH_TICK_S)
+            continue
+        idle_since = time.monotonic()
+        for key, p in batch:
+            node.received += 1
+            if _step_of(p) > last:  # the sim's closing truth: not a step's message
+                continue
+            stream = stream_of(key)
+            counts[stream] = counts.get(stream, 0) + 1
+            if _step_of(p) == last:
+                last_commands += stream == "command"
+                posterior_in |= stream == "posterior"
     Path(spec["result"]).with_name("floor_counts.json").write_text(json.dumps(counts))
     node.close(spec, "recorder")
 
