@@ -10,6 +10,7 @@ Roles: ``hw`` (what a robot's hardware publishes: the sim or a driver), ``robot`
 
 from __future__ import annotations
 
+import functools
 import re
 import uuid
 
@@ -24,8 +25,9 @@ def _check(*chunks: str) -> None:
             raise ValueError(f"key chunk {c!r}: expected letters, digits, '_', '-' or '.'")
 
 
+@functools.lru_cache(maxsize=8192)
 def data(session: str, role: str, ident, stream: str) -> str:
-    """``activesense/<session>/<role>/<id>/<stream>``."""
+    """``activesense/<session>/<role>/<id>/<stream>`` (checked once per distinct key)."""
     if role not in ROLES:
         raise ValueError(f"role {role!r}: expected one of {ROLES}")
     _check(session, ident, stream)

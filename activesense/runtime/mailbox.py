@@ -25,6 +25,7 @@ messages as without them (tests/runtime/test_runtime_mailbox.py).
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 
@@ -60,13 +61,20 @@ def _key_matches(key, sender: str) -> bool:
     """Does ``sender`` publish on data key ``key`` (``activesense/<s>/<role>/<id>/<stream>``)?
     ``hw`` keys carry the sim's (or a hardware driver's, ``hw/<id>``) messages. Keys of
     another form are not checked."""
-    parts = str(key).split("/")
+    ok = _key_senders(str(key))
+    return ok is None or sender in ok
+
+
+@functools.lru_cache(maxsize=4096)
+def _key_senders(key: str) -> tuple[str, ...] | None:
+    """The senders that may publish on ``key`` (None: any), once per key."""
+    parts = key.split("/")
     if len(parts) != 5 or parts[0] != "activesense":
-        return True
+        return None
     role, ident = parts[2], parts[3]
     if role == "hw":
-        return sender == "sim/0" or sender == f"hw/{ident}"
-    return sender == f"{role}/{ident}"
+        return ("sim/0", f"hw/{ident}")
+    return (f"{role}/{ident}",)
 
 
 class Mailbox:
