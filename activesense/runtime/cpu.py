@@ -21,20 +21,23 @@ from pathlib import Path
 _TICK_NS = 1e9 / (os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100)
 
 
-def _thread_ns(task: Path) -> int | None:
+def _thread_stat(task: Path) -> tuple[int, int, int] | None:
+    """(ns on a CPU, ns waiting for one while runnable, times scheduled) of one thread."""
     try:
-        return int((task / "schedstat").read_text().split()[0])
-    except (OSError, ValueError, IndexError):
+        run, wait, slices = (task / "schedstat").read_text().split()[:3]
+        return int(run), int(wait), int(slices)
+    except (OSError, ValueError):
         pass
-    try:
+    try:  # no schedstat: clock ticks, no run-queue figures
         fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
-        return int((int(fields[11]) + int(fields[12])) * _TICK_NS)  # utime, stime
+        return int((int(fields[11]) + int(fields[12])) * _TICK_NS), 0, 0  # utime, stime
     except (OSError, ValueError, IndexError):
         return None
 
 
-def thread_times(pid: int) -> tuple[int, int] | None:
-    """(main thread ns, other threads ns) of process ``pid`` so far; None if it is gone.
+def thread_times(pid: int) -> tuple[int, int, int, int] | None:
+    """(main thread ns, other threads ns, ns runnable but waiting for a CPU, times scheduled;
+    all threads) of process ``pid`` so far; None if it is gone.
 
     Threads that already ended are not counted (their time is lost to the snapshot)."""
     base = Path(f"/proc/{int(pid)}/task")
@@ -42,40 +45,50 @@ def thread_times(pid: int) -> tuple[int, int] | None:
         tids = os.listdir(base)
     except OSError:
         return None
-    main = other = 0
+    main = other = wait = slices = 0
     for tid in tids:
-        ns = _thread_ns(base / tid)
-        if ns is None:
+        st = _thread_stat(base / tid)
+        if st is None:
             continue
         if int(tid) == int(pid):
-            main += ns
+            main += st[0]
         else:
-            other += ns
-    return main, other
+            other += st[0]
+        wait += st[1]
+        slices += st[2]
+    return main, other, wait, slices
 
 
-def snapshot(pids: dict[str, int]) -> dict[str, tuple[int, int, int]]:
-    """``name -> (pid, main ns, other ns)`` of every process of ``pids`` still there."""
+def snapshot(pids: dict[str, int]) -> dict[str, tuple[int, ...]]:
+    """``name -> (pid, main ns, other ns, wait ns, slices)`` of every process still there."""
     out = {}
     for name, pid in pids.items():
         t = thread_times(pid)
         if t is not None:
-            out[name] = (int(pid), t[0], t[1])
+            out[name] = (int(pid), *t)
     return out
 
 
 def per_step(first: dict, last: dict, steps: int) -> dict[str, dict]:
-    """CPU per step (ms) of each process between two snapshots ``steps`` steps apart: main
-    thread, other threads, all. A process whose pid changed between them (respawned) or
-    that is missing from either is left out."""
+    """Per step, between two snapshots ``steps`` steps apart, of each process: CPU (ms) of its
+    main thread, of its other threads and in all; the time its threads were runnable but
+    waited for a CPU (ms: the machine's contention) and how often they were scheduled
+    (wake-ups). A process whose pid changed between them (respawned) or that is missing from
+    either is left out."""
     res = {}
-    for name, (pid, m0, o0) in first.items():
+    for name, (pid, m0, o0, w0, s0) in first.items():
         got = last.get(name)
         if got is None or got[0] != pid or steps < 1:
             continue
-        _, m1, o1 = got
+        _, m1, o1, w1, s1 = got
         main, other = (m1 - m0) / 1e6 / steps, (o1 - o0) / 1e6 / steps
-        res[name] = {"main_ms": main, "other_ms": other, "total_ms": main + other}
+        res[name] = {
+            "main_ms": main,
+            "other_ms": other,
+            "total_ms": main + other,
+            "runqueue_ms": (w1 - w0) / 1e6 / steps,
+            "wakeups": (s1 - s0) / steps,
+        }
     return res
 
 
@@ -151,10 +164,13 @@ def summarize(res: dict, deliveries_per_step: float | None = None) -> dict:
     samples taken in by every process in a step)."""
     kinds: dict[str, dict] = {}
     for name, v in res["processes"].items():
-        k = kinds.setdefault(kind_of(name), {"count": 0, "main_ms": 0.0, "other_ms": 0.0})
+        k = kinds.setdefault(
+            kind_of(name),
+            {"count": 0, "main_ms": 0.0, "other_ms": 0.0, "runqueue_ms": 0.0, "wakeups": 0.0},
+        )
         k["count"] += 1
-        k["main_ms"] += v["main_ms"]
-        k["other_ms"] += v["other_ms"]
+        for f in ("main_ms", "other_ms", "runqueue_ms", "wakeups"):
+            k[f] += v.get(f, 0.0)
     for k in kinds.values():
         k["total_ms"] = k["main_ms"] + k["other_ms"]
         k["each_ms"] = k["total_ms"] / k["count"]
@@ -164,6 +180,8 @@ def summarize(res: dict, deliveries_per_step: float | None = None) -> dict:
         "total_ms": total,
         "main_ms": sum(k["main_ms"] for k in kinds.values()),
         "other_ms": sum(k["other_ms"] for k in kinds.values()),
+        "runqueue_ms": sum(k["runqueue_ms"] for k in kinds.values()),
+        "wakeups": sum(k["wakeups"] for k in kinds.values()),
         "steps": res["steps"],
         "wall_ms_per_step": res["wall_s"] * 1e3 / max(1, res["steps"]),
     }

@@ -215,15 +215,17 @@ def _cpu_rows(M: int, sess: dict | None, flo: dict | None, inproc_ms: float) -> 
         b = (flo or {}).get("kinds", {}).get(kind, {})
         rows.append([
             M, f"{kind} x{a.get('count', b.get('count', 0))}",
-            a.get("main_ms"), a.get("other_ms"), a.get("total_ms"),
-            b.get("main_ms"), b.get("other_ms"), b.get("total_ms"),
+            a.get("main_ms"), a.get("other_ms"), a.get("total_ms"), a.get("runqueue_ms"),
+            a.get("wakeups"), b.get("main_ms"), b.get("other_ms"), b.get("total_ms"),
+            b.get("runqueue_ms"), b.get("wakeups"),
         ])  # fmt: skip
+    s, f = sess or {}, flo or {}
     rows.append([
-        M, "all", (sess or {}).get("main_ms"), (sess or {}).get("other_ms"),
-        (sess or {}).get("total_ms"), (flo or {}).get("main_ms"), (flo or {}).get("other_ms"),
-        (flo or {}).get("total_ms"),
+        M, "all", s.get("main_ms"), s.get("other_ms"), s.get("total_ms"), s.get("runqueue_ms"),
+        s.get("wakeups"), f.get("main_ms"), f.get("other_ms"), f.get("total_ms"),
+        f.get("runqueue_ms"), f.get("wakeups"),
     ])  # fmt: skip
-    rows.append([M, "in-process twin (numerics)", inproc_ms, 0.0, inproc_ms, None, None, None])
+    rows.append([M, "in-process twin (numerics)", inproc_ms, 0.0, inproc_ms] + [None] * 7)
     return rows
 
 
@@ -405,11 +407,12 @@ def main(args: argparse.Namespace) -> int:
     )
     if cpu_rows:
         print("\nCPU per step (ms; own CPU time of each process's threads between steps "
-              f"{CPU_WARMUP} and the last, from /proc; main = the Python thread, other = "
-              "Zenoh's and the libraries'; robots added up)")  # fmt: skip
+              f"{CPU_WARMUP} and the last, from /proc/<pid>/task/*/schedstat; main = the Python "
+              "thread, other = Zenoh's and the libraries'; runq = runnable but waiting for a "
+              "core; wakeups = times its threads were scheduled; robots added up)")  # fmt: skip
         common.print_table(
-            ["robots", "process", "main ms", "other ms", "total ms",
-             "floor main ms", "floor other ms", "floor total ms"],
+            ["robots", "process", "main ms", "other ms", "total ms", "runq ms", "wakeups",
+             "floor main", "floor other", "floor total", "floor runq", "floor wakeups"],
             cpu_rows,
         )  # fmt: skip
         print(f"\ngoals (at most {GOAL_RATIO}): distributed / (floor + in-process)")
