@@ -7,7 +7,8 @@ restricts the ring to the robots it heard from, publishes the target belief (pos
 prior for k+1, ring order and c_i; the ring starts on it), writes its checkpoint, publishes
 the joint posterior, then follows the ring to its end to count the sweeps.
 
-The checkpoint (DIR/checkpoint/fusion.ckpt, replaced atomically each step) holds the belief and
+The checkpoint (DIR/checkpoint/fusion.ckpt, two slots written in place, one each step;
+:mod:`activesense.runtime.checkpoint`) holds the belief and
 the step's outputs. A respawned fusion center (the launcher sets ``ACTIVESENSE_RESTARTS``)
 starts from it: it publishes the checkpointed step's outputs again (for robots still waiting
 on them) and goes on from the next step; the robots, seeing its new liveliness token, send it
@@ -22,9 +23,8 @@ import os
 import time
 from pathlib import Path
 
-import numpy as np
-
 from activesense.runtime import bus as busmod
+from activesense.runtime import checkpoint as ck
 from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
 from activesense.runtime import session as ss
@@ -54,78 +54,36 @@ def checkpoint_path(out_dir) -> Path:
     return Path(out_dir) / "checkpoint" / CHECKPOINT_NAME
 
 
-#: the checkpoint's file (msgpack: arrays as dtype, shape and little-endian bytes)
+#: the checkpoint's file (:mod:`activesense.runtime.checkpoint`: two slots written in place)
 CHECKPOINT_NAME = "fusion.ckpt"
-#: fsync the checkpoint before its rename: survives a power loss, not only a crash
-#: (``[respawn] checkpoint_fsync``; off by default: it costs the fusion center a disk flush
-#: every step, and a respawn only has to survive the process's own death)
+#: fsync each checkpoint: survives a power loss, not only the process's death (off: it costs
+#: a disk flush every step, and a respawn only has to survive the process's own death)
 CHECKPOINT_FSYNC = False
 
 
-def _arr(a) -> list:
-    a = np.ascontiguousarray(a)
-    a = a.astype(a.dtype.newbyteorder("<"))
-    return [a.dtype.str, list(a.shape), a.tobytes()]
-
-
-def _unarr(v) -> np.ndarray:
-    dtype, shape, data = v
-    return (
-        np.frombuffer(data, dtype=np.dtype(dtype))
-        .reshape(shape)
-        .astype(np.dtype(dtype).newbyteorder("="))
-    )
-
-
-def write_checkpoint(
-    path: Path, k: int, fs: ss.FusionState, out: ss.FusionOutput, sweeps, fsync=None
-) -> None:
-    """Replace the checkpoint atomically: one write of a temporary file, then a rename.
-
-    A process crash (SIGKILL included) at any point leaves either the old or the new
-    checkpoint whole: the rename is atomic and the data written before it is in the
-    kernel's page cache, which outlives the process. Surviving a power loss or a kernel crash
-    also needs the data on the disk before the rename (``fsync``, default
-    :data:`CHECKPOINT_FSYNC`)."""
-    import msgpack
-
-    fsync = CHECKPOINT_FSYNC if fsync is None else bool(fsync)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    doc = {
+def checkpoint_doc(k: int, fs: ss.FusionState, out: ss.FusionOutput) -> dict:
+    """The checkpoint of step k: the belief and the step's outputs."""
+    return {
         "step": int(k),
         "accepted": int(out.accepted),
         "rejected": int(out.rejected),
         "objective0": float(out.objective0),
-        "sweeps": [int(x) for x in sweeps],
-        "fs": {n: _arr(getattr(fs, n)) for n in ("x", "P", "tx", "tP")},
-        "out": {n: _arr(getattr(out, n)) for n in _OUT_FIELDS},
+        "fs": {n: ck.pack_array(getattr(fs, n)) for n in ("x", "P", "tx", "tP")},
+        "out": {n: ck.pack_array(getattr(out, n)) for n in _OUT_FIELDS},
     }
-    data = msgpack.packb(doc, use_bin_type=True)
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view) :]
-        if fsync:
-            os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.replace(tmp, path)
 
 
-def read_checkpoint(path: Path):
-    """(step, FusionState, FusionOutput, sweeps) of a checkpoint."""
-    import msgpack
-
-    z = msgpack.unpackb(Path(path).read_bytes(), raw=False)
-    fs = ss.FusionState(*(_unarr(z["fs"][n]) for n in ("x", "P", "tx", "tP")))
-    o = {n: _unarr(z["out"][n]) for n in _OUT_FIELDS}
+def read_checkpoint(path: Path, session: str):
+    """(step, FusionState, FusionOutput, sweeps) of the session's checkpoint
+    (:class:`activesense.runtime.checkpoint.CheckpointError` when it has none)."""
+    k, z, sweeps = ck.read(path, session)
+    fs = ss.FusionState(*(ck.unpack_array(z["fs"][n]) for n in ("x", "P", "tx", "tP")))
+    o = {n: ck.unpack_array(z["out"][n]) for n in _OUT_FIELDS}
     out = ss.FusionOutput(
         o["x"], o["P"], int(z["accepted"]), int(z["rejected"]), o["x_post"], o["P_post"],
         o["x_pred"], o["P_pred"], o["order"], o["cs"], float(z["objective0"]),
     )  # fmt: skip
-    return int(z["step"]), fs, out, [int(s) for s in z["sweeps"]]
+    return k, fs, out, sweeps
 
 
 class Fusion:
@@ -210,10 +168,15 @@ def main(config: ProcessConfig) -> None:
         fs, sweeps, k = ss.fusion_init(scn), [], 0
         restarted = restarts() > 0
         if restarted and ckpt.exists():
-            k0, fs, out, sweeps = read_checkpoint(ckpt)
-            k = k0 + 1
-            mail.advance(k)
-            ctx.log.warning("restarted from the checkpoint of step %d", k0)
+            try:
+                k0, fs, out, sweeps = read_checkpoint(ckpt, sid)
+            except ck.CheckpointError as exc:
+                ctx.log.error("restarted without a checkpoint: %s", exc)
+            else:
+                k = k0 + 1
+                mail.advance(k)
+                ctx.log.warning("restarted from the checkpoint of step %d", k0)
+        saver = ck.Checkpoint(ckpt, sid, CHECKPOINT_FSYNC) if checkpointing else None
         ctx.announce()
         if restarted and k > 0:  # for robots still waiting on the checkpointed step
             if scn.target.enabled:
@@ -249,8 +212,8 @@ def main(config: ProcessConfig) -> None:
             out = ss.ring_setup(scn, out, heard)
             if scn.target.enabled:  # first: the ring starts on it
                 ctx.send(pr.k_target(sid), pr.belief_msg(scn, out), k)
-            if checkpointing:
-                write_checkpoint(ckpt, k, fs, out, sweeps)
+            if saver is not None:
+                saver.write(k, checkpoint_doc(k, fs, out))
             ctx.send(pr.k_posterior(sid), pr.posterior_msg(out), k)
             if out.order.size:
                 try:
@@ -259,6 +222,8 @@ def main(config: ProcessConfig) -> None:
                     ctx.timeouts += 1
                     sweeps.append(0)
                     ctx.log.error("step %d: %s", k, exc)
+                if saver is not None:
+                    saver.add_sweeps(k, sweeps[-1])
             k += 1
             mail.advance(k)
         stats = ctx.codec.stats(sweeps=sweeps, timeouts=ctx.timeouts)

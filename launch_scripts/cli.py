@@ -37,6 +37,7 @@ BENCHES = {
     "multistep": "multistep",
     "cl": "cl",
     "runtime": "runtime",
+    "profile": "profile",
 }
 
 #: other subcommands -> module under launch_scripts
