@@ -699,6 +699,67 @@ def _fast_envelope(payload, limit: int | None):
     return env, cls
 
 
+@functools.cache
+def _fast_builder(cls):
+    """A function ``body -> field values`` for the msgspec body of ``cls``, generated from its
+    plan with every check of :func:`from_body`'s schema part written out (dtype, rank, fixed
+    and shared dimensions, byte count, finite values), so that a valid body costs no loop over
+    a plan; anything else raises _Fallback."""
+    fields, _, _ = _plan(cls)
+    lines = ["def build(body):"]
+    env = {"F": _Fallback, "_finite": _finite, "_nd": np.ndarray, "_isfinite": math.isfinite}
+    bound: set[str] = set()
+    for j, (name, kind, shape_spec, want, want_str, itemsize, is_float) in enumerate(fields):
+        if kind == _ARRAY:
+            if not want.isnative:  # a byte swap is the reference path's
+                lines.append("    raise F")
+                break
+            env[f"dt{j}"] = want
+            lines += [
+                f"    v = body.{name}",
+                f"    if v.dtype != {want_str!r}:",
+                "        raise F",
+                "    s = v.shape",
+                f"    if len(s) != {len(shape_spec)}:",
+                "        raise F",
+            ]
+            count = []
+            for r, exp in enumerate(shape_spec):
+                if type(exp) is int:
+                    lines += [f"    if s[{r}] != {exp}:", "        raise F"]
+                    count.append(str(exp))
+                elif exp in bound:
+                    lines += [f"    if s[{r}] != d_{exp}:", "        raise F"]
+                    count.append(f"d_{exp}")
+                else:
+                    bound.add(exp)
+                    lines += [f"    d_{exp} = s[{r}]", f"    if d_{exp} < 0:", "        raise F"]
+                    count.append(f"d_{exp}")
+            lines += [
+                f"    n = {' * '.join(count) or '1'}",
+                "    data = v.data",
+                f"    if len(data) != {itemsize} * n:",
+                "        raise F",
+            ]
+            if is_float:
+                lines += ["    if n and not _finite(data, n):", "        raise F"]
+            lines.append(f"    f_{j} = _nd(s, dt{j}, bytearray(data))  # its own, writeable")
+        elif kind == _FLOAT:
+            lines += [
+                f"    x = body.{name}",
+                "    if not _isfinite(x):",
+                "        raise F",
+                f"    f_{j} = float(x)",
+            ]
+        else:
+            lines.append(f"    f_{j} = body.{name}")
+    else:
+        items = ", ".join(f"{name!r}: f_{j}" for j, (name, *_) in enumerate(fields))
+        lines.append(f"    return {{{items}}}")
+    exec(compile("\n".join(lines), f"<fast decoder of {cls.TYPE}>", "exec"), env)
+    return env["build"]
+
+
 def _fast_body(cls, raw, policy: Policy):
     """The message object of a raw body, accepted exactly when :func:`from_body` accepts it
     (with the same values); anything else raises _Fallback."""
@@ -707,36 +768,7 @@ def _fast_body(cls, raw, policy: Policy):
         body = decoder.decode(raw)
     except Exception:  # noqa: BLE001
         raise _Fallback from None
-    dims: dict = {}
-    vals = {}
-    for name, kind, shape_spec, want, want_str, itemsize, is_float in fields:
-        v = getattr(body, name)
-        if kind == _ARRAY:
-            shape = v.shape
-            if v.dtype != want_str or len(shape) != len(shape_spec):
-                raise _Fallback
-            count = 1
-            for got, exp in zip(shape, shape_spec):  # noqa: B905 (lengths checked above)
-                if got < 0:
-                    raise _Fallback
-                if type(exp) is int:
-                    if got != exp:
-                        raise _Fallback
-                elif dims.setdefault(exp, got) != got:
-                    raise _Fallback
-                count *= got
-            data = v.data
-            if len(data) != itemsize * count or not want.isnative:
-                raise _Fallback
-            if is_float and count and not _finite(data, count):
-                raise _Fallback
-            vals[name] = np.ndarray(shape, want, bytearray(data))  # its own, writeable
-        elif kind == _FLOAT:
-            if not math.isfinite(v):
-                raise _Fallback
-            vals[name] = float(v)
-        else:
-            vals[name] = v
+    vals = _fast_builder(cls)(body)
     msg = object.__new__(cls)
     msg.__dict__.update(vals)
     if check is not None:
