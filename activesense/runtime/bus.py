@@ -215,6 +215,23 @@ class Inbox:
         if self._q.qsize() < self.limit:
             self._q.put(item)
             return
+        self._drop()
+
+    def sample_sink(self) -> Callable:
+        """A Zenoh callback that puts ``(key, payload)`` of each sample here: one Python frame
+        on Zenoh's thread (what :meth:`put` does, inlined)."""
+        q, limit = self._q, self.limit
+        qsize, qput, drop = q.qsize, q.put, self._drop
+
+        def sink(sample) -> None:
+            if qsize() < limit:
+                qput((str(sample.key_expr), sample.payload.to_bytes()))
+            else:
+                drop()
+
+        return sink
+
+    def _drop(self) -> None:
         self.dropped += 1
         if self.dropped in (1, 10, 100, 1000, 10_000) or self.dropped % 100_000 == 0:
             import logging
@@ -287,10 +304,11 @@ class Bus:
 
         self._subs.append(self.session.declare_subscriber(key, on_sample))
 
-    def inbox(self, key: str) -> Inbox:
-        """An :class:`Inbox` of ``(key, payload)`` for every sample on ``key``."""
-        box = Inbox()
-        self.subscribe(key, lambda k, p: box.put((k, p)))
+    def inbox(self, key: str, box: Inbox | None = None) -> Inbox:
+        """An :class:`Inbox` (``box``, or a new one) of ``(key, payload)`` for every sample on
+        ``key``."""
+        box = Inbox() if box is None else box
+        self._subs.append(self.session.declare_subscriber(key, box.sample_sink()))
         return box
 
     def batches(self, key: str, capacity: int = INBOX_LIMIT) -> Batches:

@@ -120,7 +120,7 @@ class Mailbox:
         self.joining = bool(joining)
 
     def attach(self, bus, key: str) -> None:
-        bus.subscribe(key, lambda k, p: self.box.put((k, p)))
+        bus.inbox(key, self.box)
 
     def _take_in(self, deadline: float) -> bool:
         """Take in the next sample (by the deadline); False if none came."""
