@@ -19,6 +19,7 @@ Localization and Mapping Dataset", IJRR 30(8), 2011.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,14 +28,87 @@ import numpy as np
 from activesense.estimation.angles import wrap_angle
 
 
+class MrclamFileError(ValueError):
+    """A line of an MR.CLAM file that is not what it should be.
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+    line : int or None
+        Its line number (1-based, comment lines counted), None for the file as a whole.
+    problem : str
+        What is wrong, with the offending text.
+    """
+
+    def __init__(self, path: Path, line: int | None, problem: str):
+        self.path, self.line, self.problem = Path(path), line, problem
+        where = f"{path}, line {line}" if line is not None else f"{path}"
+        super().__init__(f"{where}: {problem}")
+
+
+def _bad_line(path: Path, ncols: int) -> MrclamFileError | None:
+    """The first data line of ``path`` that is not ``ncols`` finite numbers, as an error."""
+    with open(path, errors="replace") as f:
+        for n, raw in enumerate(f, start=1):
+            text = raw.split("#", 1)[0].strip()
+            if not text:
+                continue
+            cols = text.split()
+            cut = "" if raw.endswith("\n") else " (the file ends in this line: cut short?)"
+            if len(cols) != ncols:
+                return MrclamFileError(
+                    path, n, f"expected {ncols} numbers, got {len(cols)}: {text[:60]!r}{cut}"
+                )
+            try:
+                vals = [float(c) for c in cols]
+            except ValueError:
+                return MrclamFileError(path, n, f"not {ncols} numbers: {text[:60]!r}{cut}")
+            if not all(np.isfinite(vals)):
+                return MrclamFileError(path, n, f"a value is not finite: {text[:60]!r}")
+    return None
+
+
+def _ends_in_newline(path: Path) -> bool:
+    with open(path, "rb") as f:
+        f.seek(0, 2)
+        if f.tell() == 0:
+            return True
+        f.seek(-1, 2)
+        return f.read(1) == b"\n"
+
+
 def _read(path: Path, ncols: int) -> np.ndarray:
+    """The data rows of an MR.CLAM file, ``(rows, ncols)``.
+
+    Raises FileNotFoundError for a missing file and :class:`MrclamFileError` (a ValueError
+    naming the file and its line) for a line that is not ``ncols`` finite numbers and for a
+    file without data rows (only its header). A last line without its newline (a file cut
+    short) that still reads as ``ncols`` numbers is taken, with a warning naming the file.
+    """
     if not path.is_file():
         raise FileNotFoundError(f"MR.CLAM file missing: {path}")
-    a = np.loadtxt(path, comments="#", ndmin=2)
+    try:
+        with warnings.catch_warnings():  # an empty file: said below, with its name
+            warnings.simplefilter("ignore", UserWarning)
+            a = np.loadtxt(path, comments="#", ndmin=2)  # the fast path; the slow one says where
+    except ValueError:
+        a = None
+    if a is None or (a.size and a.shape[1] != ncols) or not np.all(np.isfinite(a)):
+        err = _bad_line(path, ncols)
+        if err is not None:
+            raise err
+        raise MrclamFileError(path, None, f"does not read as {ncols} columns of numbers")
     if a.size == 0:
-        return np.zeros((0, ncols))
-    if a.shape[1] != ncols:
-        raise ValueError(f"{path}: expected {ncols} columns, got {a.shape[1]}")
+        raise MrclamFileError(path, None, "no data rows (only its header): a file cut short?")
+    if not _ends_in_newline(path):
+        with open(path, "rb") as f:
+            lines = sum(1 for _ in f)
+        warnings.warn(
+            f"{path}, line {lines}: the file ends without a newline (cut short?); "
+            "its last line read as a row",
+            stacklevel=3,
+        )
     return a
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -31,7 +32,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sigma-range", type=float, default=None, help="range noise (m)")
     parser.add_argument("--sigma-bearing", type=float, default=None, help="bearing noise (rad)")
     parser.add_argument("--gate", type=float, default=None, help="chi2 gate probability")
-    parser.add_argument("--method", default="qr-modified", help="cl_update method")
+    parser.add_argument(
+        "--method",
+        choices=("qr-modified", "qr-standard", "batch", "sequential", "information"),
+        default="qr-modified",
+        help="cl_update method (activesense.cl.update.METHODS)",
+    )
     add_output_arguments(parser, "results/mrclam")
 
 
@@ -57,10 +63,22 @@ def main(args: argparse.Namespace) -> int:
     from activesense.experiments.mrclam import CONFIGS, evaluate, run_filter
     from launch_scripts.common import progress
 
-    config = _config(args)
+    try:
+        config = _config(args)
+    except ValueError as exc:
+        print(f"activesense experiment mrclam: {exc}", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
-    data = load_mrclam(args.dataset)
-    run = align(data, args.dt, start=args.start, duration=args.duration)
+    try:  # a file cut short, a garbage line, a file with no data: its name and line
+        data = load_mrclam(args.dataset)
+    except (OSError, ValueError) as exc:
+        print(f"activesense experiment mrclam: --dataset {args.dataset!r}: {exc}", file=sys.stderr)
+        return 2
+    try:
+        run = align(data, args.dt, start=args.start, duration=args.duration)
+    except ValueError as exc:
+        print(f"activesense experiment mrclam: {exc}", file=sys.stderr)
+        return 2
     results = {}
     for mode in progress(CONFIGS, desc="mrclam", quiet=args.quiet):
         est = run_filter(run, config, mode)
