@@ -114,6 +114,13 @@ def main(argv: list[str] | None = None) -> int:
         chosen = chosen._subparsers._group_actions[0].choices[known.name]  # noqa: SLF001
     module.add_arguments(chosen)
     args = parser.parse_args(argv)
+    from launch_scripts import validate
+
+    try:  # every flag and file, before any folder is made or any process starts
+        validate.check(chosen, args)
+    except validate.FlagError as exc:
+        print(f"activesense {validate.command_name(args)}: {exc}", file=sys.stderr)
+        return 2
     return int(module.main(args) or 0)
 
 

@@ -36,6 +36,8 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 STOP_GRACE = 3.0
 #: seconds the other processes have to finish once the sim has ended the session
 END_GRACE = 5.0
+#: the children's log levels (``--log-level``)
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -94,7 +96,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="PORT",
         help="serve a live Foxglove WebSocket view on 127.0.0.1:PORT (default 8765)",
     )
-    parser.add_argument("--log-level", default="WARNING", help="children's log level")
+    parser.add_argument(
+        "--log-level",
+        type=str.upper,
+        choices=LOG_LEVELS,
+        default="WARNING",
+        help="children's log level",
+    )
     parser.add_argument("--quiet", action="store_true", help="no summary table")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
 

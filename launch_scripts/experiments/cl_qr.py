@@ -16,6 +16,11 @@ from launch_scripts.common import (
     write_csv,
     write_json,
 )
+from launch_scripts.validate import names_type
+
+#: the methods of activesense.experiments.cl_qr.METHODS, named here so that parsing the
+#: command line does not load numpy before --threads is applied (set_blas_threads)
+METHODS = ("modified", "standard", "suitesparse", "lapack")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -23,7 +28,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--ns", default=None, help="comma-separated team sizes (default: 3..10, 20..50, 100..1000)"
     )
     parser.add_argument("--max-n", type=int, default=1000, help="drop team sizes above this")
-    parser.add_argument("--methods", default="modified,standard,suitesparse,lapack")
+    parser.add_argument(
+        "--methods",
+        type=names_type(METHODS),
+        default=",".join(METHODS),
+        help=f"comma-separated subset of {','.join(METHODS)}",
+    )
     parser.add_argument("--trials", type=int, default=5, help="trials per N (fewer for N >= 100)")
     parser.add_argument(
         "--max-standard", type=int, default=None, help="largest N of the Standard QR"

@@ -22,6 +22,7 @@ from launch_scripts.common import (
     write_csv,
     write_json,
 )
+from launch_scripts.validate import names_type
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--traj-steps", type=int, default=40, help="steps shown in Fig. 2.5 (40)")
     parser.add_argument(
         "--strategies",
+        type=names_type(STRATEGIES),
         default=",".join(STRATEGIES),
         help="comma-separated subset of RAM,GBS,MME,CRM,MTF",
     )

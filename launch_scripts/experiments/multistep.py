@@ -46,7 +46,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
     parser.add_argument("--seed", type=int, default=0, help="base seed")
     parser.add_argument(
-        "--methods", nargs="+", default=["GBES", "GSR", "OSA"], help="strategies to run"
+        "--methods",
+        nargs="+",
+        choices=["GBES", "GSR", "OSA"],
+        default=["GBES", "GSR", "OSA"],
+        help="strategies to run",
     )
     parser.add_argument(
         "--gsr-starts", type=int, default=8, help="GSR initial guesses (1: Algorithm 4 alone)"

@@ -54,7 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=50, help="time steps per trial (50)")
     parser.add_argument("--seed", type=int, default=0, help="seed of every random draw")
     parser.add_argument(
-        "--methods", nargs="+", default=["GBES", "GDC", "GSR", "RM"], help="strategies to run"
+        "--methods",
+        nargs="+",
+        choices=list(STYLE),
+        default=["GBES", "GDC", "GSR", "RM"],
+        help="strategies to run",
     )
 
 

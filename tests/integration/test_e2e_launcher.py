@@ -32,17 +32,17 @@ def _procs_mentioning(text: str) -> list[int]:
 
 
 @pytest.mark.parametrize(
-    "args, key",
+    "args, named",
     [
-        (["--steps", "0"], "steps"),
-        (["--robots", "0"], "robots.count"),
-        (["nosuchscenario"], "<scenario>"),
+        (["--steps", "0"], "--steps 0"),
+        (["--robots", "0"], "--robots 0"),
+        (["nosuchscenario"], "'<scenario>'"),
     ],
 )
-def test_bad_arguments_exit_2_naming_the_key(args, key, tmp_path):
+def test_bad_arguments_exit_2_naming_the_key(args, named, tmp_path):
     r = run_cli("run", *args, "--out", tmp_path / "o", timeout=60)
     assert r.returncode == 2
-    assert f"'{key}'" in r.stderr
+    assert named in r.stderr
     assert not (tmp_path / "o").exists()  # nothing started, nothing written
 
 
