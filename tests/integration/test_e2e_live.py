@@ -15,12 +15,17 @@ import websocket
 from sessiontools import popen_cli
 
 from activesense.runtime import bus
+from activesense.runtime import scenario as scmod
 
 #: the Foxglove WebSocket protocol (foxglove.websocket.v1); foxglove-sdk 0.30 accepts it only
 #: under its new name foxglove.sdk.v1 (same messages), so the client offers both
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 
 pytestmark = pytest.mark.slow
+
+
+def advertised(channels: dict[int, dict]) -> set[str]:
+    return {c["topic"] for c in channels.values()}
 
 
 def _connect(port: int, launcher, deadline: float) -> websocket.WebSocket:
@@ -36,7 +41,18 @@ def _connect(port: int, launcher, deadline: float) -> websocket.WebSocket:
     raise TimeoutError(f"nothing listens on 127.0.0.1:{port}")
 
 
+def expected_channels(scn) -> set[str]:
+    """The visualization channels a session of ``scn`` advertises (as its MCAP holds them,
+    cf. sessiontools.check_mcap), each on its first message."""
+    viz = {"/viz/truth", "/viz/robots", "/viz/plan", "/plot/trace", "/plot/error"}
+    viz |= {f"/viz/trajectory/robot_{i}" for i in scn.robot_ids}
+    if scn.target.enabled:
+        viz |= {"/viz/target", "/viz/trajectory/target"}
+    return viz
+
+
 def test_a_client_gets_the_scene_live(tmp_path):
+    want = expected_channels(scmod.load("default"))
     port = bus.free_port()
     out = tmp_path / "s"
     # paced at 20 Hz and far longer than the test: it is stopped below
@@ -52,7 +68,9 @@ def test_a_client_gets_the_scene_live(tmp_path):
             assert ws.subprotocol in SUBPROTOCOLS
             subscribed: set[int] = set()
             server_info = None
-            while time.monotonic() < deadline and not got:
+            # until every channel is advertised (each is on its first message, so a data
+            # message can come before the last advertisement) and a scene has come
+            while time.monotonic() < deadline and not (got and want <= advertised(channels)):
                 try:
                     opcode, data = ws.recv_data()
                 except websocket.WebSocketTimeoutException:  # the session is still starting
@@ -85,7 +103,7 @@ def test_a_client_gets_the_scene_live(tmp_path):
         launcher.communicate(timeout=120)
     assert server_info is not None
     topics = {c["topic"]: c for c in channels.values()}
-    assert {"/viz/truth", "/viz/robots"} <= set(topics)
+    assert want <= set(topics), sorted(want - set(topics))
     assert all(
         c["encoding"] == "json" and c["schemaEncoding"] == "jsonschema" for c in topics.values()
     )
