@@ -71,7 +71,10 @@ def progress(
 ) -> Iterator[T]:
     """A progress bar on stderr (only when stderr is a terminal or ``quiet`` is false).
 
-    Draws ``desc [#####.....] i/total  elapsed  eta``; redraws at most 10 times a second.
+    Draws ``desc [#####.....] i/total  elapsed  eta``; redraws at most 10 times a second. The
+    ETA's clock starts when the first item is done, so that a start-up (a session's processes
+    starting, a first compile) does not count as the pace of every item: the ETA is the mean
+    time of items 2..i times the items left (``?`` until the second item is done).
     """
     if total is None and hasattr(items, "__len__"):
         total = len(items)  # type: ignore[arg-type]
@@ -80,17 +83,24 @@ def progress(
         return
     stream = sys.stderr
     start = time.monotonic()
+    first = None  # when the first item was done
     last = 0.0
     width = 30
     i = 0
 
     def draw(final: bool = False) -> None:
-        elapsed = time.monotonic() - start
+        now = time.monotonic()
+        elapsed = now - start
         if total:
             frac = min(1.0, i / total)
             bar = "#" * int(frac * width) + "." * (width - int(frac * width))
-            eta = elapsed / i * (total - i) if i else 0.0
-            text = f"\r{desc} [{bar}] {i}/{total} {elapsed:6.1f}s eta {eta:6.1f}s"
+            if i >= total:
+                eta = f"{0.0:6.1f}s"
+            elif i >= 2:
+                eta = f"{(now - first) / (i - 1) * (total - i):6.1f}s"
+            else:
+                eta = f"{'?':>6} "
+            text = f"\r{desc} [{bar}] {i}/{total} {elapsed:6.1f}s eta {eta}"
         else:
             text = f"\r{desc} {i} {elapsed:6.1f}s"
         stream.write(text + ("\n" if final else ""))
@@ -100,6 +110,8 @@ def progress(
         yield item
         i += 1
         now = time.monotonic()
+        if first is None:
+            first = now
         if now - last > 0.1:
             last = now
             draw()
