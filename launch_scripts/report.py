@@ -383,6 +383,48 @@ def write_html(out: Path, title: str, sub: str, summary: dict, figs, data_files)
 # --------------------------------------------------------------------------------------------
 
 
+def _ranges(steps) -> str:
+    """[3, 4, 5, 9] -> '3-5, 9'."""
+    out, run = [], []
+    for k in steps:
+        if run and k == run[-1] + 1:
+            run.append(k)
+            continue
+        if run:
+            out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else f"{run[0]}")
+        run = [k]
+    if run:
+        out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else f"{run[0]}")
+    return ", ".join(out)
+
+
+def truncation(rec, steps) -> dict | None:
+    """What a recording cut short holds and lacks (None for a whole file): ``steps`` (the
+    steps with an estimate), ``expected_steps`` (the scenario's), ``missing_steps`` (as
+    ranges), ``missing`` (what is not in the file, in words) and ``why``."""
+    if not rec.truncated:
+        return None
+    want = (rec.scenario or {}).get("steps")
+    have = {int(k) for k in steps}
+    lost = sorted(set(range(int(want))) - have) if isinstance(want, int) else []
+    missing = [f"steps {_ranges(lost)}"] if lost else []
+    if "sim/0" not in rec.stats or "fusion/0" not in rec.stats:
+        missing.append("the end-of-session statistics (step latency, sweeps, messages)")
+    missing.append("the MCAP summary section")
+    return {
+        "steps": len(have),
+        "expected_steps": want,
+        "missing_steps": _ranges(lost),
+        "missing": missing,
+        "why": rec.truncated,
+    }
+
+
+def truncation_text(t: dict) -> str:
+    of = f" of its {t['expected_steps']}" if t["expected_steps"] is not None else ""
+    return f"TRUNCATED: {t['steps']}{of} steps; missing {', '.join(t['missing'])}"
+
+
 def make_report(path: Path, out: Path, quiet: bool = True) -> dict:
     """Write every file of the report of ``path`` into ``out``; returns report.json's content."""
     from activesense.runtime import sessionfile as sf
@@ -390,7 +432,8 @@ def make_report(path: Path, out: Path, quiet: bool = True) -> dict:
 
     rec = sf.read(path, hardware=False)
     if not rec.posterior and not rec.belief:
-        raise ValueError(f"{path}: no fusion estimates (posterior or target belief) recorded")
+        why = f" ({rec.truncated})" if rec.truncated else ""
+        raise ValueError(f"{path}: no fusion estimates (posterior or target belief) recorded{why}")
     scn = rec.scenario or {}
     dt = scn.get("dt")
     s = series(rec)
@@ -399,6 +442,9 @@ def make_report(path: Path, out: Path, quiet: bool = True) -> dict:
         summary = summarize(path)
     except Exception as exc:  # noqa: BLE001 - e.g. a file cut short (no MCAP summary section)
         summary = {"steps": len(s["steps"]), "summary_error": str(exc)}
+    cut = truncation(rec, s["steps"])
+    if cut is not None:
+        summary["truncated"] = cut
     plt = common.pyplot()
     tasks = [("trajectories.png", lambda p: fig_trajectories(plt, s, p))]
     tasks.append(("covariance.png", lambda p: fig_covariance(plt, s, p, dt)))
@@ -418,9 +464,14 @@ def make_report(path: Path, out: Path, quiet: bool = True) -> dict:
         "figures": [p.name for p in figs],
         "data": [p.name for p in data] + ["report.json"],
     }
+    if cut is not None:
+        result["truncated"] = cut
     data.append(common.write_json(out / "report.json", result))
     title = f"{scn.get('name', path.parent.name)} ({rec.session})"
     sub = f"{path}: {scn.get('description', '')}".rstrip(": ")
+    if cut is not None:  # the scenario's description may name its full length
+        title = f"{title}, {truncation_text(cut)}"
+        sub = f"{sub}. This file is cut short ({cut['why']})."
     write_html(out, title, sub, summary, figs, data)
     result["index"] = "index.html"
     return result
@@ -431,12 +482,20 @@ def main(args: argparse.Namespace) -> int:
     if not path.is_file():
         print(f"activesense report: no file {path}", file=sys.stderr)
         return 2
-    out = common.out_dir(args.out or path.parent / "report")
+    try:
+        out = common.out_dir(args.out or path.parent / "report")
+    except OSError as exc:
+        print(f"activesense report: --out {str(args.out or path.parent / 'report')!r}: "
+              f"cannot be made ({exc.strerror})", file=sys.stderr)  # fmt: skip
+        return 2
     try:
         result = make_report(path, out, quiet=args.quiet or args.json)
     except ValueError as exc:
         print(f"activesense report: {exc}", file=sys.stderr)
         return 2
+    if "truncated" in result:
+        print(f"activesense report: {path}: {truncation_text(result['truncated'])}; "
+              f"{result['truncated']['why']}", file=sys.stderr)  # fmt: skip
     if args.json:
         print(common.dumps_json(result))
     elif not args.quiet:

@@ -22,7 +22,7 @@ import numpy as np
 import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Metadata
+from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
 from activesense.runtime import keys
@@ -65,6 +65,10 @@ class Recording:
     stamps : dict
         step -> sender stamp (ns) of the step's first hardware or truth message: the step
         times of a replay at the recorded pace.
+    truncated : str
+        Empty for a whole file (its footer read); else how it ends (a file cut short: a
+        killed recorder, a copy cut at some byte), which then reads up to its last whole
+        chunk.
     """
 
     path: Path
@@ -77,6 +81,7 @@ class Recording:
     stats: dict = field(default_factory=dict)
     hw: dict = field(default_factory=lambda: defaultdict(list))
     stamps: dict = field(default_factory=dict)
+    truncated: str = ""
 
     @property
     def hw_steps(self) -> int:
@@ -147,9 +152,11 @@ _WANT = {
 }
 
 
-def _messages(f):
+def _messages(f, end: dict | None = None):
     """(channel, message) in file order, streaming: a file cut short by a killed recorder
-    yields every message of its complete chunks, then stops at the torn end."""
+    yields every message of its complete chunks, then stops at the torn end. ``end`` (a
+    dict) gets ``footer`` True once the file's footer is read, or ``torn``: the reader's
+    error where the file stops."""
     channels: dict[int, Channel] = {}
     records = StreamReader(f).records
     while True:
@@ -157,8 +164,12 @@ def _messages(f):
             rec = next(records)
         except StopIteration:
             return
-        except (McapError, ValueError, struct.error, zstandard.ZstdError):
-            return  # the torn end (EndOfFile is an McapError)
+        except (McapError, ValueError, struct.error, zstandard.ZstdError) as exc:
+            if end is not None and not end.get("footer"):  # the torn end (EndOfFile too)
+                end["torn"] = f"{type(exc).__name__} {exc}".strip()
+            return
+        if isinstance(rec, Footer) and end is not None:
+            end["footer"] = True
         if isinstance(rec, Channel):
             channels[rec.id] = rec
         elif isinstance(rec, Message) and rec.channel_id in channels:
@@ -180,8 +191,9 @@ def read(path: str | Path, hardware: bool = True, progress=None) -> Recording:
     path = Path(path)
     rec = Recording(path=path, scenario=scenario_dict(path))
     total = path.stat().st_size
+    end: dict = {}
     with open(path, "rb") as f:
-        for n, (channel, msg) in enumerate(_messages(f)):
+        for n, (channel, msg) in enumerate(_messages(f, end)):
             if progress is not None and n % 200 == 0:
                 progress(f.tell(), total)
             if channel.message_encoding != "msgpack":
@@ -213,6 +225,11 @@ def read(path: str | Path, hardware: bool = True, progress=None) -> Recording:
                 rec.commands[int(ident)].setdefault(k, np.asarray(env.msg.position))
     if progress is not None:
         progress(total, total)
+    if not end.get("footer"):
+        rec.truncated = (
+            f"the file ({total} bytes) stops without the MCAP footer and summary section "
+            f"({end.get('torn') or 'no more records'}): it was cut short"
+        )
     rec.commands = dict(rec.commands)
     rec.hw = dict(rec.hw)
     return rec

@@ -155,6 +155,11 @@ def _reasons(text: str) -> dict:
 def table(summary: dict) -> tuple[list[str], list[list]]:
     """The summary as rows of (quantity, value) for print_table."""
     rows = [["steps", summary.get("steps")]]
+    cut = summary.get("truncated")
+    if cut:  # a recording cut short (activesense report): what it holds and lacks
+        of = f" of {cut['expected_steps']}" if cut.get("expected_steps") is not None else ""
+        rows.append(["TRUNCATED file: steps in it", f"{cut['steps']}{of}"])
+        rows.append(["missing", "; ".join(cut["missing"])])
     if "target_rmse" in summary:
         rows.append(["target RMSE (m)", summary["target_rmse"]])
         rows.append(["target final trace (m^2)", summary["target_final_trace"]])
