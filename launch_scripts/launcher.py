@@ -21,10 +21,9 @@ import signal
 import subprocess
 import sys
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 
-from launch_scripts import common
+from launch_scripts import common, validate
 
 # One BLAS thread per process: a session runs many processes on few cores, and OpenBLAS's
 # spinning worker threads made a 180x180 solve 8x slower here. Set before numpy loads (this
@@ -50,7 +49,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robots", type=int, default=None, help="number of robots")
     parser.add_argument("--steps", type=int, default=None, help="number of steps")
     parser.add_argument("--seed", type=int, default=None, help="seed of the simulation")
-    parser.add_argument("--out", default=None, help="output folder (default sessions/NAME-TIME)")
+    parser.add_argument(
+        "--out",
+        default=None,
+        help="output folder, a new one (default sessions/NAME-TIME-SESSION)",
+    )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="let --out name an existing folder: what a session wrote there is replaced",
+    )
     parser.add_argument(
         "--connect",
         metavar="ENDPOINT",
@@ -558,6 +566,7 @@ def report(out: Path, args, extra: dict | None = None) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
+    from activesense.runtime import keys
     from activesense.runtime import scenario as scmod
 
     try:
@@ -565,8 +574,18 @@ def main(args: argparse.Namespace) -> int:
     except scmod.ScenarioError as exc:
         print(f"activesense run: {exc}", file=sys.stderr)
         return 2
-    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
-    out = common.out_dir(args.out or f"sessions/{scn.name}-{stamp}")
+    # the session id chosen here names the default folder: a folder of one session only
+    args.session_id = getattr(args, "session_id", None) or keys.new_session_id()
+    # a caller that builds its own arguments without --overwrite (bench runtime) owns the
+    # folders it names and reuses them run after run; the command line always has the flag
+    overwrite = getattr(args, "overwrite", True)
+    try:
+        out = validate.session_dir(
+            args.out, "sessions", f"{scn.name}-{validate.stamp()}-{args.session_id}", overwrite
+        )
+    except validate.FlagError as exc:
+        print(f"activesense run: {exc}", file=sys.stderr)
+        return 2
     scn_path = scmod.save_json(scn, out / "scenario.json")
     if args.inprocess:
         from activesense.runtime import inprocess

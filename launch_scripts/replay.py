@@ -21,7 +21,7 @@ import threading
 import time
 from pathlib import Path
 
-from launch_scripts import common
+from launch_scripts import common, validate
 from launch_scripts.launcher import LOG_LEVELS
 
 #: default tolerance of "reproduced" (max abs difference of any estimate)
@@ -37,7 +37,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="recorded: the recorded step times; fast: as fast as possible (default)",
     )
     parser.add_argument(
-        "--out", default=None, help="output folder (default: replay/ beside the recording)"
+        "--out",
+        default=None,
+        help="output folder, a new one (default: replay/, replay-2/, ... beside the recording)",
+    )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="let --out name an existing folder: what a session wrote there is replaced",
     )
     parser.add_argument(
         "--tol", type=float, default=TOL, help=f"reproduced if every difference <= TOL ({TOL})"
@@ -106,9 +113,13 @@ def main(args: argparse.Namespace) -> int:
     except (scmod.ScenarioError, OSError, ValueError) as exc:
         print(f"activesense replay: {exc}", file=sys.stderr)
         return 2
-    out = common.out_dir(args.out or path.parent / "replay")
-    if (out / "session.mcap").resolve() == path:
+    if args.out is not None and Path(args.out).resolve() == path.parent:
         print("activesense replay: --out would overwrite the recording", file=sys.stderr)
+        return 2
+    try:
+        out = validate.session_dir(args.out, path.parent, "replay", args.overwrite)
+    except validate.FlagError as exc:
+        print(f"activesense replay: {exc}", file=sys.stderr)
         return 2
     prog = out / "replay.progress"
     prog.unlink(missing_ok=True)

@@ -426,13 +426,16 @@ def session_dir(out, default_parent, stem: str, overwrite: bool = False, flag="-
             except OSError as exc:
                 raise FlagError(flag, str(p), f"cannot be made ({exc.strerror})") from None
     p = Path(out).expanduser()
-    check_session_out(flag, p, overwrite)
-    if p.is_dir():  # overwrite
+    if p.exists() or p.is_symlink():
+        check_session_out(flag, p, overwrite)  # a folder we may write in, with overwrite
         _clear_session(p)
         return p
+    base = _first_existing(p.absolute())
+    if not base.is_dir():
+        raise FlagError(flag, str(out), f"{base} is a file, not a folder")
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
-        os.mkdir(p)
+        os.mkdir(p)  # exclusive: fails if another launcher made it since the check
     except FileExistsError:
         raise FlagError(flag, str(out), "was made by another process meanwhile") from None
     except OSError as exc:
