@@ -533,6 +533,10 @@ def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
         signal.signal(signal.SIGINT, old_int)
         if router is not None:
             router.close()
+        if credentials is not None:  # every process has ended: no key is needed any more
+            from activesense.runtime import security
+
+            security.discard(credentials)
     if interrupted:
         print("activesense run: interrupted, every process stopped", file=sys.stderr)
         return 130

@@ -12,7 +12,8 @@
 - ``users.txt``: the router's user/password dictionary; ``acl.json``: the router's access-control
   policy (:func:`access_control`).
 
-Every file is 0600 (readable by its owner only). A process gets the folder's path and nothing
+Every file is 0600 (readable by its owner only); :func:`discard` deletes all but ``ca.pem``
+when the session ends. A process gets the folder's path and nothing
 else on its command line; it reads its own password from its file (:func:`client_settings`),
 so that no secret is on a command line, in a log or in the session's MCAP. A subject of the
 policy needs both factors: the certificate's common name and the user name.
@@ -303,6 +304,20 @@ def prepare(folder: str | Path, session_id: str, scn) -> Path:
     acl = access_control(session_id, procs)
     _write_private(rp["acl"], json.dumps(acl, indent=1).encode())
     return folder
+
+
+def discard(folder: str | Path) -> list[Path]:
+    """Delete the session's secrets once it has ended: every private key, password and the
+    router's user dictionary, and the other certificates and the policy with them, so that
+    only the CA certificate (public: what the session's certificates were checked against)
+    stays in ``folder``. Returns the files deleted."""
+    folder = Path(folder)
+    gone = []
+    for f in sorted(folder.iterdir()) if folder.is_dir() else []:
+        if f.name != CA_CERT and (f.is_file() or f.is_symlink()):
+            f.unlink()
+            gone.append(f)
+    return gone
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """``activesense run --secure``: the whole session over mutual TLS, user/password and the
-router's access control gives the same estimates as a plain session with the same seed, and
-no secret is on a command line, in an environment, a log, the summary or the MCAP."""
+router's access control gives the same estimates as a plain session with the same seed, no
+secret is on a command line, in an environment, a log, the summary or the MCAP, and when the
+session ends its secrets are deleted (only the CA certificate stays)."""
 
 from __future__ import annotations
 
@@ -37,6 +38,7 @@ def sessions(tmp_path_factory):
     assert r.returncode == 0, r.stderr
     p = popen_cli(*args, "--secure", "--out", secure)
     seen: dict[int, tuple[bytes, bytes]] = {}  # pid -> (cmdline, environ), while they run
+    during = None  # the secrets, read while the session runs (it deletes them at its end)
     deadline = time.monotonic() + 60
     while len(seen) < MEMBERS and p.poll() is None and time.monotonic() < deadline:
         for k in children_of(p.pid):
@@ -45,15 +47,19 @@ def sessions(tmp_path_factory):
                 if b"--session" in cmd.split(b"\0"):  # exec'd (not the launcher's fork yet)
                     seen[k] = (cmd, _proc_bytes(k, "environ"))
         time.sleep(0.005)  # polling /proc for processes to appear; no message to wait on
+    if p.poll() is None:  # every process is up, so the credentials are all written
+        during = _secrets(secure / "credentials")
     launcher = (_proc_bytes(p.pid, "cmdline"), _proc_bytes(p.pid, "environ"))
     out, err = p.communicate(timeout=120)
     assert p.returncode == 0, err
+    assert during is not None, "the session ended before its credentials could be read"
     return {
         "plain": plain,
         "secure": secure,
         "procs": seen,
         "launcher": launcher,
         "output": (out + err).encode(),
+        "secrets": during,
     }
 
 
@@ -122,9 +128,20 @@ def _mcap_records(path: Path) -> bytes:
     return b"\n".join(out)
 
 
+def test_secrets_are_deleted_when_the_session_ends(sessions):
+    folder = sessions["secure"] / "credentials"
+    assert sorted(f.name for f in folder.iterdir()) == ["ca.pem"]
+    assert (folder / "ca.pem").read_bytes().startswith(b"-----BEGIN CERTIFICATE-----")
+    # and no file left anywhere in the session's folder holds one of them
+    for f in sessions["secure"].rglob("*"):
+        if f.is_file():
+            data = f.read_bytes()
+            assert not any(s in data for s in sessions["secrets"]), f
+
+
 def test_no_secret_leaks_into_logs_summary_mcap_or_process_arguments(sessions):
     secure = sessions["secure"]
-    secrets = _secrets(secure / "credentials")
+    secrets = sessions["secrets"]
     places = {str(p): p.read_bytes() for p in (secure / "logs").iterdir()}
     for name in ("summary.json", "session.mcap", "scenario.json"):
         places[name] = (secure / name).read_bytes()
