@@ -598,10 +598,11 @@ def main(args: argparse.Namespace) -> int:
         report(out, args, {"mode": "inprocess"})
         del res
         return 0
+    started_ns = time.time_ns()
     rc = run_distributed(scn, scn_path, out, args)
     if (out / "session.mcap").exists():
         try:
-            report(out, args, {"mode": "distributed", "exit": rc})
+            report(out, args, {"mode": "distributed", "exit": rc, "started_ns": started_ns})
         except Exception as exc:  # a killed recorder may leave a file without summary
             print(f"activesense run: no summary ({exc})", file=sys.stderr)
             return rc or 1

@@ -184,4 +184,25 @@ def table(summary: dict) -> tuple[list[str], list[list]]:
         rows.append(["rejected by reason", text])
     if "invalid_in_log" in summary:
         rows.append(["log messages left out (invalid)", summary["invalid_in_log"]["count"]])
+    rows += _event_rows(summary)
     return ["quantity", "value"], rows
+
+
+def _event_rows(summary: dict) -> list[list]:
+    """Who left or joined (``membership``, the fusion center's), which process failed or was
+    respawned (``processes``, the launcher's), and when: the step, and the seconds since the
+    launcher started the session (``started_ns``) where known."""
+    t0 = summary.get("started_ns")
+
+    def when(e: dict) -> list[str]:
+        t = e.get("time_ns")
+        return [f"{(t - t0) / 1e9:.1f} s after the start"] if t0 and t else []
+
+    rows = []
+    for e in summary.get("membership", []):
+        what = [f"at step {e['step']}"] if "step" in e else []
+        rows.append([f"robot {e['robot']} {e['event']}", ", ".join(what + when(e))])
+    for e in summary.get("processes", []):
+        what = [f"exit {e['exit']}"] if "exit" in e else []
+        rows.append([f"{e['process']} {e['event']}", ", ".join(what + when(e))])
+    return rows

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import re
 import signal
 import subprocess
 import sys
@@ -40,9 +41,11 @@ def _cmdline(pid: int) -> list[str]:
 class Session:
     """A launcher run against the test's router, with the session's step clock watched."""
 
-    def __init__(self, tmp: Path, steps: int, scenario="default", env=None, extra=(), hosts=()):
+    def __init__(
+        self, tmp: Path, steps: int, scenario="default", env=None, extra=(), hosts=(), quiet=True
+    ):
         """``extra``: more arguments of ``activesense run``; ``hosts``: more addresses the
-        router listens on (the same port)."""
+        router listens on (the same port); ``quiet``: no summary table (else in stdout)."""
         self.out = tmp / "session"
         cfg, self.endpoint = bus.router_config(lease_ms=LEASE_MS)
         self.port = int(self.endpoint.rsplit(":", 1)[1])
@@ -70,8 +73,10 @@ class Session:
         )
         self.proc = popen_cli(
             "run", scenario, "--steps", steps, "--rate", RATE, "--lease-ms", LEASE_MS,
-            "--connect", self.endpoint, "--out", self.out, "--quiet", *extra, env=env,
+            "--connect", self.endpoint, "--out", self.out, *(["--quiet"] if quiet else []),
+            *extra, env=env,
         )  # fmt: skip
+        self.stdout = ""
 
     def wait_step(self, k: int, timeout: float = 120.0) -> None:
         deadline = time.monotonic() + timeout
@@ -89,7 +94,7 @@ class Session:
 
     def finish(self, timeout: float = 180.0) -> tuple[int, str]:
         try:
-            _, err = self.proc.communicate(timeout=timeout)
+            self.stdout, err = self.proc.communicate(timeout=timeout)
         finally:
             if self.proc.poll() is None:
                 self.proc.kill()
@@ -114,7 +119,8 @@ def _steps_of(t: dict, typ: str, sender: str) -> set[int]:
 
 def test_a_killed_robot_is_noticed_within_1s_and_the_session_goes_on(tmp_path):
     K = 60
-    s = Session(tmp_path, K)
+    t_start = time.time_ns()
+    s = Session(tmp_path, K, quiet=False)
     s.wait_step(10)
     pid = s.pid_of("agents.robot", "1")
     t_kill = time.time_ns()
@@ -128,6 +134,13 @@ def test_a_killed_robot_is_noticed_within_1s_and_the_session_goes_on(tmp_path):
     assert 0 < (left - t_kill) / 1e9 < 1.0, (left - t_kill) / 1e9
     t = s.wire()
     k_left = next(e["step"] for e in summ["membership"] if e["event"] == "left")
+    # the printed table says who left, at which step and when; and which process failed
+    rows = dict(re.findall(r"^\s*(\S.*?)\s{2,}(\S.*)$", s.stdout, re.M))
+    row = rows["robot 1 left"]
+    assert row.startswith(f"at step {k_left}, "), (row, s.stdout)
+    secs = float(row.split(", ")[1].split()[0])  # seconds after the launcher's start
+    assert 0 < secs <= (left - t_start) / 1e9, (row, (left - t_start) / 1e9)
+    assert rows["robot/1 failed"].startswith(f"exit {-signal.SIGKILL}, "), rows
     # the others command every step; robot 1 none after it left
     for r in ("robot/0", "robot/2"):
         assert _steps_of(t, "command", r) == set(range(K))
