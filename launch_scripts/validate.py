@@ -214,7 +214,7 @@ def check_mcap(flag: str, path) -> Path:
     """``path`` if it is a readable file that starts as an MCAP file does."""
     p = Path(path)
     if not p.is_file():
-        raise FlagError(flag, str(path), "no such file" if not p.exists() else "not a file")
+        raise FlagError(flag, str(path), "no file there" if not p.exists() else "not a file")
     try:
         with open(p, "rb") as f:
             head = f.read(len(MCAP_MAGIC))

@@ -97,11 +97,11 @@ CASES = [
     ("bench-runtime-rate", "bench runtime --realtime-rate nan", "--realtime-rate"),
     ("bench-runtime-scenario", "bench runtime --scenario {missing}.toml", "--scenario"),
     # report
-    ("report-missing", "report {missing}.mcap", "no such file"),
+    ("report-missing", "report {missing}.mcap", "no file there"),
     ("report-not-mcap", "report {file}", "not an MCAP file"),
     ("report-out-file", "report {mcap} --out {file}", "--out"),
     # replay
-    ("replay-missing", "replay {missing}.mcap", "no such file"),
+    ("replay-missing", "replay {missing}.mcap", "no file there"),
     ("replay-not-mcap", "replay {file}", "not an MCAP file"),
     ("replay-negative-tol", "replay {mcap} --tol -1", "--tol"),
     ("replay-nan-tol", "replay {mcap} --tol nan", "--tol"),
