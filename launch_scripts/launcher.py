@@ -21,10 +21,9 @@ import signal
 import subprocess
 import sys
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 
-from launch_scripts import common
+from launch_scripts import common, validate
 
 # One BLAS thread per process: a session runs many processes on few cores, and OpenBLAS's
 # spinning worker threads made a 180x180 solve 8x slower here. Set before numpy loads (this
@@ -40,6 +39,8 @@ END_GRACE = 5.0
 #: its file grows (at most this long after the session's end, s), and stopped when it has not
 #: grown for RECORDER_STALL_S
 RECORDER_FINISH_S, RECORDER_STALL_S = 600.0, 5.0
+#: the children's log levels (``--log-level``)
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -52,7 +53,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robots", type=int, default=None, help="number of robots")
     parser.add_argument("--steps", type=int, default=None, help="number of steps")
     parser.add_argument("--seed", type=int, default=None, help="seed of the simulation")
-    parser.add_argument("--out", default=None, help="output folder (default sessions/NAME-TIME)")
+    parser.add_argument(
+        "--out",
+        default=None,
+        help="output folder, a new one (default sessions/NAME-TIME-SESSION)",
+    )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="let --out name an existing folder: what a session wrote there is replaced",
+    )
     parser.add_argument(
         "--connect",
         metavar="ENDPOINT",
@@ -98,7 +108,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="PORT",
         help="serve a live Foxglove WebSocket view on 127.0.0.1:PORT (default 8765)",
     )
-    parser.add_argument("--log-level", default="WARNING", help="children's log level")
+    parser.add_argument(
+        "--log-level",
+        type=str.upper,
+        choices=LOG_LEVELS,
+        default="WARNING",
+        help="children's log level",
+    )
     parser.add_argument("--quiet", action="store_true", help="no summary table")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -583,6 +599,10 @@ def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
         signal.signal(signal.SIGINT, old_int)
         if router is not None:
             router.close()
+        if credentials is not None:  # every process has ended: no key is needed any more
+            from activesense.runtime import security
+
+            security.discard(credentials)
     if interrupted:
         print("activesense run: interrupted, every process stopped", file=sys.stderr)
         return 130
@@ -616,6 +636,7 @@ def report(out: Path, args, extra: dict | None = None) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
+    from activesense.runtime import keys
     from activesense.runtime import scenario as scmod
 
     try:
@@ -623,8 +644,18 @@ def main(args: argparse.Namespace) -> int:
     except scmod.ScenarioError as exc:
         print(f"activesense run: {exc}", file=sys.stderr)
         return 2
-    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
-    out = common.out_dir(args.out or f"sessions/{scn.name}-{stamp}")
+    # the session id chosen here names the default folder: a folder of one session only
+    args.session_id = getattr(args, "session_id", None) or keys.new_session_id()
+    # a caller that builds its own arguments without --overwrite (bench runtime) owns the
+    # folders it names and reuses them run after run; the command line always has the flag
+    overwrite = getattr(args, "overwrite", True)
+    try:
+        out = validate.session_dir(
+            args.out, "sessions", f"{scn.name}-{validate.stamp()}-{args.session_id}", overwrite
+        )
+    except validate.FlagError as exc:
+        print(f"activesense run: {exc}", file=sys.stderr)
+        return 2
     scn_path = scmod.save_json(scn, out / "scenario.json")
     if args.inprocess:
         from activesense.runtime import inprocess
@@ -633,10 +664,11 @@ def main(args: argparse.Namespace) -> int:
         report(out, args, {"mode": "inprocess"})
         del res
         return 0
+    started_ns = time.time_ns()
     rc = run_distributed(scn, scn_path, out, args)
     if (out / "session.mcap").exists():
         try:
-            report(out, args, {"mode": "distributed", "exit": rc})
+            report(out, args, {"mode": "distributed", "exit": rc, "started_ns": started_ns})
         except Exception as exc:  # a killed recorder may leave a file without summary
             print(f"activesense run: no summary ({exc})", file=sys.stderr)
             return rc or 1
