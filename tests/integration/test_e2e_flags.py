@@ -96,6 +96,7 @@ CASES = [
     ("bench-runtime-sizes", "bench runtime --sizes 3,x", "--sizes"),
     ("bench-runtime-rate", "bench runtime --realtime-rate nan", "--realtime-rate"),
     ("bench-runtime-scenario", "bench runtime --scenario {missing}.toml", "--scenario"),
+    ("bench-profile-seconds", "bench profile --seconds 0", "--seconds"),
     # report
     ("report-missing", "report {missing}.mcap", "no file there"),
     ("report-not-mcap", "report {file}", "not an MCAP file"),
