@@ -14,7 +14,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import zstandard
 from mcap.exceptions import McapError
@@ -22,6 +21,7 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from sessiontools import ROOT, run_cli
 
+from activesense.runtime import checkpoint as ck
 from activesense.runtime import messages as m
 from launch_scripts import validate
 
@@ -87,8 +87,8 @@ def test_two_launchers_at_once_get_two_folders(two_at_once):
         summ = json.loads((d / "summary.json").read_text())
         assert summ["steps"] == STEPS and summ["exit"] == 0
         assert "restarted from the checkpoint" not in (d / "logs" / "fusion.log").read_text()
-        with np.load(d / "checkpoint" / "fusion.npz") as z:
-            assert int(z["step"]) == STEPS - 1
+        step, _, _ = ck.read(d / "checkpoint" / "fusion.ckpt", sid)  # its own session's
+        assert step == STEPS - 1
         sids.append(sid)
     assert sids[0] != sids[1]
     printed = sorted(re.search(r"wrote (\S+)/session\.mcap", out).group(1) for _, out, _ in outs)
@@ -116,7 +116,7 @@ def test_an_existing_out_is_replaced_only_with_overwrite(two_at_once, tmp_path):
     old = sorted((cwd / "sessions").iterdir())[0]
     folder = tmp_path / "reused"
     (folder / "checkpoint").mkdir(parents=True)
-    for name in ("checkpoint/fusion.npz", "summary.json", "session.mcap"):
+    for name in ("checkpoint/fusion.ckpt", "summary.json", "session.mcap"):
         (folder / name).write_bytes((old / name).read_bytes())  # another session's
     (folder / "logs").mkdir()
     (folder / "logs" / "fusion.log").write_text("STALE line of another session\n")
@@ -133,9 +133,12 @@ def test_an_existing_out_is_replaced_only_with_overwrite(two_at_once, tmp_path):
     assert "STALE" not in (folder / "logs" / "fusion.log").read_text()
     summ = json.loads((folder / "summary.json").read_text())
     assert summ["steps"] == 5 and "membership" not in summ  # no robot of it left
-    with np.load(folder / "checkpoint" / "fusion.npz") as z:
-        assert int(z["step"]) == 4  # its own checkpoint, not the other session's (step 29)
-    assert _session_id(folder / "session.mcap") != _session_id(old / "session.mcap")
+    new_sid = _session_id(folder / "session.mcap")
+    assert new_sid != _session_id(old / "session.mcap")
+    step, _, _ = ck.read(folder / "checkpoint" / "fusion.ckpt", new_sid)
+    assert step == 4  # its own checkpoint, not the other session's (step 29)
+    with pytest.raises(ck.CheckpointError):  # and the other session's is not in it
+        ck.read(folder / "checkpoint" / "fusion.ckpt", _session_id(old / "session.mcap"))
 
 
 def _estimate_steps(path: Path) -> set[int]:
