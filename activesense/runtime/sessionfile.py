@@ -1,5 +1,11 @@
 """A recorded session.mcap, read back by step: what ``activesense report`` and ``replay`` use.
 
+A recording is one or more segments: ``session.mcap``, then ``session.1.mcap``,
+``session.2.mcap``, ... , one per run of the recorder (a respawned recorder starts a new one,
+:func:`next_segment`). They are read together (:func:`segments`, :func:`iter_session`), merged by
+log time, each by a streaming reader, so that a segment cut short by a killed recorder gives
+every message of its closed chunks; :class:`Segment` says how each one ended.
+
 Works from the wire channels only (``activesense/<session>/<role>/<id>/<stream>``, msgpack),
 never from the visualization channels: the ground truth (``sim/0/truth``), the fusion
 center's target belief (``fusion/0/target``) and joint posterior (``fusion/0/posterior``),
@@ -12,9 +18,12 @@ with the file ``scenario.json`` beside the recording as the fallback.
 
 from __future__ import annotations
 
+import heapq
 import json
+import re
 import struct
 from collections import defaultdict
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,7 +31,7 @@ import numpy as np
 import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Metadata
+from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from activesense.runtime import keys
@@ -35,6 +44,146 @@ SCENARIO_KEY = "json"
 
 #: the hardware streams a replay republishes, in the sim's order within a step
 HW_STREAMS = ("odometry", "measurements")
+#: the first segment of a session's recording, in its folder
+MCAP_NAME = "session.mcap"
+
+
+# --------------------------------------------------------------------------------------------
+# Segments
+# --------------------------------------------------------------------------------------------
+
+
+def first_segment(path: str | Path) -> Path:
+    """The first segment of a recording given as its file or its folder (``DIR/session.mcap``)."""
+    path = Path(path)
+    return path / MCAP_NAME if path.is_dir() else path
+
+
+def segment_path(first: str | Path, index: int) -> Path:
+    """Segment ``index`` of the recording whose first segment is ``first``: ``first`` itself
+    for 0, else ``STEM.<index>.mcap`` beside it (``session.mcap`` -> ``session.2.mcap``)."""
+    if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+        raise ValueError(f"segment index {index!r}: expected an int >= 0")
+    first = Path(first)
+    return first if index == 0 else first.with_name(f"{first.stem}.{index}{first.suffix}")
+
+
+def _indexed(first: Path) -> dict[int, Path]:
+    pat = re.compile(rf"{re.escape(first.stem)}\.([1-9][0-9]*){re.escape(first.suffix)}")
+    found = {0: first} if first.is_file() else {}
+    if first.parent.is_dir():
+        for p in first.parent.iterdir():
+            hit = pat.fullmatch(p.name)
+            if hit and p.is_file():
+                found[int(hit.group(1))] = p
+    return found
+
+
+def segments(path: str | Path) -> list[Path]:
+    """The segments that exist of the recording given as its first segment or its folder, in
+    the order the recorder wrote them (by index; ``STEM.<n>.mcap``, n = 1, 2, ... with no
+    leading zero; a later segment given as ``path`` is read alone)."""
+    found = _indexed(first_segment(path))
+    return [found[i] for i in sorted(found)]
+
+
+def next_segment(first: str | Path) -> Path:
+    """Where a respawned recorder writes: the segment after the last one that exists (the
+    first segment itself when none does). Never an existing file."""
+    found = _indexed(Path(first))
+    return segment_path(first, max(found) + 1 if found else 0)
+
+
+@dataclass
+class Segment:
+    """One segment as read: how many messages it gave and how it ended.
+
+    Attributes
+    ----------
+    path : Path
+        The file.
+    messages : int
+        Messages read (wire and visualization).
+    finished : bool
+        Its footer was read: the recorder finished it (summary and indexes written). False for
+        a segment cut short (a killed recorder), read up to its last complete chunk.
+    first_ns, last_ns : int or None
+        Smallest and largest log time of its wire messages (as they arrived; the visualization
+        a finished segment holds may be drawn from earlier segments, at their times).
+    end : str
+        How a segment that is not finished ended (the reader's error), "" otherwise.
+    """
+
+    path: Path
+    messages: int = 0
+    finished: bool = False
+    first_ns: int | None = None
+    last_ns: int | None = None
+    end: str = ""
+    pos: int = 0  # bytes read so far (progress)
+
+    def as_dict(self) -> dict:
+        return {
+            "file": self.path.name,
+            "messages": self.messages,
+            "finished": self.finished,
+            "wire_log_time_ns": None if self.first_ns is None else [self.first_ns, self.last_ns],
+        }
+
+
+#: what a streaming reader raises at the torn end of a segment cut short (EndOfFile is an
+#: McapError; a torn record header is a struct.error; lz4 and zstd raise their own)
+_TORN = (McapError, ValueError, struct.error, RuntimeError, zstandard.ZstdError)
+
+
+def iter_segment(seg: Segment) -> Iterator[tuple[Schema | None, Channel, Message]]:
+    """(schema, channel, message) of one segment in file order, streaming; fills ``seg``."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    footer = False
+    with open(seg.path, "rb") as f:
+        records = StreamReader(f).records
+        while True:
+            try:
+                rec = next(records)
+            except StopIteration:
+                seg.finished = footer
+                break
+            except _TORN as exc:
+                seg.end = f"{type(exc).__name__}: {exc}"
+                break
+            if isinstance(rec, Message):
+                ch = channels.get(rec.channel_id)
+                if ch is None:
+                    continue
+                seg.messages += 1
+                if ch.message_encoding == "msgpack":
+                    t = rec.log_time
+                    seg.first_ns = t if seg.first_ns is None else min(seg.first_ns, t)
+                    seg.last_ns = t if seg.last_ns is None else max(seg.last_ns, t)
+                if seg.messages % 200 == 0:
+                    seg.pos = f.tell()
+                yield schemas.get(ch.schema_id), ch, rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Footer):
+                footer = True
+        seg.pos = f.tell()
+
+
+def iter_session(
+    path: str | Path,
+) -> tuple[list[Segment], Iterator[tuple[Schema | None, Channel, Message]]]:
+    """The segments of a recording (its first segment or its folder) and an iterator of
+    (schema, channel, message) over all of them, merged by log time (each segment's own
+    order kept; the segments are filled in as it runs)."""
+    segs = [Segment(p) for p in segments(path)]
+    its = [iter_segment(s) for s in segs]
+    if len(its) == 1:
+        return segs, its[0]
+    return segs, heapq.merge(*its, key=lambda item: item[2].log_time)
 
 
 @dataclass
@@ -44,7 +193,7 @@ class Recording:
     Attributes
     ----------
     path : Path
-        The session.mcap.
+        The session.mcap (the first segment).
     session : str
         Its session id.
     scenario : dict or None
@@ -65,6 +214,8 @@ class Recording:
     stamps : dict
         step -> sender stamp (ns) of the step's first hardware or truth message: the step
         times of a replay at the recorded pace.
+    segments : list of Segment
+        The segments read, in the recorder's order, and how each one ended.
     """
 
     path: Path
@@ -77,12 +228,25 @@ class Recording:
     stats: dict = field(default_factory=dict)
     hw: dict = field(default_factory=lambda: defaultdict(list))
     stamps: dict = field(default_factory=dict)
+    segments: list = field(default_factory=list)
 
     @property
     def hw_steps(self) -> int:
-        """Number of leading steps 0..K-1 that have hardware messages."""
+        """Number of leading steps 0..K-1 that have every hardware message: both streams of
+        every robot seen on them (a step cut by a gap in the recording ends them)."""
+        want = {f"hw/{i}/{s}" for i in self.robot_ids() for s in HW_STREAMS}
         k = 0
-        while any(s.startswith("hw/") for s, _ in self.hw.get(k, ())):
+        while want and want <= {s for s, _ in self.hw.get(k, ())}:
+            k += 1
+        return k
+
+    @property
+    def estimated_steps(self) -> int:
+        """Number of leading steps 0..K-1 that have the fusion center's estimates (the joint
+        posterior, and the target belief when there is any)."""
+        est = [d for d in (self.posterior, self.belief) if d]
+        k = 0
+        while est and all(k in d for d in est):
             k += 1
         return k
 
@@ -114,11 +278,13 @@ def _metadata(path: Path) -> dict | None:
 
 
 def scenario_dict(path: str | Path) -> dict | None:
-    """The recorded scenario: the metadata record, else scenario.json beside the file."""
-    path = Path(path)
-    d = _metadata(path)
-    if d is not None:
-        return d
+    """The recorded scenario: the metadata record (of the first segment that has it), else
+    scenario.json beside the file."""
+    path = first_segment(path)
+    for seg in segments(path):
+        d = _metadata(seg)
+        if d is not None:
+            return d
     side = path.parent / "scenario.json"
     if side.is_file():
         return json.loads(side.read_text())
@@ -147,70 +313,55 @@ _WANT = {
 }
 
 
-def _messages(f):
-    """(channel, message) in file order, streaming: a file cut short by a killed recorder
-    yields every message of its complete chunks, then stops at the torn end."""
-    channels: dict[int, Channel] = {}
-    records = StreamReader(f).records
-    while True:
-        try:
-            rec = next(records)
-        except StopIteration:
-            return
-        except (McapError, ValueError, struct.error, zstandard.ZstdError):
-            return  # the torn end (EndOfFile is an McapError)
-        if isinstance(rec, Channel):
-            channels[rec.id] = rec
-        elif isinstance(rec, Message) and rec.channel_id in channels:
-            yield channels[rec.channel_id], rec
-
-
 def read(path: str | Path, hardware: bool = True, progress=None) -> Recording:
-    """Read a session.mcap's wire channels by step.
+    """Read a recording's wire channels by step, over all its segments.
 
     Parameters
     ----------
     path : path-like
-        The session.mcap (a file cut short by a killed recorder reads up to its last chunk).
+        The first segment (session.mcap) or the session folder; every segment is read (a
+        segment cut short by a killed recorder up to its last complete chunk), merged by log
+        time. ``Recording.segments`` says how each one ended.
     hardware : bool
         Also keep the hardware streams (what a replay needs; a report does not).
     progress : callable or None
         Called as ``progress(bytes_read, total_bytes)`` now and then.
     """
-    path = Path(path)
+    path = first_segment(path)
     rec = Recording(path=path, scenario=scenario_dict(path))
-    total = path.stat().st_size
-    with open(path, "rb") as f:
-        for n, (channel, msg) in enumerate(_messages(f)):
-            if progress is not None and n % 200 == 0:
-                progress(f.tell(), total)
-            if channel.message_encoding != "msgpack":
-                continue
-            try:
-                sid, role, ident, stream = keys.parse(channel.topic)
-            except ValueError:
-                continue
-            if stream == "stats":
-                env = m.unpack(msg.data)
-                rec.stats.setdefault(env.sender, env.msg)
-                continue
-            if (role, stream) not in _WANT or (role == "hw" and not hardware):
-                continue
+    segs, items = iter_session(path)
+    rec.segments = segs
+    total = sum(s.path.stat().st_size for s in segs)
+    for n, (_, channel, msg) in enumerate(items):
+        if progress is not None and n % 200 == 0:
+            progress(sum(s.pos for s in segs), total)
+        if channel.message_encoding != "msgpack":
+            continue
+        try:
+            sid, role, ident, stream = keys.parse(channel.topic)
+        except ValueError:
+            continue
+        if stream == "stats":
             env = m.unpack(msg.data)
-            rec.session = rec.session or sid
-            k = env.step
-            if role in ("hw", "sim"):
-                rec.stamps[k] = min(rec.stamps.get(k, env.stamp), env.stamp)
-                if hardware:
-                    rec.hw[k].append((f"{role}/{ident}/{stream}", env.msg))
-            if stream == "truth":
-                rec.truth.setdefault(k, env.msg)
-            elif stream == "posterior":
-                rec.posterior.setdefault(k, env.msg)
-            elif stream == "target":
-                rec.belief.setdefault(k, env.msg)
-            elif stream == "command":
-                rec.commands[int(ident)].setdefault(k, np.asarray(env.msg.position))
+            rec.stats.setdefault(env.sender, env.msg)
+            continue
+        if (role, stream) not in _WANT or (role == "hw" and not hardware):
+            continue
+        env = m.unpack(msg.data)
+        rec.session = rec.session or sid
+        k = env.step
+        if role in ("hw", "sim"):
+            rec.stamps[k] = min(rec.stamps.get(k, env.stamp), env.stamp)
+            if hardware:
+                rec.hw[k].append((f"{role}/{ident}/{stream}", env.msg))
+        if stream == "truth":
+            rec.truth.setdefault(k, env.msg)
+        elif stream == "posterior":
+            rec.posterior.setdefault(k, env.msg)
+        elif stream == "target":
+            rec.belief.setdefault(k, env.msg)
+        elif stream == "command":
+            rec.commands[int(ident)].setdefault(k, np.asarray(env.msg.position))
     if progress is not None:
         progress(total, total)
     rec.commands = dict(rec.commands)

@@ -2,7 +2,13 @@
 
 Summary: target RMSE and final trace, per-robot CL RMSE, step latency median and p99,
 messages sent and rejected per process (rejected in total and by reason,
-:data:`activesense.runtime.messages.REASONS`), Gauss-Seidel sweeps per step.
+:data:`activesense.runtime.messages.REASONS`), Gauss-Seidel sweeps per step, and what the
+recording lost (``recording``: its segments, those cut short, the steps it lacks; see
+:func:`recording_losses`).
+
+Every segment of the recording is read (``session.mcap``, ``session.1.mcap``, ... written by a
+respawned recorder; :mod:`activesense.runtime.sessionfile`), merged by log time, each by a
+streaming reader: a segment cut short by a killed recorder counts up to its last closed chunk.
 
 A log may hold messages that do not decode (the recorder stores what the wire carried, its
 envelope checked only): they are left out of the summary and counted (``invalid_in_log``), as
@@ -16,30 +22,37 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
-from mcap.reader import make_reader
 
 from activesense.runtime import messages as m
+from activesense.runtime import sessionfile as sf
 
 
 def read(path: str | Path, types=None, viz: bool = True) -> dict:
     """``{"wire": [(topic, Envelope)], "json": {topic: [obj]}, "channels": {topic: (encoding,
-    schema name)}, "invalid": [(topic, reason)]}``, in log order. ``types``: decode only these
-    wire message types (the channel's metadata names it); ``viz``: also decode the JSON
-    visualization messages. Wire messages that do not decode go to ``invalid``."""
+    schema name)}, "invalid": [(topic, reason)], "segments": [Segment]}``, over every segment
+    of the recording (``path``: its first segment or its folder), merged by log time.
+    ``types``: decode only these wire message types (the channel's metadata names it);
+    ``viz``: also decode the JSON visualization messages. Wire messages that do not decode go
+    to ``invalid``."""
     wire, js, channels, invalid = [], defaultdict(list), {}, []
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for schema, channel, msg in reader.iter_messages(log_time_order=False):
-            channels[channel.topic] = (channel.message_encoding, schema.name if schema else "")
-            if channel.message_encoding == "msgpack":
-                if types is None or channel.metadata.get("type") in types:
-                    try:
-                        wire.append((channel.topic, m.unpack(msg.data)))
-                    except m.MessageError as exc:
-                        invalid.append((channel.topic, exc.reason))
-            elif viz:
-                js[channel.topic].append(json.loads(msg.data))
-    return {"wire": wire, "json": dict(js), "channels": channels, "invalid": invalid}
+    segs, items = sf.iter_session(path)
+    for schema, channel, msg in items:
+        channels[channel.topic] = (channel.message_encoding, schema.name if schema else "")
+        if channel.message_encoding == "msgpack":
+            if types is None or channel.metadata.get("type") in types:
+                try:
+                    wire.append((channel.topic, m.unpack(msg.data)))
+                except m.MessageError as exc:
+                    invalid.append((channel.topic, exc.reason))
+        elif viz:
+            js[channel.topic].append(json.loads(msg.data))
+    return {
+        "wire": wire,
+        "json": dict(js),
+        "channels": channels,
+        "invalid": invalid,
+        "segments": segs,
+    }
 
 
 def by_type(wire) -> dict:
@@ -55,16 +68,84 @@ def _rmse(errs) -> float:
     return float(np.sqrt(np.mean(e**2))) if e.size else float("nan")
 
 
-SUMMARY_TYPES = ("truth", "posterior", "target_belief", "relative_pose", "stats")
+SUMMARY_TYPES = ("truth", "posterior", "target_belief", "relative_pose", "stats", "command")
+
+
+def _ranges(steps) -> list[list[int]]:
+    """Sorted steps as inclusive [first, last] runs."""
+    out: list[list[int]] = []
+    for k in sorted(steps):
+        if out and k == out[-1][1] + 1:
+            out[-1][1] = k
+        else:
+            out.append([k, k])
+    return out
+
+
+def recording_losses(t: dict, segs, end: int | None) -> dict:
+    """What the recording lost, from its messages by type (:func:`by_type`) and its segments.
+
+    ``segments``: each file with its message count, whether it was finished, and the first and
+    last log time of its wire messages; ``truncated``: the segments cut short (no footer: a
+    killed recorder); ``gaps_ms``: the time from one segment's last wire message to the next
+    one's first (a recorder's death and respawn: its lost open chunk and its start-up);
+    ``end_step``: the session's last step K (``end``: the sim's statistics' step, else the
+    scenario's ``steps``, else one past the last step recorded) and ``end_recorded`` whether
+    the sim's statistics are in the recording;
+    ``missing_steps``: the steps of 0..K-1 the recording lacks a message of, as [first, last]
+    runs (``missing_count`` steps in all), where a step needs the sim's truth, the fusion
+    center's joint posterior and target belief (when there are any), and a command of every
+    robot that has commands recorded at that step or later (a robot that left is not waited
+    for); ``stats_missing``: processes whose end-of-session statistics are not recorded.
+    """
+    truth = {k for (_, k) in t.get("truth", {})}
+    post = {k for (_, k) in t.get("posterior", {})}
+    bel = {k for (_, k) in t.get("target_belief", {})}
+    cmds: dict[str, set] = defaultdict(set)
+    for sender, k in t.get("command", {}):
+        cmds[sender].add(k)
+    stats = {s for (s, _) in t.get("stats", {})}
+    end_recorded = "sim/0" in stats
+    if end is None:  # neither the sim's statistics nor a scenario: the last step recorded
+        end = max(truth | post | bel, default=-1) + 1
+    missing = set()
+    for k in range(end):
+        if k not in truth or k not in post or (bel and k not in bel):
+            missing.add(k)
+        elif any(k not in got and k < max(got) for got in cmds.values()):
+            missing.add(k)
+    robots = set()
+    for es in t.get("truth", {}).values():
+        robots.update(int(i) for i in es[0].msg.ids)
+    want = {"sim/0", "fusion/0", "recorder/0"} | {f"robot/{i}" for i in robots}
+    gaps = [
+        round((b.first_ns - a.last_ns) / 1e6, 1)
+        for a, b in zip(segs, segs[1:], strict=False)
+        if a.last_ns is not None and b.first_ns is not None
+    ]
+    return {
+        "segments": [s.as_dict() for s in segs],
+        "truncated": [s.path.name for s in segs if not s.finished],
+        "gaps_ms": gaps,
+        "end_step": end,
+        "end_recorded": end_recorded,
+        "missing_steps": _ranges(missing),
+        "missing_count": len(missing),
+        "stats_missing": sorted(want - stats) if truth else [],
+    }
 
 
 def summarize(path: str | Path) -> dict:
+    """The session summary of a recording (its first segment or its folder; every segment
+    read)."""
     rec = read(path, types=SUMMARY_TYPES, viz=False)
     wire = rec["wire"]
     ends = [env.step for _, env in wire if env.type == "stats" and env.sender == "sim/0"]
     if ends:  # the session ends at its statistics' step: later ones are not of it
         wire = [(k, env) for k, env in wire if env.step <= min(ends)]
     t = by_type(wire)
+    end = min(ends) if ends else (sf.scenario_dict(path) or {}).get("steps")
+    losses = recording_losses(t, rec["segments"], end if isinstance(end, int) else None)
     truth = {s: e[0].msg for (_, s), e in t["truth"].items()}
     post = {s: e[0].msg for (_, s), e in t["posterior"].items()}
     bel = {s: e[0].msg for (_, s), e in t["target_belief"].items()}
@@ -140,6 +221,7 @@ def summarize(path: str | Path) -> dict:
             "max": int(sw.max()),
             "histogram": {str(v): int((sw == v).sum()) for v in np.unique(sw)},
         }
+    out["recording"] = losses
     return out
 
 
@@ -179,4 +261,11 @@ def table(summary: dict) -> tuple[list[str], list[list]]:
         rows.append(["rejected by reason", text])
     if "invalid_in_log" in summary:
         rows.append(["log messages left out (invalid)", summary["invalid_in_log"]["count"]])
+    rec = summary.get("recording")
+    if rec and (len(rec["segments"]) > 1 or rec["truncated"] or rec["missing_count"]):
+        cut = f" ({len(rec['truncated'])} cut short)" if rec["truncated"] else ""
+        rows.append(["recording segments", f"{len(rec['segments'])}{cut}"])
+        runs = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in rec["missing_steps"])
+        lost = f"{rec['missing_count']} ({runs})" if rec["missing_count"] else 0
+        rows.append(["steps missing from the recording", lost])
     return ["quantity", "value"], rows
