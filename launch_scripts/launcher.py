@@ -322,6 +322,8 @@ def _policy(scn, name: str) -> str:
     rs = getattr(scn, "respawn", None)
     if name == "fusion":
         return getattr(rs, "fusion", "on-failure")
+    if name == "recorder":  # a respawned recorder writes the next segment, session.N.mcap
+        return getattr(rs, "recorder", "on-failure")
     if name.startswith("robot/"):
         return getattr(rs, "robots", "never")
     return "stop"
@@ -365,8 +367,10 @@ class Watch:
         if time.monotonic() - ended > RECORDER_FINISH_S:
             return False
         from activesense.runtime.mcaplog import VIZ_SPOOL_SUFFIX
+        from activesense.runtime.sessionfile import segments
 
-        mcap = self.log_dir.parent / "session.mcap"
+        # the segment the recorder writes: the last one (a respawned recorder's, session.N.mcap)
+        mcap = (segments(self.log_dir.parent) or [self.log_dir.parent / "session.mcap"])[-1]
         if not mcap.with_name(mcap.name + VIZ_SPOOL_SUFFIX).exists():
             return False  # nothing left to draw: it is stuck, not busy
         try:
@@ -413,7 +417,8 @@ class Watch:
 
 def watch(children: list[Child], scn=None, log_dir: Path | None = None) -> list[Child]:
     """Wait until every child has exited or one has failed (by the scenario's respawn policy:
-    a fusion center is respawned, a robot may be let go); returns the failed ones."""
+    a fusion center or a recorder is respawned, a robot may be let go); returns the failed
+    ones."""
     return Watch(children, scn, log_dir or Path(".")).run()
 
 

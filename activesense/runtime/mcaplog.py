@@ -639,6 +639,14 @@ class SessionLog:
         and memory stays flat. A recorder killed before :meth:`finish` leaves every wire
         message of its closed chunks but no visualization (``activesense report`` draws from
         the wire messages anyway).
+    earlier : sequence of path-like, optional
+        Earlier segments of the session whose visualization was never drawn (a killed
+        recorder's, which left its spool behind): with ``defer_viz``, :meth:`finish` draws
+        them first, from the wire messages a streaming reader gets from them (their closed
+        chunks; their spools, partly still in a killed process's buffer, are not read), into
+        this file, then removes their spools. So the last segment holds the visualization of
+        every step recorded. Ignored with a live view (drawn as they came, the killed
+        segments hold theirs up to their last closed chunk).
     """
 
     #: message types the visualization is made of (only these need their bodies decoded)
@@ -652,8 +660,10 @@ class SessionLog:
         scenario_json: str | None = None,
         live=None,
         defer_viz: bool | None = None,
+        earlier=(),
     ):
         self.mcap = McapLog(path, chunk_size, flush_after)
+        self.earlier = [Path(p) for p in earlier]
         self.live = live
         self.live_error: str | None = None
         self.viz = Visualizer(self._emit)
@@ -694,6 +704,21 @@ class SessionLog:
                 env = m.unpack(payload)
             self.viz.feed(env, log_time)
 
+    def _draw_earlier(self) -> None:
+        """Feed the drawn wire messages of the earlier segments to the visualization, in log
+        time order."""
+        from activesense.runtime.sessionfile import Segment, iter_segment
+
+        for path in self.earlier:
+            for _, channel, msg in iter_segment(Segment(path)):
+                if channel.metadata.get("type") not in self.VIZ_TYPES:
+                    continue
+                try:
+                    env = m.unpack(msg.data)
+                except m.MessageError:  # recorded verbatim, envelope checked: not drawable
+                    continue
+                self.viz.feed(env, msg.log_time)
+
     def _draw_spooled(self) -> None:
         """Feed the spooled messages to the visualization, in their order of arrival."""
         spool, self._spool = self._spool, None
@@ -727,8 +752,12 @@ class SessionLog:
         if self._finished:
             return
         self._finished = True
+        drawn_earlier = False
         try:
             if self._spool is not None:
+                if self.earlier:
+                    self._draw_earlier()
+                    drawn_earlier = True
                 self._draw_spooled()
             self.viz.close()
         finally:
@@ -737,3 +766,6 @@ class SessionLog:
             finally:
                 if self.live is not None:
                     self.live.close()
+        if drawn_earlier:  # their visualization is in this finished file now
+            for path in self.earlier:
+                path.with_name(path.name + VIZ_SPOOL_SUFFIX).unlink(missing_ok=True)

@@ -13,6 +13,17 @@ statistics, or on SIGINT/SIGTERM (it then writes what it has already received, f
 With ``ACTIVESENSE_LIVE=HOST:PORT`` in its environment it also serves the visualization live
 over the Foxglove WebSocket protocol (:mod:`activesense.runtime.live`).
 
+Segments: the launcher respawns a recorder that fails (``[respawn] recorder``), with its
+restart count in the environment (:func:`activesense.runtime.mailbox.restarts`). A first run
+writes DIR/session.mcap (and removes segments ``session.<n>.mcap`` an earlier session left in
+DIR); a respawned one never touches the earlier segments: it writes the next one,
+``session.1.mcap``, ``session.2.mcap``, ... (:func:`~activesense.runtime.sessionfile.next_segment`),
+from what it receives from then on. The messages sent while no recorder ran are lost (the
+readers say which steps: :func:`activesense.runtime.summary.recording_losses`). A killed
+segment's visualization, never drawn (its spool is left behind), is drawn into the new segment
+when that one is finished, from the killed segment's readable wire messages
+(:class:`~activesense.runtime.mcaplog.SessionLog` ``earlier``).
+
     python -m activesense.runtime.recorder --scenario S.json --session ID --out DIR --connect ...
 """
 
@@ -26,13 +37,14 @@ from pathlib import Path
 
 from activesense.runtime import keys
 from activesense.runtime import messages as m
-from activesense.runtime import protocol as pr
 from activesense.runtime import scenario as scmod
+from activesense.runtime import sessionfile as sf
 from activesense.runtime.bus import Inbox
-from activesense.runtime.mcaplog import SessionLog
+from activesense.runtime.mailbox import restarts
+from activesense.runtime.mcaplog import VIZ_SPOOL_SUFFIX, SessionLog
 from activesense.runtime.process import Context, ProcessConfig, run_main
 
-MCAP_NAME = "session.mcap"
+MCAP_NAME = sf.MCAP_NAME
 #: environment variable that turns the live view on: HOST:PORT (loopback only)
 LIVE_ENV = "ACTIVESENSE_LIVE"
 #: wait of the idle loop, s: how often an open chunk's age is checked without traffic
@@ -42,10 +54,10 @@ DRAIN_S = 1.0
 
 
 def expected_stats(scn) -> set[str]:
-    return {pr.sender("robot", i) for i in scn.robot_ids} | {
-        pr.sender(*pr.SIM),
-        pr.sender(*pr.FUSION),
-    }
+    """Senders whose end-of-session statistics the recorder waits for. (Named here, not with
+    :mod:`activesense.runtime.protocol`, which loads the numerical stack: a respawned
+    recorder's start-up is the gap in the recording.)"""
+    return {f"robot/{i}" for i in scn.robot_ids} | {"sim/0", "fusion/0"}
 
 
 #: niceness of the recorder: it is off the step's critical path, so on a machine with few
@@ -75,6 +87,25 @@ def scenario_text(config: ProcessConfig, scn) -> str:
     return json.dumps(scmod.to_dict(scn), indent=2) + "\n"
 
 
+def _spool_of(path: Path) -> Path:
+    return path.with_name(path.name + VIZ_SPOOL_SUFFIX)
+
+
+def open_segment(out: Path, restart: int) -> tuple[Path, list[Path]]:
+    """The segment this run of the recorder writes, and the earlier segments whose
+    visualization was never drawn (they left their spool behind). ``restart``: the launcher's
+    restart count, 0 on a first run (which writes ``session.mcap`` and removes any
+    ``session.<n>.mcap``, with their spools, left in ``out`` by an earlier session)."""
+    first = Path(out) / MCAP_NAME
+    if restart == 0:
+        for old in sf.segments(first)[1:]:
+            old.unlink(missing_ok=True)
+            _spool_of(old).unlink(missing_ok=True)
+        return first, []
+    earlier = [p for p in sf.segments(first) if _spool_of(p).exists()]
+    return sf.next_segment(first), earlier
+
+
 def _open_live(ctx: Context):
     endpoint = os.environ.get(LIVE_ENV)
     if not endpoint:
@@ -99,9 +130,12 @@ def main(config: ProcessConfig) -> None:
     with Context("recorder", config) as ctx:
         scn, sid = ctx.scn, config.session
         live = _open_live(ctx)
-        log = SessionLog(
-            Path(config.out) / MCAP_NAME, scenario_json=scenario_text(config, scn), live=live
-        )
+        path, earlier = open_segment(Path(config.out), restarts())
+        if path.name != MCAP_NAME:
+            ctx.log.warning(
+                "restarted (%d): writing %s; the messages before it are lost", restarts(), path
+            )
+        log = SessionLog(path, scenario_json=scenario_text(config, scn), live=live, earlier=earlier)
         want = expected_stats(scn)
         seen: set[str] = set()
 
@@ -141,7 +175,8 @@ def main(config: ProcessConfig) -> None:
                 ctx.log.error("stopped without the statistics of %s", sorted(want - seen))
         finally:
             payload = m.encode(ctx.codec.stats(), session=sid, step=scn.steps, sender=ctx.name)
-            log.record(pr.k_stats(sid, "recorder", 0), m.unpack(payload), payload, time.time_ns())
+            key = keys.data(sid, "recorder", 0, "stats")
+            log.record(key, m.unpack(payload), payload, time.time_ns())
             log.finish()
             if log.live_error:
                 ctx.log.error("live view stopped: %s", log.live_error)

@@ -141,7 +141,7 @@ class FormationSpec:
 
 
 def _choice(options):
-    return lambda v: None if v in options else f"expected one of {options}"
+    return lambda v: None if v in options else f"{v!r}: expected one of {options}"
 
 
 @dataclass(frozen=True)
@@ -163,6 +163,12 @@ class RespawnSpec:
     max_restarts: int = _f("restarts of one process at most (then the session fails)", 3, _nonneg)
     checkpoint: bool = _f(
         "the fusion center writes its checkpoint (its belief) each step, for a restart", True
+    )
+    recorder: str = _f(
+        "the recorder: never (the session fails) or on-failure (restarted, up to max_restarts "
+        "times; it writes the next segment, session.1.mcap, session.2.mcap, ...)",
+        "on-failure",
+        _choice(RESPAWN),
     )
 
 

@@ -223,9 +223,14 @@ def _wait_for_step(path: Path, step: int, launcher, deadline: float) -> None:
 def _interrupted(tmp_path, sig: int, at_step: int):
     """A paced session (20 Hz, far longer than the test) whose recorder gets ``sig`` once the
     file holds step ``at_step``; returns the folder, the file's bytes, the signal's time and
-    the launcher's exit code."""
+    the launcher's exit code. The recorder is not respawned (``[respawn] recorder = "never"``:
+    the session stops with it; test_e2e_recorder_respawn.py has the default, a respawn)."""
     out = tmp_path / "s"
-    launcher = popen_cli("run", "default", "--steps", 2000, "--rate", 20, "--out", out, "--quiet")
+    scn = (scmod.scenario_dir() / "default.toml").read_text()
+    assert "[respawn]" not in scn
+    path = tmp_path / "no_recorder_respawn.toml"
+    path.write_text(scn + '\n[respawn]\nrecorder = "never"\n')
+    launcher = popen_cli("run", path, "--steps", 2000, "--rate", 20, "--out", out, "--quiet")
     try:
         deadline = time.monotonic() + 240
         pid = _recorder_pid(launcher, deadline)
@@ -243,7 +248,8 @@ def _interrupted(tmp_path, sig: int, at_step: int):
 def test_sigkill_leaves_a_file_readable_up_to_its_last_closed_chunk(tmp_path):
     at = 15
     out, data, t_kill, rc, err = _interrupted(tmp_path, signal.SIGKILL, at)
-    assert rc != 0  # the launcher reports the killed recorder and stops the others
+    assert rc != 0  # not respawned: the launcher reports the killed recorder, stops the others
+    assert "recorder failed (exit -9)" in err and "respawned" not in err
     msgs, ending = stream(data)
     assert ending == "truncated"  # no footer, no summary: a seeking reader has no index
     with open(out / "session.mcap", "rb") as f:
@@ -265,6 +271,10 @@ def test_sigkill_leaves_a_file_readable_up_to_its_last_closed_chunk(tmp_path):
     viz = Counter(ch.topic for ch, _, _ in msgs if ch.message_encoding == "json")
     assert not viz, viz
     assert (out / "session.mcap.viz-spool").exists()
+    # summary.json is written from what is readable, and says what was lost
+    rec = json.loads((out / "summary.json").read_text())["recording"]
+    assert rec["truncated"] == ["session.mcap"] and not rec["end_recorded"]
+    assert rec["missing_steps"][-1][1] == 1999 and rec["end_step"] == 2000
     # the scenario record comes first, so even a killed recorder's file is self-contained
     assert sessionfile.scenario_dict(out / "session.mcap")["steps"] == 2000
     # the third-party tool recovers it too (exit 3: output written, the input was truncated)

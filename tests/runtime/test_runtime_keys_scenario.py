@@ -174,6 +174,7 @@ OUT_OF_RANGE = {
     "formation.radius_frac": [0.0, 1.0, 1.5],
     "respawn.fusion": ["always", "", "on_failure"],
     "respawn.robots": ["always", "Never"],
+    "respawn.recorder": ["always", "", "restart"],
     "respawn.max_restarts": [-1],
 }
 
@@ -259,7 +260,7 @@ def test_cross_field_checks_are_named(d, key):
 def test_new_fields_defaults_and_values():
     scn = sc.from_dict({})
     assert scn.secure is False
-    assert scn.respawn == sc.RespawnSpec("on-failure", "never", 3, True)
+    assert scn.respawn == sc.RespawnSpec("on-failure", "never", 3, True, "on-failure")
     scn = sc.from_dict(
         {
             "secure": True,
@@ -268,10 +269,11 @@ def test_new_fields_defaults_and_values():
                 "robots": "on-failure",
                 "max_restarts": 0,
                 "checkpoint": False,
+                "recorder": "never",
             },
         }
     )
-    assert scn.secure and scn.respawn == sc.RespawnSpec("never", "on-failure", 0, False)
+    assert scn.secure and scn.respawn == sc.RespawnSpec("never", "on-failure", 0, False, "never")
     assert sc.from_dict(sc.to_dict(scn)) == scn
 
 
