@@ -11,6 +11,10 @@ algorithms are deterministic and the sensing the same).
 
 The scenario comes from the recording's metadata record ``activesense.scenario`` (key
 ``json``) or, failing that, from scenario.json beside it.
+
+A recording of several segments (a respawned recorder's ``session.N.mcap``) is read whole; the
+replay covers its leading steps that have every hardware message and the recorded estimates to
+compare with, so it stops at the first gap (the robots' filters cannot skip a step's odometry).
 """
 
 from __future__ import annotations
@@ -28,7 +32,10 @@ TOL = 1e-9
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("session", help="a recorded session.mcap")
+    parser.add_argument(
+        "session",
+        help="a recorded session.mcap, or its folder (every segment session.N.mcap is read)",
+    )
     parser.add_argument(
         "--pace",
         choices=("recorded", "fast"),
@@ -75,6 +82,12 @@ def _watch_progress(path: Path, total: int, quiet: bool, stop: threading.Event) 
         pass
 
 
+def ref_steps(ref) -> int:
+    """One past the last step of a recording that has hardware messages."""
+    with_hw = [k for k, msgs in ref.hw.items() if any(s.startswith("hw/") for s, _ in msgs)]
+    return max(with_hw, default=-1) + 1
+
+
 def _fmt(v: float) -> float | str:
     return "inf" if v == float("inf") else v
 
@@ -85,22 +98,28 @@ def main(args: argparse.Namespace) -> int:
     from activesense.runtime.summary import summarize
     from launch_scripts.launcher import run_distributed
 
-    path = Path(args.session).resolve()
+    path = sf.first_segment(args.session).resolve()
     if not path.is_file():
         print(f"activesense replay: no file {path}", file=sys.stderr)
         return 2
     try:
         scn = sf.load_scenario(path)
         ref = sf.read(path, hardware=True)
-        steps = min(scn.steps, ref.hw_steps)
+        steps = min(scn.steps, ref.hw_steps, ref.estimated_steps or ref.hw_steps)
         if steps < 1:
             raise scmod.ScenarioError("steps", f"{path} holds no hardware messages")
         scn = scn.with_overrides(steps=steps)
     except (scmod.ScenarioError, OSError, ValueError) as exc:
         print(f"activesense replay: {exc}", file=sys.stderr)
         return 2
+    if steps < ref_steps(ref):  # a gap in the recording (a recorder's death)
+        print(
+            f"activesense replay: steps 0-{steps - 1} only: the recording lacks messages of "
+            f"step {steps} (hardware or estimates)",
+            file=sys.stderr,
+        )
     out = common.out_dir(args.out or path.parent / "replay")
-    if (out / "session.mcap").resolve() == path:
+    if (out / "session.mcap").resolve() in [p.resolve() for p in sf.segments(path)]:
         print("activesense replay: --out would overwrite the recording", file=sys.stderr)
         return 2
     prog = out / "replay.progress"

@@ -1,5 +1,9 @@
 """``activesense report SESSION.mcap [-o DIR]``: figures, tables and an HTML page of a session.
 
+SESSION: the recording's first segment or its folder; every segment (``session.mcap``,
+``session.1.mcap``, ... of a respawned recorder) is read, and the steps the recording lost
+are in the summary table (``recording``).
+
 From the wire channels of the recording (never the visualization channels): the ground truth
 (``sim/0/truth``), the fusion center's target belief and joint CL posterior, the statistics.
 Writes to DIR (default: report/ beside the recording)
@@ -35,7 +39,10 @@ NSIGMA = 3.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("session", help="a recorded session.mcap")
+    parser.add_argument(
+        "session",
+        help="a recorded session.mcap, or its folder (every segment session.N.mcap is read)",
+    )
     parser.add_argument(
         "-o", "--out", default=None, help="output folder (default: report/ beside the recording)"
     )
@@ -427,7 +434,9 @@ def make_report(path: Path, out: Path, quiet: bool = True) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    path = Path(args.session)
+    from activesense.runtime.sessionfile import first_segment
+
+    path = first_segment(args.session)
     if not path.is_file():
         print(f"activesense report: no file {path}", file=sys.stderr)
         return 2
