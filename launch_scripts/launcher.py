@@ -60,6 +60,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="join this Zenoh router (e.g. tcp/10.0.0.2:7447) instead of embedding one",
     )
     parser.add_argument(
+        "--router-listen",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="router per host: the embedded router also listens here (repeatable), e.g. "
+        "tcp/10.0.0.1:7447, for the routers of the other hosts; this host's processes are "
+        "then clients of it on 127.0.0.1",
+    )
+    parser.add_argument(
+        "--router-connect",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="router per host: the embedded router connects to another host's router there "
+        "(repeatable; retried until it answers, and whenever it goes); link every pair of "
+        "hosts for the session to outlive the loss of one",
+    )
+    parser.add_argument(
         "--session",
         dest="session_id",
         default=None,
@@ -101,6 +119,50 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-level", default="WARNING", help="children's log level")
     parser.add_argument("--quiet", action="store_true", help="no summary table")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+#: a Zenoh endpoint of --router-listen / --router-connect: PROTO/HOST:PORT (no metadata)
+_ENDPOINT = re.compile(
+    r"(tcp|udp|tls|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9][A-Za-z0-9.\-]*):(\d{1,5})"
+)
+
+
+_ROUTER_FLAGS = ("router-listen", "router-connect")
+
+
+def _endpoint_problem(text: str) -> str | None:
+    """Why ``text`` is not an endpoint PROTO/HOST:PORT (None if it is one)."""
+    match = _ENDPOINT.fullmatch(text)
+    if match is None:
+        return "not an endpoint PROTO/HOST:PORT (tcp, udp, tls or quic; e.g. tcp/10.0.0.2:7447)"
+    host, port = match.group(2), int(match.group(3))
+    if re.fullmatch(r"[\d.]+", host):
+        parts = host.split(".")
+        if len(parts) != 4 or any(not p or int(p) > 255 for p in parts):
+            return f"{host!r} is not an IPv4 address"
+    if not 1 <= port <= 65535:
+        return f"port {port} out of range 1-65535"
+    return None
+
+
+def router_flags_problem(args: argparse.Namespace) -> str | None:
+    """What is wrong with --router-listen / --router-connect (None if nothing): each value an
+    endpoint, neither with --connect (no embedded router then) nor --secure (its router is of
+    one host), no router connecting to its own listen endpoint."""
+    flags = {f: list(getattr(args, f.replace("-", "_"), None) or ()) for f in _ROUTER_FLAGS}
+    for flag, values in flags.items():
+        for value in values:
+            problem = _endpoint_problem(str(value))
+            if problem:
+                return f"--{flag} {value!r}: {problem}"
+        if values and getattr(args, "connect", None):
+            return f"--{flag} with --connect: --connect joins a router instead of embedding one"
+        if values and getattr(args, "secure", False):
+            return f"--{flag} with --secure: a secure session's router is of one host only"
+    own = set(flags["router-connect"]) & set(flags["router-listen"])
+    if own:
+        return f"--router-connect {sorted(own)[0]!r}: this router's own --router-listen"
+    return None
 
 
 def _dataset_dir(path: str) -> str:
@@ -284,7 +346,8 @@ def spawn_session(
         common_argv += ["--lease-ms", str(args.lease_ms)]
     if credentials is not None:
         common_argv += ["--credentials", str(credentials)]
-    elif not args.connect:  # our own router: direct peer links (activesense.runtime.bus)
+    elif not args.connect and not _router_links(args):
+        # our own router, of this host only: direct peer links (activesense.runtime.bus)
         common_argv += ["--mode", "peer"]
     py = [sys.executable, "-m"]
     specs = [("recorder", py + ["activesense.runtime.recorder"] + common_argv)]
@@ -304,6 +367,13 @@ def spawn_session(
               "connection -> Foxglove WebSocket)", file=sys.stderr)  # fmt: skip
     specs = [(n, a) for n, a in specs if _selected(n, args)]
     return [Child(name, argv, logs, envs.get(name)) for name, argv in specs]
+
+
+def _router_links(args) -> tuple[list[str], list[str]]:
+    """(--router-listen, --router-connect) endpoints, or () for a router of this host only."""
+    listen = list(getattr(args, "router_listen", None) or ())
+    connect = list(getattr(args, "router_connect", None) or ())
+    return (listen, connect) if listen or connect else ()
 
 
 def _names(text) -> set[str]:
@@ -539,6 +609,9 @@ def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
 
         if secure:
             cfg, endpoint = busmod.router_config(lease_ms=args.lease_ms, credentials=credentials)
+        elif _router_links(args):  # router per host: linked to the other hosts' routers
+            listen, connect = _router_links(args)
+            cfg, endpoint = busmod.linked_router_config(listen, connect, args.lease_ms)
         else:
             cfg, endpoint = busmod.router_config(lease_ms=args.lease_ms, gossip=True)
         router = zenoh.open(cfg)
@@ -611,10 +684,18 @@ def report(out: Path, args, extra: dict | None = None) -> dict:
 def main(args: argparse.Namespace) -> int:
     from activesense.runtime import scenario as scmod
 
+    problem = router_flags_problem(args)
+    if problem:
+        print(f"activesense run: {problem}", file=sys.stderr)
+        return 2
     try:
         scn = resolve(args)
     except scmod.ScenarioError as exc:
         print(f"activesense run: {exc}", file=sys.stderr)
+        return 2
+    if getattr(scn, "secure", False) and _router_links(args):
+        print("activesense run: --router-listen/--router-connect with a secure scenario: its "
+              "router is of one host only", file=sys.stderr)  # fmt: skip
         return 2
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     out = common.out_dir(args.out or f"sessions/{scn.name}-{stamp}")

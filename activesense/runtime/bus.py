@@ -114,6 +114,22 @@ def router_config(
     return cfg, endpoint
 
 
+def linked_router_config(
+    listen: Iterable[str] = (), connect: Iterable[str] = (), lease_ms: int | None = None
+):
+    """(config, endpoint) of the router of one host of several (router per host): it listens
+    on a free port of 127.0.0.1 (``endpoint``: this host's processes are its clients) and on
+    ``listen`` (the other hosts' routers connect there), and connects to the routers at
+    ``connect``. Zenoh's router defaults then hold: a connect is retried (1 s, doubling up to
+    4 s) until that router answers and again whenever it goes, without blocking the open;
+    routers route between them by link state, so a full mesh of links outlives the loss of
+    any one router. No scouting, no gossip: every link is one of these endpoints."""
+    cfg, endpoint = router_config(lease_ms=lease_ms)
+    cfg.insert_json5("listen/endpoints", json.dumps([endpoint, *listen]))
+    cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return cfg, endpoint
+
+
 def client_config(
     connect: Iterable[str], lease_ms: int | None = None, credentials=None, role=None, ident=None
 ) -> zenoh.Config:
