@@ -1,10 +1,11 @@
 """``activesense run``: one distributed session, every process its own OS process.
 
-Starts the Zenoh router (embedded, 127.0.0.1, free port) unless ``--connect`` names one,
-spawns the recorder, the fusion center, one robot process per robot and the sim (in parallel;
-the sim waits on their liveliness), watches them, stops them all on Ctrl-C or when one fails
-(SIGINT, then SIGTERM, then SIGKILL, each to the child's own process group), and exits
-non-zero if any failed. Writes DIR/session.mcap, DIR/summary.json (and DIR/logs/, the
+Starts the Zenoh router (embedded, 127.0.0.1, free port; router per host: also listening on
+``--router-listen`` and linked to the routers of ``--router-connect``) unless ``--connect``
+names one, spawns the recorder, the fusion center, one robot process per robot and the sim (in
+parallel; the sim waits on their liveliness), watches them, stops them all on Ctrl-C or when
+one fails (SIGINT, then SIGTERM, then SIGKILL, each to the child's own process group), and
+exits non-zero if any failed. Writes DIR/session.mcap, DIR/summary.json (and DIR/logs/, the
 children's stderr) and prints the summary.
 
 ``--inprocess`` runs the same scenario through the same library calls in this process (no

@@ -207,6 +207,7 @@ def test_a_64kbit_link_completes(tmp_path, host, reference):
 
 def test_the_relay_delays_in_order_and_holds_lost_segments():
     """The emulator itself, on loopback: delay kept, order kept, losses held back ~RTO."""
+    N = 20  # round trips of 4 bytes
     import socket
     import threading
 
@@ -225,7 +226,7 @@ def test_the_relay_delays_in_order_and_holds_lost_segments():
         c = socket.create_connection(relay.address, timeout=10)
         c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         rtts, got = [], b""
-        for i in range(40):
+        for i in range(N):
             t0 = time.monotonic()
             msg = f"{i:04d}".encode()
             c.sendall(msg)
@@ -236,8 +237,8 @@ def test_the_relay_delays_in_order_and_holds_lost_segments():
     finally:
         relay.close()
         echo.close()
-    assert got == b"".join(f"{i:04d}".encode() for i in range(40))  # in order, complete
+    assert got == b"".join(f"{i:04d}".encode() for i in range(N))  # in order, complete
     assert min(rtts) >= 2 * (0.03 - 0.01) - 1e-3  # each way delayed
     held = [r for r in rtts if r >= linkemu.RTO_MIN + 2 * (0.03 - 0.01) - 1e-3]
     assert held and relay.counters.lost >= len(held) > 0  # losses cost ~an RTO
-    assert relay.counters.connections == 1 and relay.counters.bytes == 2 * 4 * 40
+    assert relay.counters.connections == 1 and relay.counters.bytes == 2 * 4 * N

@@ -5,7 +5,7 @@ same session; the link goes down for 2 s mid-session.
 The cut-off robot holds its position (its hardware gets no command), the others go on, and
 it rejoins when the link returns. Needs root and iproute2 (skipped otherwise). tc netem (delay
 and loss) is not in this machine's kernel ("Specified qdisc kind is unknown"), so the link is
-only cut, not degraded.
+only cut here; test_e2e_degraded.py degrades it with the test tree's emulator (linkemu.py).
 """
 
 from __future__ import annotations
