@@ -27,7 +27,7 @@ from activesense.runtime import bus
 from activesense.runtime import messages as m
 from activesense.runtime import sessionfile as sf
 from activesense.runtime.mcaplog import FLUSH_AFTER_S, VIZ_SPOOL_SUFFIX
-from activesense.runtime.recorder import IDLE_TICK_S
+from activesense.runtime.bus import BATCH_TICK_S
 from activesense.runtime.summary import read
 
 pytestmark = pytest.mark.slow
@@ -150,8 +150,8 @@ def test_every_step_is_in_the_segments_but_for_the_gap_of_the_kill(killed):
     # the bound: at most the killed recorder's open chunk (FLUSH_AFTER_S plus an idle tick,
     # before the kill) and its successor's start-up (measured, after it), plus a step each side
     period_ns = 1e9 / RATE
-    lo = t_kill - (FLUSH_AFTER_S + IDLE_TICK_S) * 1e9 - period_ns
-    assert t_kill - last0 <= (FLUSH_AFTER_S + IDLE_TICK_S) * 1e9 + 0.2e9
+    lo = t_kill - (FLUSH_AFTER_S + BATCH_TICK_S) * 1e9 - period_ns
+    assert t_kill - last0 <= (FLUSH_AFTER_S + BATCH_TICK_S) * 1e9 + 0.2e9
     for k in gap:  # every step lost was sent within the dead window
         assert lo <= sent[k] <= first1, (k, sent[k] - t_kill)
     for k in set(range(K)) - gap:  # and every step sent outside it is whole
