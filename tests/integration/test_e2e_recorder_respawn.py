@@ -26,8 +26,8 @@ from sessiontools import alive, children_of, popen_cli, run_cli
 from activesense.runtime import bus
 from activesense.runtime import messages as m
 from activesense.runtime import sessionfile as sf
-from activesense.runtime.mcaplog import FLUSH_AFTER_S, VIZ_SPOOL_SUFFIX
 from activesense.runtime.bus import BATCH_TICK_S
+from activesense.runtime.mcaplog import FLUSH_AFTER_S, VIZ_SPOOL_SUFFIX
 from activesense.runtime.summary import read
 
 pytestmark = pytest.mark.slow
