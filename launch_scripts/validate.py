@@ -211,8 +211,12 @@ def check_free_port(flag: str, port, host: str = "127.0.0.1") -> int:
 
 
 def check_mcap(flag: str, path) -> Path:
-    """``path`` if it is a readable file that starts as an MCAP file does."""
+    """``path`` if it is a readable file that starts as an MCAP file does, or a session folder
+    whose first segment (``session.mcap``) is one."""
     p = Path(path)
+    if p.is_dir() and (p / "session.mcap").is_file():
+        check_mcap(flag, p / "session.mcap")
+        return p
     if not p.is_file():
         raise FlagError(flag, str(path), "no file there" if not p.exists() else "not a file")
     try:

@@ -157,13 +157,28 @@ def _estimate_steps(path: Path) -> set[int]:
             steps.add(m.unpack(rec.data).step)
 
 
+def _offset_after_step(path: Path, step: int) -> int:
+    """The file offset right after the chunk that holds an estimate of ``step``."""
+    channels = {}
+    with open(path, "rb") as f:
+        for rec in StreamReader(f).records:
+            if isinstance(rec, Channel):
+                channels[rec.id] = rec.topic
+            elif isinstance(rec, Message) and channels[rec.channel_id].endswith(ESTIMATES):
+                if m.unpack(rec.data).step >= step:
+                    return f.tell()
+    raise AssertionError(f"no estimate of step {step} in {path}")
+
+
 def test_a_recording_cut_at_half_is_reported_as_truncated(two_at_once, tmp_path):
     cwd, _ = two_at_once
     whole = sorted((cwd / "sessions").iterdir())[0] / "session.mcap"
     data = whole.read_bytes()
     half = tmp_path / "cut" / "session.mcap"
     half.parent.mkdir()
-    half.write_bytes(data[: len(data) // 2])
+    # cut inside the record after the chunk that holds the estimates of step STEPS // 2 (the
+    # file's second half is mostly the visualization, drawn when the file was finished)
+    half.write_bytes(data[: _offset_after_step(whole, STEPS // 2) + 10])
     have = _estimate_steps(half)
     assert 0 < len(have) < STEPS and have == set(range(len(have)))
 
