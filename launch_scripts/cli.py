@@ -37,6 +37,7 @@ BENCHES = {
     "multistep": "multistep",
     "cl": "cl",
     "runtime": "runtime",
+    "soak": "soak",
 }
 
 #: other subcommands -> module under launch_scripts

@@ -517,7 +517,11 @@ def _write_events(out: Path, watcher: Watch) -> None:
 
 
 def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
-    """Run the session's processes to their end; ``sim`` as in :func:`spawn_session`."""
+    """Run the session's processes to their end; ``sim`` as in :func:`spawn_session`.
+
+    ``args.sampler`` (optional, set by a bench, :mod:`launch_scripts.benches.soak`): a callable
+    ``(router, sid, watcher) -> probe`` called once the children are spawned; ``probe.close()``
+    is called when they have ended."""
     from activesense.runtime import bus as busmod
     from activesense.runtime import keys
 
@@ -557,12 +561,16 @@ def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
         children = spawn_session(scn_path, sid, scn, endpoint, out, args, sim, credentials)
         watcher = Watch(children, scn, out / "logs")
         probe = cpu_probe(router, sid, scn.steps, watcher)
+        sampler = getattr(args, "sampler", None)
+        sampler = sampler(router, sid, watcher) if sampler is not None else None
         try:
             failed = watcher.run()
         finally:
             bar.close()
             if probe is not None:
                 probe.close()
+            if sampler is not None:
+                sampler.close()
         children = watcher.children
         _write_events(out, watcher)
         if probe is not None and probe.result() is not None:
