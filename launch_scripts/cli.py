@@ -38,6 +38,7 @@ BENCHES = {
     "cl": "cl",
     "runtime": "runtime",
     "profile": "profile",
+    "soak": "soak",
 }
 
 #: other subcommands -> module under launch_scripts
