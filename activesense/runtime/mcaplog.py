@@ -737,11 +737,8 @@ class SessionLog:
                     continue
                 self.viz.feed(env, log_time)
         finally:
-            spool.close()
-            try:
-                self._spool_path.unlink()
-            except OSError:
-                pass
+            spool.close()  # removed once the file is finished (finish()): the launcher waits
+            # for a recorder while its spool is there and its file grows
 
     def tick(self) -> None:
         """Close the open chunk if it is old enough (call when idle)."""
@@ -753,8 +750,9 @@ class SessionLog:
             return
         self._finished = True
         drawn_earlier = False
+        spooled = self._spool is not None
         try:
-            if self._spool is not None:
+            if spooled:
                 if self.earlier:
                     self._draw_earlier()
                     drawn_earlier = True
@@ -766,6 +764,8 @@ class SessionLog:
             finally:
                 if self.live is not None:
                     self.live.close()
+                if spooled:
+                    self._spool_path.unlink(missing_ok=True)
         if drawn_earlier:  # their visualization is in this finished file now
             for path in self.earlier:
                 path.with_name(path.name + VIZ_SPOOL_SUFFIX).unlink(missing_ok=True)

@@ -97,6 +97,7 @@ CASES = [
     ("bench-runtime-rate", "bench runtime --realtime-rate nan", "--realtime-rate"),
     ("bench-runtime-scenario", "bench runtime --scenario {missing}.toml", "--scenario"),
     ("bench-profile-seconds", "bench profile --seconds 0", "--seconds"),
+    ("bench-soak-steps", "bench soak --steps 5", "--steps"),
     # report
     ("report-missing", "report {missing}.mcap", "no file there"),
     ("report-not-mcap", "report {file}", "not an MCAP file"),
