@@ -44,6 +44,17 @@ RECORDER_FINISH_S, RECORDER_STALL_S = 600.0, 5.0
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 
 
+def add_log_level_argument(parser: argparse.ArgumentParser) -> None:
+    """``--log-level``: the children's log level, one of LOG_LEVELS (any case)."""
+    parser.add_argument(
+        "--log-level",
+        type=str.upper,
+        choices=LOG_LEVELS,
+        default="WARNING",
+        help="children's log level",
+    )
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "scenario",
@@ -127,13 +138,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="PORT",
         help="serve a live Foxglove WebSocket view on 127.0.0.1:PORT (default 8765)",
     )
-    parser.add_argument(
-        "--log-level",
-        type=str.upper,
-        choices=LOG_LEVELS,
-        default="WARNING",
-        help="children's log level",
-    )
+    add_log_level_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no summary table")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
 

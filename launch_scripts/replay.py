@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from launch_scripts import common, validate
-from launch_scripts.launcher import LOG_LEVELS
+from launch_scripts.launcher import add_log_level_argument
 
 #: default tolerance of "reproduced" (max abs difference of any estimate)
 TOL = 1e-9
@@ -66,13 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="join this Zenoh router instead of embedding one",
     )
     parser.add_argument("--lease-ms", type=int, default=None, help="Zenoh transport lease, ms")
-    parser.add_argument(
-        "--log-level",
-        type=str.upper,
-        choices=LOG_LEVELS,
-        default="WARNING",
-        help="children's log level",
-    )
+    add_log_level_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no table")
     parser.add_argument("--json", action="store_true", help="print the comparison as JSON")
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -150,3 +151,12 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
         {"recorder/0"} if recorder else set()
     )
     return t
+
+
+def kill_stray_children():
+    """A fixture body: after the test, SIGKILL every child of this process it left behind."""
+    before = set(children_of(os.getpid()))
+    yield
+    for pid in set(children_of(os.getpid())) - before:
+        if alive(pid):
+            os.kill(pid, signal.SIGKILL)

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from sessiontools import ROOT, alive, children_of, popen_cli
+from sessiontools import ROOT, alive, children_of, kill_stray_children, popen_cli
 
 from activesense.runtime import bus
 from activesense.runtime import messages as m
@@ -239,13 +239,7 @@ def test_a_killed_fusion_center_is_respawned_and_resumes_from_its_checkpoint(tmp
     assert np.isfinite(summ["target_rmse"])
 
 
-@pytest.fixture(autouse=True)
-def _no_stray_processes():
-    before = set(children_of(os.getpid()))
-    yield
-    for pid in set(children_of(os.getpid())) - before:
-        if alive(pid):
-            os.kill(pid, signal.SIGKILL)
+_no_stray_processes = pytest.fixture(autouse=True)(kill_stray_children)
 
 
 if sys.platform != "linux":  # pragma: no cover

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 import zenoh
 from mcap.reader import make_reader
-from sessiontools import alive, children_of, popen_cli, run_cli
+from sessiontools import children_of, kill_stray_children, popen_cli, run_cli
 
 from activesense.runtime import bus
 from activesense.runtime import messages as m
@@ -226,13 +226,7 @@ def test_replay_reads_the_folder_and_replays_the_steps_before_the_gap(killed, tm
     assert f"steps 0-{first - 1} only" in r.stderr
 
 
-@pytest.fixture(autouse=True)
-def _no_stray_processes():
-    before = set(children_of(os.getpid()))
-    yield
-    for pid in set(children_of(os.getpid())) - before:
-        if alive(pid):
-            os.kill(pid, signal.SIGKILL)
+_no_stray_processes = pytest.fixture(autouse=True)(kill_stray_children)
 
 
 if sys.platform != "linux":  # pragma: no cover
