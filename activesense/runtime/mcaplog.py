@@ -28,6 +28,9 @@ message and on :meth:`McapLog.tick`, which the recorder calls when idle); the fi
 so a closed chunk is in the kernel at once. A recorder killed by SIGKILL thus loses at most its
 open chunk (``flush_after`` seconds plus one idle tick), and the file stays readable up to its
 last closed chunk by a streaming reader.
+
+The visualization channels are drawn by :class:`SessionLog` when the file is finished (or, with
+a live view, as the messages come): see its ``defer_viz``.
 """
 
 from __future__ import annotations
