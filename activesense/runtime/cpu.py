@@ -1,11 +1,13 @@
 """CPU time of a session's processes, per thread, read from ``/proc`` (Linux).
 
-``/proc/<pid>/task/<tid>/schedstat`` gives each thread's time on a CPU in nanoseconds (its first
-field); a process's main thread is the one whose tid is its pid (the Python interpreter's own
-thread), every other thread is Zenoh's (rx, tx, net, acc) or a library's. :class:`CpuProbe` takes
-two snapshots of a set of processes at two steps of a session (the sim's truth of a step, as
-seen on a Zenoh session in the same process), so that start-up and shut-down are left out, and
-gives each process's CPU per step, split main / other.
+``/proc/<pid>/task/<tid>/schedstat`` gives each thread's time on a CPU in nanoseconds (its
+first field), its time runnable but waiting for a CPU (the second) and how often it was
+scheduled (the third: its wake-ups, near enough). A process's main thread is the one whose tid
+is its pid (the Python interpreter's own thread); every other thread is Zenoh's (rx, tx, net,
+acc) or a library's. :class:`CpuProbe` takes two snapshots of a set of processes at two steps of
+a session (the sim's truth of a step, as seen on a Zenoh session in the same process), so that
+start-up and shut-down are left out, and gives each process's CPU per step, split main / other,
+with its run-queue wait and wake-ups.
 
 Where ``/proc`` has no ``schedstat`` the clock ticks of ``/proc/<pid>/task/<tid>/stat`` (utime
 + stime, 10 ms resolution) are used instead.
