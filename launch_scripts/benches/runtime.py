@@ -205,6 +205,35 @@ def _cpu(session_dir: Path, summary: dict | None = None) -> dict | None:
     return cpu.summarize(res, res.get("received", 0) / max(1, int(res.get("total_steps", 0)) or 1))
 
 
+def cpu_left(r: dict) -> dict | None:
+    """What is left of the CPU goal at one robot count: the budget (GOAL_RATIO x (floor +
+    in-process twin)), the session's excess over it, and each kind of process's CPU above its
+    floor's (ms per step); None when the CPU was not measured."""
+    s, f = r.get("cpu_session"), r.get("cpu_floor")
+    if not s or not f:
+        return None
+    budget = GOAL_RATIO * (f["total_ms"] + r["cpu_inprocess_ms"])
+    above = {
+        k: v["total_ms"] - f["kinds"].get(k, {}).get("total_ms", 0.0) for k, v in s["kinds"].items()
+    }
+    return {"budget_ms": budget, "excess_ms": s["total_ms"] - budget, "above_floor_ms": above}
+
+
+def _cpu_left(r: dict) -> str:
+    left = cpu_left(r)
+    if left is None:
+        return ""
+    over = left["excess_ms"]
+    parts = ", ".join(
+        f"{k} {v:+.2f}" for k, v in sorted(left["above_floor_ms"].items(), key=lambda x: -x[1])
+    )
+    verdict = f"{over:.2f} ms over it" if over > 0 else f"{-over:.2f} ms under it"
+    return (
+        f"M={r['robots']}: CPU budget {left['budget_ms']:.2f} ms a step, the session "
+        f"{r['cpu_session']['total_ms']:.2f}: {verdict}; above the floor by process: {parts}"
+    )
+
+
 def _cpu_rows(M: int, sess: dict | None, flo: dict | None, inproc_ms: float) -> list[list]:
     """Rows of the CPU table: per kind of process, main / other / total ms per step, session
     and floor side by side."""
@@ -315,6 +344,7 @@ def main(args: argparse.Namespace) -> int:
             if s_cpu and f_cpu:
                 goals["cpu"] = s_cpu["total_ms"] / (f_cpu["total_ms"] + ref_cpu)
             r["goals"] = goals
+            r["cpu_left"] = cpu_left(r)
             goal_rows.append([
                 M, goals["latency_median"], goals["latency_p99"], goals.get("cpu"),
                 (s_cpu or {}).get("us_per_delivery"), (f_cpu or {}).get("us_per_delivery"),
@@ -421,6 +451,10 @@ def main(args: argparse.Namespace) -> int:
              "floor us/delivery", "deliveries/step", "floor deliveries/step"],
             goal_rows,
         )  # fmt: skip
+        for r in results["latency"]:
+            line = _cpu_left(r)
+            if line:
+                print(line)
     link = results.get("link")
     if link:
         print(

@@ -71,3 +71,29 @@ def test_the_floor_sends_the_sessions_messages_with_their_sizes(tmp_path):
     assert got == dict(want)
     assert len(lat) == STEPS - floor.WARMUP_STEPS
     assert all(math.isfinite(x) and x > 0 for x in lat)
+
+
+def test_bench_runtime_prints_the_cpu_table_of_session_and_floor(tmp_path):
+    """A short `bench runtime`: its JSON holds the CPU per step per kind of process of the
+    session and of its floor (main and other threads), the twin's, the goal ratios computed
+    from them, and what is left of the CPU budget, process by process."""
+    out = tmp_path / "b"
+    r = run_cli("bench", "runtime", "--sizes", 3, "--steps", 30, "--no-realtime", "--out", out,
+                "--quiet", timeout=600)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "CPU per step" in r.stdout and "CPU budget" in r.stdout
+    res = json.loads((out / "bench_runtime.json").read_text())
+    (row,) = res["latency"]
+    for side in ("cpu_session", "cpu_floor"):
+        kinds = row[side]["kinds"]
+        assert {"sim", "fusion", "recorder", "robot", "launcher"} <= set(kinds), (side, kinds)
+        assert kinds["robot"]["count"] == 3
+        for k in kinds.values():
+            assert k["main_ms"] >= 0 and k["other_ms"] >= 0
+            assert abs(k["total_ms"] - k["main_ms"] - k["other_ms"]) < 1e-9
+        assert row[side]["total_ms"] > 0 and row[side]["deliveries_per_step"] > 0
+    assert row["cpu_inprocess_ms"] > 0
+    want = row["cpu_session"]["total_ms"] / (row["cpu_floor"]["total_ms"] + row["cpu_inprocess_ms"])
+    assert abs(row["goals"]["cpu"] - want) < 1e-9
+    left = row["cpu_left"]
+    assert abs(left["excess_ms"] + left["budget_ms"] - row["cpu_session"]["total_ms"]) < 1e-9
