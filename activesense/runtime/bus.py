@@ -37,6 +37,9 @@ import zenoh
 
 from activesense.runtime import keys
 
+#: how long a session that has published waits before it closes, s (:meth:`Bus.close`)
+CLOSE_LINGER_S = 0.1
+
 #: default deadline of a client's connection to the router, ms
 CONNECT_TIMEOUT_MS = 10_000
 
@@ -292,7 +295,13 @@ class Bus:
         self.close()
 
     def close(self) -> None:
+        """Undeclare the tokens and close the session; a session that has published waits
+        CLOSE_LINGER_S first, so that its last samples (a process's end-of-session statistics)
+        leave its transmit queue before the link goes (closing at once lost one, now and then,
+        on a TLS link to the router)."""
         if self.session is not None and not self.session.is_closed():
+            if self._pubs:
+                time.sleep(CLOSE_LINGER_S)
             for t in self._tokens:
                 try:
                     t.undeclare()
