@@ -216,9 +216,19 @@ def test_report_reads_the_folder_of_segments(killed, tmp_path):
     assert "steps missing from the recording" in page and "recording segments" in page
 
 
+#: what a replay needs of a step: every robot's hardware messages and the fusion estimates
+REPLAY_STREAMS = ("fusion/0/posterior", "fusion/0/target") + tuple(
+    f"hw/{i}/{n}" for i in ROBOTS for n in ("odometry", "measurements")
+)
+
+
 def test_replay_reads_the_folder_and_replays_the_steps_before_the_gap(killed, tmp_path):
     out = killed["out"]
-    first = min(_gap(out))
+    c = _per_step(out)
+    # the first step the replay cannot play (a step at the gap's edge may have lost a robot's
+    # report or command, which the replay does not need, and still be played)
+    first = min(k for k in range(K) if any(c[(s, k)] == 0 for s in REPLAY_STREAMS))
+    assert first <= min(_gap(out))
     r = run_cli("replay", out, "--out", tmp_path / "replay", "--json", "--check", timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(r.stdout)
