@@ -1,5 +1,5 @@
 """``activesense bench soak`` on a short session: its files, their columns, an RSS sample of
-every process, a verdict (the soak itself, 20,000 steps, is run by hand: README, Soak)."""
+every process, a verdict (the soak itself, 20,000 steps, is run by hand: docs/runtime.md, Soak)."""
 
 import csv
 import json
