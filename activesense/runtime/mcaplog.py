@@ -707,6 +707,15 @@ class SessionLog:
                 env = m.unpack(payload)
             self.viz.feed(env, log_time)
 
+    def _feed(self, payload: bytes, log_time: int) -> None:
+        """Draw one recorded wire message (its envelope was checked when it came; a body that
+        does not decode is not drawable and is left out)."""
+        try:
+            env = m.unpack(payload)
+        except m.MessageError:
+            return
+        self.viz.feed(env, log_time)
+
     def _draw_earlier(self) -> None:
         """Feed the drawn wire messages of the earlier segments to the visualization, in log
         time order."""
@@ -716,11 +725,7 @@ class SessionLog:
             for _, channel, msg in iter_segment(Segment(path)):
                 if channel.metadata.get("type") not in self.VIZ_TYPES:
                     continue
-                try:
-                    env = m.unpack(msg.data)
-                except m.MessageError:  # recorded verbatim, envelope checked: not drawable
-                    continue
-                self.viz.feed(env, msg.log_time)
+                self._feed(msg.data, msg.log_time)
 
     def _draw_spooled(self) -> None:
         """Feed the spooled messages to the visualization, in their order of arrival."""
@@ -733,12 +738,7 @@ class SessionLog:
                 if len(head) < _SPOOL_HEAD.size:
                     break
                 n, log_time = _SPOOL_HEAD.unpack(head)
-                payload = spool.read(n)
-                try:
-                    env = m.unpack(payload)
-                except m.MessageError:  # its envelope was checked; its body is not drawable
-                    continue
-                self.viz.feed(env, log_time)
+                self._feed(spool.read(n), log_time)
         finally:
             spool.close()  # removed once the file is finished (finish()): the launcher waits
             # for a recorder while its spool is there and its file grows

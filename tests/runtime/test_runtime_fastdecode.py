@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from scipy.linalg import lapack
-from test_runtime_fuzz import TYPES, malformed, strict_codec, valid_payload
+from test_runtime_fuzz import TYPES, corpus_settings, malformed, strict_codec, valid_payload
 
 from activesense.runtime import messages as m
 
@@ -58,13 +58,7 @@ def test_the_fast_path_accepts_no_malformed_body():
     pol = strict_codec().policy
     seen = {"declined": 0, "policy": 0}
 
-    @settings(
-        max_examples=250,
-        deadline=None,
-        derandomize=True,
-        database=None,
-        suppress_health_check=list(HealthCheck),
-    )
+    @corpus_settings(250)
     @given(malformed())
     def prop(case):
         cls, bad, _ = case

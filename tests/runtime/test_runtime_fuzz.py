@@ -427,6 +427,17 @@ class Records(logging.Handler):
 MIN_PAYLOADS = 10_000
 
 
+def corpus_settings(n: int):
+    """hypothesis settings of the malformed-payload corpus: ``n`` examples, reproducible."""
+    return settings(
+        max_examples=n,
+        deadline=None,
+        derandomize=True,
+        database=None,
+        suppress_health_check=list(HealthCheck),
+    )
+
+
 def test_fuzz_every_decoder_rejects_every_kind_by_its_reason():
     logger = logging.getLogger("test.fuzz")
     logger.propagate = False
@@ -440,13 +451,7 @@ def test_fuzz_every_decoder_rejects_every_kind_by_its_reason():
     reasons: Counter = Counter()
     puts = [0]
 
-    @settings(
-        max_examples=900,
-        deadline=None,
-        derandomize=True,
-        database=None,
-        suppress_health_check=list(HealthCheck),
-    )
+    @corpus_settings(900)
     @given(malformed())
     def prop(case):
         cls, bad, valid = case
