@@ -16,7 +16,6 @@ import argparse
 import contextlib
 import importlib
 import io
-import os
 import sys
 
 #: experiment name -> module under launch_scripts.experiments
@@ -78,19 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _single_threaded_blas() -> None:
-    """One BLAS thread per process, unless the user chose otherwise.
-
-    The problems here are small (2x2 to a few hundred square) and every session runs several
-    processes on few cores: threaded BLAS only adds contention (measured 7-50x slower small
-    solves on the 2-core machine under load). Must run before numpy is first imported.
-    """
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
-
-
 def main(argv: list[str] | None = None) -> int:
-    _single_threaded_blas()
+    from launch_scripts.common import pin_blas_threads
+
+    pin_blas_threads(1)  # before numpy loads: see its docstring
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     # Two passes: the first finds the chosen command, whose module then adds its own options.

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import sys
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -12,6 +13,40 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 T = TypeVar("T")
+
+#: the environment variables that set the BLAS libraries' thread counts (OpenBLAS, OpenMP, MKL)
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def pin_blas_threads(n: int = 1, *, force: bool = False) -> bool:
+    """Set the BLAS thread count of this process and of the children it spawns.
+
+    The problems here are small (2x2 to a few hundred square) and every session runs several
+    processes on few cores: threaded BLAS only adds contention (OpenBLAS's spinning workers
+    made a 180x180 solve 8x slower, small solves 7-50x slower on the 2-core machine under
+    load). Effective only before numpy first loads its BLAS.
+
+    Parameters
+    ----------
+    n : int
+        Threads, >= 1.
+    force : bool
+        Replace a count the user set in the environment (a benchmark's ``--threads``); without
+        it, a count already set is kept (the user's choice wins).
+
+    Returns
+    -------
+    bool
+        Whether it can take effect: False if numpy was already imported.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"BLAS threads {n!r}: expected an integer >= 1")
+    for var in BLAS_THREAD_VARS:
+        if force:
+            os.environ[var] = str(n)
+        else:
+            os.environ.setdefault(var, str(n))
+    return "numpy" not in sys.modules
 
 
 def add_output_arguments(parser: argparse.ArgumentParser, default_out: str) -> None:

@@ -26,11 +26,9 @@ from pathlib import Path
 
 from launch_scripts import common, validate
 
-# One BLAS thread per process: a session runs many processes on few cores, and OpenBLAS's
-# spinning worker threads made a 180x180 solve 8x slower here. Set before numpy loads (this
-# module is imported before any numerical one); children inherit it.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+# One BLAS thread per process, set before numpy loads (this module is imported before any
+# numerical one); the children inherit it.
+common.pin_blas_threads(1)
 
 #: seconds between the stop signals SIGINT -> SIGTERM -> SIGKILL
 STOP_GRACE = 3.0
@@ -60,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "scenario",
         nargs="?",
         default="default",
-        help="a TOML file or a scenario of launch_scripts/scenarios (default: default)",
+        help="a TOML file or a shipped scenario of activesense/scenarios (default: default)",
     )
     parser.add_argument("--robots", type=int, default=None, help="number of robots")
     parser.add_argument("--steps", type=int, default=None, help="number of steps")

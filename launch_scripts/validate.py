@@ -35,6 +35,8 @@ import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
 
+from activesense.errors import OptionError
+
 #: the first bytes of every MCAP file (and its last ones, after the footer)
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -83,8 +85,9 @@ SESSION_FILES = (
 SESSION_DIRS = ("logs", "checkpoint", "credentials")
 
 
-class FlagError(ValueError):
-    """A flag's value that the command cannot run with.
+class FlagError(OptionError):
+    """A flag's value that the command cannot run with (an
+    :class:`activesense.errors.OptionError` named by the flag as typed).
 
     Parameters
     ----------
@@ -97,9 +100,8 @@ class FlagError(ValueError):
     """
 
     def __init__(self, flag: str, value, expected: str):
-        self.flag, self.value, self.expected = flag, value, expected
-        shown = repr(value) if isinstance(value, str | Path) else str(value)
-        super().__init__(f"{flag} {shown}: {expected}")
+        super().__init__(flag, value, expected)
+        self.flag = flag
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,6 +1,5 @@
 """Test-wide settings: single-threaded BLAS (as the `activesense` command sets it)."""
 
-import os
+from launch_scripts.common import pin_blas_threads
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+pin_blas_threads(1)

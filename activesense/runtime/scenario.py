@@ -12,9 +12,19 @@ import dataclasses
 import json
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from importlib import resources
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
+
+from activesense.errors import NO_VALUE, ScenarioError
+
+__all__ = [
+    "Scenario", "ScenarioError", "apply_overrides", "available", "from_dict", "load", "save_json",
+    "to_dict",
+]  # fmt: skip
 
 MODALITIES = ("distance", "bearing", "both")
 RESPAWN = ("never", "on-failure")
@@ -23,14 +33,6 @@ RESPAWN = ("never", "on-failure")
 CL_METHODS = ("qr-modified", "qr-standard", "batch", "sequential", "information")
 ROLES = ("tracker", "multistep", "formation", "cl", "replay")
 TARGET_MODELS = ("cv", "static")
-
-
-class ScenarioError(ValueError):
-    """A scenario key that is unknown or whose value is bad; ``key`` is its dotted path."""
-
-    def __init__(self, key: str, problem: str):
-        super().__init__(f"scenario key '{key}': {problem}")
-        self.key = key
 
 
 def _f(doc: str, default, check=None, kind=None):
@@ -247,50 +249,52 @@ def _coerce(key: str, value: Any, f: dataclasses.Field):
         if not isinstance(value, (list, tuple)) or not all(
             isinstance(x, (int, float)) and not isinstance(x, bool) for x in value
         ):
-            raise ScenarioError(key, f"{value!r} is not a list of numbers")
+            raise ScenarioError(key, f"{value!r} is not a list of numbers", value)
         value = tuple(float(x) for x in value)
         if not all(math.isfinite(x) for x in value):
-            raise ScenarioError(key, f"{value!r} has non-finite numbers")
+            raise ScenarioError(key, f"{value!r} has non-finite numbers", value)
     elif kind == "points":
         if not isinstance(value, (list, tuple)) or not all(
             isinstance(p, (list, tuple))
             and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in p)
             for p in value
         ):
-            raise ScenarioError(key, "expected a list of rows of numbers")
+            raise ScenarioError(key, "expected a list of rows of numbers", value)
         value = tuple(tuple(float(x) for x in p) for p in value)
         if not all(math.isfinite(x) for p in value for x in p):
-            raise ScenarioError(key, "has non-finite numbers")
+            raise ScenarioError(key, "has non-finite numbers", value)
     elif kind == "strs":
         if not isinstance(value, (list, tuple)) or not all(isinstance(x, str) for x in value):
-            raise ScenarioError(key, f"{value!r} is not a list of strings")
+            raise ScenarioError(key, f"{value!r} is not a list of strings", value)
         value = tuple(value)
     elif typ is bool:
         if not isinstance(value, bool):
-            raise ScenarioError(key, f"{value!r} is not true/false")
+            raise ScenarioError(key, f"{value!r} is not true/false", value)
     elif typ is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(key, f"{value!r} is not an integer")
+            raise ScenarioError(key, f"{value!r} is not an integer", value)
     elif typ is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(key, f"{value!r} is not a number")
+            raise ScenarioError(key, f"{value!r} is not a number", value)
         value = float(value)
         if not math.isfinite(value):
-            raise ScenarioError(key, f"{value!r} is not finite")
+            raise ScenarioError(key, f"{value!r} is not finite", value)
     elif typ is str:
         if not isinstance(value, str):
-            raise ScenarioError(key, f"{value!r} is not a string")
+            raise ScenarioError(key, f"{value!r} is not a string", value)
     check = f.metadata.get("check")
     if check is not None:
         problem = check(value)
         if problem:
-            raise ScenarioError(key, f"{value!r} {problem}" if "must" in problem else problem)
+            raise ScenarioError(
+                key, f"{value!r} {problem}" if "must" in problem else problem, value
+            )
     return value
 
 
 def _build(cls, d: Any, prefix: str):
     if not isinstance(d, dict):
-        raise ScenarioError(prefix.rstrip(".") or "<root>", f"expected a table, got {d!r}")
+        raise ScenarioError(prefix.rstrip(".") or "<root>", f"expected a table, got {d!r}", d)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for k in d:
         if k not in fields:
@@ -341,46 +345,91 @@ def to_dict(scn) -> dict:
     return out
 
 
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "launch_scripts" / "scenarios"
+#: the package of the scenario files shipped with ActiveSense (package data, NAME.toml)
+SCENARIO_PACKAGE = "activesense"
 
 
-def scenario_dir() -> Path:
-    """launch_scripts/scenarios, in a checkout or an installed package."""
-    try:
-        import launch_scripts
-
-        return Path(launch_scripts.__file__).resolve().parent / "scenarios"
-    except ImportError:  # pragma: no cover
-        return SCENARIO_DIR
+def scenario_dir() -> Traversable:
+    """The folder of the shipped scenarios, ``activesense/scenarios`` (package data, read with
+    :mod:`importlib.resources`: a checkout, an installed package or a zip alike)."""
+    return resources.files(SCENARIO_PACKAGE) / "scenarios"
 
 
 def available() -> list[str]:
-    return sorted(p.stem for p in scenario_dir().glob("*.toml"))
+    """The names of the shipped scenarios (``default``, ``tracking``, ...), sorted."""
+    return sorted(
+        p.name[: -len(".toml")] for p in scenario_dir().iterdir() if p.name.endswith(".toml")
+    )
 
 
-def load(name_or_path: str | Path) -> Scenario:
-    """Load a scenario by name (launch_scripts/scenarios/NAME.toml) or path (.toml or .json)."""
+def _field_at(key: str, value=NO_VALUE) -> dataclasses.Field:
+    """The field of :class:`Scenario` at a dotted ``key`` (ScenarioError if there is none)."""
+    cls, f = Scenario, None
+    parts = key.split(".")
+    for j, part in enumerate(parts):
+        if cls is None:
+            raise ScenarioError(key, f"unknown key ({'.'.join(parts[:j])} is not a table)", value)
+        fields = {g.name: g for g in dataclasses.fields(cls)}
+        if part not in fields:
+            where = ".".join(parts[:j]) or "a scenario"
+            raise ScenarioError(key, f"unknown key (known in {where}: {', '.join(fields)})", value)
+        f = fields[part]
+        typ = f.type if isinstance(f.type, type) else eval(f.type)  # noqa: S307 (our own)
+        cls = typ if dataclasses.is_dataclass(typ) else None
+    return f
+
+
+def apply_overrides(d: dict, overrides: Mapping[str, Any]) -> dict:
+    """A copy of the scenario table ``d`` (as read from its file, before validation) with the
+    dotted keys of ``overrides`` set (``{"robots.count": 6, "ring.rtol": 1e-4}``).
+
+    A key must name a field of :class:`Scenario` (ScenarioError otherwise, naming it); its value
+    is validated with the rest by :func:`from_dict`. A whole table may be set
+    (``{"ring": {"rtol": 1e-4}}``): it replaces the file's.
+    """
+    out = json.loads(json.dumps(d)) if d else {}
+    for key, value in overrides.items():
+        _field_at(key, value)
+        *path, last = key.split(".")
+        node = out
+        for part in path:
+            nxt = node.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise ScenarioError(part, f"expected a table, got {nxt!r}", nxt)
+            node = nxt
+        node[last] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def load(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Load a scenario by name (a shipped one, ``activesense/scenarios/NAME.toml``) or path
+    (.toml or .json), with the dotted-key ``overrides`` applied before it is validated
+    (:func:`apply_overrides`)."""
     p = Path(name_or_path)
+    src: Path | Traversable = p
     if not p.suffix:
-        cand = scenario_dir() / f"{p.name}.toml"
-        if not cand.exists():
+        src = scenario_dir() / f"{p.name}.toml"
+        if not src.is_file():
             raise ScenarioError(
                 "<scenario>", f"no scenario {str(name_or_path)!r} (known: {', '.join(available())})"
             )
-        p = cand
-    if not p.exists():
+    elif not p.exists():
         raise ScenarioError("<scenario>", f"no file {str(p)!r}")
     try:
-        text = p.read_text(encoding="utf-8")
+        text = src.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError("<scenario>", f"{p}: cannot read it ({exc})") from None
+        raise ScenarioError("<scenario>", f"{src}: cannot read it ({exc})") from None
     try:
         if p.suffix == ".json":
             d = json.loads(text)
         else:
             d = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        raise ScenarioError("<scenario>", f"{p}: {exc}") from None
+        raise ScenarioError("<scenario>", f"{src}: {exc}") from None
+    if overrides:
+        if not isinstance(d, dict):
+            raise ScenarioError("<root>", f"expected a table, got {d!r}", d)
+        d = apply_overrides(d, overrides)
     return from_dict(d)
 
 

@@ -18,11 +18,17 @@ are set before numpy is imported) so that CPU seconds are comparable across the 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 
-from launch_scripts.common import add_output_arguments, dumps_json, out_dir, print_table, write_json
+from launch_scripts.common import (
+    add_output_arguments,
+    dumps_json,
+    out_dir,
+    pin_blas_threads,
+    print_table,
+    write_json,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -100,8 +106,7 @@ def _big_child(N, queue):
 
 
 def main(args: argparse.Namespace) -> int:
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = str(args.threads)
+    pin_blas_threads(args.threads, force=True)
     import multiprocessing as mp
 
     import numpy as np

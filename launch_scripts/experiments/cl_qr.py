@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 from launch_scripts.common import (
     add_output_arguments,
     dumps_json,
     out_dir,
+    pin_blas_threads,
     print_table,
     progress,
     pyplot,
@@ -54,10 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def set_blas_threads(n: int) -> None:
     """Limit BLAS threads (OpenBLAS/OpenMP), effective only before numpy loads its BLAS."""
-    if "numpy" in sys.modules:
+    if not pin_blas_threads(n, force=True):
         print("cl-qr: numpy already loaded, --threads has no effect", file=sys.stderr)
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = str(n)
 
 
 # Tables 5.2-5.3 of the dissertation (SS-QR, MH-QR), for the side-by-side columns.

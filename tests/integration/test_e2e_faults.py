@@ -215,7 +215,7 @@ def test_a_restarted_robot_rejoins_from_the_fusion_estimate(tmp_path):
 
 def test_a_killed_fusion_center_is_respawned_and_resumes_from_its_checkpoint(tmp_path):
     K = 60
-    scn = (ROOT / "launch_scripts" / "scenarios" / "default.toml").read_text()
+    scn = (ROOT / "activesense" / "scenarios" / "default.toml").read_text()
     scn = scn.replace("step_timeout = 5.0", "step_timeout = 30.0")
     assert "step_timeout = 30.0" in scn
     path = tmp_path / "slow_deadline.toml"
