@@ -64,11 +64,15 @@ class OptionError(ActiveSenseError):
         The bad value.
     expected : str
         What was expected instead, or what is wrong with it.
+    message : str, optional
+        The message, when the default ``OPTION VALUE: EXPECTED`` does not say it well (two
+        options that conflict).
     """
 
-    def __init__(self, option: str, value, expected: str):
-        super().__init__(f"{option} {_shown(value)}: {expected}")
+    def __init__(self, option: str, value, expected: str, message: str | None = None):
+        super().__init__(message or f"{option} {_shown(value)}: {expected}")
         self.option, self.value, self.expected = option, value, expected
+        self.message = message
 
     @property
     def field(self) -> str:

@@ -15,6 +15,7 @@ Zenoh): the reference a distributed run is held to.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import re
@@ -22,8 +23,12 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+from activesense.errors import ActiveSenseError, OptionError, ScenarioError
 from launch_scripts import common, validate
 
 # One BLAS thread per process, set before numpy loads (this module is imported before any
@@ -136,6 +141,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="PORT",
         help="serve a live Foxglove WebSocket view on 127.0.0.1:PORT (default 8765)",
     )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        metavar="KEY=VALUE",
+        action="append",
+        type=_override_type,
+        default=None,
+        help="set a scenario key before it is validated (repeatable; the value a TOML "
+        "literal), e.g. --set robots.count=6 --set ring.rtol=1e-4",
+    )
     add_log_level_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no summary table")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -165,24 +180,253 @@ def _endpoint_problem(text: str) -> str | None:
     return None
 
 
-def router_flags_problem(args: argparse.Namespace) -> str | None:
-    """What is wrong with --router-listen / --router-connect (None if nothing): each value an
-    endpoint, neither with --connect (no embedded router then) nor --secure (its router is of
-    one host), no router connecting to its own listen endpoint."""
-    flags = {f: list(getattr(args, f.replace("-", "_"), None) or ()) for f in _ROUTER_FLAGS}
+def router_flags_problem(
+    router_listen=(), router_connect=(), connect: str | None = None, secure: bool = False
+) -> tuple[str, object, str] | None:
+    """What is wrong with --router-listen / --router-connect, as (field, value, message), or
+    None: each value an endpoint, neither with --connect (no embedded router then) nor
+    --secure (its router is of one host), no router connecting to its own listen endpoint."""
+    flags = {
+        "router-listen": list(router_listen or ()),
+        "router-connect": list(router_connect or ()),
+    }
     for flag, values in flags.items():
+        field = flag.replace("-", "_")
         for value in values:
             problem = _endpoint_problem(str(value))
             if problem:
-                return f"--{flag} {value!r}: {problem}"
-        if values and getattr(args, "connect", None):
-            return f"--{flag} with --connect: --connect joins a router instead of embedding one"
-        if values and getattr(args, "secure", False):
-            return f"--{flag} with --secure: a secure session's router is of one host only"
+                return field, value, f"--{flag} {value!r}: {problem}"
+        if values and connect:
+            return (
+                field,
+                tuple(values),
+                (f"--{flag} with --connect: --connect joins a router instead of embedding one"),
+            )
+        if values and secure:
+            return (
+                field,
+                tuple(values),
+                (f"--{flag} with --secure: a secure session's router is of one host only"),
+            )
     own = set(flags["router-connect"]) & set(flags["router-listen"])
     if own:
-        return f"--router-connect {sorted(own)[0]!r}: this router's own --router-listen"
+        first = sorted(own)[0]
+        return (
+            "router_connect",
+            first,
+            (f"--router-connect {first!r}: this router's own --router-listen"),
+        )
     return None
+
+
+_SESSION_ID = re.compile(r"[A-Za-z0-9_\-.]+")
+_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
+
+
+def _bad(field: str, value, expected: str):
+    raise OptionError(field, value, expected)
+
+
+def _count(field: str, value, lo: int = 1) -> None:
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < lo):
+        _bad(field, value, f"expected an integer >= {lo}")
+
+
+@dataclass(frozen=True)
+class SessionOptions:
+    """How one session runs (``activesense run``'s flags as typed keywords); the scenario is
+    :func:`run_session`'s other argument. Every field is checked here (OptionError naming the
+    field and its value); what needs the scenario (``only`` and ``skip`` name its processes)
+    is checked by :func:`run_session` before anything starts. None: the scenario's own value.
+
+    Attributes
+    ----------
+    robots : int or None
+        Number of robots (``robots.count``), >= 1.
+    steps : int or None
+        Number of steps, >= 1.
+    seed : int or None
+        Seed of the simulation, >= 0.
+    rate : float or None
+        Real-time step rate, Hz (``rate_hz``), finite, >= 0 (0: as fast as the processes go).
+    dataset : str or None
+        MR.CLAM dataset folder (scenario ``mrclam``).
+    overrides : mapping of str to object
+        Dotted scenario keys set before the scenario is validated (``--set``):
+        ``{"robots.count": 6, "ring.rtol": 1e-4}``; applied before the fields above.
+    out : str or Path or None
+        The session's folder, a new one (default ``sessions/NAME-TIME-SESSION``).
+    overwrite : bool
+        Let ``out`` name an existing folder: what a session wrote there is replaced.
+    inprocess : bool
+        The same scenario through the same library calls in this process, no Zenoh.
+    connect : str or None
+        Join this Zenoh router (``tcp/10.0.0.2:7447``) instead of embedding one.
+    router_listen, router_connect : tuple of str
+        Router per host: endpoints the embedded router also listens on / connects to
+        (PROTO/HOST:PORT; neither with ``connect`` nor ``secure``).
+    session_id : str or None
+        Session id (letters, digits, ``_``, ``-``, ``.``); default a new one.
+    only, skip : tuple of str
+        Spawn only these processes here / all but these (``recorder``, ``fusion``, ``sim``,
+        ``robot/I``); the rest run on other hosts with the same ``session_id`` and ``connect``.
+    lease_ms : int or None
+        Zenoh transport lease, ms, >= 1.
+    secure : bool
+        TLS on every link, authenticated processes, access control (default deny).
+    live : int or None
+        Serve a live Foxglove WebSocket view on 127.0.0.1:PORT (1-65535).
+    log_level : str
+        The children's log level, one of :data:`LOG_LEVELS` (any case; kept upper case).
+    quiet : bool
+        No progress bar, no summary table.
+    print_json : bool
+        Print the summary as JSON (instead of the table).
+    sampler : callable or None
+        ``(router, sid, watcher) -> probe``, called once the processes are spawned, and
+        ``probe.close()`` once they have ended (a bench's probe,
+        :mod:`launch_scripts.benches.soak`); distributed sessions only.
+    """
+
+    robots: int | None = None
+    steps: int | None = None
+    seed: int | None = None
+    rate: float | None = None
+    dataset: str | None = None
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+    out: str | Path | None = None
+    overwrite: bool = False
+    inprocess: bool = False
+    connect: str | None = None
+    router_listen: tuple[str, ...] = ()
+    router_connect: tuple[str, ...] = ()
+    session_id: str | None = None
+    only: tuple[str, ...] = ()
+    skip: tuple[str, ...] = ()
+    lease_ms: int | None = None
+    secure: bool = False
+    live: int | None = None
+    log_level: str = "WARNING"
+    quiet: bool = False
+    print_json: bool = False
+    sampler: Callable | None = None
+
+    def __post_init__(self) -> None:
+        _count("robots", self.robots)
+        _count("steps", self.steps)
+        _count("seed", self.seed, lo=0)
+        _count("lease_ms", self.lease_ms)
+        if self.rate is not None:
+            validate.check_real("rate", self.rate, lo=0.0)
+            object.__setattr__(self, "rate", float(self.rate))
+        for name in ("overwrite", "inprocess", "secure", "quiet", "print_json"):
+            if not isinstance(getattr(self, name), bool):
+                _bad(name, getattr(self, name), "expected True or False")
+        if not isinstance(self.overrides, Mapping) or not all(
+            isinstance(k, str) and _KEY.fullmatch(k) for k in self.overrides
+        ):
+            _bad("overrides", self.overrides, "expected a mapping of dotted keys to values")
+        object.__setattr__(self, "overrides", dict(self.overrides))
+        if self.out is not None and not isinstance(self.out, str | Path):
+            _bad("out", self.out, "expected a folder (str or Path)")
+        if self.dataset is not None and not isinstance(self.dataset, str | Path):
+            _bad("dataset", self.dataset, "expected a folder (str or Path)")
+        if self.connect is not None:
+            try:
+                validate.check_endpoint("connect", self.connect)
+            except validate.FlagError as exc:
+                _bad("connect", self.connect, exc.expected)
+            if self.secure:
+                _bad("connect", self.connect, "--secure embeds its own router (the session's "
+                     "CA and access-control policy, which another router does not know): drop "
+                     "--connect")  # fmt: skip
+        for name in ("router_listen", "router_connect", "only", "skip"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not all(isinstance(v, str) for v in value):
+                _bad(name, value, "expected a tuple of strings")
+            object.__setattr__(self, name, tuple(value))
+        problem = router_flags_problem(
+            self.router_listen, self.router_connect, self.connect, self.secure
+        )
+        if problem:
+            raise OptionError(problem[0], problem[1], problem[2], message=problem[2])
+        if self.session_id is not None and not (
+            isinstance(self.session_id, str) and _SESSION_ID.fullmatch(self.session_id)
+        ):
+            _bad("session_id", self.session_id, "letters, digits, '_', '-', '.' only")
+        if self.live is not None:
+            _count("live", self.live)
+            if self.live > 65535:
+                _bad("live", self.live, "expected a port 1-65535")
+        level = self.log_level.upper() if isinstance(self.log_level, str) else self.log_level
+        if level not in LOG_LEVELS:
+            _bad("log_level", self.log_level, f"expected one of {', '.join(LOG_LEVELS)}")
+        object.__setattr__(self, "log_level", level)
+        if self.sampler is not None and not callable(self.sampler):
+            _bad("sampler", self.sampler, "expected a callable (router, sid, watcher) -> probe")
+
+
+@dataclass(frozen=True)
+class Summary:
+    """What :func:`run_session` returns: how the session ended and what it measured.
+
+    Attributes
+    ----------
+    exit : int
+        The session's exit code, as ``activesense run``'s: 0 (done), 1 (a process failed, or
+        no summary could be made), 2 (the processes could not start: a secure scenario with
+        ``connect``), 130 (interrupted).
+    out : Path
+        The session's folder (session.mcap, summary.json, scenario.json, logs/).
+    scenario : Scenario
+        The resolved scenario the processes ran (DIR/scenario.json).
+    mode : str
+        ``inprocess`` or ``distributed``.
+    data : dict
+        The summary written to DIR/summary.json (:func:`activesense.runtime.summary.
+        summarize`, with ``mode``; ``exit`` and ``started_ns`` for a distributed session);
+        empty when the session left no recording to summarize.
+    """
+
+    exit: int
+    out: Path
+    scenario: Any
+    mode: str
+    data: dict = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int | None:
+        """Steps recorded (with a posterior)."""
+        return self.data.get("steps")
+
+    @property
+    def robots(self) -> list[int]:
+        """The ids of the robots the summary has a localization error of."""
+        return sorted(int(i) for i in self.data.get("cl_rmse", {}))
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"robots.count=6"`` -> ("robots.count", 6): the value a TOML literal (``6``, ``1e-4``,
+    ``true``, ``[1.0, 2.0]``, ``"cl"``), or, when it is none, the text itself (``role=cl``).
+    ValueError without a ``KEY=`` or with a key that is not dotted names."""
+    import tomllib
+
+    key, sep, raw = str(text).partition("=")
+    key = key.strip()
+    if not sep or not _KEY.fullmatch(key):
+        raise ValueError(f"{text!r}: expected KEY=VALUE (e.g. robots.count=6)")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key, value
+
+
+def _override_type(text: str) -> tuple[str, Any]:
+    try:
+        return parse_override(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _dataset_dir(path: str) -> str:
@@ -234,31 +478,41 @@ def with_recording(scn):
     )
 
 
-def resolve(args: argparse.Namespace):
-    """The validated scenario with the command-line overrides (ScenarioError on a bad one)."""
+def resolve(scenario, options: SessionOptions):
+    """The validated scenario (a name, a path or a :class:`~activesense.runtime.scenario.
+    Scenario`) with the options' overrides: ``overrides`` (``--set``) before validation, then
+    ``robots``, ``steps``, ``seed``, ``rate``, ``dataset`` (ScenarioError / OptionError on a
+    bad one)."""
     from activesense.runtime import scenario as scmod
 
-    scn = scmod.load(args.scenario)
-    for name, value in (("robots", args.robots), ("steps", args.steps), ("seed", args.seed)):
-        if value is not None and (isinstance(value, bool) or value < (0 if name == "seed" else 1)):
-            raise scmod.ScenarioError(
-                name if name != "robots" else "robots.count", f"{value!r} out of range"
-            )
-    sid = getattr(args, "session_id", None)
-    if sid is not None and not re.fullmatch(r"[A-Za-z0-9_\-.]+", sid):
-        raise scmod.ScenarioError("--session", f"{sid!r}: letters, digits, '_', '-', '.' only")
+    try:
+        if isinstance(scenario, scmod.Scenario):
+            scn = scenario.with_overrides(options.overrides) if options.overrides else scenario
+        else:
+            scn = scmod.load(scenario, options.overrides)
+    except ScenarioError as exc:
+        if exc.key not in options.overrides:
+            raise
+        value = options.overrides[exc.key]  # an override: named with its value
+        raise OptionError("overrides", {exc.key: value}, str(exc)) from None
     scn = scn.with_overrides(
-        steps=args.steps,
-        seed=args.seed,
-        robots_count=args.robots,
-        rate_hz=args.rate,
-        dataset=args.dataset,
+        steps=options.steps,
+        seed=options.seed,
+        robots_count=options.robots,
+        rate_hz=options.rate,
+        dataset=options.dataset,
     )
     names = {"recorder", "fusion", "sim"} | {f"robot/{i}" for i in scn.robot_ids}
-    for flag in ("only", "skip"):
-        bad = sorted(_names(getattr(args, flag, None)) - names)
+    for name in ("only", "skip"):
+        bad = sorted(set(getattr(options, name)) - names)
         if bad:
-            raise scmod.ScenarioError(f"--{flag}", f"{bad}: not processes of this session")
+            raise OptionError(name, ",".join(getattr(options, name)),
+                              f"{bad}: not processes of this session")  # fmt: skip
+    if scn.secure and _router_links(options):
+        raise OptionError(
+            "router_listen", options.router_listen, "", "--router-listen/--router-connect with "
+            "a secure scenario: its router is of one host only",
+        )  # fmt: skip
     return with_recording(scn) if scn.robots.role == "replay" else scn
 
 
@@ -340,7 +594,7 @@ def spawn_session(
     scn,
     endpoint: str,
     out: Path,
-    args,
+    options: SessionOptions,
     sim: tuple[str, list[str]] | None = None,
     credentials: Path | None = None,
 ) -> list[Child]:
@@ -358,15 +612,15 @@ def spawn_session(
         "--connect",
         endpoint,
         "--log-level",
-        args.log_level,
+        options.log_level,
         "--out",
         str(out),
     ]
-    if args.lease_ms:
-        common_argv += ["--lease-ms", str(args.lease_ms)]
+    if options.lease_ms:
+        common_argv += ["--lease-ms", str(options.lease_ms)]
     if credentials is not None:
         common_argv += ["--credentials", str(credentials)]
-    elif not args.connect and not _router_links(args):
+    elif not options.connect and not _router_links(options):
         # our own router, of this host only: direct peer links (activesense.runtime.bus)
         common_argv += ["--mode", "peer"]
     py = [sys.executable, "-m"]
@@ -377,7 +631,7 @@ def spawn_session(
     if sim is None:
         sim = ("agents.mrclam" if scn.robots.role == "replay" else "agents.sim", [])
     specs.append(("sim", py + [sim[0]] + common_argv + list(sim[1])))
-    live = getattr(args, "live", None)
+    live = options.live
     envs = {}
     if live:
         from activesense.runtime.recorder import LIVE_ENV
@@ -385,24 +639,26 @@ def spawn_session(
         envs["recorder"] = {LIVE_ENV: f"127.0.0.1:{int(live)}"}
         print(f"activesense run: live view on ws://127.0.0.1:{int(live)} (Foxglove: Open "
               "connection -> Foxglove WebSocket)", file=sys.stderr)  # fmt: skip
-    specs = [(n, a) for n, a in specs if _selected(n, args)]
+    specs = [(n, a) for n, a in specs if _selected(n, options)]
     return [Child(name, argv, logs, envs.get(name)) for name, argv in specs]
 
 
-def _router_links(args) -> tuple[list[str], list[str]]:
+def _router_links(options: SessionOptions) -> tuple[list[str], list[str]]:
     """(--router-listen, --router-connect) endpoints, or () for a router of this host only."""
-    listen = list(getattr(args, "router_listen", None) or ())
-    connect = list(getattr(args, "router_connect", None) or ())
+    listen, connect = list(options.router_listen), list(options.router_connect)
     return (listen, connect) if listen or connect else ()
 
 
-def _names(text) -> set[str]:
-    return {t.strip() for t in str(text or "").split(",") if t.strip()}
+def _names(text) -> tuple[str, ...]:
+    """``"recorder, robot/1"`` -> ("recorder", "robot/1"); a list or tuple is taken as it is."""
+    if isinstance(text, list | tuple):
+        return tuple(str(t).strip() for t in text if str(t).strip())
+    return tuple(t.strip() for t in str(text or "").split(",") if t.strip())
 
 
-def _selected(name: str, args) -> bool:
+def _selected(name: str, options: SessionOptions) -> bool:
     """Is process ``name`` spawned on this host (``--only`` / ``--skip``)?"""
-    only, skip = _names(getattr(args, "only", None)), _names(getattr(args, "skip", None))
+    only, skip = options.only, options.skip
     return (not only or name in only) and name not in skip
 
 
@@ -618,38 +874,39 @@ def _write_events(out: Path, watcher: Watch) -> None:
         common.write_json(out / "process_events.json", watcher.events)
 
 
-def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
+def run_distributed(scn, scn_path: Path, out: Path, options: SessionOptions, sim=None) -> int:
     """Run the session's processes to their end; ``sim`` as in :func:`spawn_session`.
 
-    ``args.sampler`` (optional, set by a bench, :mod:`launch_scripts.benches.soak`): a callable
+    ``options.sampler`` (a bench's, :mod:`launch_scripts.benches.soak`): a callable
     ``(router, sid, watcher) -> probe`` called once the children are spawned; ``probe.close()``
     is called when they have ended."""
     from activesense.runtime import bus as busmod
     from activesense.runtime import keys
 
-    sid = getattr(args, "session_id", None) or keys.new_session_id()
+    sid = options.session_id or keys.new_session_id()
     router = None
     credentials = None
-    secure = bool(getattr(args, "secure", False) or getattr(scn, "secure", False))
+    secure = options.secure or scn.secure
     if secure:  # a CA, certificates and the access-control policy made for this session
-        if args.connect:  # another router knows neither this session's CA nor its policy
+        if options.connect:  # another router knows neither this session's CA nor its policy
             print("activesense run: --secure embeds its router: drop --connect", file=sys.stderr)
             return 2
         from activesense.runtime import security
 
         credentials = security.prepare(out / "credentials", sid, scn)
-    if args.connect:
-        endpoint = args.connect
+    lease_ms = options.lease_ms
+    if options.connect:
+        endpoint = options.connect
     else:
         import zenoh
 
         if secure:
-            cfg, endpoint = busmod.router_config(lease_ms=args.lease_ms, credentials=credentials)
-        elif _router_links(args):  # router per host: linked to the other hosts' routers
-            listen, connect = _router_links(args)
-            cfg, endpoint = busmod.linked_router_config(listen, connect, args.lease_ms)
+            cfg, endpoint = busmod.router_config(lease_ms=lease_ms, credentials=credentials)
+        elif _router_links(options):  # router per host: linked to the other hosts' routers
+            listen, connect = _router_links(options)
+            cfg, endpoint = busmod.linked_router_config(listen, connect, lease_ms)
         else:
-            cfg, endpoint = busmod.router_config(lease_ms=args.lease_ms, gossip=True)
+            cfg, endpoint = busmod.router_config(lease_ms=lease_ms, gossip=True)
         router = zenoh.open(cfg)
     children: list[Child] = []
     interrupted = False
@@ -662,11 +919,11 @@ def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
     old_term = signal.signal(signal.SIGTERM, on_term)
     try:
         compile_kernels_once(scn)
-        bar = StepProgress(router, sid, scn.steps, quiet=args.quiet or args.json)
-        children = spawn_session(scn_path, sid, scn, endpoint, out, args, sim, credentials)
+        bar = StepProgress(router, sid, scn.steps, quiet=options.quiet or options.print_json)
+        children = spawn_session(scn_path, sid, scn, endpoint, out, options, sim, credentials)
         watcher = Watch(children, scn, out / "logs")
         probe = cpu_probe(router, sid, scn.steps, watcher)
-        sampler = getattr(args, "sampler", None)
+        sampler = options.sampler
         sampler = sampler(router, sid, watcher) if sampler is not None else None
         try:
             failed = watcher.run()
@@ -707,7 +964,7 @@ def run_distributed(scn, scn_path: Path, out: Path, args, sim=None) -> int:
     return 0
 
 
-def report(out: Path, args, extra: dict | None = None) -> dict:
+def report(out: Path, options: SessionOptions, extra: dict | None = None) -> dict:
     from activesense.runtime.summary import summarize, table
 
     summary = summarize(out / "session.mcap")
@@ -716,58 +973,128 @@ def report(out: Path, args, extra: dict | None = None) -> dict:
         if (out / name).exists():  # robots that left or joined; failures and respawns
             summary[key] = json.loads((out / name).read_text())
     common.write_json(out / "summary.json", summary)
-    if args.json:
+    if options.print_json:
         print(common.dumps_json(summary))
-    elif not args.quiet:
+    elif not options.quiet:
         head, rows = table(summary)
         common.print_table(head, rows)
         print(f"\nwrote {out / 'session.mcap'} and {out / 'summary.json'}")
     return summary
 
 
-def main(args: argparse.Namespace) -> int:
+def run_session(scenario="default", options: SessionOptions | None = None) -> Summary:
+    """Run one session: ``activesense run`` as a function.
+
+    Parameters
+    ----------
+    scenario : str or Path or Scenario
+        A shipped scenario's name (``default``, ``tracking``, ...), a TOML or JSON file, or a
+        :class:`~activesense.runtime.scenario.Scenario`.
+    options : SessionOptions, optional
+        How to run it (default: ``SessionOptions()``, a distributed session on this host).
+
+    Returns
+    -------
+    Summary
+        The session's exit code, folder, resolved scenario and summary (``summary.json``).
+
+    Raises
+    ------
+    ScenarioError
+        A bad scenario or override (before any folder is made or any process starts).
+    OptionError
+        Options that cannot run together with this scenario, or an ``out`` folder that exists
+        (without ``overwrite``) or cannot be made.
+    """
     from activesense.runtime import keys
     from activesense.runtime import scenario as scmod
 
-    problem = router_flags_problem(args)
-    if problem:
-        print(f"activesense run: {problem}", file=sys.stderr)
-        return 2
-    try:
-        scn = resolve(args)
-    except scmod.ScenarioError as exc:
-        print(f"activesense run: {exc}", file=sys.stderr)
-        return 2
-    if getattr(scn, "secure", False) and _router_links(args):
-        print("activesense run: --router-listen/--router-connect with a secure scenario: its "
-              "router is of one host only", file=sys.stderr)  # fmt: skip
-        return 2
+    options = SessionOptions() if options is None else options
+    scn = resolve(scenario, options)
     # the session id chosen here names the default folder: a folder of one session only
-    args.session_id = getattr(args, "session_id", None) or keys.new_session_id()
-    # a caller that builds its own arguments without --overwrite (bench runtime) owns the
-    # folders it names and reuses them run after run; the command line always has the flag
-    overwrite = getattr(args, "overwrite", True)
-    try:
-        out = validate.session_dir(
-            args.out, "sessions", f"{scn.name}-{validate.stamp()}-{args.session_id}", overwrite
-        )
-    except validate.FlagError as exc:
-        print(f"activesense run: {exc}", file=sys.stderr)
-        return 2
+    sid = options.session_id or keys.new_session_id()
+    options = dataclasses.replace(options, session_id=sid)
+    out = validate.session_dir(
+        options.out, "sessions", f"{scn.name}-{validate.stamp()}-{sid}", options.overwrite
+    )
     scn_path = scmod.save_json(scn, out / "scenario.json")
-    if args.inprocess:
+    if options.inprocess:
         from activesense.runtime import inprocess
 
-        res = inprocess.run(scn, out)
-        report(out, args, {"mode": "inprocess"})
-        del res
-        return 0
+        inprocess.run(scn, out)
+        data = report(out, options, {"mode": "inprocess"})
+        return Summary(0, out, scn, "inprocess", data)
     started_ns = time.time_ns()
-    rc = run_distributed(scn, scn_path, out, args)
+    rc = run_distributed(scn, scn_path, out, options)
+    data: dict = {}
     if (out / "session.mcap").exists():
         try:
-            report(out, args, {"mode": "distributed", "exit": rc, "started_ns": started_ns})
+            extra = {"mode": "distributed", "exit": rc, "started_ns": started_ns}
+            data = report(out, options, extra)
         except Exception as exc:  # a killed recorder may leave a file without summary
             print(f"activesense run: no summary ({exc})", file=sys.stderr)
-            return rc or 1
-    return rc
+            rc = rc or 1
+    return Summary(rc, out, scn, "distributed", data)
+
+
+#: the flag of the command line of each SessionOptions field named otherwise
+_FLAGS = {"session_id": "--session", "overrides": "--set", "print_json": "--json"}
+
+
+def flag_of(field: str) -> str:
+    """The ``activesense run`` flag of a :class:`SessionOptions` field (``lease_ms`` ->
+    ``--lease-ms``)."""
+    return _FLAGS.get(field, "--" + field.replace("_", "-"))
+
+
+def options_from_args(args: argparse.Namespace) -> SessionOptions:
+    """The :class:`SessionOptions` of a parsed ``activesense run`` command line (OptionError
+    named by the flag on a bad one)."""
+    try:
+        return SessionOptions(
+            robots=args.robots,
+            steps=args.steps,
+            seed=args.seed,
+            rate=args.rate,
+            dataset=args.dataset,
+            overrides=dict(args.overrides or ()),
+            out=args.out,
+            overwrite=args.overwrite,
+            inprocess=args.inprocess,
+            connect=args.connect,
+            router_listen=tuple(args.router_listen or ()),
+            router_connect=tuple(args.router_connect or ()),
+            session_id=args.session_id,
+            only=_names(args.only),
+            skip=_names(args.skip),
+            lease_ms=args.lease_ms,
+            secure=args.secure,
+            live=args.live,
+            log_level=args.log_level,
+            quiet=args.quiet,
+            print_json=args.json,
+        )
+    except OptionError as exc:
+        raise as_flag_error(exc) from None
+
+
+def as_flag_error(exc: OptionError) -> OptionError:
+    """An OptionError of a SessionOptions field as the command line names it (its flag)."""
+    if exc.option == "overrides" and isinstance(exc.value, Mapping):  # one --set KEY=VALUE
+        shown = " ".join(f"{k}={v!r}" for k, v in exc.value.items())
+        return OptionError("--set", exc.value, exc.expected, f"--set {shown}: {exc.expected}")
+    if exc.message is not None or exc.option.startswith("-"):
+        return exc
+    return validate.FlagError(flag_of(exc.option), exc.value, exc.expected)
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        summary = run_session(args.scenario, options_from_args(args))
+    except OptionError as exc:
+        print(f"activesense run: {as_flag_error(exc)}", file=sys.stderr)
+        return 2
+    except ActiveSenseError as exc:
+        print(f"activesense run: {exc}", file=sys.stderr)
+        return 2
+    return summary.exit

@@ -104,7 +104,7 @@ def main(args: argparse.Namespace) -> int:
     from activesense.runtime import scenario as scmod
     from activesense.runtime import sessionfile as sf
     from activesense.runtime.summary import summarize
-    from launch_scripts.launcher import run_distributed
+    from launch_scripts.launcher import SessionOptions, run_distributed
 
     path = sf.first_segment(args.session).resolve()
     if not path.is_file():
@@ -145,11 +145,18 @@ def main(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     bar.start()
     try:
+        options = SessionOptions(
+            connect=args.connect,
+            lease_ms=args.lease_ms,
+            log_level=args.log_level,
+            quiet=args.quiet,
+            print_json=args.json,
+        )
         rc = run_distributed(
             scn,
             scn_path,
             out,
-            args,
+            options,
             sim=("agents.replay", ["--recording", str(path), "--pace", args.pace]),
         )
     finally:

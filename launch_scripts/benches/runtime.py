@@ -60,38 +60,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _session_args(
-    out: Path,
-    scenario: str,
-    robots: int,
-    steps: int,
-    seed: int,
-    rate=None,
-    secure=False,
-    connect=None,
-):
-    return argparse.Namespace(
-        scenario=scenario,
-        robots=robots,
-        steps=steps,
-        seed=seed,
-        out=str(out),
-        connect=connect,
-        inprocess=False,
-        dataset=None,
-        rate=rate,
-        lease_ms=None,
-        secure=secure,
-        log_level="WARNING",
-        quiet=True,
-        json=False,
-    )
-
-
 def _distributed(
     out: Path, scenario, robots, steps, seed, rate=None, secure=False, connect=None
 ) -> dict:
-    rc = launcher.main(_session_args(out, scenario, robots, steps, seed, rate, secure, connect))
+    options = launcher.SessionOptions(
+        robots=robots,
+        steps=steps,
+        seed=seed,
+        rate=rate,
+        out=out,
+        overwrite=True,  # the bench owns its folders and reuses them run after run
+        connect=connect,
+        secure=secure,
+        quiet=True,
+    )
+    rc = launcher.run_session(scenario, options).exit
     if rc != 0:
         kind = "secure " if secure else ""
         raise RuntimeError(

@@ -47,6 +47,7 @@ from array import array
 from pathlib import Path
 
 # launcher first: it sets one BLAS thread per process before numpy loads
+from activesense.errors import ActiveSenseError
 from launch_scripts import common, launcher
 
 #: fewest steps of a soak (a shorter one leaves too few samples after its warm-up)
@@ -169,7 +170,8 @@ class Sampler:
     """Samples of the session's processes' RSS and of its MCAP's size, every ``interval`` s,
     on a thread of its own; the step from the sim's truth messages on ``router``.
 
-    Made by the launcher (``args.sampler``, :func:`launch_scripts.launcher.run_distributed`)
+    Made by the launcher (``SessionOptions.sampler``,
+    :func:`launch_scripts.launcher.run_distributed`)
     once the children are spawned, through :meth:`factory`.
 
     Parameters
@@ -237,7 +239,7 @@ class Sampler:
 
     @classmethod
     def factory(cls, out: Path, total, interval, quiet, warmup_step, into: list):
-        """The ``args.sampler`` callable of the launcher; the sampler made is appended to
+        """The ``SessionOptions.sampler`` callable of the launcher; the sampler made is appended to
         ``into``."""
 
         def make(router, sid, watcher):
@@ -891,26 +893,15 @@ def _check(args) -> str | None:
     return None
 
 
-def _session_args(args, session: Path, sampler) -> argparse.Namespace:
-    return argparse.Namespace(
-        scenario=args.scenario,
+def _session_options(args, session: Path, sampler=None) -> launcher.SessionOptions:
+    return launcher.SessionOptions(
         robots=args.robots,
         steps=args.steps,
         seed=args.seed,
-        out=str(session),
-        connect=None,
-        session_id=None,
-        only=None,
-        skip=None,
-        inprocess=False,
-        dataset=None,
-        rate=None,
-        lease_ms=None,
-        secure=False,
-        live=None,
+        out=session,
+        overwrite=True,  # the soak's own folder (the previous soak's session is removed first)
         log_level=args.log_level,
         quiet=True,
-        json=False,
         sampler=sampler,
     )
 
@@ -920,17 +911,14 @@ def main(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from activesense.runtime import scenario as scmod
-
     bad = _check(args)
     if bad:
         print(f"{PREFIX}: {bad}", file=sys.stderr)
         return 2
     probe: list[Sampler] = []
-    ns = _session_args(args, Path(args.out) / SESSION_DIR, None)
     try:
-        scn = launcher.resolve(ns)
-    except scmod.ScenarioError as exc:
+        scn = launcher.resolve(args.scenario, _session_options(args, Path(args.out) / SESSION_DIR))
+    except ActiveSenseError as exc:
         print(f"{PREFIX}: {exc}", file=sys.stderr)
         return 2
     if scn.rate_hz:
@@ -946,9 +934,13 @@ def main(args: argparse.Namespace) -> int:
     if session.exists():  # the previous soak's session in this folder
         shutil.rmtree(session)
     warmup_step = int(round(args.warmup * args.steps))
-    ns.sampler = Sampler.factory(session, args.steps, args.interval, args.quiet, warmup_step, probe)
+    sampler = Sampler.factory(session, args.steps, args.interval, args.quiet, warmup_step, probe)
     t0 = time.monotonic()
-    rc = launcher.main(ns)
+    try:
+        rc = launcher.run_session(scn, _session_options(args, session, sampler)).exit
+    except ActiveSenseError as exc:
+        print(f"{PREFIX}: {exc}", file=sys.stderr)
+        return 2
     wall = time.monotonic() - t0
     if not probe:
         print(f"{PREFIX}: the session did not start (exit {rc}), see {session}/logs",
