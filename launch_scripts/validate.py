@@ -355,13 +355,40 @@ def _check_value(command: str, action: argparse.Action, flag: str, v, args) -> N
             raise FlagError(flag, v, str(exc)) from None
 
 
-def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """Check every flag of ``args`` (parsed by ``parser``, the command's own parser) by the
-    rules of this module; FlagError on the first bad one."""
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser that keeps the actions of the flags added to it (``flags``, in their
+    order, help excepted; those of its argument groups too), for :func:`check` to go through
+    without argparse's private ``_actions``. Its subparsers are of this class too."""
+
+    def __init__(self, *args, **kwargs):
+        self.flags: list[argparse.Action] = []
+        super().__init__(*args, **kwargs)
+
+    def _keep(self, action: argparse.Action) -> argparse.Action:
+        if action.dest != "help":
+            self.flags.append(action)
+        return action
+
+    def add_argument(self, *args, **kwargs) -> argparse.Action:
+        return self._keep(super().add_argument(*args, **kwargs))
+
+    def _kept(self, group):
+        add = group.add_argument
+        group.add_argument = lambda *a, **k: self._keep(add(*a, **k))
+        return group
+
+    def add_argument_group(self, *args, **kwargs):
+        return self._kept(super().add_argument_group(*args, **kwargs))
+
+    def add_mutually_exclusive_group(self, **kwargs):
+        return self._kept(super().add_mutually_exclusive_group(**kwargs))
+
+
+def check(parser: Parser, args: argparse.Namespace) -> None:
+    """Check every flag of ``args`` (parsed by ``parser``, the command's own parser, a
+    :class:`Parser`) by the rules of this module; FlagError on the first bad one."""
     command = command_name(args)
-    for action in parser._actions:  # noqa: SLF001 - the parser's own flags, in their order
-        if isinstance(action, argparse._HelpAction | argparse._SubParsersAction):  # noqa: SLF001
-            continue
+    for action in parser.flags:  # the parser's own flags, in their order
         value = getattr(args, action.dest, None)
         if value is None or isinstance(value, bool):
             continue

@@ -12,7 +12,8 @@ messages and publishes bytes. Its per-step latency, measured like the session's 
 to every command in), is what the transport and the processes' wake-ups cost by themselves on
 the machine: the part of a step the runtime's own code cannot remove.
 
-    python -m launch_scripts.benches.floor ROLE ID SPEC.json   (spawned by :func:`run`)
+    python -m launch_scripts.benches.floor --scenario S.json --session ID --id NAME \\
+        --connect ENDPOINT --mode peer --out DIR   (spawned by :func:`run`)
 """
 
 from __future__ import annotations
@@ -78,38 +79,24 @@ def _step_of(payload: bytes) -> int:
 
 
 class _Node:
-    """One skeleton process: a Zenoh peer with a SimpleQueue inbox and cached publishers."""
+    """One skeleton process: the bus of its :class:`~activesense.runtime.process.Context` (a
+    Zenoh peer, as a session's processes are), a SimpleQueue inbox and the bus's publishers."""
 
-    def __init__(self, spec: dict, name: str, keys: list[str]):
-        import zenoh
-
-        from activesense.runtime import bus as busmod
-
-        self.zenoh = zenoh
+    def __init__(self, spec: dict, name: str, keys: list[str], ctx):
+        self.ctx = ctx
+        self.bus = ctx.bus
+        self.session = ctx.bus.session
         self.prefix = f"activesense-floor/{spec['session']}"
-        self.session = zenoh.open(busmod.peer_config([spec["endpoint"]]))
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.kept: list[tuple[str, int]] = []
-        self.subs = [
-            self.session.declare_subscriber(
-                f"{self.prefix}/{k}",
-                lambda s: self.inbox.put((str(s.key_expr), s.payload.to_bytes())),
-            )
-            for k in keys
-        ]
-        self.pubs: dict = {}
+        for k in keys:
+            self.bus.subscribe(f"{self.prefix}/{k}", lambda key, p: self.inbox.put((key, p)))
         self.received = 0  # samples taken from the inbox (deliveries to this process)
-        self.token = self.session.liveliness().declare_token(f"{self.prefix}/alive/{name}")
+        ctx.announce()  # the garbage collector's generations frozen, as a session's process
+        self.bus.token(f"{self.prefix}/alive/{name}")
 
     def put(self, key: str, step: int, size: int) -> None:
-        pub = self.pubs.get(key)
-        if pub is None:
-            pub = self.pubs[key] = self.session.declare_publisher(
-                f"{self.prefix}/{key}",
-                congestion_control=self.zenoh.CongestionControl.BLOCK,
-                express=True,
-            )
-        pub.put(_payload(step, size))
+        self.bus.publish(f"{self.prefix}/{key}", _payload(step, size))
 
     def wait(self, step: int, match) -> str:
         """The key of the next message of ``step`` whose key ``match``es (later ones kept)."""
@@ -135,17 +122,17 @@ class _Node:
         raise RuntimeError(f"floor: fewer than {n} processes up after {timeout} s")
 
     def close(self, spec: dict | None = None, name: str = "") -> None:
-        if spec is not None:  # the deliveries of the bench's CPU per delivered message
+        """Write this process's deliveries (the bench's CPU per delivered message); the bus
+        closes with the process's Context."""
+        if spec is not None:
             Path(spec["result"]).with_name(f"floor_received_{name}.json").write_text(
                 json.dumps({"received": self.received})
             )
-        self.token.undeclare()
-        self.session.close()
 
 
-def _sim(spec: dict) -> None:
+def _sim(spec: dict, ctx) -> None:
     M, sz, steps = spec["robots"], spec["sizes"], spec["steps"]
-    node = _Node(spec, "sim", [f"robot/{i}/command" for i in range(M)])
+    node = _Node(spec, "sim", [f"robot/{i}/command" for i in range(M)], ctx)
     node.wait_up(M + 3)
     period = 1.0 / spec["rate"] if spec.get("rate") else 0.0
     lat = []
@@ -168,9 +155,9 @@ def _sim(spec: dict) -> None:
     node.close(spec, "sim")
 
 
-def _fusion(spec: dict) -> None:
+def _fusion(spec: dict, ctx) -> None:
     M, sz = spec["robots"], spec["sizes"]
-    node = _Node(spec, "fusion", ["robot/*/state", "robot/*/measurements", "robot/*/proposal"])
+    node = _Node(spec, "fusion", ["robot/*/state", "robot/*/measurements", "robot/*/proposal"], ctx)
     node.wait_up(M + 3)
     for k in range(spec["steps"]):
         for _ in range(2 * M):
@@ -182,11 +169,11 @@ def _fusion(spec: dict) -> None:
     node.close(spec, "fusion")
 
 
-def _robot(spec: dict, i: int) -> None:
+def _robot(spec: dict, i: int, ctx) -> None:
     M, sz = spec["robots"], spec["sizes"]
     keys = [f"hw/{i}/odometry", f"hw/{i}/measurements", "fusion/0/target", "fusion/0/posterior"]
     keys += [f"robot/*/turn-{i}", "robot/*/proposal"]
-    node = _Node(spec, f"robot-{i}", keys)
+    node = _Node(spec, f"robot-{i}", keys, ctx)
     node.wait_up(M + 3)
     nxt = (i + 1) % M
     for k in range(spec["steps"]):
@@ -232,19 +219,15 @@ def stream_of(key: str) -> str | None:
     }.get((role, stream))
 
 
-def _recorder(spec: dict) -> None:
+def _recorder(spec: dict, ctx) -> None:
     """Takes in everything (as the session's recorder, niced alike) and counts it by stream."""
-    from activesense.runtime.bus import BATCH_TICK_S, Batches
+    from activesense.runtime.bus import BATCH_TICK_S
 
     os.nice(10)
     M, last = spec["robots"], spec["steps"] - 1
-    node = _Node(spec, "recorder", [])
+    node = _Node(spec, "recorder", [], ctx)
     # as the session's recorder takes them: a FIFO channel emptied every BATCH_TICK_S
-    box = Batches(
-        node.session.declare_subscriber(
-            f"{node.prefix}/**", node.zenoh.handlers.FifoChannel(20_000)
-        )
-    )
+    box = node.bus.batches(f"{node.prefix}/**", 20_000)
     node.wait_up(M + 3)
     counts: dict[str, int] = {}
     last_commands = 0
@@ -317,17 +300,25 @@ def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = 
         "rate": rate,
         "result": str(out / "floor_result.json"),
     }
-    spec_path = out / "floor_spec.json"
+    spec_path = out / SPEC_FILE
     spec_path.write_text(json.dumps(spec))
+    from activesense.runtime import scenario as scmod
+    from activesense.runtime.process import LAUNCHER_PID_ENV
+
+    # the scenario every process's Context loads (the floor's numbers are in its spec)
+    scn_path = scmod.save_json(
+        scmod.Scenario().with_overrides(steps=int(steps), robots_count=int(robots)),
+        out / "floor_scenario.json",
+    )
     names = ["recorder", "fusion", "sim"] + [f"robot-{i}" for i in range(robots)]
     logs = [open(out / f"floor_{n}.log", "wb") for n in names]  # noqa: SIM115 (closed below)
+    argv = [sys.executable, "-m", "launch_scripts.benches.floor", "--scenario", str(scn_path),
+            "--session", spec["session"], "--connect", endpoint, "--mode", "peer",
+            "--out", str(out)]  # fmt: skip
+    env = dict(os.environ, **{LAUNCHER_PID_ENV: str(os.getpid())})  # as the launcher's children
     with zenoh.open(cfg) as router:
         procs = [
-            subprocess.Popen(
-                [sys.executable, "-m", "launch_scripts.benches.floor", n, str(spec_path)],
-                stdout=subprocess.DEVNULL,
-                stderr=log,
-            )
+            subprocess.Popen(argv + ["--id", n], stdout=subprocess.DEVNULL, stderr=log, env=env)
             for n, log in zip(names, logs, strict=True)
         ]
         probe = _cpu_probe(router, spec, names, procs)
@@ -359,20 +350,33 @@ def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = 
     return lat[WARMUP_STEPS:] if len(lat) > 2 * WARMUP_STEPS else lat
 
 
-def main(argv: list[str]) -> None:
-    name, spec_path = argv
-    spec = json.loads(Path(spec_path).read_text())
-    if name == "sim":
-        _sim(spec)
-    elif name == "fusion":
-        _fusion(spec)
-    elif name == "recorder":
-        _recorder(spec)
-    elif name.startswith("robot-"):
-        _robot(spec, int(name.split("-", 1)[1]))
-    else:
+#: the floor's specification (sizes, sweeps, steps), written by :func:`run` into its folder
+SPEC_FILE = "floor_spec.json"
+
+
+def main(config) -> None:
+    """One floor process: ``config.ident`` its name (``sim``, ``fusion``, ``recorder``,
+    ``robot-I``), ``config.out`` the folder of the floor's :data:`SPEC_FILE`; the same process
+    skeleton as a session's (:func:`activesense.runtime.process.run_main`, :class:`Context`)."""
+    from activesense.runtime.process import Context
+
+    name = config.ident
+    spec = json.loads((Path(config.out) / SPEC_FILE).read_text())
+    role = name.split("-", 1)[0]
+    if role not in ("sim", "fusion", "recorder", "robot"):
         raise SystemExit(f"floor: unknown process {name!r}")
+    with Context(role, config) as ctx:
+        if role == "sim":
+            _sim(spec, ctx)
+        elif role == "fusion":
+            _fusion(spec, ctx)
+        elif role == "recorder":
+            _recorder(spec, ctx)
+        else:
+            _robot(spec, int(name.split("-", 1)[1]), ctx)
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    from activesense.runtime.process import run_main
+
+    run_main(main, "ActiveSense transport floor process (activesense bench runtime)")
