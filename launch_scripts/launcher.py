@@ -10,6 +10,18 @@ children's stderr) and prints the summary.
 
 ``--inprocess`` runs the same scenario through the same library calls in this process (no
 Zenoh): the reference a distributed run is held to.
+
+The same as a function, for scripts, benchmarks and tests::
+
+    from launch_scripts.launcher import SessionOptions, run_session
+
+    summary = run_session("default", SessionOptions(steps=20, inprocess=True, quiet=True,
+                                                     overrides={"robots.count": 6}))
+    summary.exit, summary.out, summary.data["cl_rmse"]
+
+:class:`SessionOptions` holds the flags as typed, validated fields (OptionError names the
+field and its value); :func:`run_session` raises ScenarioError / OptionError before any folder
+is made or any process starts, and returns a :class:`Summary`.
 """
 
 from __future__ import annotations

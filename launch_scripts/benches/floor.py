@@ -12,6 +12,12 @@ messages and publishes bytes. Its per-step latency, measured like the session's 
 to every command in), is what the transport and the processes' wake-ups cost by themselves on
 the machine: the part of a step the runtime's own code cannot remove.
 
+Every floor process is built on the session processes' skeleton
+(:func:`activesense.runtime.process.run_main`, :class:`~activesense.runtime.process.Context`,
+:class:`~activesense.runtime.process.ProcessConfig`, as ``agents/robot.py``): the same flags,
+logging, signal handling, death with the launcher, bus (a peer of the router, publishers with
+the same congestion control) and frozen garbage-collector generations.
+
     python -m launch_scripts.benches.floor --scenario S.json --session ID --id NAME \\
         --connect ENDPOINT --mode peer --out DIR   (spawned by :func:`run`)
 """
