@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import time
 
+from activesense.roles import sim
 from activesense.runtime import protocol as pr
-from activesense.runtime import session as ss
 from activesense.runtime.process import Context, ProcessConfig, run_main
 from agents.sim import open_player, player_commands
 
@@ -21,23 +21,23 @@ from agents.sim import open_player, player_commands
 def main(config: ProcessConfig) -> None:
     with Context("sim", config) as ctx:
         scn, sid = ctx.scn, config.session
-        run = ss.mrclam_run(scn)
+        run = sim.recording_of(scn)
         if len(run.times) <= scn.steps:
             raise ValueError(f"the dataset covers {len(run.times) - 1} steps, not {scn.steps}")
         mail, alive, robots = open_player(ctx)
         latency = []
         for k in range(scn.steps):
             t0 = time.perf_counter_ns()
-            ctx.send(pr.k_truth(sid), pr.truth_msg(ss.mrclam_world(run, k)), k)
+            ctx.send(pr.k_truth(sid), pr.truth_msg(sim.recorded_world(run, k)), k)
             for i, s in zip(
-                scn.robot_ids, ss.mrclam_sensing(run, k, scn.robots.count), strict=True
+                scn.robot_ids, sim.recorded_sensing(run, k, scn.robots.count), strict=True
             ):
                 ctx.send(pr.k_odometry(sid, i), pr.odometry_msg(s), k)
                 ctx.send(pr.k_measurements(sid, i), pr.measurements_msg(s), k)
             player_commands(ctx, mail, alive, k, robots)
             latency.append(time.perf_counter_ns() - t0)
             mail.advance(k + 1)
-        ctx.send(pr.k_truth(sid), pr.truth_msg(ss.mrclam_world(run, scn.steps)), scn.steps)
+        ctx.send(pr.k_truth(sid), pr.truth_msg(sim.recorded_world(run, scn.steps)), scn.steps)
         stats = ctx.codec.stats(latency_ns=latency, timeouts=ctx.timeouts)
         ctx.send(pr.k_stats(sid, "sim", 0), stats, scn.steps)
 

@@ -1,8 +1,9 @@
 """One robot: propagates its own pose from odometry, reports to the fusion center, takes its
 turn in the Gauss-Seidel ring (or plans by its role) and commands its next position.
 
-Roles: ``tracker`` (one-step, Algorithm 2 ring), ``multistep`` (Chapter 4 plan, first step),
-``cl`` (drives its circle; localization only), ``formation`` (follower).
+Behaviours (:mod:`activesense.roles.strategies`, by ``robots.role``): ``tracker`` (one-step,
+Algorithm 2 ring), ``multistep`` (Chapter 4 plan, first step), ``cl`` (drives its circle;
+localization only), ``formation`` (leader or follower), ``replay`` (holds).
 
 Faults: every wait has the step's deadline and is cut short when a process it waits on leaves
 (Zenoh liveliness): the robot then holds its position for the step. A robot that fell behind
@@ -19,15 +20,18 @@ import time
 
 import numpy as np
 
+from activesense.roles import ring, robot
+from activesense.roles.fusion import FusionOutput
+from activesense.roles.params import RingParams, RobotParams
+from activesense.roles.robot import OwnFilter
+from activesense.roles.strategies import Belief, strategy_for
+from activesense.roles.warmup import warm_up
 from activesense.runtime import bus as busmod
 from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
-from activesense.runtime import session as ss
 from activesense.runtime.mailbox import restarts
 from activesense.runtime.process import Context, ProcessConfig, run_main
-
-#: how often a wait looks at the liveliness of the processes it waits on, s
-POLL = 0.05
+from activesense.runtime.protocol import POLL
 
 
 class Left(pr.Timeout):
@@ -43,6 +47,7 @@ class Robot:
 
     def __init__(self, ctx: Context, i: int):
         self.ctx, self.scn, self.i, self.sid = ctx, ctx.scn, i, ctx.cfg.session
+        self.ring_params = RingParams.from_scenario(ctx.scn)
         self.mail = pr.Mailbox(ctx.codec)
         self.alive = busmod.AliveSet()
         self.sim, self.fusion = pr.sender(*pr.SIM), pr.sender(*pr.FUSION)
@@ -104,7 +109,7 @@ class Robot:
 
     # -- the ring ---------------------------------------------------------------------------
 
-    def ring(self, out: ss.FusionOutput) -> np.ndarray | None:
+    def ring(self, out: FusionOutput) -> np.ndarray | None:
         """This robot's part of the ring at this step; its final proposal s_i (None: it is not
         in the ring this step)."""
         order = [int(j) for j in out.order]
@@ -113,11 +118,11 @@ class Robot:
             return None
         mm, me = len(order), order.index(i)
         if mm == 1:
-            for turn in ss.ring_run(self.scn, out):
+            for turn in ring.run(self.ring_params, out):
                 self.ctx.send(pr.k_turn(sid, order, turn), pr.proposal_msg(turn), k)
             return turn.s
         if me == 0:
-            turn = ss.ring_step(self.scn, out, None)
+            turn = ring.step(self.ring_params, out, None)
             self.ctx.send(pr.k_turn(sid, order, turn), pr.proposal_msg(turn), k)
             if turn.done:
                 return turn.s
@@ -131,7 +136,7 @@ class Robot:
             if p.done:
                 return p.ss[me]
             if env.sender == pred and p.turn == (me - 1) % mm:
-                turn = ss.ring_step(self.scn, out, pr.turn_of(order[me - 1], p))
+                turn = ring.step(self.ring_params, out, pr.turn_of(order[me - 1], p))
                 self.ctx.send(pr.k_turn(sid, order, turn), pr.proposal_msg(turn), k)
                 if turn.done:
                     return turn.s
@@ -149,20 +154,22 @@ def main(config: ProcessConfig) -> None:
         mail.attach(ctx.bus, pr.k_posterior(sid))
         if scn.target.enabled:
             mail.attach(ctx.bus, pr.k_target(sid))
-        if ss.ring_members(scn):
+        members = RingParams.from_scenario(scn).members
+        if members:
             mail.attach(ctx.bus, pr.k_turns_to(sid, i))
-            for j in set(ss.ring_members(scn)) - {i}:  # the others' final turns
+            for j in set(members) - {i}:  # the others' final turns
                 mail.attach(ctx.bus, pr.k_proposal(sid, j))
         rb.alive.attach(ctx.bus, sid)
-        ss.warm_up(scn, "robot")
-        filt = ss.robot_init(scn, i)
+        warm_up(scn, "robot")
+        rp, strategy = RobotParams.from_scenario(scn), strategy_for(scn)
+        filt = robot.init(rp, i)
         if restarts() > 0:
             filt = rejoin(rb, filt)
         ctx.announce()
-        team = [pr.FUSION] + [("robot", j) for j in ss.ring_members(scn) if j != i]
+        team = [pr.FUSION] + [("robot", j) for j in members if j != i]
         if rb.alive.wait_for(team if rb.k == 0 else [pr.FUSION], scn.startup_timeout):
             ctx.log.warning("not every process of the session is up at the start")
-        follower = ss.follower_init(scn, i) if scn.robots.role == "formation" and i else None
+        local = strategy.init_local(i)  # the behaviour's own filter (a formation follower)
         while rb.k < scn.steps:
             k = rb.k
             try:
@@ -172,14 +179,14 @@ def main(config: ProcessConfig) -> None:
                 if catch_up(rb, exc):
                     continue
                 break
-            filt = ss.robot_propagate(scn, filt, odo.v, odo.omega, odo.dt)
+            filt = robot.propagate(rp, filt, odo.v, odo.omega, odo.dt)
             rb.report = [
                 (pr.k_state(sid, i), pr.state_msg(filt)),
                 (pr.k_robot_meas(sid, i), pr.robot_meas_msg(pr.sensing_of(odo, me_))),
             ]
-            if follower is not None:
-                follower = ss.follower_step(scn, follower, odo.v, odo.omega, odo.dt, me_.rel)
-                rb.report.append((pr.k_relpose(sid, i), pr.relpose_msg(follower)))
+            if local is not None:
+                local = strategy.step_local(local, odo.v, odo.omega, odo.dt, me_.rel)
+                rb.report.append((pr.k_relpose(sid, i), pr.relpose_msg(local)))
             for key, msg in rb.report:
                 ctx.send(key, msg, k)
             post = None
@@ -189,15 +196,16 @@ def main(config: ProcessConfig) -> None:
                     # The belief comes first and carries all the ring needs: the ring runs
                     # while the joint posterior is still on its way.
                     bel = rb.one(m.TargetBelief, rb.fusion)
-                    if scn.robots.role == "tracker" and bel.order.size:
+                    if strategy.uses_ring and bel.order.size:
                         ring_s = rb.ring(pr.output_of(None, bel))
                 if ring_s is not None:
                     # the command needs the belief only: it goes before the posterior is read
-                    cmd = ss.command_of(bel.x_pred, ring_s)
-                else:  # by the role, from the fused estimate (a tracker out of the ring: hold)
+                    belief = Belief(i, k, filt.pose, pr.output_of(None, bel), ring_s, local)
+                else:  # from the fused estimate (a tracker out of the ring: hold)
                     post = rb.one(m.Posterior, rb.fusion)
-                    fused = ss.robot_reset(filt, post.x, post.P, i)
-                    cmd = command(ctx, k, i, fused, pr.output_of(post, bel), follower)
+                    fused = robot.reset(filt, post.x, post.P, i)
+                    belief = Belief(i, k, fused.pose, pr.output_of(post, bel), None, local)
+                cmd = strategy.next_position(belief)
             except pr.Timeout as exc:
                 ctx.timeouts += 1
                 ctx.log.error("step %d: %s; holding position", k, exc)
@@ -209,7 +217,7 @@ def main(config: ProcessConfig) -> None:
                 except pr.Timeout as exc:  # no posterior: Phi keeps accumulating
                     ctx.log.error("step %d: %s; own filter not reset", k, exc)
             if post is not None:
-                filt = ss.robot_reset(filt, post.x, post.P, i)
+                filt = robot.reset(filt, post.x, post.P, i)
             rb.k = k + 1
             mail.advance(rb.k)
         stats = ctx.codec.stats(timeouts=ctx.timeouts)
@@ -234,7 +242,7 @@ def catch_up(rb: Robot, exc: Exception) -> bool:
     return False
 
 
-def rejoin(rb: Robot, filt: ss.OwnFilter) -> ss.OwnFilter:
+def rejoin(rb: Robot, filt: OwnFilter) -> OwnFilter:
     """A restarted robot: its filter from the fusion center's next posterior; it takes part
     from the step after."""
     deadline = time.monotonic() + rb.scn.startup_timeout + rb.scn.step_timeout
@@ -251,22 +259,9 @@ def rejoin(rb: Robot, filt: ss.OwnFilter) -> ss.OwnFilter:
             rb.k = step + 1
             rb.mail.advance(rb.k)
             rb.ctx.log.warning("rejoined from the posterior of step %d", step)
-            return ss.robot_reset(filt, env.msg.x, env.msg.P, rb.i)
+            return robot.reset(filt, env.msg.x, env.msg.P, rb.i)
         time.sleep(POLL)
     raise RuntimeError("restarted, but no posterior of the fusion center came in time")
-
-
-def command(ctx: Context, k: int, i: int, filt: ss.OwnFilter, out, follower=None):
-    """The next position by the robot's role (trackers: from the ring, above)."""
-    scn = ctx.scn
-    role = scn.robots.role
-    if role == "multistep":
-        return ss.multistep_command(scn, i, filt.pose, out.x_post, out.P_post)
-    if role == "cl":
-        return ss.cl_path_command(scn, i, k)
-    if role == "formation":
-        return ss.formation_command(scn, i, k, follower, out.x)
-    return filt.pose[:2]
 
 
 if __name__ == "__main__":

@@ -15,19 +15,20 @@ import time
 
 import numpy as np
 
+from activesense.roles import sim
+from activesense.roles.params import SimParams
+from activesense.roles.warmup import warm_up
 from activesense.runtime import bus as busmod
 from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
-from activesense.runtime import session as ss
 from activesense.runtime.process import Context, ProcessConfig, run_main
+from activesense.runtime.protocol import POLL
 
 
 def expected_members(scn) -> list[tuple[str, str]]:
     return [("robot", str(i)) for i in scn.robot_ids] + [pr.FUSION, pr.RECORDER]
 
 
-#: how often a wait looks at who is up, s
-POLL = 0.05
 #: how long a suspect robot (up, but silent by an earlier deadline) is waited for once the
 #: others' commands are in, s
 SUSPECT_GRACE = 0.2
@@ -83,13 +84,14 @@ def main(config: ProcessConfig) -> None:
         scn, sid = ctx.scn, config.session
         mail = pr.Mailbox(ctx.codec)
         mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "command"))
-        ss.warm_up(scn, "sim")
+        warm_up(scn, "sim")
+        sp = SimParams.from_scenario(scn)
         ctx.announce()
         alive = wait_for_team(ctx)
         robots = {pr.sender("robot", i): i for i in scn.robot_ids}
         suspects: set[str] = set()
         rng = np.random.default_rng(scn.seed)
-        world = ss.sim_init(scn, rng)
+        world = sim.init(sp, rng)
         latency, late = [], 0
         period = 1.0 / scn.rate_hz if scn.rate_hz > 0 else 0.0
         t_start = time.monotonic()
@@ -99,7 +101,7 @@ def main(config: ProcessConfig) -> None:
                 time.sleep(max(0.0, t_start + k * period - time.monotonic()))
             t0 = time.perf_counter_ns()
             ctx.send(pr.k_truth(sid), pr.truth_msg(world), k)
-            for i, s in zip(scn.robot_ids, ss.sim_sense(scn, world, rng), strict=True):
+            for i, s in zip(scn.robot_ids, sim.sense(sp, world, rng), strict=True):
                 ctx.send(pr.k_odometry(sid, i), pr.odometry_msg(s), k)
                 ctx.send(pr.k_measurements(sid, i), pr.measurements_msg(s), k)
             got = wait_commands(mail, alive, k, robots, ctx.deadline(k), suspects)
@@ -109,9 +111,7 @@ def main(config: ProcessConfig) -> None:
                 ctx.log.error("step %d: no command from %s; not waited for until heard from "
                               "again", k, sorted(silent))  # fmt: skip
             suspects = ((suspects | silent) - set(got)) & up_names(alive)
-            world = ss.sim_apply(
-                scn, world, {robots[n]: e.msg.position for n, e in got.items()}, rng
-            )
+            world = sim.apply(sp, world, {robots[n]: e.msg.position for n, e in got.items()}, rng)
             dt_ns = time.perf_counter_ns() - t0
             latency.append(dt_ns)
             if period and dt_ns > period * 1e9:

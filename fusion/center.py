@@ -2,7 +2,7 @@
 
 Per step k it waits for the propagated state and the measurements of every robot that is up
 (Zenoh liveliness; a robot that leaves is dropped from the wait at once, one that comes back
-is waited for from the next step), calls :func:`activesense.runtime.session.fusion_step`,
+is waited for from the next step), calls :func:`activesense.roles.fusion.step`,
 restricts the ring to the robots it heard from, publishes the target belief (posterior at k,
 prior for k+1, ring order and c_i; the ring starts on it), writes its checkpoint, publishes
 the joint posterior, then follows the ring to its end to count the sweeps.
@@ -23,15 +23,18 @@ import os
 import time
 from pathlib import Path
 
+from activesense.roles import fusion, ring
+from activesense.roles.fusion import FusionOutput, FusionState
+from activesense.roles.params import FusionParams
+from activesense.roles.warmup import warm_up
 from activesense.runtime import bus as busmod
 from activesense.runtime import checkpoint as ck
 from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
-from activesense.runtime import session as ss
 from activesense.runtime.mailbox import restarts
 from activesense.runtime.process import Context, ProcessConfig, run_main
+from activesense.runtime.protocol import POLL
 
-POLL = 0.05
 #: how long a suspect (up, but silent by an earlier deadline) is waited for once the others
 #: are in, s: it is heard from again as soon as it answers, and costs at most this a step
 SUSPECT_GRACE = 0.2
@@ -61,7 +64,7 @@ CHECKPOINT_NAME = "fusion.ckpt"
 CHECKPOINT_FSYNC = False
 
 
-def checkpoint_doc(k: int, fs: ss.FusionState, out: ss.FusionOutput) -> dict:
+def checkpoint_doc(k: int, fs: FusionState, out: FusionOutput) -> dict:
     """The checkpoint of step k: the belief and the step's outputs."""
     return {
         "step": int(k),
@@ -77,9 +80,9 @@ def read_checkpoint(path: Path, session: str):
     """(step, FusionState, FusionOutput, sweeps) of the session's checkpoint
     (:class:`activesense.runtime.checkpoint.CheckpointError` when it has none)."""
     k, z, sweeps = ck.read(path, session)
-    fs = ss.FusionState(*(ck.unpack_array(z["fs"][n]) for n in ("x", "P", "tx", "tP")))
+    fs = FusionState(*(ck.unpack_array(z["fs"][n]) for n in ("x", "P", "tx", "tP")))
     o = {n: ck.unpack_array(z["out"][n]) for n in _OUT_FIELDS}
-    out = ss.FusionOutput(
+    out = FusionOutput(
         o["x"], o["P"], int(z["accepted"]), int(z["rejected"]), o["x_post"], o["P_post"],
         o["x_pred"], o["P_pred"], o["order"], o["cs"], float(z["objective0"]),
     )  # fmt: skip
@@ -129,7 +132,7 @@ class Fusion:
             SUSPECT_GRACE,
         )
 
-    def ring_end(self, k: int, out: ss.FusionOutput, deadline: float) -> int:
+    def ring_end(self, k: int, out: FusionOutput, deadline: float) -> int:
         """Sweeps of the ring at k (0: it did not finish: a member left or the deadline)."""
         members = {int(j) for j in out.order}
         last = pr.sender("robot", int(out.order[-1]))
@@ -159,13 +162,14 @@ def main(config: ProcessConfig) -> None:
         mail = fu.mail
         mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "state"))
         mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "measurements"))
-        if ss.ring_members(scn):
+        fp = FusionParams.from_scenario(scn)
+        if fp.ring.members:
             mail.attach(ctx.bus, pr.k_finals(sid))
         fu.alive.attach(ctx.bus, sid)
-        ss.warm_up(scn, "fusion")
+        warm_up(scn, "fusion")
         ckpt = checkpoint_path(config.out)
         checkpointing = getattr(getattr(scn, "respawn", None), "checkpoint", True)
-        fs, sweeps, k = ss.fusion_init(scn), [], 0
+        fs, sweeps, k = fusion.init(fp), [], 0
         restarted = restarts() > 0
         if restarted and ckpt.exists():
             try:
@@ -208,8 +212,8 @@ def main(config: ProcessConfig) -> None:
             fu.suspects = (fu.suspects | silent) - heard
             states = [pr.filter_of(got_s[r].msg) if r in got_s else None for r in fu.robots]
             meas = [pr.meas_of(got_m[r].msg) if r in got_m else None for r in fu.robots]
-            fs, out = ss.fusion_step(scn, fs, states, meas)
-            out = ss.ring_setup(scn, out, heard)
+            fs, out = fusion.step(fp, fs, states, meas)
+            out = ring.setup(fp.ring, out, heard)
             if scn.target.enabled:  # first: the ring starts on it
                 ctx.send(pr.k_target(sid), pr.belief_msg(scn, out), k)
             if saver is not None:

@@ -203,8 +203,8 @@ def with_recording(scn):
     (:class:`activesense.experiments.mrclam.MrclamConfig`), so that both give the same
     estimates on the same data. Loaded once here, not in every process."""
     from activesense.experiments.mrclam import MrclamConfig
+    from activesense.roles import sim
     from activesense.runtime import scenario as scmod
-    from activesense.runtime import session as ss
 
     cfg = MrclamConfig()
     scn = scn.with_overrides(
@@ -220,7 +220,7 @@ def with_recording(scn):
         }
     )
     try:
-        run = ss.mrclam_run(scn)
+        run = sim.recording_of(scn)
     except (FileNotFoundError, ValueError) as exc:
         raise scmod.ScenarioError("dataset", str(exc)) from None
     if len(run.times) <= scn.steps:
@@ -532,12 +532,12 @@ def compile_kernels_once(scn) -> None:
     the processes start (each would otherwise compile the same kernels at the same time)."""
     if _kernels_cached():
         return
-    from activesense.runtime import session as ss
+    from activesense.roles.warmup import warm_up
 
     print("activesense run: compiling the numba kernels (first run here, once) ...",
           file=sys.stderr)  # fmt: skip
     for role in ("sim", "robot"):  # the robot's warm-up runs the fusion step too
-        ss.warm_up(scn, role)
+        warm_up(scn, role)
 
 
 class StepProgress:
@@ -758,7 +758,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     scn_path = scmod.save_json(scn, out / "scenario.json")
     if args.inprocess:
-        from activesense.runtime import inprocess
+        from activesense.roles import inprocess
 
         res = inprocess.run(scn, out)
         report(out, args, {"mode": "inprocess"})

@@ -175,15 +175,18 @@ def run_once(scn) -> dict:
         ``joint`` (steps,) the 3N-dof joint pose; NaN where there is no estimate; ``sweeps``
         the Gauss-Seidel sweeps per step (as ``inprocess.run`` reports them).
     """
-    from activesense.runtime import inprocess
-    from activesense.runtime import session as ss
+    from activesense.roles import fusion, ring, robot, sim
+    from activesense.roles.params import FusionParams, RobotParams, SimParams
+    from activesense.roles.strategies import Belief, strategy_for
 
     if scn.robots.role in ("replay", "formation"):
         raise ValueError(f"role {scn.robots.role!r} is not supported (tracker, cl, multistep)")
+    sp, rp, fp = (X.from_scenario(scn) for X in (SimParams, RobotParams, FusionParams))
+    strategy = strategy_for(scn)
     rng = np.random.default_rng(scn.seed)
-    world = ss.sim_init(scn, rng)
-    filters = [ss.robot_init(scn, i) for i in scn.robot_ids]
-    fs = ss.fusion_init(scn)
+    world = sim.init(sp, rng)
+    filters = [robot.init(rp, i) for i in scn.robot_ids]
+    fs = fusion.init(fp)
     N, T = scn.robots.count, scn.steps
     out = {
         "target": np.full(T, np.nan),
@@ -193,18 +196,20 @@ def run_once(scn) -> dict:
         "sweeps": [],
     }
     for k in range(T):
-        sensing = ss.sim_sense(scn, world, rng)
+        sensing = sim.sense(sp, world, rng)
         filters = [
-            ss.robot_propagate(scn, f, s.v, s.omega, s.dt)
+            robot.propagate(rp, f, s.v, s.omega, s.dt)
             for f, s in zip(filters, sensing, strict=True)
         ]
-        fs, out_f = ss.fusion_step(scn, fs, filters, sensing)
-        filters = [ss.robot_reset(f, out_f.x, out_f.P, i) for i, f in enumerate(filters)]
-        turns = ss.ring_run(scn, out_f)
+        fs, out_f = fusion.step(fp, fs, filters, sensing)
+        filters = [robot.reset(f, out_f.x, out_f.P, i) for i, f in enumerate(filters)]
+        turns = ring.run(fp.ring, out_f)
         if turns:
             out["sweeps"].append(turns[-1].sweep + 1)
         cmds = {
-            i: inprocess._command(scn, k, i, filters[i], out_f, turns, None)  # noqa: SLF001
+            i: strategy.next_position(
+                Belief(i, k, filters[i].pose, out_f, ring.final_proposal(turns, out_f.order, i))
+            )
             for i in scn.robot_ids
         }
         # the estimates at k against the truth at k
@@ -217,7 +222,7 @@ def run_once(scn) -> dict:
             et = np.asarray(out_f.x_post) - world.target
             out["target"][k] = nees(et, out_f.P_post)
             out["target_pos"][k] = nees(et[:2], np.asarray(out_f.P_post)[:2, :2])
-        world = ss.sim_apply(scn, world, cmds, rng)
+        world = sim.apply(sp, world, cmds, rng)
     return out
 
 

@@ -1,12 +1,13 @@
-"""The distributed runtime: the only code that knows the wire.
+"""The distributed runtime: the wire, and only the wire (no numerical formula lives here).
+
+What a step computes is :mod:`activesense.roles` (one module per role: sim, robot, fusion,
+ring, the robots' strategies; :mod:`activesense.roles.inprocess` runs them with no wire),
+whose maths is the numerical packages'. Here:
 
 - :mod:`~activesense.runtime.messages`: every message type, the msgpack codec, validation;
 - :mod:`~activesense.runtime.keys`: every Zenoh key expression;
 - :mod:`~activesense.runtime.bus`: Zenoh session set-up (router, clients), inboxes, liveliness;
 - :mod:`~activesense.runtime.protocol`: the lockstep step protocol (who sends what, the waits);
-- :mod:`~activesense.runtime.session`: the session step library (sim, robot, fusion, ring),
-  called by the processes and by ``--inprocess`` alike; pure numerics, no I/O;
-- :mod:`~activesense.runtime.inprocess`: a whole session in one process, the reference;
 - :mod:`~activesense.runtime.scenario`: scenarios (TOML) as validated frozen dataclasses;
 - :mod:`~activesense.runtime.mcaplog`, :mod:`~activesense.runtime.recorder`,
   :mod:`~activesense.runtime.summary`: session.mcap, its recorder process, reading it back;

@@ -1,8 +1,8 @@
 """The lockstep step protocol: who sends what on which key, and the waits of a step.
 
-Converters between the session library's objects (:mod:`activesense.runtime.session`) and the
-wire messages (:mod:`activesense.runtime.messages`) live here, so that a distributed run and the
-in-process run (:mod:`activesense.runtime.inprocess`) write the very same messages on the very
+Converters between the roles' objects (:mod:`activesense.roles`) and the wire messages
+(:mod:`activesense.runtime.messages`) live here, so that a distributed run and the
+in-process run (:mod:`activesense.roles.inprocess`) write the very same messages on the very
 same keys. :class:`Mailbox` is a process's single inbox: it decodes and validates every sample,
 keeps messages of later steps for later, rejects stale ones, and waits with a deadline (it
 lives in :mod:`activesense.runtime.mailbox`, re-exported here).
@@ -14,12 +14,20 @@ import logging
 
 import numpy as np
 
+from activesense.roles import fusion as _fusion
+from activesense.roles import ring as _ring
+from activesense.roles import robot as _robot
+from activesense.roles import sim as _sim
+from activesense.roles import strategies as _strategies
 from activesense.runtime import keys
 from activesense.runtime import messages as m
-from activesense.runtime import session as ss
 from activesense.runtime.mailbox import Mailbox, Outbox, Timeout
 
-__all__ = ["Mailbox", "Outbox", "Timeout"]
+__all__ = ["POLL", "Mailbox", "Outbox", "Timeout"]
+
+#: how often a process's wait looks at the liveliness of those it waits on (and where the
+#: session is), s
+POLL = 0.05
 
 log = logging.getLogger("activesense.runtime.protocol")
 
@@ -61,7 +69,7 @@ def k_proposal(sid, i):
     return keys.data(sid, "robot", i, "proposal")
 
 
-def k_turn(sid, order, t: ss.Turn) -> str:
+def k_turn(sid, order, t: _ring.Turn) -> str:
     """The key of a ring turn: addressed to the next robot of ``order`` (``robot/<i>/turn-<j>``)
     while the ring goes on, so that a turn wakes only the robot whose turn is next; the final
     turn goes on ``robot/<i>/proposal``, which every ring member and the fusion center hear."""
@@ -89,7 +97,7 @@ def k_relpose(sid, i):
     return keys.data(sid, "robot", i, "relpose")
 
 
-def relpose_msg(f: ss.FollowerFilter) -> m.RelativePose:
+def relpose_msg(f: _strategies.FollowerFilter) -> m.RelativePose:
     return m.RelativePose(x=f.x, P=f.P)
 
 
@@ -110,19 +118,19 @@ def k_stats(sid, role, ident):
 # --------------------------------------------------------------------------------------------
 
 
-def odometry_msg(s: ss.Sensing) -> m.Odometry:
+def odometry_msg(s: _sim.Sensing) -> m.Odometry:
     return m.Odometry(v=s.v, omega=s.omega, dt=s.dt)
 
 
-def measurements_msg(s: ss.Sensing) -> m.Measurements:
+def measurements_msg(s: _sim.Sensing) -> m.Measurements:
     return m.Measurements(rel=s.rel, target=s.target, landmarks=s.landmarks)
 
 
-def sensing_of(odo: m.Odometry, me: m.Measurements | m.RobotMeasurements) -> ss.Sensing:
-    return ss.Sensing(odo.v, odo.omega, odo.dt, me.rel, me.target, me.landmarks)
+def sensing_of(odo: m.Odometry, me: m.Measurements | m.RobotMeasurements) -> _sim.Sensing:
+    return _sim.Sensing(odo.v, odo.omega, odo.dt, me.rel, me.target, me.landmarks)
 
 
-def truth_msg(world: ss.World) -> m.Truth:
+def truth_msg(world: _sim.World) -> m.Truth:
     """Ground truth; robots without one at this step (NaN rows, recorded data) are left out."""
     ok = np.all(np.isfinite(world.poses), axis=1)
     return m.Truth(
@@ -130,24 +138,24 @@ def truth_msg(world: ss.World) -> m.Truth:
     )
 
 
-def state_msg(f: ss.OwnFilter) -> m.RobotState:
+def state_msg(f: _robot.OwnFilter) -> m.RobotState:
     return m.RobotState(pose=f.pose, cov=f.cov, phi=f.phi)
 
 
-def filter_of(msg: m.RobotState) -> ss.OwnFilter:
-    return ss.OwnFilter(msg.pose, msg.cov, msg.phi)
+def filter_of(msg: m.RobotState) -> _robot.OwnFilter:
+    return _robot.OwnFilter(msg.pose, msg.cov, msg.phi)
 
 
-def robot_meas_msg(s: ss.Sensing) -> m.RobotMeasurements:
+def robot_meas_msg(s: _sim.Sensing) -> m.RobotMeasurements:
     return m.RobotMeasurements(rel=s.rel, target=s.target, landmarks=s.landmarks)
 
 
-def meas_of(msg: m.RobotMeasurements) -> ss.Sensing:
+def meas_of(msg: m.RobotMeasurements) -> _sim.Sensing:
     e = np.zeros(0)
-    return ss.Sensing(e, e, e, msg.rel, msg.target, msg.landmarks)
+    return _sim.Sensing(e, e, e, msg.rel, msg.target, msg.landmarks)
 
 
-def posterior_msg(out: ss.FusionOutput) -> m.Posterior:
+def posterior_msg(out: _fusion.FusionOutput) -> m.Posterior:
     return m.Posterior(
         ids=np.arange(len(out.x), dtype=np.int64),
         x=out.x,
@@ -157,7 +165,7 @@ def posterior_msg(out: ss.FusionOutput) -> m.Posterior:
     )
 
 
-def belief_msg(scn, out: ss.FusionOutput) -> m.TargetBelief:
+def belief_msg(scn, out: _fusion.FusionOutput) -> m.TargetBelief:
     return m.TargetBelief(
         x_post=out.x_post,
         P_post=out.P_post,
@@ -171,7 +179,7 @@ def belief_msg(scn, out: ss.FusionOutput) -> m.TargetBelief:
     )
 
 
-def output_of(post: m.Posterior | None, bel: m.TargetBelief | None) -> ss.FusionOutput:
+def output_of(post: m.Posterior | None, bel: m.TargetBelief | None) -> _fusion.FusionOutput:
     """The fusion output a robot needs, rebuilt from the two messages (either may be None:
     the ring needs the belief only)."""
     e1, e2 = np.zeros(0), np.zeros((0, 0))
@@ -180,7 +188,7 @@ def output_of(post: m.Posterior | None, bel: m.TargetBelief | None) -> ss.Fusion
             ids=np.zeros(0, dtype=np.int64), x=np.zeros((0, 3)), P=e2, accepted=0, rejected=0
         )
     if bel is None:
-        return ss.FusionOutput(
+        return _fusion.FusionOutput(
             post.x,
             post.P,
             post.accepted,
@@ -193,7 +201,7 @@ def output_of(post: m.Posterior | None, bel: m.TargetBelief | None) -> ss.Fusion
             np.zeros((0, 2)),
             0.0,
         )
-    return ss.FusionOutput(
+    return _fusion.FusionOutput(
         post.x,
         post.P,
         post.accepted,
@@ -208,7 +216,7 @@ def output_of(post: m.Posterior | None, bel: m.TargetBelief | None) -> ss.Fusion
     )
 
 
-def proposal_msg(t: ss.Turn) -> m.Proposal:
+def proposal_msg(t: _ring.Turn) -> m.Proposal:
     return m.Proposal(
         sweep=t.sweep,
         turn=t.turn,
@@ -220,8 +228,8 @@ def proposal_msg(t: ss.Turn) -> m.Proposal:
     )
 
 
-def turn_of(robot: int, p: m.Proposal) -> ss.Turn:
-    return ss.Turn(robot, p.sweep, p.turn, p.s, p.ss, p.objective, p.prev_objective, p.done)
+def turn_of(robot: int, p: m.Proposal) -> _ring.Turn:
+    return _ring.Turn(robot, p.sweep, p.turn, p.s, p.ss, p.objective, p.prev_objective, p.done)
 
 
 def command_msg(pos) -> m.Command:

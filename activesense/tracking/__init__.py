@@ -4,6 +4,11 @@ Multi-step tracking (Chapter 4) lives in activesense.tracking.multistep (not imp
 """
 
 from activesense.estimation.measurement import Sensor
+from activesense.tracking.conditional import (
+    best_response_scalar,
+    conditional_prior_adj,
+    objective_scalar,
+)
 from activesense.tracking.geometry import project_feasible, theta_arcs, theta_grid
 from activesense.tracking.information import (
     conditional_prior,
@@ -17,8 +22,10 @@ from activesense.tracking.single import case_of, nearest_feasible, optimal_singl
 
 __all__ = [
     "Sensor",
+    "best_response_scalar",
     "case_of",
     "conditional_prior",
+    "conditional_prior_adj",
     "gbes",
     "gdc",
     "gsr",
@@ -27,6 +34,7 @@ __all__ = [
     "nearest_feasible",
     "objective",
     "objective_gradient",
+    "objective_scalar",
     "optimal_single",
     "posterior_cov",
     "project_feasible",

@@ -178,7 +178,7 @@ def main(args: argparse.Namespace) -> int:
     rows.append(
         ["sequential EKF / QR update, N=100", c_seq, c_qr, c_seq / c_qr, w_seq / w_qr, ">= 10x"]
     )
-    # The fusion center's call at runtime team sizes (activesense.runtime.session.fusion_step):
+    # The fusion center's call at runtime team sizes (activesense.roles.fusion.step):
     # all pairs within range, the scenario's noise broadcast, chi2 gate at 0.99.
     for N in (3, 10, 20):
         x = np.c_[rng.uniform(0, 20, (N, 2)), rng.uniform(-np.pi, np.pi, N)].ravel()

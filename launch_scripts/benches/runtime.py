@@ -168,7 +168,7 @@ def _link_rtt(out: Path, n: int = LINK_PINGS) -> dict:
 def _inprocess(scenario, robots, steps, seed):
     import numpy as np
 
-    from activesense.runtime import inprocess
+    from activesense.roles import inprocess
     from activesense.runtime import scenario as scmod
 
     scn = scmod.load(scenario).with_overrides(steps=steps, robots_count=robots, seed=seed)
@@ -268,14 +268,15 @@ def _wake_cost() -> dict:
     just been woken, as every process of a session is at each message."""
     import numpy as np
 
+    from activesense.roles import robot
+    from activesense.roles.params import RobotParams
     from activesense.runtime import messages as m
     from activesense.runtime import protocol as pr
     from activesense.runtime import scenario as scmod
-    from activesense.runtime import session as ss
 
     scn = scmod.load("default")
     codec = m.Codec.for_scenario(scn, "wake", "robot/0")
-    msg = pr.state_msg(ss.robot_init(scn, 0))
+    msg = pr.state_msg(robot.init(RobotParams.from_scenario(scn), 0))
 
     def work():
         codec.decode(codec.encode(msg, 1))

@@ -72,7 +72,7 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
         jsonschema = None
     from mcap.reader import make_reader
 
-    from activesense.runtime import session as ss
+    from activesense.roles.params import RingParams
     from activesense.runtime.summary import by_type, read
 
     rec = read(path)
@@ -91,7 +91,7 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
             f"robot/{i}/command",
             f"robot/{i}/stats",
         }
-    ring = ss.ring_members(scn)
+    ring = list(RingParams.from_scenario(scn).members)
     if len(ring) > 1:  # turns addressed to the next robot; the final one to all
         want |= {f"robot/{j}/turn-{ring[t + 1]}" for t, j in enumerate(ring[:-1])}
         want.add(f"robot/{ring[-1]}/proposal")

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from sessiontools import check_mcap, run_cli
 
+from activesense.roles import sim
 from activesense.runtime import scenario as sc
-from activesense.runtime import session as ss
 from activesense.runtime.summary import by_type, read
 
 DATASET = Path(__file__).resolve().parents[3] / "shared" / "data" / "mrclam" / "Dataset6"
@@ -38,7 +38,7 @@ def test_distributed_mrclam_equals_the_experiment(tmp_path):
         method=scn.cl.method,
     )
     assert cfg == MrclamConfig()  # the launcher gave the scenario the experiment's noise
-    run = ss.mrclam_run(scn)
+    run = sim.recording_of(scn)
     ref = run_filter(run, cfg, "cl-landmarks")
     n_meas = sum(len(run.rel[k]) + len(run.lm[k]) for k in range(1, STEPS))
     assert n_meas > 20  # the compared span does have updates

@@ -247,20 +247,24 @@ def test_runtime_warm_up_compiles_the_cl_kernels():
     code = """
 import numpy as np
 from activesense.cl import _kernel as k
-from activesense.runtime import scenario, session as ss
+from activesense.roles import fusion, robot, sim
+from activesense.roles.params import FusionParams, RobotParams, SimParams
+from activesense.roles.warmup import warm_up
+from activesense.runtime import scenario
 scn = scenario.load("default").with_overrides({"cl.gate_prob": 0.99}, robots_count=5)
 fns = (k.cl_whiten, k.mhqr)
 assert all(not f.signatures for f in fns)
-ss.warm_up(scn, "fusion")
+warm_up(scn, "fusion")
+sp, rp, fp = (X.from_scenario(scn) for X in (SimParams, RobotParams, FusionParams))
 after = [len(f.signatures) for f in fns]
 rng = np.random.default_rng(7)
-world = ss.sim_init(scn, rng)
-fs = ss.fusion_init(scn)
-filters = [ss.robot_init(scn, i) for i in scn.robot_ids]
+world = sim.init(sp, rng)
+fs = fusion.init(fp)
+filters = [robot.init(rp, i) for i in scn.robot_ids]
 one = (np.array([0.1]), np.array([0.01]), np.array([0.1]))
 for _ in range(3):
-    filters = [ss.robot_propagate(scn, f, *one) for f in filters]
-    fs, out = ss.fusion_step(scn, fs, filters, ss.sim_sense(scn, world, rng))
+    filters = [robot.propagate(rp, f, *one) for f in filters]
+    fs, out = fusion.step(fp, fs, filters, sim.sense(sp, world, rng))
     assert out.accepted > 0
 print(after, [len(f.signatures) for f in fns])
 """

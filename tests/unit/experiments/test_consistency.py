@@ -10,13 +10,18 @@ import numpy as np
 import pytest
 
 from activesense.cl import cl_update, jacobian, relative_predict
+from activesense.cl.observations import relative_observations
 from activesense.estimation import ekf
 from activesense.estimation import measurement as meas
 from activesense.estimation.angles import wrap_angle
+from activesense.estimation.consider import target_update
 from activesense.experiments import consistency as cons
-from activesense.runtime import inprocess
+from activesense.roles import fusion, inprocess, robot, sim
+from activesense.roles.fusion import FusionState
+from activesense.roles.params import FusionParams, RobotParams, SimParams, TargetModel
+from activesense.roles.robot import OwnFilter
+from activesense.roles.sim import World
 from activesense.runtime import scenario as sc
-from activesense.runtime import session as ss
 
 
 def _spd(rng, n, scale=1.0):
@@ -100,7 +105,7 @@ def test_an_honest_filter_passes_and_a_lying_one_is_flagged():
 def _joint_prior(scn, rng):
     """A joint prior of [robots (3N); target (4)] with a real robots-target correlation."""
     N = scn.robots.count
-    x = np.array([ss.spawn_pose(scn, i) for i in scn.robot_ids])
+    x = FusionParams.from_scenario(scn).spawn.copy()
     x[:, :2] += 0.1 * rng.standard_normal((N, 2))
     n = 3 * N + 4
     L = 0.05 * rng.standard_normal((n, n))
@@ -142,15 +147,14 @@ def test_target_update_is_the_target_part_of_a_joint_ekf_update():
     x, P, tx = _joint_prior(scn, rng)
     n = 3 * scn.robots.count
     P_RR, C, tP = P[:n, :n], P[:n, n:], P[n:, n:]
-    targets = [
-        meas.measure(tx[:2] + 0.1, x[i, :2], ss.sensor_of(scn, i)) + 0.01 for i in scn.robot_ids
-    ]
-    got_x, got_P, got_C = ss.target_update(scn, tx, tP, x, P_RR, targets, C)
+    sensors = FusionParams.from_scenario(scn).sensors
+    targets = [meas.measure(tx[:2] + 0.1, x[i, :2], sensors[i]) + 0.01 for i in scn.robot_ids]
+    got_x, got_P, got_C = target_update(tx, tP, x, P_RR, targets, sensors, C)
     # reference: one EKF update of the joint state, with the noise's second-order term
     # from finite-difference Hessians
     H_rows, r_rows, R_blocks = [], [], []
     for i, z in enumerate(targets):
-        sensor = ss.sensor_of(scn, i)
+        sensor = sensors[i]
         H = meas.jacobian(tx[:2], x[i, :2], sensor)
         Hf = np.zeros((len(z), n + 4))
         Hf[:, 3 * i : 3 * i + 2] = -H
@@ -182,13 +186,14 @@ def test_fusion_step_carries_the_cross_covariance_like_a_joint_ekf():
     rng = np.random.default_rng(5)
     x, P, tx = _joint_prior(scn, rng)
     N, n = scn.robots.count, 3 * scn.robots.count
-    fs = ss.FusionState(x, P, tx, P[n:, n:])
-    states = [ss.OwnFilter(x[i], P[3 * i : 3 * i + 3, 3 * i : 3 * i + 3]) for i in range(N)]
+    fp = FusionParams.from_scenario(scn)
+    fs = FusionState(x, P, tx, P[n:, n:])
+    states = [OwnFilter(x[i], P[3 * i : 3 * i + 3, 3 * i : 3 * i + 3]) for i in range(N)]
     none = tuple((np.zeros(0),) * 3 for _ in range(N))
-    world = ss.World(0, x + 0.02, np.r_[tx[:2] + 0.2, tx[2:]], none)
-    sensing = ss.sim_sense(scn, world, np.random.default_rng(7))
+    world = World(0, x + 0.02, np.r_[tx[:2] + 0.2, tx[2:]], none)
+    sensing = sim.sense(SimParams.from_scenario(scn), world, np.random.default_rng(7))
     assert all(len(s.rel) == N - 1 and s.target.size for s in sensing)
-    fs2, out = ss.fusion_step(scn, fs, states, sensing)
+    fs2, out = fusion.step(fp, fs, states, sensing)
     # 1. CL: one batch EKF update of the joint state (zero Jacobian on the target)
     pairs = np.array([[i, int(r[0])] for i, s in enumerate(sensing) for r in s.rel])
     z = np.concatenate([s.rel[:, 1:] for s in sensing])
@@ -203,11 +208,12 @@ def test_fusion_step_carries_the_cross_covariance_like_a_joint_ekf():
     # 2. target: the joint update's target part (the previous test checks target_update)
     xR = X[:n].reshape(N, 3)
     targets = [s.target for s in sensing]
-    tx2, tP2, C2 = ss.target_update(scn, X[n:], PX[n:, n:], xR, PX[:n, :n], targets, PX[:n, n:])
+    tx2, tP2, C2 = target_update(X[n:], PX[n:, n:], xR, PX[:n, :n], targets, fp.sensors, PX[:n, n:])
     np.testing.assert_allclose(out.x_post, tx2, atol=1e-8)
     np.testing.assert_allclose(out.P_post, tP2, atol=1e-8)
     # 3. prediction: P_RT <- P_RT Phi^T, kept in the fusion state for the next step
-    Phi, Q = ss.target_model(scn)
+    model = TargetModel.of(scn.target.model, scn.dt, scn.target.q)
+    Phi, Q = model.Phi, model.Q
     np.testing.assert_allclose(out.x_pred, Phi @ tx2, atol=1e-8)
     np.testing.assert_allclose(fs2.P[:n, n:], C2 @ Phi.T, atol=1e-8)
     np.testing.assert_allclose(fs2.P[n:, n:], Phi @ tP2 @ Phi.T + Q, atol=1e-8)
@@ -216,27 +222,30 @@ def test_fusion_step_carries_the_cross_covariance_like_a_joint_ekf():
 
 def test_two_robots_on_top_of_each_other_are_not_linearized():
     scn = sc.load("default")
-    x = np.array([ss.spawn_pose(scn, i) for i in scn.robot_ids])
+    x = FusionParams.from_scenario(scn).spawn.copy()
+    s_r, s_b = scn.cl.sigma_range, scn.cl.sigma_bearing
     x[1, :2] = x[0, :2] + [0.1, 0.0]  # 0.1 m < 3 sigma_range = 0.15 m
     rels = [np.array([[1, 0.1, 0.0], [2, 10.0, 0.1]]), np.zeros((0, 3)), np.zeros((0, 3))]
-    obs, skipped = ss._relative_observations(scn, rels, x)  # noqa: SLF001
+    obs, skipped = relative_observations(rels, s_r, s_b, x)
     assert skipped == 1 and obs.pairs.tolist() == [[0, 2]]
     x[1, :2] = x[0, :2] + [0.2, 0.0]
-    obs, skipped = ss._relative_observations(scn, rels, x)  # noqa: SLF001
+    obs, skipped = relative_observations(rels, s_r, s_b, x)
     assert skipped == 0 and len(obs) == 2
 
 
 def test_cl_update_of_the_session_equals_cl_update_alone_without_a_target():
     """Without a target the fusion state is the robots' alone, as before."""
     scn = sc.load("cl")
-    fs = ss.fusion_init(scn)
+    sp, rp, fp = (X.from_scenario(scn) for X in (SimParams, RobotParams, FusionParams))
+    fs = fusion.init(fp)
     assert fs.P.shape == (12, 12) and fs.tx.size == 0
     rng = np.random.default_rng(2)
-    world = ss.sim_init(scn, rng)
-    sensing = ss.sim_sense(scn, world, rng)
-    states = [ss.robot_init(scn, i) for i in scn.robot_ids]
-    fs2, out = ss.fusion_step(scn, fs, states, sensing)
-    obs, _ = ss._relative_observations(scn, [s.rel for s in sensing])  # noqa: SLF001
+    world = sim.init(sp, rng)
+    sensing = sim.sense(sp, world, rng)
+    states = [robot.init(rp, i) for i in scn.robot_ids]
+    fs2, out = fusion.step(fp, fs, states, sensing)
+    rels = [s.rel for s in sensing]
+    obs, _ = relative_observations(rels, scn.cl.sigma_range, scn.cl.sigma_bearing)
     ref = cl_update(fs.x.ravel(), fs.P, obs, method=scn.cl.method)
     np.testing.assert_allclose(out.x.ravel(), ref.x, atol=1e-12)
     np.testing.assert_allclose(out.P, ref.P, atol=1e-12)

@@ -1,4 +1,4 @@
-"""``activesense run --inprocess``: the same scenario, the same library calls, one process,
+"""``activesense run --inprocess``: the same scenario, the same role functions, one process,
 no Zenoh. The reference a distributed session is held to.
 
 It writes the same messages on the same keys with the same senders as the processes would
@@ -13,9 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from activesense.roles import fusion, ring, robot, sim
+from activesense.roles.params import FusionParams, RobotParams, SimParams
+from activesense.roles.strategies import Belief, strategy_for
+from activesense.roles.warmup import warm_up
 from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
-from activesense.runtime import session as ss
 from activesense.runtime.mcaplog import SessionLog
 from activesense.runtime.scenario import Scenario
 
@@ -55,22 +58,24 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
     R = {i: pr.sender("robot", i) for i in scn.robot_ids}
     try:
         for role in ("sim", "fusion", "robot"):  # as every process does before its clock starts
-            ss.warm_up(scn, role)
+            warm_up(scn, role)
+        sp, rp, fp = (X.from_scenario(scn) for X in (SimParams, RobotParams, FusionParams))
+        strategy = strategy_for(scn)
         rng = np.random.default_rng(scn.seed)
-        replay = ss.mrclam_run(scn) if scn.robots.role == "replay" else None
-        world = ss.sim_init(scn, rng) if replay is None else ss.mrclam_world(replay, 0)
-        filters = [ss.robot_init(scn, i) for i in scn.robot_ids]
-        fs = ss.fusion_init(scn)
-        formation = scn.robots.role == "formation"
-        followers = {i: ss.follower_init(scn, i) for i in scn.robot_ids if formation and i}
+        replay = sim.recording_of(scn) if strategy.recorded else None
+        world = sim.init(sp, rng) if replay is None else sim.recorded_world(replay, 0)
+        filters = [robot.init(rp, i) for i in scn.robot_ids]
+        fs = fusion.init(fp)
+        locals_ = {i: strategy.init_local(i) for i in scn.robot_ids}
+        locals_ = {i: f for i, f in locals_.items() if f is not None}
         latency, sweeps, cpu_ns = [], [], []
         for k in range(scn.steps):
             spent = cpu = 0
             t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
             if replay is None:
-                sensing = ss.sim_sense(scn, world, rng)
+                sensing = sim.sense(sp, world, rng)
             else:
-                sensing = ss.mrclam_sensing(replay, k, scn.robots.count)
+                sensing = sim.recorded_sensing(replay, k, scn.robots.count)
             spent += time.perf_counter_ns() - t0
             cpu += time.thread_time_ns() - c0
             wire.send(SIM, pr.k_truth(sid), pr.truth_msg(world), k)
@@ -79,26 +84,28 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
                 wire.send(SIM, pr.k_measurements(sid, i), pr.measurements_msg(s), k)
             t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
             filters = [
-                ss.robot_propagate(scn, f, s.v, s.omega, s.dt)
+                robot.propagate(rp, f, s.v, s.omega, s.dt)
                 for f, s in zip(filters, sensing, strict=True)
             ]
-            for i, f in followers.items():
+            for i, f in locals_.items():
                 s = sensing[i]
-                followers[i] = ss.follower_step(scn, f, s.v, s.omega, s.dt, s.rel)
+                locals_[i] = strategy.step_local(f, s.v, s.omega, s.dt, s.rel)
             spent += time.perf_counter_ns() - t0
             cpu += time.thread_time_ns() - c0
             for i in scn.robot_ids:
                 wire.send(R[i], pr.k_state(sid, i), pr.state_msg(filters[i]), k)
                 wire.send(R[i], pr.k_robot_meas(sid, i), pr.robot_meas_msg(sensing[i]), k)
-                if i in followers:
-                    wire.send(R[i], pr.k_relpose(sid, i), pr.relpose_msg(followers[i]), k)
+                if i in locals_:
+                    wire.send(R[i], pr.k_relpose(sid, i), pr.relpose_msg(locals_[i]), k)
             t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
-            fs, out_f = ss.fusion_step(scn, fs, filters, sensing)
-            filters = [ss.robot_reset(f, out_f.x, out_f.P, i) for i, f in enumerate(filters)]
-            turns = ss.ring_run(scn, out_f)
+            fs, out_f = fusion.step(fp, fs, filters, sensing)
+            filters = [robot.reset(f, out_f.x, out_f.P, i) for i, f in enumerate(filters)]
+            turns = ring.run(fp.ring, out_f)
             cmds = {}
             for i in scn.robot_ids:
-                cmds[i] = _command(scn, k, i, filters[i], out_f, turns, followers.get(i))
+                s_i = ring.final_proposal(turns, out_f.order, i)
+                belief = Belief(i, k, filters[i].pose, out_f, s_i, locals_.get(i))
+                cmds[i] = strategy.next_position(belief)
             spent += time.perf_counter_ns() - t0
             cpu += time.thread_time_ns() - c0
             if scn.target.enabled:
@@ -113,9 +120,9 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
                 wire.send(R[i], pr.k_command(sid, i), pr.command_msg(cmds[i]), k)
             t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
             if replay is None:
-                world = ss.sim_apply(scn, world, cmds, rng)
+                world = sim.apply(sp, world, cmds, rng)
             else:
-                world = ss.mrclam_world(replay, k + 1)
+                world = sim.recorded_world(replay, k + 1)
             spent += time.perf_counter_ns() - t0
             cpu += time.thread_time_ns() - c0
             latency.append(spent)
@@ -133,17 +140,3 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
     finally:
         if log is not None:
             log.finish()
-
-
-def _command(scn, k, i, filt, out_f, turns, follower) -> np.ndarray:
-    role = scn.robots.role
-    if role == "tracker" and out_f.order.size:
-        me = [int(j) for j in out_f.order].index(i)
-        return ss.command_of(out_f.x_pred, turns[-1].ss[me])
-    if role == "multistep":
-        return ss.multistep_command(scn, i, filt.pose, out_f.x_post, out_f.P_post)
-    if role == "cl":
-        return ss.cl_path_command(scn, i, k)
-    if role == "formation":
-        return ss.formation_command(scn, i, k, follower, out_f.x)
-    return filt.pose[:2]

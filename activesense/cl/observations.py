@@ -1,0 +1,105 @@
+"""The CL update's inputs from the robots' raw measurements of one step.
+
+Each robot reports rows ``[id, range, bearing]`` (another robot, or a landmark of the map);
+these functions stack them, in robot order, into :class:`~activesense.cl.RelativeObservations`
+/ :class:`~activesense.cl.LandmarkObservations` with their noise.
+
+References
+----------
+Dissertation (shared/seed/), Chapter 5, Section 5.3 (relative range and bearing).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from activesense.cl.update import LandmarkObservations, RelativeObservations
+
+#: a robot-to-robot measurement whose predicted range is under this many sigma_range is left
+#: out (see :func:`relative_observations`)
+SHORT_RANGE_SIGMAS = 3.0
+
+
+def _noise(sigma_range: float, sigma_bearing: float, n: int) -> np.ndarray:
+    for name, v in (("sigma_range", sigma_range), ("sigma_bearing", sigma_bearing)):
+        if not (v > 0.0 and np.isfinite(v)):
+            raise ValueError(f"{name} must be positive and finite, got {v!r}")
+    R = np.diag([sigma_range**2, sigma_bearing**2])
+    return np.broadcast_to(R, (n, 2, 2))
+
+
+def relative_observations(rels, sigma_range: float, sigma_bearing: float, x=None):
+    """The robot-to-robot measurements of one step with their noise, and how many were left out.
+
+    With the prior poses ``x``, a measurement whose predicted range is under
+    3 sigma_range is left out: two robots that close (a few centimetres apart, against
+    position errors of centimetres) give a bearing whose first-order linearization claims far
+    more than it knows, and a range the sensor truncates (it reports no negative range), so
+    no Gaussian model of either holds; with them the CL EKF diverged (NEES in the thousands).
+    The rule looks at the prior, not at the measured value, so it selects no noise.
+
+    Parameters
+    ----------
+    rels : sequence of (r_i, 3) ndarray
+        Robot i's measurements ``[j, range (m), bearing (rad)]`` of robots j.
+    sigma_range, sigma_bearing : float
+        Measurement noise std, m and rad.
+    x : (N, 3) ndarray, optional
+        Prior poses (None: no short-range rule).
+
+    Returns
+    -------
+    obs : RelativeObservations or None
+        None when no measurement is left.
+    skipped : int
+        Measurements left out by the short-range rule.
+    """
+    pairs, z = [], []
+    for i, rel in enumerate(rels):
+        for row in rel:
+            pairs.append([i, int(row[0])])
+            z.append([row[1], row[2]])
+    if not pairs:
+        return None, 0
+    pairs = np.array(pairs, dtype=np.int64)
+    z = np.array(z, dtype=float)
+    skipped = 0
+    if x is not None:
+        delta = x[pairs[:, 1], :2] - x[pairs[:, 0], :2]
+        keep = np.hypot(delta[:, 0], delta[:, 1]) >= SHORT_RANGE_SIGMAS * sigma_range
+        skipped = int((~keep).sum())
+        if not keep.any():
+            return None, skipped
+        pairs, z = pairs[keep], z[keep]
+    return RelativeObservations(pairs, z, _noise(sigma_range, sigma_bearing, len(z))), skipped
+
+
+def landmark_observations(lms, sigma_range: float, sigma_bearing: float):
+    """The landmark measurements of one step with their noise.
+
+    Parameters
+    ----------
+    lms : sequence of (l_i, 3) ndarray
+        Robot i's measurements ``[landmark index, range (m), bearing (rad)]``.
+    sigma_range, sigma_bearing : float
+        Measurement noise std, m and rad.
+
+    Returns
+    -------
+    LandmarkObservations or None
+        None when there is no measurement.
+    """
+    robots, idx, z = [], [], []
+    for i, lm in enumerate(lms):
+        for row in lm:
+            robots.append(i)
+            idx.append(int(row[0]))
+            z.append([row[1], row[2]])
+    if not robots:
+        return None
+    return LandmarkObservations(
+        np.array(robots, dtype=np.int64),
+        np.array(idx, dtype=np.int64),
+        np.array(z, dtype=float),
+        _noise(sigma_range, sigma_bearing, len(z)),
+    )

@@ -1,0 +1,304 @@
+"""The fusion center's target estimator: a Schmidt-Kalman (consider) filter of the target
+with the robots' poses as consider states.
+
+The target is measured from the robots' estimated positions, so its error is correlated with
+theirs. The joint covariance of [robots (n_R); target (n_T)] is kept,
+
+    [[P_RR, P_RT],
+     [P_TR, P_TT]],
+
+but only the target is updated by the target measurements (the robots are estimated by the
+cooperative localization alone): the robots are *considered*, not estimated, by this filter.
+Three pieces, each a pure function:
+
+* :func:`second_order_noise` -- the second-order term of a range / bearing innovation
+  covariance;
+* :func:`schmidt_update` (generic) and :func:`target_update` (the stacked target
+  measurements of a team) -- the Schmidt update with the robots-target cross-covariance;
+* :func:`correlated_update` -- the target following a robots-only update (the CL update)
+  through its correlation with them; :func:`propagate_cross` and :func:`predict` carry the
+  cross-covariance through the robots' and the target's propagation.
+
+References
+----------
+Dissertation (shared/seed/), Chapter 3, Eq. (3.19) (the EKF update), Chapter 5 (the CL
+update the target follows). Schmidt-Kalman filter: D. Simon, *Optimal State Estimation*
+(2006), Section 7.4; Stone Soup ``stonesoup/updater/kalman.py``, ``SchmidtKalmanUpdater``.
+Second-order filter: Bar-Shalom, Li and Kirubarajan, *Estimation with Applications to
+Tracking and Navigation* (2001), Section 10.3.3.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from activesense.estimation import ekf
+from activesense.estimation import measurement as meas
+
+
+def second_order_noise(delta, P_delta, rows: tuple) -> np.ndarray:
+    """Second-order term of the innovation covariance of a distance / bearing measurement.
+
+    A measurement h(delta) of the relative position delta = p_target - p_sensor with
+    uncertainty P_delta has, to second order, the innovation covariance
+    H P H^T + R + R2 with
+
+        R2_ab = 1/2 tr(H''_a P_delta H''_b P_delta)
+
+    (the second-order EKF; exact for a quadratic h and Gaussian delta), H''_a the Hessian of
+    component a: of ||delta|| (range) and of atan2(dy, dx) (bearing). The Hessians grow as
+    1/d (range) and 1/d^2 (bearing): far away R2 vanishes, at a range comparable to the
+    position uncertainty it dominates, which is where the first-order EKF turns
+    overconfident.
+
+    Parameters
+    ----------
+    delta : (2,) array_like
+        Predicted relative position (global frame, m), nonzero.
+    P_delta : (2, 2) array_like
+        Its covariance, m^2.
+    rows : tuple of str
+        The measurement's components in order, "range" and/or "bearing".
+
+    Returns
+    -------
+    (len(rows), len(rows)) ndarray
+        R2, in the measurement's units (m^2, m rad, rad^2).
+
+    References
+    ----------
+    Bar-Shalom, Li and Kirubarajan (2001), Section 10.3.3 (second-order filter).
+    """
+    dx, dy = float(delta[0]), float(delta[1])
+    (p11, p12), (p21, p22) = np.asarray(P_delta, dtype=float).tolist()
+    r2 = dx * dx + dy * dy
+    if not (r2 > 0.0 and math.isfinite(r2)):
+        raise ValueError(f"delta must be finite and nonzero, got {delta!r}")
+    xy, dd = dx * dy, dy * dy - dx * dx
+    r3, r4 = r2 * math.sqrt(r2), r2 * r2
+    hess = {  # of ||delta|| and of atan2(dy, dx), as (h11, h12, h22)
+        "range": (dy * dy / r3, -xy / r3, dx * dx / r3),
+        "bearing": (2.0 * xy / r4, dd / r4, -2.0 * xy / r4),
+    }
+    HP = []  # H'' P_delta, row-major 2 x 2; plain floats (called per robot per step)
+    for name in rows:
+        if name not in hess:
+            raise ValueError(f"rows must name 'range' or 'bearing', got {name!r}")
+        h11, h12, h22 = hess[name]
+        HP.append(
+            (
+                h11 * p11 + h12 * p21,
+                h11 * p12 + h12 * p22,
+                h12 * p11 + h22 * p21,
+                h12 * p12 + h22 * p22,
+            )
+        )
+    k = len(rows)
+    out = np.empty((k, k))
+    for a in range(k):
+        A = HP[a]
+        for b in range(k):
+            B = HP[b]  # tr(A B) = A11 B11 + A12 B21 + A21 B12 + A22 B22
+            out[a, b] = 0.5 * (A[0] * B[0] + A[1] * B[2] + A[2] * B[1] + A[3] * B[3])
+    return out
+
+
+def schmidt_update(x, P, P_cx, P_cc, r, H_x, H_c, R):
+    """Schmidt-Kalman (consider) update: x is estimated, the consider states c are not.
+
+    With the joint covariance [[P_cc, P_cx], [P_xc, P]] and a measurement whose innovation
+    r ~ H_x e_x + H_c e_c + v, v ~ N(0, R):
+
+        S    = H_x P H_x^T + H_x P_xc H_c^T + H_c P_cx H_x^T + H_c P_cc H_c^T + R,
+        K    = (P H_x^T + P_xc H_c^T) S^-1,
+        x+   = x + K r,
+        P+   = P - K S K^T,
+        P_cx+ = P_cx - (P_cx H_x^T + P_cc H_c^T) K^T,
+
+    and P_cc unchanged: the optimal gain of x with the gain of c held at zero (the joint
+    Joseph-form update with K_c = 0).
+
+    Parameters
+    ----------
+    x : (n,) ndarray
+        Estimated state's prior mean.
+    P : (n, n) ndarray
+        Its covariance.
+    P_cx : (n_c, n) ndarray
+        Cross-covariance of the consider states with x.
+    P_cc : (n_c, n_c) ndarray
+        Consider states' covariance.
+    r : (m,) ndarray
+        Innovation z - h(x, c) (angles wrapped).
+    H_x : (m, n) ndarray
+        Jacobian of h with respect to x.
+    H_c : (m, n_c) ndarray
+        Jacobian of h with respect to c.
+    R : (m, m) ndarray
+        Measurement-noise covariance.
+
+    Returns
+    -------
+    x : (n,) ndarray
+    P : (n, n) ndarray
+        Symmetrized.
+    P_cx : (n_c, n) ndarray
+
+    References
+    ----------
+    D. Simon, *Optimal State Estimation* (2006), Section 7.4; Stone Soup
+    ``SchmidtKalmanUpdater``.
+    """
+    PH_x = P @ H_x.T + P_cx.T @ H_c.T  # cov(e_x, r)
+    PH_c = P_cx @ H_x.T + P_cc @ H_c.T  # cov(e_c, r)
+    S = H_x @ PH_x + H_c @ PH_c + R
+    S = 0.5 * (S + S.T)
+    K = np.linalg.solve(S, PH_x.T).T  # K = cov(e_x, r) S^-1
+    x = x + K @ r
+    P = P - K @ S @ K.T
+    P_cx = P_cx - PH_c @ K.T
+    return x, 0.5 * (P + P.T), P_cx
+
+
+def target_update(tx, tP, robot_x, robot_P, targets, sensors, cross=None):
+    """Schmidt update of the target with every robot's target measurement, stacked.
+
+    Robot i measures z_i = h(p_T - p_i) + v_i from its fused position p_i, so the innovation
+    r_i = z_i - h(x_T, p_i) ~ H e_T - H e_Ri + v_i: H_T = [H, 0] on the target, H_R = -H on
+    robot i's position (:func:`schmidt_update` with the robots as consider states). Each
+    measurement's noise is R_i + R2_i, R2_i the :func:`second_order_noise` of the relative
+    position, whose covariance is P_TT,pp + P_ii,pp - P_iT,pp - P_Ti,pp.
+
+    Parameters
+    ----------
+    tx : (n_T,) ndarray
+        Target prior mean (position first).
+    tP : (n_T, n_T) ndarray
+        Target prior covariance P_TT.
+    robot_x : (N, 3) ndarray
+        Fused robot poses.
+    robot_P : (3N, 3N) ndarray
+        Their joint covariance P_RR.
+    targets : sequence of (m_i,) ndarray, length N
+        Robot i's target measurement (size 0: none).
+    sensors : sequence of Sensor, length N
+        Robot i's target sensor.
+    cross : (3N, n_T) ndarray, optional
+        P_RT (None: zero, the target independent of the robots).
+
+    Returns
+    -------
+    tx : (n_T,) ndarray
+    tP : (n_T, n_T) ndarray
+    cross : (3N, n_T) ndarray
+        The updated P_RT (a new array).
+
+    References
+    ----------
+    Chapter 3, Eq. (3.19); D. Simon (2006), Section 7.4.
+    """
+    n_R = robot_P.shape[0]
+    C = np.zeros((n_R, tx.size)) if cross is None else np.asarray(cross, dtype=float)
+    HT, HR, rs, Rs = [], [], [], []
+    for i, z in enumerate(targets):
+        if z.size == 0:
+            continue
+        sensor = sensors[i]
+        ps = robot_x[i, :2]
+        if np.hypot(*(tx[:2] - ps)) < 1e-9:
+            continue
+        H = meas.jacobian(tx[:2], ps, sensor)
+        Ht = np.zeros((H.shape[0], tx.size))
+        Ht[:, :2] = H
+        Hr = np.zeros((H.shape[0], n_R))
+        Hr[:, 3 * i : 3 * i + 2] = -H
+        HT.append(Ht)
+        HR.append(Hr)
+        # second-order term for the relative position's uncertainty (the robots stop at
+        # rho = 1 m from a target known to tens of centimetres: bearing is curved there)
+        a, b = slice(0, 2), slice(3 * i, 3 * i + 2)
+        P_d = tP[a, a] + robot_P[b, b] - C[b, a] - C[b, a].T
+        rows = ("range",) * sensor.kappa_d + ("bearing",) * sensor.kappa_theta
+        R2 = second_order_noise(tx[:2] - ps, P_d, rows)
+        Rs.append(meas.noise_cov(sensor) + R2)
+        rs.append(meas.residual(z, meas.measure(tx[:2], ps, sensor), sensor))
+    if not HT:
+        return tx, tP, C
+    H_T, H_R, r = np.vstack(HT), np.vstack(HR), np.concatenate(rs)
+    R = np.zeros((len(r), len(r)))
+    j = 0
+    for Ri in Rs:
+        R[j : j + len(Ri), j : j + len(Ri)] = Ri
+        j += len(Ri)
+    return schmidt_update(tx, tP, C, robot_P, r, H_T, H_R, R)
+
+
+def correlated_update(tx, tP, cross, P_prior, P_post, dx):
+    """The target after a robots-only update (the CL update), through its correlation.
+
+    A measurement of the robots alone leaves p(T | R) unchanged, so with
+    A = P_TR P_RR^-1 (P_RR the robots' prior covariance):
+
+        x_T += A dx,   P_TT += A (P_RR^+ - P_RR) A^T,   P_TR = A P_RR^+,
+
+    dx = x_R^+ - x_R the robots' update: the target part of the joint Gaussian update.
+
+    Parameters
+    ----------
+    tx : (n_T,) ndarray
+    tP : (n_T, n_T) ndarray
+    cross : (n_R, n_T) ndarray
+        P_RT before the update.
+    P_prior : (n_R, n_R) ndarray
+        P_RR before the update.
+    P_post : (n_R, n_R) ndarray
+        P_RR^+ after it.
+    dx : (n_R,) ndarray
+        x_R^+ - x_R (angles wrapped).
+
+    Returns
+    -------
+    tx, tP, cross : the target's mean, covariance (symmetrized) and the new P_RT.
+
+    References
+    ----------
+    Chapter 5 (the CL update); the conditional Gaussian, e.g. D. Simon (2006), Section 7.4.
+    """
+    At = np.linalg.solve(P_prior, cross)  # A^T = P_RR^-1 P_RT
+    tx = tx + At.T @ dx
+    tP = tP - cross.T @ At + At.T @ P_post @ At
+    return tx, 0.5 * (tP + tP.T), P_post @ At
+
+
+def propagate_cross(cross, Phis):
+    """P_RT through the robots' propagation: P_iT <- Phi_i P_iT for each robot's block.
+
+    Parameters
+    ----------
+    cross : (3N, n_T) ndarray
+    Phis : (N, 3, 3) ndarray
+        Each robot's state transition since the last update.
+
+    Returns
+    -------
+    (3N, n_T) ndarray
+    """
+    N = len(Phis)
+    n_T = cross.shape[1]
+    return (Phis @ cross.reshape(N, 3, n_T)).reshape(3 * N, n_T)
+
+
+def predict(tx, tP, cross, Phi, Q):
+    """The target's prediction with its cross-covariance: x = Phi x, P = Phi P Phi^T + Q
+    (Eqs. 3.3-3.4), P_RT <- P_RT Phi^T.
+
+    Returns
+    -------
+    x_pred : (n_T,) ndarray
+    P_pred : (n_T, n_T) ndarray
+    cross : (n_R, n_T) ndarray
+    """
+    x_pred, P_pred = ekf.predict(tx, tP, Phi, Q)
+    return x_pred, P_pred, cross @ Phi.T

@@ -1,0 +1,176 @@
+"""The Gauss-Seidel ring of one step (step 4 of a step k): one robot's turn (Algorithm 2,
+Eqs. 3.81-3.82), the stop rule, and a whole ring played in one process.
+
+The turn's maths is :mod:`activesense.tracking.conditional` (its fast path) or the validated
+library calls :func:`activesense.tracking.conditional_prior` / :func:`~activesense.tracking.
+optimal_single` off that path; this module only sequences the turns.
+
+References
+----------
+Dissertation (shared/seed/), Chapter 3 (Algorithm 2, Eqs. 3.26, 3.81-3.82).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from activesense.roles.params import RingParams
+from activesense.tracking import conditional as cond
+
+
+@dataclass(frozen=True)
+class Turn:
+    """One ring turn as the wire carries it (a :class:`~activesense.runtime.messages.Proposal`)."""
+
+    robot: int
+    sweep: int
+    turn: int
+    s: np.ndarray
+    ss: np.ndarray
+    objective: float
+    prev_objective: float
+    done: bool
+
+
+def _weights(p: RingParams, order):
+    """(a, b) of the robots ``order`` (None: an id outside the ring's robots)."""
+    a_id, b_id = p.info_d, p.info_theta
+    if not all(0 <= j < len(a_id) for j in order):
+        return None
+    return [a_id[j] for j in order], [b_id[j] for j in order]
+
+
+def objective(p: RingParams, P_pred: np.ndarray, ss: np.ndarray, order=None) -> float:
+    """Trace of the posterior position covariance with relative positions ``ss`` of the ring's
+    robots ``order`` (robot ids; default every member), Eq. (3.26)."""
+    order = list(p.members) if order is None else [int(j) for j in order]
+    w = _weights(p, order)
+    fast = None if w is None else cond.objective_scalar(P_pred, ss, *w)
+    if fast is not None:
+        return fast
+    from activesense.tracking import objective as trace_objective
+
+    return float(trace_objective(P_pred[:2, :2], ss, p.sensors_in(order)))
+
+
+def turn(
+    p: RingParams,
+    P_pred: np.ndarray,
+    cs: np.ndarray,
+    ss: np.ndarray,
+    t: int,
+    evaluate=True,
+    order=None,
+):
+    """Turn t of the ring: robot order[t] solves Eq. (3.81) on P_i of Eq. (3.82).
+
+    Parameters
+    ----------
+    P_pred : (4, 4) ndarray
+        Target prior covariance for k+1.
+    cs : (m, 2) ndarray
+        c_j = p_S_j(k) - p_T(k+1|k) of every ring robot (ring order).
+    ss : (m, 2) ndarray
+        Every ring robot's latest proposal (ring order; s^(0) = c).
+    t : int
+        Whose turn.
+    evaluate : bool
+        Evaluate the objective (only the stop rule needs it, at a sweep's last turn).
+    order : sequence of int, optional
+        The ring's robots (ids, ring order); default every member.
+
+    Returns
+    -------
+    s : (2,) ndarray
+        The new proposal s_t.
+    ss : (m, 2) ndarray
+        The proposals with s_t replaced.
+    obj : float or None
+        The objective with the new proposals (None unless ``evaluate``).
+    """
+    order = list(p.members) if order is None else [int(j) for j in order]
+    w = _weights(p, order)
+    ok_c = cs.ndim == 2 and cs.shape[1] == 2 and 0 <= t < len(cs)
+    s = None
+    if w is not None and ok_c:
+        s = cond.best_response_scalar(P_pred, ss, cs[t], t, p.r, p.rho, *w)
+    if s is None:  # off the fast path: the library's validated calls (they raise on bad input)
+        from activesense.tracking import conditional_prior, optimal_single
+
+        sensors = p.sensors_in(order)
+        others = [j for j in range(len(order)) if j != t]
+        P_i = conditional_prior(
+            P_pred[:2, :2], ss[others].reshape(-1, 2), [sensors[j] for j in others]
+        )
+        s = np.asarray(optimal_single(P_i, cs[t], p.r, p.rho, sensors[t]), dtype=float)
+    ss = ss.copy()
+    ss[t] = s
+    return s, ss, (objective(p, P_pred, ss, order) if evaluate else None)
+
+
+def done(p: RingParams, sweep: int, t: int, m: int, prev_obj: float, obj: float) -> bool:
+    """Does the ring stop after turn t of ``sweep``? Only at a sweep's end: max sweeps or a
+    relative change under rtol (the library's own stop rule, shared with ``tracking.gsr``)."""
+    from activesense.tracking import gsr_converged
+
+    if t != m - 1:
+        return False
+    if sweep + 1 >= p.max_sweeps:
+        return True
+    return bool(gsr_converged(prev_obj, obj, p.rtol))
+
+
+def setup(p: RingParams, out, present):
+    """``out`` (a :class:`~activesense.roles.fusion.FusionOutput`) with the ring restricted
+    to the robots ``present`` (ids; those the fusion center heard from and sees alive), in
+    ring order: order, c_i and the initial objective."""
+    order = [int(j) for j in out.order]
+    keep = [t for t, j in enumerate(order) if j in set(int(q) for q in present)]
+    if len(keep) == len(order):
+        return out
+    new_order = np.array([order[t] for t in keep], dtype=np.int64)
+    cs = out.cs[keep] if len(out.cs) == len(order) else np.zeros((0, 2))
+    obj0 = objective(p, out.P_pred, cs, new_order) if len(keep) else 0.0
+    return dataclasses.replace(out, order=new_order, cs=cs, objective0=obj0)
+
+
+def step(p: RingParams, out, last: Turn | None) -> Turn:
+    """The turn that follows ``last`` (None: the first turn of the step) on the fusion
+    output ``out``."""
+    m = len(out.order)
+    if last is None:
+        sweep, t, ss, prev = 0, 0, out.cs, out.objective0
+    elif last.turn == m - 1:
+        sweep, t, ss, prev = last.sweep + 1, 0, last.ss, last.objective
+    else:
+        sweep, t, ss, prev = last.sweep, last.turn + 1, last.ss, last.prev_objective
+    last_turn = t == m - 1
+    s, ss, obj = turn(p, out.P_pred, out.cs, ss, t, last_turn, out.order)
+    if not last_turn:
+        obj = prev  # evaluated once per sweep, at its end (all the stop rule needs)
+    stop = done(p, sweep, t, m, prev, obj)
+    return Turn(int(out.order[t]), sweep, t, s, ss, obj, prev, stop)
+
+
+def run(p: RingParams, out) -> list[Turn]:
+    """The whole ring of one step, in one process (the in-process reference)."""
+    turns: list[Turn] = []
+    if len(out.order) == 0:
+        return turns
+    last = None
+    while True:
+        last = step(p, out, last)
+        turns.append(last)
+        if last.done:
+            return turns
+
+
+def final_proposal(turns: list[Turn], order, i: int):
+    """Robot i's final proposal s_i of a played ring (None: not in it, or no ring)."""
+    order = [int(j) for j in order]
+    if not turns or i not in order:
+        return None
+    return turns[-1].ss[order.index(i)]

@@ -1,0 +1,188 @@
+"""The simulator's step: ground truth, odometry and measurements (step 1 and the end of a step
+k, ARCHITECTURE.md "Processes of one session"), and a recorded run played in its place.
+
+Randomness is the sim's alone: one ``numpy.random.Generator``, drawn in robot-id order, never
+in message-arrival order. Pure functions: state in, new state out.
+
+References
+----------
+Dissertation (shared/seed/): Chapter 3 (target model, sensors), Chapter 5 (robots, odometry,
+relative measurements).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from activesense.estimation import measurement as meas
+from activesense.estimation import planar
+from activesense.estimation.angles import wrap_angle, wrap_scalar
+from activesense.roles.params import SimParams
+
+
+@dataclass(frozen=True)
+class World:
+    """Ground truth at step k and the odometry of the motion k-1 -> k."""
+
+    k: int
+    poses: np.ndarray  # (N, 3)
+    target: np.ndarray  # (4,) or (0,)
+    odometry: tuple = ()  # per robot: (v (n,), omega (n,), dt (n,))
+
+
+@dataclass(frozen=True)
+class Sensing:
+    """What robot i's hardware delivers at step k."""
+
+    v: np.ndarray
+    omega: np.ndarray
+    dt: np.ndarray
+    rel: np.ndarray  # (r, 3) [id, range, bearing]
+    target: np.ndarray  # (m,)
+    landmarks: np.ndarray  # (l, 3)
+
+
+def _no_odometry() -> tuple:
+    e = np.zeros(0)
+    return (e, e, e)
+
+
+def init(p: SimParams, rng: np.random.Generator) -> World:
+    """Truth at k = 0: spawn poses and target x0, perturbed by the initial uncertainty."""
+    sig = p.pose_sigma0
+    poses = np.array([p.spawn[i] + sig * rng.standard_normal(3) for i in range(p.count)])
+    poses[:, 2] = wrap_angle(poses[:, 2])
+    if p.target_enabled:
+        target = p.target_x0 + p.target_sigma0 * rng.standard_normal(4)
+        if p.target.static:
+            target[2:] = 0.0
+    else:
+        target = np.zeros(0)
+    return World(0, poses, target, tuple(_no_odometry() for _ in range(p.count)))
+
+
+def sense(p: SimParams, world: World, rng: np.random.Generator) -> list[Sensing]:
+    """Every robot's odometry (k-1 -> k) and noisy measurements at k, robot-id order."""
+    out = []
+    P = world.poses
+    rows = P.tolist()  # plain floats: the pair loop is O(N^2) scalar work
+    rng_max, s_r, s_b = p.cl_range, p.sigma_range, p.sigma_bearing
+    normal = rng.standard_normal
+    ids = range(p.count)
+    for i in ids:
+        rel = []
+        if p.cl_enabled:
+            for j in ids:
+                if j == i:
+                    continue
+                dist, brg0 = planar.range_bearing(rows[i], rows[j])
+                if dist > rng_max or dist < 1e-9:
+                    continue
+                rng_m = dist + s_r * normal()
+                brg = wrap_scalar(brg0 + s_b * normal())
+                if rng_m > 0.0:  # a range sensor reports no negative range
+                    rel.append([j, rng_m, brg])
+        z_t = np.zeros(0)
+        if world.target.size:
+            sensor = p.sensors[i]
+            d = world.target[:2] - P[i, :2]
+            dist = math.hypot(d[0], d[1])
+            if 1e-9 < dist <= p.target_range:
+                z = meas.measure(world.target[:2], P[i, :2], sensor)
+                z = z + np.sqrt(np.diag(meas.noise_cov(sensor))) * rng.standard_normal(z.size)
+                if sensor.kappa_theta:
+                    z[-1] = wrap_angle(z[-1])
+                z_t = z
+        v, w, dt = world.odometry[i]
+        out.append(
+            Sensing(
+                v=v,
+                omega=w,
+                dt=dt,
+                rel=np.array(rel, dtype=float).reshape(-1, 3),
+                target=z_t,
+                landmarks=np.zeros((0, 3)),
+            )
+        )
+    return out
+
+
+def apply(
+    p: SimParams, world: World, commands: dict[int, np.ndarray], rng: np.random.Generator
+) -> World:
+    """Move the truth from k to k+1 under the commands (a missing command: stay) with noise.
+
+    True velocities = commanded + N(0, motion_noise^2); odometry = true + N(0, odo_cov).
+    """
+    n = p.ticks
+    tick = p.dt / n
+    poses = []
+    odo = []
+    sv, sw, mn = p.sigma_v, p.sigma_omega, p.motion_noise
+    for i in range(p.count):
+        pose = world.poses[i]
+        goal = commands.get(i)
+        v_c, w_c = planar.drive(pose, pose[:2] if goal is None else goal, p.v_max, p.dt, n)
+        v_t = v_c + mn * rng.standard_normal(n)
+        w_t = w_c + mn * rng.standard_normal(n)
+        for j in range(n):
+            pose = planar.unicycle(pose, v_t[j], w_t[j], tick)
+        poses.append(pose)
+        odo.append(
+            (v_t + sv * rng.standard_normal(n), w_t + sw * rng.standard_normal(n), np.full(n, tick))
+        )
+    target = world.target
+    if target.size:
+        model = p.target
+        target = model.Phi @ target
+        if not model.static:
+            target = target + model.Lq @ rng.standard_normal(4)
+    return World(world.k + 1, np.array(poses), target, tuple(odo))
+
+
+# -- a recorded run (MR.CLAM) in the simulator's place ---------------------------------------
+
+
+def load_recording(dataset: str, count: int, dt: float, steps: int):
+    """The MR.CLAM dataset ``dataset`` of ``count`` robots on a step grid of ``dt`` (s),
+    covering ``steps`` steps."""
+    from activesense.datasets import align, load_mrclam
+
+    data = load_mrclam(dataset, n_robots=count)
+    return align(data, dt=dt, duration=(steps + 0.5) * dt)
+
+
+def recording_of(scn):
+    """:func:`load_recording` of the scenario's dataset."""
+    return load_recording(scn.dataset, scn.robots.count, scn.dt, scn.steps)
+
+
+def recorded_sensing(run, k: int, n: int) -> list[Sensing]:
+    """What each robot's hardware delivered over step k of a recorded run (odometry pieces,
+    robot and landmark measurements); nothing at k = 0, where the filters start."""
+    out = []
+    for i in range(n):
+        seg = run.segments[k][i] if k else np.zeros((0, 3))
+        rel = run.rel[k] if k else np.zeros((0, 4))
+        lm = run.lm[k] if k else np.zeros((0, 4))
+        mine = rel[:, 0] == i
+        mine_lm = lm[:, 0] == i
+        out.append(
+            Sensing(
+                v=seg[:, 0].copy(),
+                omega=seg[:, 1].copy(),
+                dt=seg[:, 2].copy(),
+                rel=np.c_[rel[mine, 1], rel[mine, 2:4]].reshape(-1, 3),
+                target=np.zeros(0),
+                landmarks=np.c_[lm[mine_lm, 1], lm[mine_lm, 2:4]].reshape(-1, 3),
+            )
+        )
+    return out
+
+
+def recorded_world(run, k: int) -> World:
+    """Ground truth at step k (robots outside their ground-truth span left out: NaN rows)."""
+    return World(k, run.truth[k], np.zeros(0))

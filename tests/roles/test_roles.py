@@ -1,0 +1,97 @@
+"""The roles: the ring is Algorithm 2 as the tracking library implements it, every robot
+behaviour is reached through the strategy registry, and the in-process run is deterministic."""
+
+import numpy as np
+import pytest
+
+from activesense.roles import fusion, inprocess, ring, robot, sim
+from activesense.roles.params import FusionParams, RingParams, RobotParams, SimParams
+from activesense.roles.strategies import STRATEGIES, Belief, strategy_class, strategy_for
+from activesense.runtime import scenario as sc
+from activesense.tracking import gsr
+
+
+def _fusion_output(scn, seed):
+    sp, rp, fp = (X.from_scenario(scn) for X in (SimParams, RobotParams, FusionParams))
+    rng = np.random.default_rng(seed)
+    world = sim.init(sp, rng)
+    sensing = sim.sense(sp, world, rng)
+    filters = [
+        robot.propagate(rp, robot.init(rp, i), s.v, s.omega, s.dt)
+        for i, s in zip(scn.robot_ids, sensing, strict=True)
+    ]
+    return fusion.step(fp, fusion.init(fp), filters, sensing)[1]
+
+
+@pytest.mark.parametrize("robots", [1, 3, 6])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_turn_by_turn_ring_equals_the_library_gsr(robots, seed):
+    scn = sc.load("default").with_overrides(robots_count=robots)
+    out = _fusion_output(scn, seed)
+    rp = RingParams.from_scenario(scn)
+    turns = ring.run(rp, out)
+    sensors = rp.sensors_in(out.order)
+    ps, info = gsr(
+        out.P_pred[:2, :2],
+        out.cs,
+        scn.robots.v_max * scn.dt,
+        scn.robots.rho,
+        sensors,
+        max_sweeps=scn.ring.max_sweeps,
+        rtol=scn.ring.rtol,
+        return_info=True,
+    )
+    assert turns[-1].done and turns[-1].sweep + 1 == info["sweeps"]
+    assert len(turns) == info["sweeps"] * robots
+    np.testing.assert_allclose(turns[-1].ss, ps, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(turns[-1].objective, info["objectives"][-1], rtol=1e-9)
+
+
+def test_ring_setup_keeps_the_present_robots_and_their_objective():
+    scn = sc.load("default").with_overrides(robots_count=4)
+    out = _fusion_output(scn, 2)
+    rp = RingParams.from_scenario(scn)
+    cut = ring.setup(rp, out, {0, 2, 3})
+    assert cut.order.tolist() == [0, 2, 3]
+    np.testing.assert_array_equal(cut.cs, out.cs[[0, 2, 3]])
+    from activesense.tracking import objective
+
+    want = objective(out.P_pred[:2, :2], cut.cs, rp.sensors_in([0, 2, 3]))
+    np.testing.assert_allclose(cut.objective0, want, rtol=1e-12)
+    assert ring.setup(rp, out, {0, 1, 2, 3}) is out
+
+
+def test_every_role_has_one_strategy_and_only_trackers_ring():
+    assert set(STRATEGIES) == {"tracker", "multistep", "cl", "formation", "replay"}
+    assert [n for n, c in STRATEGIES.items() if c.uses_ring] == ["tracker"]
+    with pytest.raises(ValueError, match="expected one of"):
+        strategy_class("nobody")
+
+
+def test_tracker_goes_to_the_predicted_target_plus_its_proposal_or_holds():
+    scn = sc.load("default")
+    out = _fusion_output(scn, 0)
+    turns = ring.run(RingParams.from_scenario(scn), out)
+    st = strategy_for(scn)
+    pose = np.array([1.0, 2.0, 0.3])
+    s1 = ring.final_proposal(turns, out.order, 1)
+    got = st.next_position(Belief(1, 0, pose, out, s1))
+    np.testing.assert_array_equal(got, out.x_pred[:2] + turns[-1].ss[1])
+    np.testing.assert_array_equal(st.next_position(Belief(1, 0, pose, out)), pose[:2])
+
+
+def test_circle_path_waypoint_is_on_the_spawn_circle_half_speed():
+    scn = sc.load("cl")
+    st = strategy_for(scn)
+    R, n = scn.robots.spawn_radius, scn.robots.count
+    w = 0.5 * scn.robots.v_max / R
+    for i, k in [(0, 0), (2, 5)]:
+        got = st.next_position(Belief(i, k, np.zeros(3), None))
+        a = 2 * np.pi * i / n + w * scn.dt * (k + 1)
+        np.testing.assert_allclose(got, [R * np.cos(a), R * np.sin(a)], atol=1e-12)
+
+
+def test_inprocess_is_deterministic():
+    scn = sc.load("default").with_overrides(steps=3)
+    a, b = inprocess.run(scn), inprocess.run(scn)
+    assert a["sweeps"] == b["sweeps"] and len(a["latency_ns"]) == 3
