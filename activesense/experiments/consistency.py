@@ -8,7 +8,8 @@ Section 5.4.2). The two-sided 95% acceptance interval of the average NEES is the
 ``chi2.ppf([0.025, 0.975], R n) / R``; an estimator whose average NEES leaves it from above
 is overconfident (it lies about its uncertainty), from below pessimistic.
 
-:func:`run_study` plays R seeds of a scenario through the session library, in one process,
+:func:`run_study` plays R seeds of a scenario through the roles (:mod:`activesense.roles`),
+in one process,
 with exactly the calls (and so the numbers) of ``activesense run --inprocess`` and of the
 distributed runtime, and records per step the NEES of
 
@@ -160,7 +161,7 @@ def _z(prob: float) -> float:
 
 
 # --------------------------------------------------------------------------------------------
-# Monte Carlo runs through the session library
+# Monte Carlo runs through the role functions
 # --------------------------------------------------------------------------------------------
 
 

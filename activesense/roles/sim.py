@@ -12,7 +12,6 @@ relative measurements).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,8 +87,7 @@ def sense(p: SimParams, world: World, rng: np.random.Generator) -> list[Sensing]
         z_t = np.zeros(0)
         if world.target.size:
             sensor = p.sensors[i]
-            d = world.target[:2] - P[i, :2]
-            dist = math.hypot(d[0], d[1])
+            dist, _ = planar.range_bearing(rows[i], world.target[:2])
             if 1e-9 < dist <= p.target_range:
                 z = meas.measure(world.target[:2], P[i, :2], sensor)
                 z = z + np.sqrt(np.diag(meas.noise_cov(sensor))) * rng.standard_normal(z.size)
