@@ -457,8 +457,8 @@ def with_recording(scn):
     (:class:`activesense.experiments.mrclam.MrclamConfig`), so that both give the same
     estimates on the same data. Loaded once here, not in every process."""
     from activesense.experiments.mrclam import MrclamConfig
+    from activesense.roles import sim
     from activesense.runtime import scenario as scmod
-    from activesense.runtime import session as ss
 
     cfg = MrclamConfig()
     scn = scn.with_overrides(
@@ -474,7 +474,7 @@ def with_recording(scn):
         }
     )
     try:
-        run = ss.mrclam_run(scn)
+        run = sim.recording_of(scn)
     except (FileNotFoundError, ValueError) as exc:
         raise scmod.ScenarioError("dataset", str(exc)) from None
     if len(run.times) <= scn.steps:
@@ -798,12 +798,12 @@ def compile_kernels_once(scn) -> None:
     the processes start (each would otherwise compile the same kernels at the same time)."""
     if _kernels_cached():
         return
-    from activesense.runtime import session as ss
+    from activesense.roles.warmup import warm_up
 
     print("activesense run: compiling the numba kernels (first run here, once) ...",
           file=sys.stderr)  # fmt: skip
     for role in ("sim", "robot"):  # the robot's warm-up runs the fusion step too
-        ss.warm_up(scn, role)
+        warm_up(scn, role)
 
 
 class StepProgress:
@@ -1031,7 +1031,7 @@ def run_session(scenario="default", options: SessionOptions | None = None) -> Su
     )
     scn_path = scmod.save_json(scn, out / "scenario.json")
     if options.inprocess:
-        from activesense.runtime import inprocess
+        from activesense.roles import inprocess
 
         inprocess.run(scn, out)
         data = report(out, options, {"mode": "inprocess"})
