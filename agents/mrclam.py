@@ -5,7 +5,7 @@ each robot's odometry pieces over (t_{k-1}, t_k], its robot-to-robot and landmar
 measurements stamped in that interval, and the Vicon ground truth (for the log), then waits
 for every robot's command, which recorded data cannot obey (the lockstep still holds).
 
-    python -m agents.mrclam --scenario S.json --session ID --dataset DIR --connect ...
+    python -m activesense.agents.mrclam --scenario S.json --session ID --dataset DIR --connect ...
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import time
 from activesense.roles import sim
 from activesense.runtime import protocol as pr
 from activesense.runtime.process import Context, ProcessConfig, run_main
-from agents.sim import open_player, player_commands
+from activesense.agents.sim import open_player, player_commands
 
 
 def main(config: ProcessConfig) -> None:

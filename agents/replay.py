@@ -13,7 +13,7 @@ the recorded step time, relative to the first step, or later when the team is sl
 After every step it rewrites DIR/replay.progress with the number of steps done (DIR: ``--out``),
 which ``activesense replay`` shows as its progress bar.
 
-    python -m agents.replay --scenario S.json --session ID --recording R.mcap --pace fast ...
+    python -m activesense.agents.replay --scenario S.json --session ID --recording R.mcap --pace fast ...
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from activesense.runtime import keys
 from activesense.runtime import protocol as pr
 from activesense.runtime import sessionfile as sf
 from activesense.runtime.process import Context, ProcessConfig, run_main
-from agents.sim import open_player, player_commands
+from activesense.agents.sim import open_player, player_commands
 
 PROGRESS_NAME = "replay.progress"
 

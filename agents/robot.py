@@ -11,7 +11,7 @@ Faults: every wait has the step's deadline and is cut short when a process it wa
 ``ACTIVESENSE_RESTARTS``) starts from the fusion center's latest posterior of it; when the
 fusion center comes back (a new instance), the robot sends it the current step's report again.
 
-    python -m agents.robot --scenario S.json --session ID --id I --connect tcp/127.0.0.1:PORT
+    python -m activesense.agents.robot --scenario S.json --session ID --id I --connect tcp/127.0.0.1:PORT
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ Waits until every process of the session is up (liveliness), then runs the locks
 publish odometry and measurements of step k, wait for every robot's command (or the
 deadline), move the truth: step k+1. Paced at ``rate_hz`` when the scenario sets it.
 
-    python -m agents.sim --scenario S.json --session ID --connect tcp/127.0.0.1:PORT
+    python -m activesense.agents.sim --scenario S.json --session ID --connect tcp/127.0.0.1:PORT
 """
 
 from __future__ import annotations

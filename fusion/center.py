@@ -14,7 +14,7 @@ starts from it: it publishes the checkpointed step's outputs again (for robots s
 on them) and goes on from the next step; the robots, seeing its new liveliness token, send it
 their report of the step again.
 
-    python -m fusion.center --scenario S.json --session ID --connect tcp/127.0.0.1:PORT
+    python -m activesense.fusion.center --scenario S.json --session ID --connect tcp/127.0.0.1:PORT
 """
 
 from __future__ import annotations

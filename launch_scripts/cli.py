@@ -80,7 +80,7 @@ class Command:
 
     def load(self):
         """The command's module (ModuleNotFoundError if this build lacks it)."""
-        return importlib.import_module(f"launch_scripts.{self.module}")
+        return importlib.import_module(f"activesense.launch_scripts.{self.module}")
 
     def add_arguments(self):
         """Load the module, let it add its options to the parser; the module."""
@@ -103,7 +103,7 @@ def _register(sub, name: str, module: str, help: str, table: dict, key) -> None:
 def build_commands() -> tuple[argparse.ArgumentParser, dict[tuple[str, str | None], Command]]:
     """The top-level parser and every command by (command, name) (name None for ``run``,
     ``report``, ``replay``), their modules' options not added yet."""
-    from launch_scripts.validate import Parser
+    from activesense.launch_scripts.validate import Parser
 
     parser = Parser(
         prog="activesense",
@@ -150,7 +150,7 @@ def _chosen(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.Namesp
 
 
 def main(argv: list[str] | None = None) -> int:
-    from launch_scripts.common import pin_blas_threads
+    from activesense.launch_scripts.common import pin_blas_threads
 
     pin_blas_threads(1)  # before numpy loads: see its docstring
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -161,13 +161,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         command.add_arguments()
     except ModuleNotFoundError as exc:
-        if exc.name and exc.name.startswith("launch_scripts"):
+        if exc.name and exc.name.startswith("activesense.launch_scripts"):
             print(f"activesense: '{known.name}' is not available in this build", file=sys.stderr)
             return 2
         raise
     args = parser.parse_args(argv)
     from activesense.errors import ActiveSenseError
-    from launch_scripts import validate
+    from activesense.launch_scripts import validate
 
     try:  # every flag and file, before any folder is made or any process starts
         validate.check(command.parser, args)

@@ -13,7 +13,7 @@ Zenoh): the reference a distributed run is held to.
 
 The same as a function, for scripts, benchmarks and tests::
 
-    from launch_scripts.launcher import SessionOptions, run_session
+    from activesense.launch_scripts.launcher import SessionOptions, run_session
 
     summary = run_session("default", SessionOptions(steps=20, inprocess=True, quiet=True,
                                                      overrides={"robots.count": 6}))
@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from activesense.errors import ActiveSenseError, OptionError, ScenarioError
-from launch_scripts import common, validate
+from activesense.launch_scripts import common, validate
 
 # One BLAS thread per process, set before numpy loads (this module is imported before any
 # numerical one); the children inherit it.
@@ -635,13 +635,15 @@ def spawn_session(
     elif not options.connect and not _router_links(options):
         # our own router, of this host only: direct peer links (activesense.runtime.bus)
         common_argv += ["--mode", "peer"]
-    py = [sys.executable, "-m"]
+    # -P: the processes run the installed activesense, as the launcher does, never a copy in
+    # the folder they start from (a checkout's own kernels would compile again in every one)
+    py = [sys.executable, "-P", "-m"]
     specs = [("recorder", py + ["activesense.runtime.recorder"] + common_argv)]
-    specs.append(("fusion", py + ["fusion.center"] + common_argv))
+    specs.append(("fusion", py + ["activesense.fusion.center"] + common_argv))
     for i in scn.robot_ids:
-        specs.append((f"robot/{i}", py + ["agents.robot"] + common_argv + ["--id", str(i)]))
+        specs.append((f"robot/{i}", py + ["activesense.agents.robot"] + common_argv + ["--id", str(i)]))
     if sim is None:
-        sim = ("agents.mrclam" if scn.robots.role == "replay" else "agents.sim", [])
+        sim = ("activesense.agents.mrclam" if scn.robots.role == "replay" else "activesense.agents.sim", [])
     specs.append(("sim", py + [sim[0]] + common_argv + list(sim[1])))
     live = options.live
     envs = {}
@@ -784,7 +786,9 @@ def _kernels_cached() -> bool:
     """Have the numba kernels (cache=True) of ``cl/_kernel.py`` and ``tracking/_kernel.py``
     been compiled on this machine since their source last changed? (numba keys its cache on
     the source file's time stamp: an edited kernel module's old cache is stale.)"""
-    root = Path(__file__).resolve().parents[1] / "activesense"
+    import activesense
+
+    root = Path(activesense.__file__).resolve().parent
     for pkg in ("cl", "tracking"):
         src = (root / pkg / "_kernel.py").stat().st_mtime
         index = (root / pkg / "__pycache__").glob("_kernel.*.nbi")

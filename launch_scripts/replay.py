@@ -25,8 +25,8 @@ import threading
 import time
 from pathlib import Path
 
-from launch_scripts import common, validate
-from launch_scripts.launcher import add_log_level_argument
+from activesense.launch_scripts import common, validate
+from activesense.launch_scripts.launcher import add_log_level_argument
 
 #: default tolerance of "reproduced" (max abs difference of any estimate)
 TOL = 1e-9
@@ -104,7 +104,7 @@ def main(args: argparse.Namespace) -> int:
     from activesense.runtime import scenario as scmod
     from activesense.runtime import sessionfile as sf
     from activesense.runtime.summary import summarize
-    from launch_scripts.launcher import SessionOptions, run_distributed
+    from activesense.launch_scripts.launcher import SessionOptions, run_distributed
 
     path = sf.first_segment(args.session).resolve()
     if not path.is_file():
@@ -157,7 +157,7 @@ def main(args: argparse.Namespace) -> int:
             scn_path,
             out,
             options,
-            sim=("agents.replay", ["--recording", str(path), "--pace", args.pace]),
+            sim=("activesense.agents.replay", ["--recording", str(path), "--pace", args.pace]),
         )
     finally:
         stop.set()

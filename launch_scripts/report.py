@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from launch_scripts import common
+from activesense.launch_scripts import common
 
 #: one colour per robot (cycled), the target's estimate and its truth
 ROBOT_COLORS = ("#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2")

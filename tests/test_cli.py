@@ -4,12 +4,12 @@ import sys
 
 import pytest
 
-from launch_scripts.cli import BENCHES, EXPERIMENTS, build_parser
+from activesense.launch_scripts.cli import BENCHES, EXPERIMENTS, build_parser
 
 
 def test_help_lists_commands():
     out = subprocess.run(
-        [sys.executable, "-m", "launch_scripts.cli", "--help"], capture_output=True, text=True
+        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "--help"], capture_output=True, text=True
     )
     assert out.returncode == 0
     for cmd in ("run", "experiment", "bench", "report", "replay"):
@@ -29,7 +29,7 @@ def test_the_progress_eta_starts_at_the_first_item(monkeypatch, capsys):
     start-up counted, it was ~ (100 + i) / i s per item)."""
     import re
 
-    from launch_scripts import common
+    from activesense.launch_scripts import common
 
     clock = {"t": 0.0}
     monkeypatch.setattr(common.time, "monotonic", lambda: clock["t"])
@@ -60,7 +60,7 @@ def test_version_is_the_distribution_s():
     except metadata.PackageNotFoundError:
         want = activesense.__version__
     out = subprocess.run(
-        [sys.executable, "-m", "launch_scripts.cli", "--version"], capture_output=True, text=True
+        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "--version"], capture_output=True, text=True
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["activesense", want]
@@ -71,7 +71,7 @@ def test_every_command_registers_its_own_parser():
     chosen, and whose ``func`` is then the module's main."""
     import importlib
 
-    from launch_scripts.cli import COMMANDS, build_commands
+    from activesense.launch_scripts.cli import COMMANDS, build_commands
 
     parser, table = build_commands()
     want = {("experiment", n) for n in EXPERIMENTS} | {("bench", n) for n in BENCHES}
@@ -80,7 +80,7 @@ def test_every_command_registers_its_own_parser():
     assert len({id(c.parser) for c in table.values()}) == len(table)
     cmd = table[("report", None)]
     module = cmd.add_arguments()
-    assert module is importlib.import_module("launch_scripts.report")
+    assert module is importlib.import_module("activesense.launch_scripts.report")
     args = parser.parse_args(["report", "x.mcap", "--quiet"])
     assert args.func is module.main and args.quiet and args.session == "x.mcap"
 
@@ -89,7 +89,7 @@ def test_every_command_registers_its_own_parser():
     "level, code", [("debug", 0), ("Info", 0), ("WARNING", 0), ("error", 0), ("LOUD", 2)]
 )
 def test_log_level_has_choices_in_any_case(level, code):
-    from launch_scripts.cli import build_commands
+    from activesense.launch_scripts.cli import build_commands
 
     parser, table = build_commands()
     table[("run", None)].add_arguments()
@@ -114,14 +114,14 @@ def test_log_level_has_choices_in_any_case(level, code):
     ],
 )
 def test_a_set_value_is_a_toml_literal(text, key, value):
-    from launch_scripts.launcher import parse_override
+    from activesense.launch_scripts.launcher import parse_override
 
     assert parse_override(text) == (key, value)
 
 
 @pytest.mark.parametrize("text", ["robots.count", "=3", "robots..count=3", "1robots=3"])
 def test_a_set_without_a_dotted_key_is_refused(text):
-    from launch_scripts.launcher import parse_override
+    from activesense.launch_scripts.launcher import parse_override
 
     with pytest.raises(ValueError, match="expected KEY=VALUE"):
         parse_override(text)
@@ -140,7 +140,7 @@ BAD_OPTIONS = [
 @pytest.mark.parametrize("field, value", BAD_OPTIONS, ids=[f"{f}={v!r}" for f, v in BAD_OPTIONS])
 def test_session_options_refuse_a_bad_field_naming_it(field, value):
     from activesense.errors import ActiveSenseError, OptionError
-    from launch_scripts.launcher import SessionOptions
+    from activesense.launch_scripts.launcher import SessionOptions
 
     with pytest.raises(OptionError) as e:
         SessionOptions(**{field: value})
@@ -152,7 +152,7 @@ def test_session_options_refuse_a_bad_field_naming_it(field, value):
 
 def test_session_options_refuse_conflicting_routers():
     from activesense.errors import OptionError
-    from launch_scripts.launcher import SessionOptions
+    from activesense.launch_scripts.launcher import SessionOptions
 
     ep = "tcp/10.0.0.1:7447"
     for kw, says in [
@@ -169,7 +169,7 @@ def test_session_options_refuse_conflicting_routers():
 
 
 def test_session_options_defaults_and_normal_forms():
-    from launch_scripts.launcher import SessionOptions
+    from activesense.launch_scripts.launcher import SessionOptions
 
     o = SessionOptions(log_level="info", rate=2, only=["sim", "fusion"], overrides={"steps": 3})
     assert (o.log_level, o.rate, o.only, o.overrides) == (
@@ -195,7 +195,7 @@ def test_run_session_with_an_override_runs_that_many_robots(tmp_path):
     import json
 
     from activesense.runtime import scenario as scmod
-    from launch_scripts.launcher import SessionOptions, run_session
+    from activesense.launch_scripts.launcher import SessionOptions, run_session
 
     assert scmod.load("default").robots.count == 3
     opts = SessionOptions(
@@ -213,7 +213,7 @@ def test_the_run_command_s_set_changes_the_session(tmp_path):
     import json
 
     r = subprocess.run(
-        [sys.executable, "-m", "launch_scripts.cli", "run", "--inprocess", "--steps", "3",
+        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", "--inprocess", "--steps", "3",
          "--set", "robots.count=6", "--set", "ring.rtol=1e-4", "--out", str(tmp_path / "s"),
          "--json"],
         capture_output=True, text=True,
@@ -225,7 +225,7 @@ def test_the_run_command_s_set_changes_the_session(tmp_path):
 
 
 def test_blas_threads_are_pinned_once_by_one_function(monkeypatch):
-    from launch_scripts import common
+    from activesense.launch_scripts import common
 
     for var in common.BLAS_THREAD_VARS:
         monkeypatch.delenv(var, raising=False)

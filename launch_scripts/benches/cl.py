@@ -21,7 +21,7 @@ import argparse
 import sys
 import time
 
-from launch_scripts.common import (
+from activesense.launch_scripts.common import (
     add_output_arguments,
     dumps_json,
     out_dir,

@@ -18,7 +18,7 @@ Every floor process is built on the session processes' skeleton
 logging, signal handling, death with the launcher, bus (a peer of the router, publishers with
 the same congestion control) and frozen garbage-collector generations.
 
-    python -m launch_scripts.benches.floor --scenario S.json --session ID --id NAME \\
+    python -m activesense.launch_scripts.benches.floor --scenario S.json --session ID --id NAME \\
         --connect ENDPOINT --mode peer --out DIR   (spawned by :func:`run`)
 """
 
@@ -318,7 +318,7 @@ def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = 
     )
     names = ["recorder", "fusion", "sim"] + [f"robot-{i}" for i in range(robots)]
     logs = [open(out / f"floor_{n}.log", "wb") for n in names]  # noqa: SIM115 (closed below)
-    argv = [sys.executable, "-m", "launch_scripts.benches.floor", "--scenario", str(scn_path),
+    argv = [sys.executable, "-P", "-m", "activesense.launch_scripts.benches.floor", "--scenario", str(scn_path),
             "--session", spec["session"], "--connect", endpoint, "--mode", "peer",
             "--out", str(out)]  # fmt: skip
     env = dict(os.environ, **{LAUNCHER_PID_ENV: str(os.getpid())})  # as the launcher's children

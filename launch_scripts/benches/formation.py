@@ -19,7 +19,7 @@ import numpy as np
 from activesense.experiments.formation import FormationConfig, run_trial
 from activesense.formation import gbs, objective, ram
 from activesense.formation.solvers import _ram_numpy
-from launch_scripts.common import (
+from activesense.launch_scripts.common import (
     add_output_arguments,
     dumps_json,
     out_dir,

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from launch_scripts.common import (
+from activesense.launch_scripts.common import (
     add_output_arguments,
     dumps_json,
     out_dir,

@@ -23,14 +23,14 @@ import sys
 import time
 from pathlib import Path
 
-from launch_scripts import common
+from activesense.launch_scripts import common
 
 #: process kinds profiled, by the module each one runs
 KINDS = {
     "recorder": "activesense.runtime.recorder",
-    "fusion": "fusion.center",
-    "sim": "agents.sim",
-    "robot": "agents.robot",
+    "fusion": "activesense.fusion.center",
+    "sim": "activesense.agents.sim",
+    "robot": "activesense.agents.robot",
 }
 #: functions of the process skeleton left out of the shares (they contain everything)
 _FRAMES = {"<module>", "_run_module_as_main", "_run_code", "run_main", "main"}
@@ -115,7 +115,7 @@ def main(args: argparse.Namespace) -> int:
     session = f"profile{int(time.time())}"
     steps = 100_000  # long enough; stopped once sampled
     run = subprocess.Popen(
-        [sys.executable, "-m", "launch_scripts.cli", "run", "default", "--robots",
+        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", "default", "--robots",
          str(args.robots), "--steps", str(steps), "--session", session, "--out",
          str(out / "session"), "--quiet"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,

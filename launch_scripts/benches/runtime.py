@@ -37,7 +37,7 @@ from pathlib import Path
 
 # launcher first: it sets one BLAS thread per process before numpy loads (numpy is imported
 # inside the functions below for that reason).
-from launch_scripts import common, launcher
+from activesense.launch_scripts import common, launcher
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -283,7 +283,7 @@ def _floor(session_dir: Path, robots: int, steps: int, rate=None):
     ``session_dir`` (its payload sizes and sweeps per step)."""
     import numpy as np
 
-    from launch_scripts.benches import floor
+    from activesense.launch_scripts.benches import floor
 
     profile = floor.session_profile(session_dir / "session.mcap")
     return np.asarray(floor.run(robots, steps, profile, session_dir / "floor", rate)) * 1e3

@@ -48,7 +48,7 @@ from pathlib import Path
 
 # launcher first: it sets one BLAS thread per process before numpy loads
 from activesense.errors import ActiveSenseError
-from launch_scripts import common, launcher
+from activesense.launch_scripts import common, launcher
 
 #: fewest steps of a soak (a shorter one leaves too few samples after its warm-up)
 MIN_STEPS = 100

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from launch_scripts.common import (
+from activesense.launch_scripts.common import (
     add_output_arguments,
     dumps_json,
     out_dir,
@@ -16,7 +16,7 @@ from launch_scripts.common import (
     write_csv,
     write_json,
 )
-from launch_scripts.validate import names_type
+from activesense.launch_scripts.validate import names_type
 
 #: the methods of activesense.experiments.cl_qr.METHODS, named here so that parsing the
 #: command line does not load numpy before --threads is applied (set_blas_threads)

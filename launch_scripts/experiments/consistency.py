@@ -14,7 +14,7 @@ from activesense.experiments.consistency import PROB, run_study
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from launch_scripts.common import add_output_arguments
+    from activesense.launch_scripts.common import add_output_arguments
 
     add_output_arguments(parser, "results/consistency")
     parser.add_argument("--runs", type=int, default=50, help="Monte Carlo runs (50)")
@@ -51,7 +51,7 @@ def _plot(plt, study: dict, dt: float, path) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from activesense.runtime import scenario as sc
-    from launch_scripts.common import (
+    from activesense.launch_scripts.common import (
         dumps_json,
         out_dir,
         print_table,

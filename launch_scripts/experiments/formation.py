@@ -12,7 +12,7 @@ import argparse
 import numpy as np
 
 from activesense.experiments.formation import STRATEGIES, FormationConfig, collect, summary, trials
-from launch_scripts.common import (
+from activesense.launch_scripts.common import (
     add_output_arguments,
     dumps_json,
     out_dir,
@@ -22,7 +22,7 @@ from launch_scripts.common import (
     write_csv,
     write_json,
 )
-from launch_scripts.validate import names_type
+from activesense.launch_scripts.validate import names_type
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

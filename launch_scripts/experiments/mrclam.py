@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from launch_scripts.common import (
+from activesense.launch_scripts.common import (
     add_output_arguments,
     dumps_json,
     out_dir,
@@ -61,7 +61,7 @@ def _config(args):
 def main(args: argparse.Namespace) -> int:
     from activesense.datasets import align, load_mrclam
     from activesense.experiments.mrclam import CONFIGS, evaluate, run_filter
-    from launch_scripts.common import progress
+    from activesense.launch_scripts.common import progress
 
     try:
         config = _config(args)

@@ -16,7 +16,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 
-from launch_scripts.common import (
+from activesense.launch_scripts.common import (
     add_output_arguments,
     dumps_json,
     out_dir,

@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 
-from launch_scripts.common import (
+from activesense.launch_scripts.common import (
     add_output_arguments,
     dumps_json,
     out_dir,

@@ -66,7 +66,7 @@ def free_port_in(ns: str, host: str) -> int:
     """A TCP port free on ``host`` in namespace ``ns`` right now."""
     code = f"import socket; s = socket.socket(); s.bind(({host!r}, 0)); print(s.getsockname()[1])"
     out = subprocess.run(
-        ["ip", "netns", "exec", ns, sys.executable, "-c", code],
+        ["ip", "netns", "exec", ns, sys.executable, "-P", "-c", code],
         check=True,
         capture_output=True,
         text=True,

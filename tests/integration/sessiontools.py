@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def run_cli(*args, timeout=120, **kw) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "launch_scripts.cli", *map(str, args)],
+        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", *map(str, args)],
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -24,7 +24,7 @@ def run_cli(*args, timeout=120, **kw) -> subprocess.CompletedProcess:
 
 def popen_cli(*args, **kw) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "launch_scripts.cli", *map(str, args)],
+        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", *map(str, args)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

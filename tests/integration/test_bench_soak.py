@@ -7,7 +7,7 @@ import json
 import pytest
 from sessiontools import run_cli
 
-from launch_scripts.benches import soak
+from activesense.launch_scripts.benches import soak
 
 STEPS = 300
 PROCESSES = ["launcher", "recorder", "fusion", "robot/0", "robot/1", "robot/2", "sim"]

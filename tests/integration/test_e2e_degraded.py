@@ -105,7 +105,7 @@ def _run(tmp_path, host: linkemu.Host, relay_args=None, rate=None) -> dict:
             host.rate_limit(rate)
         t0 = time.monotonic()
         remote = subprocess.Popen(
-            host.exec([sys.executable, "-m", "launch_scripts.cli", "run", "default", "--only",
+            host.exec([sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", "default", "--only",
                        "robot/1", "--session", sid, "--steps", str(K), "--rate", str(RATE),
                        "--lease-ms", str(LEASE_MS), "--connect", endpoint,
                        "--out", str(tmp_path / "remote"), "--quiet"]),

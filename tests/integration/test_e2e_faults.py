@@ -122,7 +122,7 @@ def test_a_killed_robot_is_noticed_within_1s_and_the_session_goes_on(tmp_path):
     t_start = time.time_ns()
     s = Session(tmp_path, K, quiet=False)
     s.wait_step(10)
-    pid = s.pid_of("agents.robot", "1")
+    pid = s.pid_of("activesense.agents.robot", "1")
     t_kill = time.time_ns()
     os.kill(pid, signal.SIGKILL)
     rc, err = s.finish()
@@ -158,7 +158,7 @@ def test_a_hung_robot_is_noticed_within_2s(tmp_path):
     K = 70
     s = Session(tmp_path, K)
     s.wait_step(10)
-    pid = s.pid_of("agents.robot", "2")
+    pid = s.pid_of("activesense.agents.robot", "2")
     t_stop = time.time_ns()
     os.kill(pid, signal.SIGSTOP)
     try:
@@ -180,7 +180,7 @@ def test_a_restarted_robot_rejoins_from_the_fusion_estimate(tmp_path):
     K = 200  # 20 s at 10 Hz: time for the new process to start (imports, kernels) and rejoin
     s = Session(tmp_path, K)
     s.wait_step(10)
-    pid = s.pid_of("agents.robot", "1")
+    pid = s.pid_of("activesense.agents.robot", "1")
     argv = _cmdline(pid)
     os.kill(pid, signal.SIGKILL)
     s.wait_step(15)
@@ -222,7 +222,7 @@ def test_a_killed_fusion_center_is_respawned_and_resumes_from_its_checkpoint(tmp
     path.write_text(scn)
     s = Session(tmp_path, K, scenario=str(path))
     s.wait_step(10)
-    os.kill(s.pid_of("fusion.center"), signal.SIGKILL)
+    os.kill(s.pid_of("activesense.fusion.center"), signal.SIGKILL)
     rc, err = s.finish()
     assert rc == 0, err[-3000:]
     summ = s.summary()

@@ -17,7 +17,7 @@ import pytest
 from sessiontools import ROOT
 
 from activesense.datasets.mrclam import MrclamFileError
-from launch_scripts import validate
+from activesense.launch_scripts import validate
 
 #: the real command line, with an audit hook that reports any process it would start
 HOOKED_CLI = r"""
@@ -27,7 +27,7 @@ def _hook(event, args):
                  "os.system", "subprocess.Popen"):
         os.write(2, ("\nSPAWNED %s %.200r\n" % (event, args)).encode())
 sys.addaudithook(_hook)
-from launch_scripts.cli import main
+from activesense.launch_scripts.cli import main
 sys.exit(main(sys.argv[1:]))
 """
 
@@ -173,7 +173,7 @@ def test_a_bad_flag_exits_2_naming_it_before_anything_starts(case, line, names, 
     before = _snapshot(places["dir"].parent)
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     r = subprocess.run(
-        [sys.executable, "-c", HOOKED_CLI, *argv],
+        [sys.executable, "-P", "-c", HOOKED_CLI, *argv],
         capture_output=True,
         text=True,
         timeout=120,
@@ -190,7 +190,7 @@ def test_a_bad_flag_exits_2_naming_it_before_anything_starts(case, line, names, 
 
 
 def test_every_command_is_in_the_table():
-    from launch_scripts.cli import BENCHES, EXPERIMENTS
+    from activesense.launch_scripts.cli import BENCHES, EXPERIMENTS
 
     lines = [c[1].split() for c in CASES]
     assert {"run", "report", "replay", "experiment", "bench"} == {a[0] for a in lines}
@@ -200,7 +200,7 @@ def test_every_command_is_in_the_table():
 
 def test_the_cl_qr_command_names_the_library_s_methods():
     from activesense.experiments.cl_qr import METHODS
-    from launch_scripts.experiments import cl_qr
+    from activesense.launch_scripts.experiments import cl_qr
 
     assert cl_qr.METHODS == METHODS
 

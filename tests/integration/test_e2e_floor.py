@@ -9,7 +9,7 @@ from mcap.reader import make_reader
 from sessiontools import run_cli
 
 from activesense.runtime import messages as m
-from launch_scripts.benches import floor
+from activesense.launch_scripts.benches import floor
 
 STEPS = 14
 

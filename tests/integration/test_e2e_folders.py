@@ -23,7 +23,7 @@ from sessiontools import ROOT, run_cli
 
 from activesense.runtime import checkpoint as ck
 from activesense.runtime import messages as m
-from launch_scripts import validate
+from activesense.launch_scripts import validate
 
 STEPS, RATE = 30, 10.0
 #: the fusion center's estimate streams
@@ -38,7 +38,7 @@ BAR = re.compile(r"session \[[#.]+\] (\d+)/(\d+)\s+([\d.]+)s eta\s+([\d.]+s|\?)"
 def _launch(cwd: Path) -> subprocess.Popen:
     """``activesense run`` without --out (the default folder), with its table and bar."""
     return subprocess.Popen(
-        [sys.executable, "-m", "launch_scripts.cli", "run", "default", "--steps", str(STEPS),
+        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", "default", "--steps", str(STEPS),
          "--rate", str(RATE)],
         cwd=cwd,
         env=dict(os.environ, PYTHONPATH=str(ROOT)),

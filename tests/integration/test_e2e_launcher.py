@@ -116,7 +116,7 @@ def test_a_failed_child_stops_the_session_non_zero(router, tmp_path):
     a fusion center's respawns it: tests/integration/test_e2e_faults.py)."""
     endpoint, box = router
     p, kids = _start_long_session(endpoint, box, tmp_path / "fail")
-    sim = next(k for k in kids if "agents.sim" in _cmdline(k))
+    sim = next(k for k in kids if "activesense.agents.sim" in _cmdline(k))
     os.kill(sim, signal.SIGKILL)
     rc = p.wait(timeout=60)
     assert rc == 1

@@ -61,7 +61,7 @@ def test_a_cut_link_holds_the_robot_and_it_rejoins(tmp_path, netns):
     # the router listens on loopback and on the veth link (the robot's host reaches it there)
     s = Session(tmp_path, K, extra=["--skip", "robot/1", "--session", sid], hosts=[host_ip])
     remote = subprocess.Popen(
-        ["ip", "netns", "exec", ns, sys.executable, "-m", "launch_scripts.cli", "run",
+        ["ip", "netns", "exec", ns, sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run",
          "default", "--only", "robot/1", "--session", sid, "--steps", str(K), "--rate", "10",
          "--lease-ms", "1000", "--connect", f"tcp/{host_ip}:{s.port}",
          "--out", str(tmp_path / "remote"), "--quiet"],

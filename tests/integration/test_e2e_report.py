@@ -161,7 +161,7 @@ def _near(px: np.ndarray, hex_color: str, tol: int = 40) -> int:
 def test_report_page_renders_in_headless_chromium(report, tmp_path):
     from PIL import Image
 
-    from launch_scripts.report import ROBOT_COLORS, TARGET_COLOR
+    from activesense.launch_scripts.report import ROBOT_COLORS, TARGET_COLOR
 
     out, _ = report
     attrs = _body_attrs(_chromium(out / "index.html", tmp_path, None))

@@ -84,7 +84,7 @@ class _Lines:
 
 
 def _launcher(lan: linkemu.Lan, i: int, eps: list[str], sid: str, out) -> subprocess.Popen:
-    argv = [sys.executable, "-m", "launch_scripts.cli", "run", "default", "--steps", str(K),
+    argv = [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", "default", "--steps", str(K),
             "--rate", str(RATE), "--lease-ms", str(LEASE_MS), "--session", sid,
             "--only", ROLES[i], "--router-listen", eps[i], "--out", str(out / f"host{i}"),
             "--quiet"]  # fmt: skip
@@ -107,7 +107,7 @@ def test_a_router_per_host_and_one_killed(tmp_path, lan):
         t0 = time.monotonic()
         procs = [_launcher(lan, i, eps, sid, tmp_path) for i in range(3)]
         watcher = subprocess.Popen(
-            lan.exec(0, [sys.executable, "-c", _WATCH, eps[0], sid]),
+            lan.exec(0, [sys.executable, "-P", "-c", _WATCH, eps[0], sid]),
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         lines = _Lines(watcher)

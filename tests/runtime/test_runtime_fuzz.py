@@ -563,7 +563,7 @@ def test_every_message_of_every_scenario_passes(name, tmp_path):
     if scn.robots.role == "replay":
         if not MRCLAM.is_dir():
             pytest.skip("MR.CLAM Dataset 6 not available")
-        from launch_scripts.launcher import with_recording
+        from activesense.launch_scripts.launcher import with_recording
 
         scn = with_recording(scn.with_overrides(dataset=str(MRCLAM), steps=120))
     else:

@@ -343,7 +343,7 @@ def no_spawn(monkeypatch):
     """`activesense run` in this process, with spawning made impossible."""
     import subprocess
 
-    from launch_scripts import launcher
+    from activesense.launch_scripts import launcher
 
     def refuse(*a, **k):
         raise AssertionError(f"spawned {a!r}")
@@ -351,7 +351,7 @@ def no_spawn(monkeypatch):
     monkeypatch.setattr(subprocess, "Popen", refuse)
     monkeypatch.setattr(launcher, "Child", refuse)
     monkeypatch.setattr(launcher, "run_distributed", refuse)
-    from launch_scripts import cli
+    from activesense.launch_scripts import cli
 
     return cli.main
 
@@ -402,7 +402,7 @@ def test_run_as_a_command_exits_2_before_any_process(tmp_path):
         out = tmp_path / f"out-{key}"
         t0 = time.monotonic()
         r = subprocess.run(
-            [sys.executable, "-m", "launch_scripts.cli", "run", str(path), "--out", str(out)],
+            [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", str(path), "--out", str(out)],
             capture_output=True,
             text=True,
             timeout=120,

@@ -125,6 +125,6 @@ def test_the_recorder_loads_foxglove_only_for_the_live_view():
         "import sys, activesense.runtime.recorder, activesense.runtime.mcaplog; "
         "print(sorted(n for n in sys.modules if n.split('.')[0] == 'foxglove'))"
     )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    r = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"

@@ -23,28 +23,40 @@ def test_numerical_packages_load_no_io_modules():
         f"bad = {FORBIDDEN!r}\n"
         "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in bad or m in bad)))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, check=True)
     loaded = json.loads(out.stdout.strip().splitlines()[-1])
     assert loaded == [], f"numerical packages loaded I/O modules: {loaded}"
 
 
-#: the application's packages: the library (activesense/**) imports none of them
+#: the application's packages (installed as activesense.agents, activesense.fusion,
+#: activesense.launch_scripts; the bare names of a checkout too): the library imports none
 APPLICATION = ("agents", "fusion", "launch_scripts")
 
 
-def _imported_roots(path):
-    """Every top-level package a file imports, at any depth of its code (functions too), with
-    the line; relative imports are of the library itself."""
+def _is_application(module: str) -> bool:
+    parts = module.split(".")
+    return parts[0] in APPLICATION or (
+        parts[0] == "activesense" and len(parts) > 1 and parts[1] in APPLICATION
+    )
+
+
+def _imported_modules(path):
+    """Every module a file imports, at any depth of its code (functions too), with the line;
+    relative imports are of the library itself."""
     import ast
 
     tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for alias in node.names:
-                yield alias.name.split(".")[0], node.lineno
+                yield alias.name, node.lineno
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            yield node.module.split(".")[0], node.lineno
-        elif (  # importlib.import_module("launch_scripts...") / __import__("agents")
+            if node.module == "activesense":  # from activesense import agents
+                for alias in node.names:
+                    yield f"activesense.{alias.name}", node.lineno
+            else:
+                yield node.module, node.lineno
+        elif (  # importlib.import_module("activesense.launch_scripts...") / __import__("agents")
             isinstance(node, ast.Call)
             and getattr(node.func, "attr", getattr(node.func, "id", None))
             in ("import_module", "__import__")
@@ -52,7 +64,7 @@ def _imported_roots(path):
             and isinstance(node.args[0], ast.Constant)
             and isinstance(node.args[0].value, str)
         ):
-            yield node.args[0].value.split(".")[0], node.lineno
+            yield node.args[0].value, node.lineno
 
 
 def test_the_library_imports_no_application_module():
@@ -62,10 +74,10 @@ def test_the_library_imports_no_application_module():
     files = sorted(lib.rglob("*.py"))
     assert len(files) > 50 and lib / "runtime" / "scenario.py" in files  # every layer is read
     bad = [
-        f"{f.relative_to(lib.parent)}:{line} imports {root}"
+        f"{f.relative_to(lib.parent)}:{line} imports {name}"
         for f in files
-        for root, line in _imported_roots(f)
-        if root in APPLICATION
+        for name, line in _imported_modules(f)
+        if _is_application(name)
     ]
     assert bad == []
 
@@ -76,16 +88,19 @@ def test_the_import_finder_sees_every_form(tmp_path):
     f = tmp_path / "m.py"
     f.write_text(
         "import agents.robot\n"
-        "from fusion import center\n"
+        "from activesense.fusion import center\n"
         "def g():\n"
-        "    from launch_scripts.launcher import run_session\n"
+        "    from activesense.launch_scripts.launcher import run_session\n"
         "    import importlib\n"
-        "    importlib.import_module('agents.sim')\n"
+        "    importlib.import_module('activesense.agents.sim')\n"
         "from . import sibling\n"
+        "from activesense import launch_scripts, tracking\n"
         "import numpy as np\n"
     )
-    found = sorted(_imported_roots(f))
+    found = sorted((n, line) for n, line in _imported_modules(f) if _is_application(n))
     assert found == [
-        ("agents", 1), ("agents", 6), ("fusion", 2), ("importlib", 5), ("launch_scripts", 4),
-        ("numpy", 8),
+        ("activesense.agents.sim", 6), ("activesense.fusion", 2),
+        ("activesense.launch_scripts", 8), ("activesense.launch_scripts.launcher", 4),
+        ("agents.robot", 1),
     ]  # fmt: skip
+    assert not _is_application("activesense.tracking") and not _is_application("numpy")

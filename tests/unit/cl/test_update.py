@@ -269,6 +269,6 @@ for _ in range(3):
 print(after, [len(f.signatures) for f in fns])
 """
     out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=True
+        [sys.executable, "-P", "-c", code], capture_output=True, text=True, timeout=600, check=True
     ).stdout.split("\n")[-2]
     assert out == "[1, 1] [1, 1]", out

@@ -21,7 +21,7 @@ def test_small_tables():
 def test_command_writes_tables_figures_and_json(tmp_path):
     import json
 
-    from launch_scripts.cli import main
+    from activesense.launch_scripts.cli import main
 
     out = tmp_path / "cl-qr"
     rc = main(["experiment", "cl-qr", "--ns", "3,4", "--trials", "1", "--quiet", "--out", str(out)])

@@ -284,7 +284,7 @@ def test_run_once_follows_the_inprocess_run():
 
 
 def test_the_command_writes_csv_json_png(tmp_path, capsys):
-    from launch_scripts.experiments import consistency as command
+    from activesense.launch_scripts.experiments import consistency as command
 
     parser = argparse.ArgumentParser()
     command.add_arguments(parser)

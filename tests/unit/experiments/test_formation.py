@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from activesense.experiments.formation import FormationConfig, run, summary
-from launch_scripts.cli import main as cli_main
+from activesense.launch_scripts.cli import main as cli_main
 
 
 @pytest.fixture(scope="module")

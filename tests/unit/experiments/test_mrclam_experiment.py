@@ -37,7 +37,7 @@ def test_config_validation():
 def test_command_writes_outputs(tmp_path):
     import json
 
-    from launch_scripts.cli import main
+    from activesense.launch_scripts.cli import main
 
     out = tmp_path / "mrclam"
     args = ["experiment", "mrclam", "--dataset", str(DATA), "--dt", "0.1", "--duration", "15"]

@@ -57,7 +57,7 @@ def test_setup_validates(kwargs, match):
 
 
 def test_command_writes_tables_figures_and_json(tmp_path, capsys):
-    from launch_scripts.cli import main
+    from activesense.launch_scripts.cli import main
 
     rc = main(
         [

@@ -63,7 +63,7 @@ def test_config_validation():
 
 
 def test_launch_script_writes_csv_png_json(tmp_path):
-    from launch_scripts.experiments import tracking as script
+    from activesense.launch_scripts.experiments import tracking as script
 
     args = argparse.Namespace(
         name="tracking-2",

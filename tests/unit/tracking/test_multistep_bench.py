@@ -7,7 +7,7 @@ import math
 
 
 def test_bench_writes_rows_and_exponents(tmp_path):
-    from launch_scripts.cli import main
+    from activesense.launch_scripts.cli import main
 
     argv = ["bench", "multistep", "--ks", "2", "4", "--repeats", "1", "--dense-repeats", "1"]
     assert main([*argv, "--starts", "2", "--quiet", "--out", str(tmp_path)]) == 0
