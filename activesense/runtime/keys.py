@@ -19,14 +19,14 @@ ROLES = ("hw", "robot", "fusion", "sim", "recorder")
 _CHUNK = re.compile(r"^[A-Za-z0-9_\-.]+$")
 
 
-def _check(*chunks: str) -> None:
+def _check(*chunks: int | str) -> None:
     for c in chunks:
         if not _CHUNK.match(str(c)):
             raise ValueError(f"key chunk {c!r}: expected letters, digits, '_', '-' or '.'")
 
 
 @functools.lru_cache(maxsize=8192)
-def data(session: str, role: str, ident, stream: str) -> str:
+def data(session: str, role: str, ident: int | str, stream: str) -> str:
     """``activesense/<session>/<role>/<id>/<stream>`` (checked once per distinct key)."""
     if role not in ROLES:
         raise ValueError(f"role {role!r}: expected one of {ROLES}")
@@ -46,7 +46,7 @@ def streams(session: str, role: str, stream: str) -> str:
     return f"{ROOT}/{session}/{role}/*/{stream}"
 
 
-def alive(session: str, role: str, ident, instance: str | None = None) -> str:
+def alive(session: str, role: str, ident: int | str, instance: str | None = None) -> str:
     """Liveliness token key of one process (with a fresh instance id by default)."""
     if role not in ROLES:
         raise ValueError(f"role {role!r}: expected one of {ROLES}")

@@ -33,12 +33,16 @@ import logging
 import math
 import time
 from collections import Counter
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, TypeVar, dataclass_transform
 
 import msgpack
 import msgspec
 import numpy as np
+
+if TYPE_CHECKING:
+    from activesense.runtime.scenario import Scenario
 
 SCHEMA_VERSION = 1
 
@@ -62,40 +66,52 @@ class Spec:
     """
 
     kind: str
-    shape: tuple = ()
+    shape: tuple[int | str, ...] = ()
     dtype: str = "f8"
     doc: str = ""
 
 
-def arr(*shape, dtype: str = "f8", doc: str = ""):
+def arr(*shape: int | str, dtype: str = "f8", doc: str = "") -> Any:
     """A dataclass field holding an array of the given (partly symbolic) shape."""
     return field(metadata={"spec": Spec("array", tuple(shape), dtype, doc)})
 
 
-def num(doc: str = "", default=dataclasses.MISSING):
+def num(doc: str = "", default: Any = dataclasses.MISSING) -> Any:
     return field(default=default, metadata={"spec": Spec("float", doc=doc)})
 
 
-def integer(doc: str = "", default=dataclasses.MISSING):
+def integer(doc: str = "", default: Any = dataclasses.MISSING) -> Any:
     return field(default=default, metadata={"spec": Spec("int", doc=doc)})
 
 
-def text(doc: str = "", default=dataclasses.MISSING):
+def text(doc: str = "", default: Any = dataclasses.MISSING) -> Any:
     return field(default=default, metadata={"spec": Spec("str", doc=doc)})
 
 
-def flag(doc: str = "", default=dataclasses.MISSING):
+def flag(doc: str = "", default: Any = dataclasses.MISSING) -> Any:
     return field(default=default, metadata={"spec": Spec("bool", doc=doc)})
 
 
+class WireMessage(Protocol):
+    """A wire message type as :func:`message` makes it: a frozen dataclass with its name."""
+
+    TYPE: ClassVar[str]
+    __dataclass_fields__: ClassVar[dict[str, Any]]
+
+
+_M = TypeVar("_M", bound=WireMessage)
+
 #: message type name -> class
-MESSAGE_TYPES: dict[str, type] = {}
+MESSAGE_TYPES: dict[str, type[WireMessage]] = {}
 
 
-def message(name: str):
+@dataclass_transform(
+    eq_default=False, frozen_default=True, field_specifiers=(arr, num, integer, text, flag)
+)
+def message(name: str) -> Callable[[type[_M]], type[_M]]:
     """Register a frozen dataclass as the wire message type ``name``."""
 
-    def deco(cls):
+    def deco(cls: type[_M]) -> type[_M]:
         cls = dataclass(frozen=True, eq=False)(cls)
         cls.TYPE = name
         if name in MESSAGE_TYPES:
@@ -107,11 +123,11 @@ def message(name: str):
 
 
 @functools.cache
-def _specs(cls) -> tuple:
+def _specs(cls: type[WireMessage]) -> tuple[tuple[str, Spec], ...]:
     return tuple((f.name, f.metadata["spec"]) for f in dataclasses.fields(cls))
 
 
-def specs(cls) -> dict[str, Spec]:
+def specs(cls: type[WireMessage]) -> dict[str, Spec]:
     """Field name -> :class:`Spec` of a message type, in field order."""
     return dict(_specs(cls))
 
@@ -129,6 +145,7 @@ class Odometry:
     Empty at step 0.
     """
 
+    TYPE: ClassVar[str]  # "odometry", set by @message
     v: np.ndarray = arr("n", doc="forward velocity per tick, m/s")
     omega: np.ndarray = arr("n", doc="turn rate per tick, rad/s")
     dt: np.ndarray = arr("n", doc="duration of each tick, s")
@@ -144,6 +161,7 @@ class Measurements:
     bearing] (MR.CLAM).
     """
 
+    TYPE: ClassVar[str]  # "measurements", set by @message
     rel: np.ndarray = arr("r", 3, doc="[robot id, range m, bearing rad]")
     target: np.ndarray = arr("m", doc="target measurement by modality, empty if none")
     landmarks: np.ndarray = arr("l", 3, doc="[landmark id, range m, bearing rad]")
@@ -153,6 +171,7 @@ class Measurements:
 class Truth:
     """Ground truth at step k (sim -> log only). Empty target when there is none."""
 
+    TYPE: ClassVar[str]  # "truth", set by @message
     ids: np.ndarray = arr("n", dtype="i8", doc="robot ids")
     poses: np.ndarray = arr("n", 3, doc="robot poses [x, y, theta]")
     target: np.ndarray = arr("t", doc="target state [px, py, vx, vy], empty if none")
@@ -167,6 +186,7 @@ class RobotState:
     (P_ij <- Phi_i P_ij Phi_j^T, Chapter 5).
     """
 
+    TYPE: ClassVar[str]  # "robot_state", set by @message
     pose: np.ndarray = arr(3, doc="propagated pose [x, y, theta]")
     cov: np.ndarray = arr(3, 3, doc="propagated own covariance")
     phi: np.ndarray = arr(3, 3, doc="accumulated state transition since the last update")
@@ -176,6 +196,7 @@ class RobotState:
 class RobotMeasurements:
     """Robot i's own measurements at k, forwarded to the fusion center (robot -> fusion)."""
 
+    TYPE: ClassVar[str]  # "robot_measurements", set by @message
     rel: np.ndarray = arr("r", 3, doc="[robot id, range m, bearing rad]")
     target: np.ndarray = arr("m", doc="target measurement by modality, empty if none")
     landmarks: np.ndarray = arr("l", 3, doc="[landmark id, range m, bearing rad]")
@@ -185,6 +206,7 @@ class RobotMeasurements:
 class Posterior:
     """Joint CL posterior of every robot at k (fusion -> robots)."""
 
+    TYPE: ClassVar[str]  # "posterior", set by @message
     ids: np.ndarray = arr("n", dtype="i8", doc="robot ids, in state order")
     x: np.ndarray = arr("n", 3, doc="posterior poses")
     P: np.ndarray = arr("d", "d", doc="joint posterior covariance, d = 3 n")
@@ -200,6 +222,7 @@ class TargetBelief:
     c_i = p_S_i(k) - p_T(k+1|k) of the ring's robots, in ring order (Algorithm 2, s_i^(0) = c_i).
     """
 
+    TYPE: ClassVar[str]  # "target_belief", set by @message
     x_post: np.ndarray = arr("t", doc="target posterior mean at k")
     P_post: np.ndarray = arr("t", "t", doc="target posterior covariance at k")
     x_pred: np.ndarray = arr("t", doc="target prior mean for k+1")
@@ -223,6 +246,7 @@ class Proposal:
     ``done`` ends the ring (Algorithm 2, line 7).
     """
 
+    TYPE: ClassVar[str]  # "proposal", set by @message
     sweep: int = integer(doc="sweep index, from 0")
     turn: int = integer(doc="position of the robot in the ring order")
     s: np.ndarray = arr(2, doc="relative position proposal, m")
@@ -236,6 +260,7 @@ class Proposal:
 class Command:
     """Robot i's motion command for k -> k+1: the next position (robot -> sim or hardware)."""
 
+    TYPE: ClassVar[str]  # "command", set by @message
     position: np.ndarray = arr(2, doc="commanded next position, m")
 
 
@@ -243,6 +268,7 @@ class Command:
 class RelativePose:
     """A formation follower's relative-pose filter state at k (follower -> log)."""
 
+    TYPE: ClassVar[str]  # "relative_pose", set by @message
     x: np.ndarray = arr("d", doc="relative pose estimate")
     P: np.ndarray = arr("d", "d", doc="its covariance")
 
@@ -255,6 +281,7 @@ class Stats:
     (fusion only): ring sweeps per step.
     """
 
+    TYPE: ClassVar[str]  # "stats", set by @message
     sent: int = integer(doc="messages sent")
     received: int = integer(doc="messages accepted")
     rejected: int = integer(doc="messages rejected")
@@ -361,8 +388,8 @@ class Policy:
         Largest payload accepted, bytes.
     """
 
-    members: frozenset | None = None
-    robots: frozenset | None = None
+    members: frozenset[str] | None = None
+    robots: frozenset[int] | None = None
     landmarks: int | None = None
     max_step: int | None = None
     max_payload: int | None = MAX_PAYLOAD
@@ -371,7 +398,7 @@ class Policy:
 _OPEN = Policy()
 
 
-def session_members(robot_ids) -> frozenset:
+def session_members(robot_ids: Iterable[int]) -> frozenset[str]:
     """The senders of a session with these robots: ``robot/i``, ``sim/0``, ``fusion/0``,
     ``recorder/0``."""
     return frozenset([f"robot/{int(i)}" for i in robot_ids] + ["sim/0", "fusion/0", "recorder/0"])
@@ -404,24 +431,28 @@ class Envelope:
     msg: Any
 
 
-def _enc_array(a: np.ndarray, spec: Spec) -> dict:
+def _enc_array(a: np.ndarray, spec: Spec) -> dict[str, Any]:
     a = np.ascontiguousarray(a, dtype=_wire_dtype(spec.dtype))
     return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
 
 
+#: an encoding plan's field: name, kind, wire dtype (arrays; None otherwise), its str, spec
+_EncField = tuple[str, int, "np.dtype[Any] | None", str, Spec]
+
+
 @functools.cache
-def _enc_plan(cls) -> tuple:
+def _enc_plan(cls: type[WireMessage]) -> tuple[_EncField, ...]:
     """Per field of ``cls``: (name, kind, wire dtype, its str, spec)."""
-    out = []
+    out: list[_EncField] = []
     for name, spec in _specs(cls):
         want = _wire_dtype(spec.dtype) if spec.kind == "array" else None
         out.append((name, _KINDS[spec.kind], want, want.str if want is not None else "", spec))
     return tuple(out)
 
 
-def to_body(msg) -> dict:
+def to_body(msg: WireMessage) -> dict[str, Any]:
     """The wire body of a message object (arrays as dtype/shape/bytes)."""
-    body = {}
+    body: dict[str, Any] = {}
     for name, kind, want, want_str, spec in _enc_plan(type(msg)):
         v = getattr(msg, name)
         if kind == _ARRAY:
@@ -445,7 +476,9 @@ def to_body(msg) -> dict:
 _ENCODER = msgspec.msgpack.Encoder()
 
 
-def encode(msg, *, session: str, step: int, sender: str, stamp: int | None = None) -> bytes:
+def encode(
+    msg: WireMessage, *, session: str, step: int, sender: str, stamp: int | None = None
+) -> bytes:
     """msgpack bytes of ``msg`` in its envelope."""
     cls = type(msg)
     if getattr(cls, "TYPE", None) not in MESSAGE_TYPES:
@@ -463,7 +496,7 @@ def encode(msg, *, session: str, step: int, sender: str, stamp: int | None = Non
 
 
 @functools.cache
-def _wire_dtype(dtype: str) -> np.dtype:
+def _wire_dtype(dtype: str) -> np.dtype[Any]:
     return np.dtype(dtype).newbyteorder("<")
 
 
@@ -471,11 +504,19 @@ _ARRAY, _FLOAT, _INT, _BOOL, _STR = range(5)
 _KINDS = {"array": _ARRAY, "float": _FLOAT, "int": _INT, "bool": _BOOL, "str": _STR}
 
 
+#: a decoding plan's field: name, kind, shape, wire dtype, its str, itemsize, float?; the
+#: dtype is None unless the kind is an array (Any: the kind says which, where it is used)
+_Field = tuple[str, int, tuple[int | str, ...], Any, str, int, bool]
+
+#: a type's value checks (raise MessageError)
+_Check = Callable[[Any, "Policy"], None]
+
+
 @functools.cache
-def _plan(cls) -> tuple:
+def _plan(cls: type[WireMessage]) -> tuple[tuple[_Field, ...], frozenset[str], _Check | None]:
     """The decoding plan of a message type: per field (name, kind, shape, wire dtype, its
     str, itemsize, float?), the set of names, and the value checks."""
-    fields = []
+    fields: list[_Field] = []
     for name, spec in _specs(cls):
         want = _wire_dtype(spec.dtype) if spec.kind == "array" else None
         fields.append(
@@ -492,7 +533,15 @@ def _plan(cls) -> tuple:
     return tuple(fields), frozenset(n for n, *_ in fields), _CHECKS.get(cls.TYPE)
 
 
-def _dec_array(name: str, raw: Any, shape_spec, want, want_str, itemsize, dims) -> np.ndarray:
+def _dec_array(
+    name: str,
+    raw: Any,
+    shape_spec: tuple[int | str, ...],
+    want: np.dtype[Any],
+    want_str: str,
+    itemsize: int,
+    dims: dict[int | str, int],
+) -> np.ndarray:
     if type(raw) is not dict or len(raw) != 3:
         raise MessageError("type", f"field {name!r}: expected an array map dtype/shape/data")
     dt, shape, data = raw.get("dtype"), raw.get("shape"), raw.get("data")
@@ -524,7 +573,7 @@ def _dec_array(name: str, raw: Any, shape_spec, want, want_str, itemsize, dims) 
     return a.copy() if want.isnative else a.astype(want.newbyteorder("="))
 
 
-def from_body(cls, body: Any, policy: Policy | None = None):
+def from_body(cls: type[_M], body: Any, policy: Policy | None = None) -> _M:
     """The message object of a wire body; raises :class:`MessageError` on any mismatch: the
     schema (fields, kinds, dtypes, shapes), finite values, and the type's value checks
     (covariances symmetric positive definite, ranges, ids; those that need the session's
@@ -536,8 +585,8 @@ def from_body(cls, body: Any, policy: Policy | None = None):
         missing = sorted(names - set(body))
         extra = sorted(map(str, set(body) - names))
         raise MessageError("fields", f"{cls.TYPE}: missing fields {missing}, unknown {extra}")
-    dims: dict = {}
-    vals = {}
+    dims: dict[int | str, int] = {}  # symbolic dimension -> its size in this message
+    vals: dict[str, Any] = {}
     for name, kind, shape_spec, want, want_str, itemsize, is_float in fields:
         v = body[name]
         if kind == _ARRAY:
@@ -577,7 +626,7 @@ def from_body(cls, body: Any, policy: Policy | None = None):
 _ENV_KEYS = frozenset(("v", "type", "session", "step", "stamp", "sender", "body"))
 
 
-def _envelope(payload: Any, limit: int | None) -> tuple[dict, type]:
+def _envelope(payload: Any, limit: int | None) -> tuple[dict[str, Any], type[WireMessage]]:
     """The envelope map and the message class, validated (body left undecoded)."""
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise MessageError("not-msgpack", f"payload is a {type(payload).__name__}, not bytes")
@@ -654,7 +703,9 @@ _SCALAR_TYPES = {_FLOAT: float, _INT: int, _BOOL: bool, _STR: str}
 
 
 @functools.cache
-def _fast_plan(cls) -> tuple:
+def _fast_plan(
+    cls: type[WireMessage],
+) -> tuple[msgspec.msgpack.Decoder[Any], tuple[_Field, ...], _Check | None]:
     """msgspec's decoder of the body of ``cls`` (its fields' types: arrays as dtype/shape/data
     maps, scalars by kind, every field required, no other) and the decoding plan."""
     fields, _, check = _plan(cls)
@@ -685,7 +736,7 @@ class _Fallback(Exception):
     """The fast path declines: the reference path decides (and says why it rejects)."""
 
 
-def _fast_envelope(payload, limit: int | None):
+def _fast_envelope(payload: Any, limit: int | None) -> tuple[_WireEnvelope, type[WireMessage]]:
     """The envelope (body left raw) and the message class, or _Fallback."""
     if type(payload) is not bytes or (limit is not None and len(payload) > limit):
         raise _Fallback
@@ -700,15 +751,20 @@ def _fast_envelope(payload, limit: int | None):
 
 
 @functools.cache
-def _fast_builder(cls):
+def _fast_builder(cls: type[WireMessage]) -> Callable[[Any], dict[str, Any]]:
     """A function ``body -> field values`` for the msgspec body of ``cls``, generated from its
     plan with every check of :func:`from_body`'s schema part written out (dtype, rank, fixed
     and shared dimensions, byte count, finite values), so that a valid body costs no loop over
     a plan; anything else raises _Fallback."""
     fields, _, _ = _plan(cls)
     lines = ["def build(body):"]
-    env = {"F": _Fallback, "_finite": _finite, "_nd": np.ndarray, "_isfinite": math.isfinite}
-    bound: set[str] = set()
+    env: dict[str, Any] = {
+        "F": _Fallback,
+        "_finite": _finite,
+        "_nd": np.ndarray,
+        "_isfinite": math.isfinite,
+    }
+    bound: set[int | str] = set()  # the symbolic dimensions met so far
     for j, (name, kind, shape_spec, want, want_str, itemsize, is_float) in enumerate(fields):
         if kind == _ARRAY:
             if not want.isnative:  # a byte swap is the reference path's
@@ -760,7 +816,7 @@ def _fast_builder(cls):
     return env["build"]
 
 
-def _fast_body(cls, raw, policy: Policy):
+def _fast_body(cls: type[_M], raw: msgspec.Raw, policy: Policy) -> _M:
     """The message object of a raw body, accepted exactly when :func:`from_body` accepts it
     (with the same values); anything else raises _Fallback."""
     decoder, fields, check = _fast_plan(cls)
@@ -820,8 +876,8 @@ class Codec:
         sender: str,
         logger: logging.Logger | None = None,
         *,
-        members=None,
-        robot_ids=None,
+        members: Iterable[str] | None = None,
+        robot_ids: Iterable[int] | None = None,
         landmarks: int | None = None,
         max_step: int | None = None,
         max_payload: int | None = MAX_PAYLOAD,
@@ -831,7 +887,7 @@ class Codec:
         self.sent = 0
         self.received = 0
         self.rejected = 0
-        self.reasons: Counter = Counter()
+        self.reasons: Counter[str] = Counter()
         self.log = logger or log
         self.policy = Policy(
             members=None if members is None else frozenset(map(str, members)),
@@ -842,7 +898,9 @@ class Codec:
         )
 
     @classmethod
-    def for_scenario(cls, scn, session: str, sender: str, logger=None) -> Codec:
+    def for_scenario(
+        cls, scn: Scenario, session: str, sender: str, logger: logging.Logger | None = None
+    ) -> Codec:
         """The codec of a process of a session of scenario ``scn``: members, robot ids, map
         size, last step and payload limit from it."""
         return cls(
@@ -856,7 +914,7 @@ class Codec:
             max_payload=payload_limit(scn.robots.count, scn.steps, len(scn.landmarks)),
         )
 
-    def encode(self, msg, step: int, stamp: int | None = None) -> bytes:
+    def encode(self, msg: WireMessage, step: int, stamp: int | None = None) -> bytes:
         self.sent += 1
         return encode(msg, session=self.session, step=step, sender=self.sender, stamp=stamp)
 
@@ -877,6 +935,7 @@ class Codec:
         (``msg`` None; ``expected`` not checked)."""
         pol = self.policy
         msg = None
+        env: dict[str, Any]  # the envelope's fields (the fast path's, or the reference path's)
         try:
             try:  # valid messages: validated in C where it can; the rest below, as before
                 fast, cls = _fast_envelope(payload, pol.max_payload)
@@ -943,7 +1002,13 @@ class Codec:
         self.received -= 1
         self.reject(reason, detail)
 
-    def stats(self, latency_ns=(), sweeps=(), timeouts: int = 0, late: int = 0) -> Stats:
+    def stats(
+        self,
+        latency_ns: Iterable[int] | np.ndarray = (),
+        sweeps: Iterable[int] | np.ndarray = (),
+        timeouts: int = 0,
+        late: int = 0,
+    ) -> Stats:
         return Stats(
             sent=self.sent,
             received=self.received,
@@ -961,7 +1026,7 @@ class Codec:
 # Value checks of each message type (after the schema): raise MessageError(reason, detail)
 # --------------------------------------------------------------------------------------------
 
-_potrf = None
+_potrf: Callable[..., Any] | None = None  # scipy's dpotrf, imported on first use
 
 
 def _cholesky_info(P: np.ndarray) -> int:
@@ -1028,7 +1093,9 @@ def _check_cov(name: str, P: np.ndarray) -> None:
         raise MessageError("covariance", f"field {name!r}: not positive definite")
 
 
-def _check_ids(name: str, ids: list, robots: frozenset | None, unique: bool = True) -> None:
+def _check_ids(
+    name: str, ids: list[float], robots: frozenset[int] | None, unique: bool = True
+) -> None:
     for x in ids:
         if x != x // 1 or x < 0:
             raise MessageError("robot-id", f"field {name!r}: id {x!r} is not an index")
@@ -1053,7 +1120,7 @@ def _check_rows(name: str, rows: np.ndarray, pol: Policy, landmark: bool) -> Non
             raise MessageError("range", f"field {name!r}: range {rng!r} <= 0")
 
 
-def _nonneg(name: str, v) -> None:
+def _nonneg(name: str, v: float) -> None:
     if not v >= 0:
         raise MessageError("range", f"field {name!r}: {v!r} < 0")
 
@@ -1063,7 +1130,7 @@ def _check_odometry(msg: Odometry, pol: Policy) -> None:
         raise MessageError("range", "field 'dt': negative tick duration")
 
 
-def _check_measurements(msg, pol: Policy) -> None:
+def _check_measurements(msg: Measurements | RobotMeasurements, pol: Policy) -> None:
     _check_rows("rel", msg.rel, pol, False)
     _check_rows("landmarks", msg.landmarks, pol, True)
     if msg.target.size > 2:
@@ -1133,7 +1200,7 @@ def _check_stats(msg: Stats, pol: Policy) -> None:
         raise MessageError("type", "field 'reasons': not a map reason -> count")
 
 
-_CHECKS = {
+_CHECKS: dict[str, _Check] = {
     "odometry": _check_odometry,
     "measurements": _check_measurements,
     "robot_measurements": _check_measurements,
@@ -1152,7 +1219,7 @@ _CHECKS = {
 # --------------------------------------------------------------------------------------------
 
 
-def _field_schema(spec: Spec) -> dict:
+def _field_schema(spec: Spec) -> dict[str, Any]:
     if spec.kind == "array":
         return {
             "type": "object",
@@ -1174,7 +1241,7 @@ def _field_schema(spec: Spec) -> dict:
     return {"type": t, "description": spec.doc}
 
 
-def json_schema(cls) -> dict:
+def json_schema(cls: type[WireMessage]) -> dict[str, Any]:
     """JSON schema (draft 2020-12) of the envelope of message type ``cls`` as msgpack carries it.
 
     Raw array bytes are msgpack ``bin``; the schema marks them ``contentEncoding: binary``.
@@ -1204,7 +1271,7 @@ def json_schema(cls) -> dict:
     }
 
 
-def empty(*shape) -> np.ndarray:
+def empty(*shape: int) -> np.ndarray:
     """An empty float array of the given shape (e.g. ``empty(0, 3)``)."""
     return np.zeros(shape, dtype=float)
 
@@ -1223,6 +1290,7 @@ __all__ = [
     "unpack_header",
     "Envelope",
     "MessageError",
+    "WireMessage",
     "encode",
     "unpack",
     "json_schema",

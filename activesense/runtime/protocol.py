@@ -11,13 +11,19 @@ lives in :mod:`activesense.runtime.mailbox`, re-exported here).
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from activesense.runtime import keys
 from activesense.runtime import messages as m
 from activesense.runtime import session as ss
 from activesense.runtime.mailbox import Mailbox, Outbox, Timeout
+
+if TYPE_CHECKING:
+    from activesense.runtime.scenario import Scenario
 
 __all__ = ["Mailbox", "Outbox", "Timeout"]
 
@@ -28,7 +34,7 @@ FUSION = ("fusion", "0")
 RECORDER = ("recorder", "0")
 
 
-def sender(role: str, ident) -> str:
+def sender(role: str, ident: int | str) -> str:
     return f"{role}/{ident}"
 
 
@@ -37,55 +43,55 @@ def sender(role: str, ident) -> str:
 # --------------------------------------------------------------------------------------------
 
 
-def k_odometry(sid, i):
+def k_odometry(sid: str, i: int | str) -> str:
     return keys.data(sid, "hw", i, "odometry")
 
 
-def k_measurements(sid, i):
+def k_measurements(sid: str, i: int | str) -> str:
     return keys.data(sid, "hw", i, "measurements")
 
 
-def k_truth(sid):
+def k_truth(sid: str) -> str:
     return keys.data(sid, "sim", 0, "truth")
 
 
-def k_state(sid, i):
+def k_state(sid: str, i: int | str) -> str:
     return keys.data(sid, "robot", i, "state")
 
 
-def k_robot_meas(sid, i):
+def k_robot_meas(sid: str, i: int | str) -> str:
     return keys.data(sid, "robot", i, "measurements")
 
 
-def k_proposal(sid, i):
+def k_proposal(sid: str, i: int | str) -> str:
     return keys.data(sid, "robot", i, "proposal")
 
 
-def k_turn(sid, order, t: ss.Turn) -> str:
+def k_turn(sid: str, order: Iterable[int], t: ss.Turn) -> str:
     """The key of a ring turn: addressed to the next robot of ``order`` (``robot/<i>/turn-<j>``)
     while the ring goes on, so that a turn wakes only the robot whose turn is next; the final
     turn goes on ``robot/<i>/proposal``, which every ring member and the fusion center hear."""
     if t.done:
         return k_proposal(sid, t.robot)
-    order = [int(j) for j in order]
-    return keys.data(sid, "robot", t.robot, f"turn-{order[(t.turn + 1) % len(order)]}")
+    ring = [int(j) for j in order]
+    return keys.data(sid, "robot", t.robot, f"turn-{ring[(t.turn + 1) % len(ring)]}")
 
 
-def k_turns_to(sid, j) -> str:
+def k_turns_to(sid: str, j: int) -> str:
     """Every ring turn addressed to robot j, whoever sent it (the ring's order may change)."""
     return keys.streams(sid, "robot", f"turn-{int(j)}")
 
 
-def k_finals(sid) -> str:
+def k_finals(sid: str) -> str:
     """Every robot's final ring turn."""
     return keys.streams(sid, "robot", "proposal")
 
 
-def k_command(sid, i):
+def k_command(sid: str, i: int | str) -> str:
     return keys.data(sid, "robot", i, "command")
 
 
-def k_relpose(sid, i):
+def k_relpose(sid: str, i: int | str) -> str:
     return keys.data(sid, "robot", i, "relpose")
 
 
@@ -93,15 +99,15 @@ def relpose_msg(f: ss.FollowerFilter) -> m.RelativePose:
     return m.RelativePose(x=f.x, P=f.P)
 
 
-def k_posterior(sid):
+def k_posterior(sid: str) -> str:
     return keys.data(sid, "fusion", 0, "posterior")
 
 
-def k_target(sid):
+def k_target(sid: str) -> str:
     return keys.data(sid, "fusion", 0, "target")
 
 
-def k_stats(sid, role, ident):
+def k_stats(sid: str, role: str, ident: int | str) -> str:
     return keys.data(sid, role, ident, "stats")
 
 
@@ -157,7 +163,7 @@ def posterior_msg(out: ss.FusionOutput) -> m.Posterior:
     )
 
 
-def belief_msg(scn, out: ss.FusionOutput) -> m.TargetBelief:
+def belief_msg(scn: Scenario, out: ss.FusionOutput) -> m.TargetBelief:
     return m.TargetBelief(
         x_post=out.x_post,
         P_post=out.P_post,
@@ -224,5 +230,5 @@ def turn_of(robot: int, p: m.Proposal) -> ss.Turn:
     return ss.Turn(robot, p.sweep, p.turn, p.s, p.ss, p.objective, p.prev_objective, p.done)
 
 
-def command_msg(pos) -> m.Command:
+def command_msg(pos: ArrayLike) -> m.Command:
     return m.Command(position=np.asarray(pos, dtype=float))
