@@ -32,6 +32,9 @@ import signal
 import socket
 import time
 from collections.abc import Callable, Iterable
+from pathlib import Path
+from types import FrameType
+from typing import Any, cast
 
 import zenoh
 
@@ -84,7 +87,7 @@ def _common(cfg: zenoh.Config, lease_ms: int | None, gossip: bool = False) -> No
         cfg.insert_json5("transport/link/tx/lease", json.dumps(int(lease_ms)))
 
 
-def _insert(cfg: zenoh.Config, settings: dict) -> None:
+def _insert(cfg: zenoh.Config, settings: dict[str, Any]) -> None:
     for path, value in settings.items():
         cfg.insert_json5(path, json.dumps(value))
 
@@ -92,10 +95,10 @@ def _insert(cfg: zenoh.Config, settings: dict) -> None:
 def router_config(
     port: int | None = None,
     host: str = "127.0.0.1",
-    lease_ms=None,
-    gossip=False,
-    credentials=None,
-):
+    lease_ms: int | None = None,
+    gossip: bool = False,
+    credentials: str | Path | None = None,
+) -> tuple[zenoh.Config, str]:
     """(config, endpoint) of a router listening on ``host:port`` only (free port by default);
     ``gossip`` tells connected peers of each other (the peer mode of a local session);
     ``credentials`` (a folder of :mod:`activesense.runtime.security`): listen on TLS only,
@@ -119,7 +122,7 @@ def router_config(
 
 def linked_router_config(
     listen: Iterable[str] = (), connect: Iterable[str] = (), lease_ms: int | None = None
-):
+) -> tuple[zenoh.Config, str]:
     """(config, endpoint) of the router of one host of several (router per host): it listens
     on a free port of 127.0.0.1 (``endpoint``: this host's processes are its clients) and on
     ``listen`` (the other hosts' routers connect there), and connects to the routers at
@@ -134,7 +137,11 @@ def linked_router_config(
 
 
 def client_config(
-    connect: Iterable[str], lease_ms: int | None = None, credentials=None, role=None, ident=None
+    connect: Iterable[str],
+    lease_ms: int | None = None,
+    credentials: str | Path | None = None,
+    role: str | None = None,
+    ident: int | str | None = None,
 ) -> zenoh.Config:
     """A client of the router(s) at ``connect``; never listens, never scouts. ``credentials``:
     TLS endpoints only, with the certificate and password of process ``role``/``ident``."""
@@ -157,6 +164,7 @@ def client_config(
     if credentials is not None:
         from activesense.runtime import security
 
+        role = cast(str, role)  # not None: checked above with the credentials
         _insert(cfg, security.client_settings(credentials, role, "0" if ident is None else ident))
     return cfg
 
@@ -181,11 +189,11 @@ def peer_config(connect: Iterable[str], lease_ms: int | None = None) -> zenoh.Co
 def session_config(
     connect: Iterable[str],
     lease_ms: int | None = None,
-    mode="client",
-    credentials=None,
-    role=None,
-    ident=None,
-):
+    mode: str = "client",
+    credentials: str | Path | None = None,
+    role: str | None = None,
+    ident: int | str | None = None,
+) -> zenoh.Config:
     """The config of a session process by its mode (``client`` or ``peer``); with
     ``credentials`` (a folder, or None / "" for none) a secure client as process
     ``role``/``ident`` (see :func:`client_config`)."""
@@ -226,23 +234,23 @@ class Inbox:
     putting at once the bound may be passed by one sample per thread."""
 
     def __init__(self, limit: int = INBOX_LIMIT):
-        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self.limit = int(limit)
         self.dropped = 0
 
-    def put(self, item) -> None:
+    def put(self, item: Any) -> None:
         if self._q.qsize() < self.limit:
             self._q.put(item)
             return
         self._drop()
 
-    def sample_sink(self) -> Callable:
+    def sample_sink(self) -> Callable[[zenoh.Sample], None]:
         """A Zenoh callback that puts ``(key, payload)`` of each sample here: one Python frame
         on Zenoh's thread (what :meth:`put` does, inlined)."""
         q, limit = self._q, self.limit
         qsize, qput, drop = q.qsize, q.put, self._drop
 
-        def sink(sample) -> None:
+        def sink(sample: zenoh.Sample) -> None:
             if qsize() < limit:
                 qput((str(sample.key_expr), sample.payload.to_bytes()))
             else:
@@ -259,7 +267,7 @@ class Inbox:
                 "inbox full (%d samples): %d dropped so far", self.limit, self.dropped
             )
 
-    def get(self, deadline: float):
+    def get(self, deadline: float) -> Any:
         """Next item, or None when ``deadline`` (time.monotonic()) passes first."""
         try:
             return self._q.get_nowait()
@@ -284,15 +292,20 @@ class Bus:
         self._config = config
         self.session: zenoh.Session | None = None
         self._pubs: dict[str, zenoh.Publisher] = {}
-        self._subs: list = []
-        self._tokens: list = []
+        self._subs: list[zenoh.Subscriber[Any]] = []
+        self._tokens: list[zenoh.LivelinessToken] = []
 
     def __enter__(self) -> Bus:
         self.session = zenoh.open(self._config)
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def _open(self) -> zenoh.Session:
+        """The session (None outside the ``with`` block: the caller's use of it then fails with
+        an AttributeError, as it always has; the cast only tells the checker)."""
+        return cast("zenoh.Session", self.session)
 
     def close(self) -> None:
         """Undeclare the tokens and close the session; a session that has published waits
@@ -315,7 +328,7 @@ class Bus:
     def publish(self, key: str, payload: bytes) -> None:
         pub = self._pubs.get(key)
         if pub is None:
-            pub = self.session.declare_publisher(
+            pub = self._open().declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
             )
             self._pubs[key] = pub
@@ -327,26 +340,26 @@ class Bus:
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
-        self._subs.append(self.session.declare_subscriber(key, on_sample))
+        self._subs.append(self._open().declare_subscriber(key, on_sample))
 
     def inbox(self, key: str, box: Inbox | None = None) -> Inbox:
         """An :class:`Inbox` (``box``, or a new one) of ``(key, payload)`` for every sample on
         ``key``."""
         box = Inbox() if box is None else box
-        self._subs.append(self.session.declare_subscriber(key, box.sample_sink()))
+        self._subs.append(self._open().declare_subscriber(key, box.sample_sink()))
         return box
 
     def batches(self, key: str, capacity: int = INBOX_LIMIT) -> Batches:
         """A :class:`Batches` of every sample on ``key``: kept by Zenoh in a FIFO channel of
         ``capacity`` samples, taken by this process's thread when it chooses (no Python runs
         on Zenoh's threads, no thread is woken per sample)."""
-        sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(int(capacity)))
+        sub = self._open().declare_subscriber(key, zenoh.handlers.FifoChannel(int(capacity)))
         self._subs.append(sub)
         return Batches(sub)
 
     def token(self, key: str) -> None:
         """Declare a liveliness token for the life of the session."""
-        self._tokens.append(self.session.liveliness().declare_token(key))
+        self._tokens.append(self._open().liveliness().declare_token(key))
 
     def watch_alive(self, session_id: str, callback: Callable[[str, bool], None]) -> None:
         """``callback(key, alive)`` for every liveliness token of the session, present ones too."""
@@ -354,10 +367,9 @@ class Bus:
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
+        liveliness = self._open().liveliness()
         self._subs.append(
-            self.session.liveliness().declare_subscriber(
-                keys.alive_all(session_id), on_sample, history=True
-            )
+            liveliness.declare_subscriber(keys.alive_all(session_id), on_sample, history=True)
         )
 
 
@@ -375,12 +387,12 @@ class Batches:
     When the channel is full (a process ``capacity`` samples behind), Zenoh's receiving thread
     waits for room rather than dropping: nothing is lost, the senders slow down."""
 
-    def __init__(self, sub):
+    def __init__(self, sub: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]]):
         self._sub = sub
 
     def take(self, limit: int = 10_000) -> list[tuple[str, bytes]]:
         """Up to ``limit`` waiting samples as ``(key, payload)``, oldest first (none: [])."""
-        out = []
+        out: list[tuple[str, bytes]] = []
         recv = self._sub.try_recv
         while len(out) < limit:
             s = recv()
@@ -393,7 +405,7 @@ class Batches:
 class AliveSet:
     """Who is up, from liveliness tokens: ``(role, id)`` -> set of instance ids."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._box = Inbox()
         self.members: dict[tuple[str, str], set[str]] = {}
 
@@ -417,7 +429,7 @@ class AliveSet:
     def up(self) -> set[tuple[str, str]]:
         return {m for m, insts in self.members.items() if insts}
 
-    def wait_for(self, expected: Iterable[tuple[str, str]], timeout: float) -> set:
+    def wait_for(self, expected: Iterable[tuple[str, str]], timeout: float) -> set[tuple[str, str]]:
         """Wait until every ``(role, id)`` of ``expected`` is up; returns those still missing."""
         want = {(r, str(i)) for r, i in expected}
         deadline = time.monotonic() + timeout
@@ -435,7 +447,7 @@ class AliveSet:
 def install_signal_handlers() -> None:
     """SIGTERM raises KeyboardInterrupt like SIGINT does, so ``with`` blocks close the session."""
 
-    def handler(signum, frame):
+    def handler(signum: int, frame: FrameType | None) -> None:
         raise KeyboardInterrupt(f"signal {signum}")
 
     signal.signal(signal.SIGTERM, handler)
