@@ -12,6 +12,7 @@ Imported only when the live view is on: foxglove-sdk is loaded by nothing else.
 from __future__ import annotations
 
 import ipaddress
+from typing import cast
 
 import foxglove
 
@@ -51,7 +52,7 @@ class LiveView:
     def __init__(self, host: str, port: int, name: str = "activesense"):
         parse_endpoint(f"{host}:{port}")
         self._context = foxglove.Context()  # own context: nothing else logs to this server
-        self._server = foxglove.start_server(
+        self._server: foxglove.WebSocketServer | None = foxglove.start_server(
             name=name, host=host, port=int(port), context=self._context
         )
         self._channels: dict[str, foxglove.Channel] = {}
@@ -59,7 +60,8 @@ class LiveView:
 
     @property
     def port(self) -> int:
-        return self._server.port
+        # None once closed: an AttributeError then, as before (the cast only tells the checker)
+        return cast("foxglove.WebSocketServer", self._server).port
 
     def log(self, topic: str, schema_name: str, data: bytes, log_time: int) -> None:
         """Send one JSON message (its channel advertised on first use)."""

@@ -41,13 +41,18 @@ import math
 import struct
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any, cast
 
 import numpy as np
 from mcap.writer import CompressionType, IndexType, Writer
+from numpy.typing import ArrayLike
 
 from activesense.runtime import messages as m
+
+if TYPE_CHECKING:
+    from activesense.runtime.live import LiveView
 
 #: suffix of the spool of messages to draw when the file is finished (SessionLog.defer_viz)
 VIZ_SPOOL_SUFFIX = ".viz-spool"
@@ -70,10 +75,10 @@ class _WriteThrough:
     its indexes) reaches the kernel at once and so survives a SIGKILL. (The writer would wrap a
     raw file in a buffer of its own.)"""
 
-    def __init__(self, raw):
+    def __init__(self, raw: IO[bytes]):
         self._raw = raw
 
-    def write(self, data) -> int:
+    def write(self, data: bytes | bytearray | memoryview) -> int:
         view = memoryview(data)
         while view.nbytes:
             view = view[self._raw.write(view) :]
@@ -116,7 +121,8 @@ class McapLog:
         self.path = Path(path)
         self._f = open(self.path, "wb", buffering=0)
         self._w = Writer(
-            _WriteThrough(self._f),
+            # mcap asks for an IO; it uses write, tell and flush of it, all _WriteThrough has
+            _WriteThrough(self._f),  # type: ignore[arg-type]
             chunk_size=chunk_size,
             compression=CompressionType.LZ4,
             # no attachments: the writer would otherwise point a summary offset at an empty
@@ -135,7 +141,7 @@ class McapLog:
         self.flushes = 0
 
     # -- registration ---------------------------------------------------------------------------
-    def _schema(self, name: str, encoding: str, schema) -> int:
+    def _schema(self, name: str, encoding: str, schema: Callable[[], Any]) -> int:
         """Schema id of ``name``, registered on first use (``schema``: bytes, a dict, or a
         callable returning either, called only then)."""
         sid = self._schemas.get(name)
@@ -199,7 +205,7 @@ class McapLog:
             cid = got[0]
         self._add(cid, log_time, payload, env.stamp)
 
-    def write_json(self, topic: str, schema_name: str, data, log_time: int) -> None:
+    def write_json(self, topic: str, schema_name: str, data: str | bytes, log_time: int) -> None:
         """Record a JSON message (``data``: a dict, or its JSON text as str or bytes) of one of
         the :func:`json_schema` schemas."""
         self._refuse_other_type(topic, schema_name)
@@ -245,7 +251,7 @@ class McapLog:
     def __enter__(self) -> McapLog:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.finish()
 
 
@@ -333,7 +339,7 @@ TRAJECTORY_PREFIX = "/viz/trajectory/"
 # --------------------------------------------------------------------------------------------
 
 
-def _num(v) -> str:
+def _num(v: float) -> str:
     """A JSON number (inputs are validated finite)."""
     return repr(float(v))
 
@@ -350,7 +356,7 @@ def _pose_json(x: float, y: float, theta: float = 0.0) -> str:
     )
 
 
-def _color(r, g, b, a=1.0) -> str:
+def _color(r: float, g: float, b: float, a: float = 1.0) -> str:
     return f'{{"r":{_num(r)},"g":{_num(g)},"b":{_num(b)},"a":{_num(a)}}}'
 
 
@@ -359,7 +365,12 @@ _UNIT = np.linspace(0.0, 2 * np.pi, 36, endpoint=False)
 _COS, _SIN = np.cos(_UNIT), np.sin(_UNIT)
 
 
-def _ellipse_xy(mean, cov, nsigma: float = 3.0, n: int = 36) -> tuple[np.ndarray, np.ndarray]:
+def _ellipse_xy(
+    mean: Sequence[float] | np.ndarray,
+    cov: Sequence[Sequence[float]] | np.ndarray,
+    nsigma: float = 3.0,
+    n: int = 36,
+) -> tuple[np.ndarray, np.ndarray]:
     """x and y of n points of the ``nsigma`` ellipse of a 2-D Gaussian: mean + nsigma L u, u on
     the unit circle, L L^T = cov (closed-form 2 x 2 Cholesky factor; any square root of cov
     maps the unit circle onto the same ellipse; eigenvalues for a singular cov)."""
@@ -382,20 +393,29 @@ def _ellipse_xy(mean, cov, nsigma: float = 3.0, n: int = 36) -> tuple[np.ndarray
     return float(mean[0]) + nsigma * dx, float(mean[1]) + nsigma * dy
 
 
-def ellipse_points(mean, cov, nsigma: float = 3.0, n: int = 36) -> list[dict]:
+def ellipse_points(
+    mean: Sequence[float] | np.ndarray, cov: ArrayLike, nsigma: float = 3.0, n: int = 36
+) -> list[dict[str, float]]:
     """Points (foxglove.Point3 dicts) of the ``nsigma`` ellipse of a 2-D Gaussian, a closed
     loop: the points p with (p - mean)^T cov^-1 (p - mean) = nsigma^2."""
     xs, ys = _ellipse_xy(mean, np.asarray(cov, dtype=float)[:2, :2], nsigma, n)
     return [{"x": float(x), "y": float(y), "z": 0.0} for x, y in zip(xs, ys, strict=True)]
 
 
-def _points_json(xs, ys) -> str:
+def _points_json(xs: np.ndarray, ys: np.ndarray) -> str:
     return ",".join(
         f'{{"x":{x!r},"y":{y!r},"z":0.0}}' for x, y in zip(xs.tolist(), ys.tolist(), strict=True)
     )
 
 
-def _entity(ident: str, ns: int, arrows=(), spheres=(), lines=(), texts=()) -> str:
+def _entity(
+    ident: str,
+    ns: int,
+    arrows: Iterable[str] = (),
+    spheres: Iterable[str] = (),
+    lines: Iterable[str] = (),
+    texts: Iterable[str] = (),
+) -> str:
     """A foxglove.SceneEntity in the world frame, kept until replaced (lifetime 0)."""
     return (
         f'{{"timestamp":{_time_json(ns)},"frame_id":"{WORLD}","id":{json.dumps(ident)},'
@@ -406,14 +426,14 @@ def _entity(ident: str, ns: int, arrows=(), spheres=(), lines=(), texts=()) -> s
     )
 
 
-def _arrow(x, y, th, color: str) -> str:
+def _arrow(x: float, y: float, th: float, color: str) -> str:
     return (
         f'{{"pose":{_pose_json(x, y, th)},"shaft_length":0.5,"shaft_diameter":0.12,'
         f'"head_length":0.25,"head_diameter":0.3,"color":{color}}}'
     )
 
 
-def _sphere(x, y, size: float, color: str) -> str:
+def _sphere(x: float, y: float, size: float, color: str) -> str:
     s = _num(size)
     return f'{{"pose":{_pose_json(x, y)},"size":{{"x":{s},"y":{s},"z":{s}}},"color":{color}}}'
 
@@ -427,7 +447,7 @@ def _line(points_json: str, color: str, kind: int, thickness: float = 0.04) -> s
     )
 
 
-def _label(x, y, s: str, color: str) -> str:
+def _label(x: float, y: float, s: str, color: str) -> str:
     return (
         f'{{"pose":{_pose_json(x, float(y) + 0.6)},"billboard":true,"font_size":0.4,'
         f'"scale_invariant":false,"color":{color},"text":{json.dumps(s)}}}'
@@ -475,7 +495,7 @@ class Visualizer:
         self._last_ns = 0
         self.late = 0
 
-    def _trajectory(self, name: str, ns: int, x, y, th=0.0) -> None:
+    def _trajectory(self, name: str, ns: int, x: float, y: float, th: float = 0.0) -> None:
         poses = self._tracks.get(name)
         if poses is None:
             poses = self._tracks[name] = deque(maxlen=self.window)
@@ -511,7 +531,9 @@ class Visualizer:
                 rec["t0"] = env.stamp
             ents = []
             for i, p in zip(msg.ids, msg.poses, strict=True):
-                ents.append(_entity(f"truth/robot_{int(i)}", ns, arrows=[_arrow(*p, TRUTH_COLOR)]))
+                # p: a pose row, 3 values (the schema's shape), which the checker cannot count
+                arrow = _arrow(*p, TRUTH_COLOR)  # type: ignore[call-arg]
+                ents.append(_entity(f"truth/robot_{int(i)}", ns, arrows=[arrow]))
                 self._trajectory(f"truth_robot_{int(i)}", ns, *p)
             if msg.target.size:
                 t = msg.target
@@ -531,7 +553,7 @@ class Visualizer:
                     _entity(
                         f"estimate/robot_{i}",
                         ns,
-                        arrows=[_arrow(*p, EST_COLOR)],
+                        arrows=[_arrow(*p, EST_COLOR)],  # type: ignore[call-arg]  # 3 values
                         lines=[_line(_points_json(*_ellipse_xy(p, cov)), EST_COLOR, 1)],
                         texts=[_label(p[0], p[1], f"robot {i}", EST_COLOR)],
                     )
@@ -574,7 +596,7 @@ class Visualizer:
                 rec["t1"] = max(rec.get("t1", env.stamp), env.stamp)
                 rec["commands"] = rec.get("commands", 0) + 1
 
-    def _close_before(self, k: int, ns: int) -> None:
+    def _close_before(self, k: float, ns: int) -> None:
         """Emit the plots of every open step before ``k``."""
         for s in sorted(s for s in self._steps if s < k):
             self._emit_plots(s, self._steps.pop(s), ns)
@@ -661,9 +683,9 @@ class SessionLog:
         chunk_size: int = CHUNK_SIZE,
         flush_after: float = FLUSH_AFTER_S,
         scenario_json: str | None = None,
-        live=None,
+        live: LiveView | None = None,
         defer_viz: bool | None = None,
-        earlier=(),
+        earlier: Iterable[str | Path] = (),
     ):
         self.mcap = McapLog(path, chunk_size, flush_after)
         self.earlier = [Path(p) for p in earlier]
@@ -671,7 +693,7 @@ class SessionLog:
         self.live_error: str | None = None
         self.viz = Visualizer(self._emit)
         self._finished = False
-        self._spool = None
+        self._spool: IO[bytes] | None = None
         if defer_viz if defer_viz is not None else live is None:
             self._spool_path = Path(path).with_name(Path(path).name + VIZ_SPOOL_SUFFIX)
             self._spool = open(self._spool_path, "w+b", buffering=SPOOL_BUFFER)  # noqa: SIM115
@@ -729,7 +751,8 @@ class SessionLog:
 
     def _draw_spooled(self) -> None:
         """Feed the spooled messages to the visualization, in their order of arrival."""
-        spool, self._spool = self._spool, None
+        # called only with a spool open (finish: ``spooled``)
+        spool, self._spool = cast("IO[bytes]", self._spool), None
         try:
             spool.flush()
             spool.seek(0)
