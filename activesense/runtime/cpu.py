@@ -63,7 +63,7 @@ def thread_times(pid: int) -> tuple[int, int, int, int] | None:
 
 def snapshot(pids: dict[str, int]) -> dict[str, tuple[int, ...]]:
     """``name -> (pid, main ns, other ns, wait ns, slices)`` of every process still there."""
-    out = {}
+    out: dict[str, tuple[int, ...]] = {}
     for name, pid in pids.items():
         t = thread_times(pid)
         if t is not None:

@@ -277,9 +277,9 @@ def _metadata(path: Path) -> dict | None:
             pass
         f.seek(0)
         try:
-            for rec in StreamReader(f).records:
-                if isinstance(rec, Metadata) and rec.name == SCENARIO_METADATA:
-                    return json.loads(rec.metadata[SCENARIO_KEY])
+            for record in StreamReader(f).records:
+                if isinstance(record, Metadata) and record.name == SCENARIO_METADATA:
+                    return json.loads(record.metadata[SCENARIO_KEY])
         except Exception:  # noqa: BLE001 - the torn end of a cut file
             pass
     return None

@@ -114,7 +114,7 @@ def recording_losses(t: dict, segs, end: int | None) -> dict:
             missing.add(k)
         elif any(k not in got and k < max(got) for got in cmds.values()):
             missing.add(k)
-    robots = set()
+    robots: set[int] = set()
     for es in t.get("truth", {}).values():
         robots.update(int(i) for i in es[0].msg.ids)
     want = {"sim/0", "fusion/0", "recorder/0"} | {f"robot/{i}" for i in robots}
@@ -160,7 +160,7 @@ def summarize(path: str | Path) -> dict:
         last = bel[max(bel)]
         out["target_rmse"] = _rmse(err)
         out["target_final_trace"] = float(np.trace(last.P_post[:2, :2]))
-    cl = {}
+    cl: dict[int, list[float]] = {}
     for k in steps:
         if k not in truth:
             continue
@@ -170,7 +170,7 @@ def summarize(path: str | Path) -> dict:
                 err = np.hypot(*(post[k].x[j, :2] - true_rows[int(i)][:2]))
                 cl.setdefault(int(i), []).append(err)
     out["cl_rmse"] = {str(i): _rmse(e) for i, e in sorted(cl.items())}
-    rel = {}
+    rel: dict[str, list[float]] = {}
     for (sender, k), es in t["relative_pose"].items():
         if k not in truth:
             continue
