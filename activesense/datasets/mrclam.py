@@ -137,13 +137,13 @@ class MrclamData:
     n_robots: int
     landmark_ids: np.ndarray
     landmarks: np.ndarray
-    odometry: list = field(repr=False)
-    measurements: list = field(repr=False)
-    groundtruth: list = field(repr=False)
+    odometry: list[np.ndarray] = field(repr=False)
+    measurements: list[np.ndarray] = field(repr=False)
+    groundtruth: list[np.ndarray] = field(repr=False)
     dropped: int = 0
 
 
-def load_mrclam(folder, n_robots: int = 5) -> MrclamData:
+def load_mrclam(folder: str | Path, n_robots: int = 5) -> MrclamData:
     """Read an MR.CLAM dataset folder.
 
     Parameters
@@ -213,13 +213,13 @@ class AlignedRun:
 
     times: np.ndarray
     truth: np.ndarray
-    segments: list = field(repr=False)
-    rel: list = field(repr=False)
-    lm: list = field(repr=False)
+    segments: list[list[np.ndarray]] = field(repr=False)
+    rel: list[np.ndarray] = field(repr=False)
+    lm: list[np.ndarray] = field(repr=False)
     landmarks: np.ndarray = field(repr=False)
 
 
-def _interp_truth(gt, times):
+def _interp_truth(gt: np.ndarray, times: np.ndarray) -> np.ndarray:
     out = np.full((len(times), 3), np.nan)
     if len(gt) < 2:
         return out
@@ -231,7 +231,7 @@ def _interp_truth(gt, times):
     return out
 
 
-def _segments(odo, t_lo, t_hi):
+def _segments(odo: np.ndarray, t_lo: float, t_hi: float) -> np.ndarray:
     """Constant-velocity pieces of one robot's odometry over [t_lo, t_hi]."""
     # Velocity in force at t: the last stamp <= t (zero before the first stamp).
     stamps = odo[:, 0]
@@ -255,7 +255,9 @@ def _segments(odo, t_lo, t_hi):
     return seg
 
 
-def align(data: MrclamData, dt: float = 0.1, start=None, duration=None) -> AlignedRun:
+def align(
+    data: MrclamData, dt: float = 0.1, start: float | None = None, duration: float | None = None
+) -> AlignedRun:
     """Put a dataset on a fixed time grid.
 
     Parameters
@@ -309,7 +311,7 @@ def align(data: MrclamData, dt: float = 0.1, start=None, duration=None) -> Align
     )
 
 
-def _by_step(rows, T):
+def _by_step(rows: np.ndarray, T: int) -> list[np.ndarray]:
     rows = rows[np.argsort(rows[:, 0], kind="stable")]
     cuts = np.searchsorted(rows[:, 0], np.arange(T + 1))
     return [rows[cuts[k] : cuts[k + 1], 1:] for k in range(T)]

@@ -21,10 +21,13 @@ Dissertation (shared/seed), Chapter 5, Section 5.6, Tables 5.2-5.3, Figures 5.2-
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
+import scipy.sparse as sp
 
 from activesense.cl import all_pairs, householder_qr, jacobian, modified_householder_qr
 
@@ -44,7 +47,7 @@ def suitesparse_available() -> bool:
     return True
 
 
-def random_jacobian(N: int, rng: np.random.Generator):
+def random_jacobian(N: int, rng: np.random.Generator) -> sp.csr_matrix:
     """The all-pairs CL Jacobian of Eq. (5.6) at random poses.
 
     Returns
@@ -56,7 +59,7 @@ def random_jacobian(N: int, rng: np.random.Generator):
     return jacobian(poses, all_pairs(N))
 
 
-def factor(method: str, H):
+def factor(method: str, H: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, int, float]:
     """Factor ``H`` by ``method``; returns ``(R (rank, n) ndarray, perm (n,), rank, seconds)``."""
     if method == "modified":
         t = time.perf_counter()
@@ -87,7 +90,7 @@ def factor(method: str, H):
     raise ValueError(f"method must be one of {METHODS}, got {method!r}")
 
 
-def gram_error(H, R, perm) -> float:
+def gram_error(H: sp.csr_matrix, R: np.ndarray, perm: np.ndarray) -> float:
     """Frobenius norm of ``(H^T H)[perm][:, perm] - R^T R`` (Table 5.3)."""
     HtH = (H.T @ H).toarray()[np.ix_(perm, perm)]
     return float(np.linalg.norm(HtH - R.T @ R))
@@ -114,7 +117,14 @@ def trials_for(N: int, trials: int) -> int:
     return trials
 
 
-def run_cl_qr(ns=DEFAULT_NS, methods=METHODS, trials=5, max_n=None, seed=0, progress=None):
+def run_cl_qr(
+    ns: Iterable[int] = DEFAULT_NS,
+    methods: Iterable[str] = METHODS,
+    trials: int = 5,
+    max_n: Mapping[str, int] | None = None,
+    seed: int = 0,
+    progress: Callable[..., Iterable[int]] | None = None,
+) -> dict[str, Any]:
     """Tables 5.2-5.3 on this machine.
 
     Parameters
@@ -151,8 +161,8 @@ def run_cl_qr(ns=DEFAULT_NS, methods=METHODS, trials=5, max_n=None, seed=0, prog
     ns = [int(N) for N in ns]
     it = progress(ns, total=len(ns), desc="cl-qr") if progress else ns
     for N in it:
-        times = {m: [] for m in methods}
-        errs = {m: [] for m in methods}
+        times: dict[str, list[float]] = {m: [] for m in methods}
+        errs: dict[str, list[float]] = {m: [] for m in methods}
         ranks = {m: 0 for m in methods}
         for _ in range(trials_for(N, trials)):
             H = random_jacobian(N, rng)

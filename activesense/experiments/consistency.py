@@ -27,11 +27,17 @@ Eqs. 5.1-5.15).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from activesense.estimation.angles import wrap_angle
+
+if TYPE_CHECKING:
+    from activesense.runtime.scenario import Scenario
 
 #: probability of the two-sided acceptance interval
 PROB = 0.95
@@ -42,7 +48,7 @@ PROB = 0.95
 # --------------------------------------------------------------------------------------------
 
 
-def nees(err, cov) -> np.ndarray:
+def nees(err: ArrayLike, cov: ArrayLike) -> np.ndarray:
     """Normalized estimation error squared ``e^T P^-1 e``, batched over leading axes.
 
     Parameters
@@ -88,7 +94,7 @@ def bounds(dof: int, runs: int, prob: float = PROB) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
-def pose_error(est, truth) -> np.ndarray:
+def pose_error(est: ArrayLike, truth: ArrayLike) -> np.ndarray:
     """``est - truth`` of (..., 3) poses, the heading difference wrapped to (-pi, pi]."""
     e = np.asarray(est, dtype=float) - np.asarray(truth, dtype=float)
     e[..., 2] = wrap_angle(e[..., 2])
@@ -164,7 +170,7 @@ def _z(prob: float) -> float:
 # --------------------------------------------------------------------------------------------
 
 
-def run_once(scn) -> dict:
+def run_once(scn: Scenario) -> dict[str, Any]:
     """One run of ``scn`` (its own seed) with the calls of ``inprocess.run``; per-step NEES.
 
     Returns
@@ -185,7 +191,7 @@ def run_once(scn) -> dict:
     filters = [ss.robot_init(scn, i) for i in scn.robot_ids]
     fs = ss.fusion_init(scn)
     N, T = scn.robots.count, scn.steps
-    out = {
+    out: dict[str, Any] = {
         "target": np.full(T, np.nan),
         "target_pos": np.full(T, np.nan),
         "robots": np.full((T, N), np.nan),
@@ -198,7 +204,13 @@ def run_once(scn) -> dict:
             ss.robot_propagate(scn, f, s.v, s.omega, s.dt)
             for f, s in zip(filters, sensing, strict=True)
         ]
-        fs, out_f = ss.fusion_step(scn, fs, filters, sensing)
+        # every robot heard from: fusion_step's list[... | None] is invariant, hence the casts
+        fs, out_f = ss.fusion_step(
+            scn,
+            fs,
+            cast("list[ss.OwnFilter | None]", filters),
+            cast("list[ss.Sensing | None]", sensing),
+        )
         filters = [ss.robot_reset(f, out_f.x, out_f.P, i) for i, f in enumerate(filters)]
         turns = ss.ring_run(scn, out_f)
         if turns:
@@ -221,7 +233,13 @@ def run_once(scn) -> dict:
     return out
 
 
-def run_study(scn, runs: int, seed: int = 0, quiet: bool = True, progress=None) -> dict:
+def run_study(
+    scn: Scenario,
+    runs: int,
+    seed: int = 0,
+    quiet: bool = True,
+    progress: Callable[..., Iterable[int]] | None = None,
+) -> dict[str, Any]:
     """``runs`` Monte Carlo runs of ``scn`` with seeds ``seed .. seed + runs - 1``.
 
     Returns
@@ -232,13 +250,13 @@ def run_study(scn, runs: int, seed: int = 0, quiet: bool = True, progress=None) 
     """
     if runs < 2:
         raise ValueError(f"runs must be >= 2 for a Monte Carlo average, got {runs}")
-    seeds = range(seed, seed + runs)
+    seeds: Iterable[int] = range(seed, seed + runs)
     if progress is not None:
         seeds = progress(seeds, total=runs, desc="consistency", quiet=quiet)
     per_run = [run_once(scn.with_overrides(seed=int(s))) for s in seeds]
     N = scn.robots.count
-    eps = {}
-    dof = {}
+    eps: dict[str, np.ndarray] = {}
+    dof: dict[str, int] = {}
     if scn.target.enabled:
         eps["target"] = np.array([r["target"] for r in per_run])
         dof["target"] = 4

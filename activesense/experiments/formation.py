@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -238,7 +239,7 @@ def run(cfg: FormationConfig | None = None) -> FormationResult:
 def summary(res: FormationResult) -> dict:
     """Numbers for the JSON summary and the report: mean weighted trace per strategy."""
     mean = res.mean_trace()
-    out = {}
+    out: dict[str, Any] = {}
     for s, m in mean.items():
         out[s] = {
             "final_mean_trace": float(m[-1]),

@@ -19,7 +19,9 @@ Dissertation (shared/seed), Chapter 5, Sections 5.3-5.5; Leung et al., IJRR 30(8
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -31,6 +33,9 @@ from activesense.cl import (
     propagate_robot,
 )
 from activesense.estimation.angles import wrap_angle
+
+if TYPE_CHECKING:
+    from activesense.datasets.mrclam import AlignedRun
 
 CONFIGS = ("odometry", "cl-robots", "cl-landmarks")
 
@@ -65,7 +70,7 @@ class MrclamConfig:
     gate_prob: float | None = 0.999
     method: str = "qr-modified"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("sigma_v", "sigma_w", "sigma_range", "sigma_bearing"):
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0.0:
@@ -76,7 +81,7 @@ class MrclamConfig:
             raise ValueError(f"gate_prob must be in (0, 1) or None, got {self.gate_prob!r}")
 
 
-def run_filter(run, config: MrclamConfig, mode: str):
+def run_filter(run: AlignedRun, config: MrclamConfig, mode: str) -> dict[str, Any]:
     """One filter over an aligned MR.CLAM run.
 
     Parameters
@@ -143,7 +148,7 @@ def run_filter(run, config: MrclamConfig, mode: str):
     return {"x": xs, "P": Ps, "accepted": accepted, "rejected": rejected}
 
 
-def evaluate(run, est):
+def evaluate(run: AlignedRun, est: dict[str, Any]) -> dict[str, np.ndarray]:
     """Per-robot position RMSE and mean pose NEES inside the ground-truth span.
 
     Returns
@@ -169,7 +174,9 @@ def evaluate(run, est):
     }
 
 
-def run_mrclam(run, config: MrclamConfig | None = None, modes=CONFIGS):
+def run_mrclam(
+    run: AlignedRun, config: MrclamConfig | None = None, modes: Iterable[str] = CONFIGS
+) -> dict[str, dict[str, dict[str, Any]]]:
     """All filters over one aligned run, with their evaluation.
 
     Returns
@@ -178,7 +185,7 @@ def run_mrclam(run, config: MrclamConfig | None = None, modes=CONFIGS):
         ``mode -> {"est": run_filter(...), "eval": evaluate(...)}``.
     """
     config = config or MrclamConfig()
-    out = {}
+    out: dict[str, dict[str, dict[str, Any]]] = {}
     for mode in modes:
         est = run_filter(run, config, mode)
         out[mode] = {"est": est, "eval": evaluate(run, est)}

@@ -28,8 +28,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from activesense.estimation.ekf import predict, update
 from activesense.estimation.measurement import (
@@ -45,14 +47,14 @@ from activesense.tracking import multistep as ms
 METHODS = ("GBES", "GSR", "OSA")
 
 
-def _tuple(name: str, value, n: int) -> tuple[float, ...]:
+def _tuple(name: str, value: Any, n: int) -> tuple[float, ...]:
     a = np.asarray(value, dtype=float)
     if a.shape != (n,) or not np.all(np.isfinite(a)):
         raise ValueError(f"{name} must be {n} finite numbers, got {value!r}")
     return tuple(float(v) for v in a)
 
 
-def _pos(name: str, value) -> float:
+def _pos(name: str, value: Any) -> float:
     v = float(value)
     if not math.isfinite(v) or v <= 0:
         raise ValueError(f"{name} must be > 0 and finite, got {value!r}")
@@ -263,7 +265,7 @@ def run_trial(
     return TrialResult(errors=errors, traces=traces, sensor=sensors, truth=truth, estimate=est)
 
 
-def rms_error(errors) -> float:
+def rms_error(errors: ArrayLike) -> float:
     """RMS position error of Section 4.5.4: the mean over steps of the RMS over trials.
 
     Parameters

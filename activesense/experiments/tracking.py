@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -34,7 +35,7 @@ from activesense.tracking.multi import gbes, gdc, gsr, random_motion
 METHODS = ("GBES", "GDC", "GSR", "RM")
 
 
-def _vec(name, v, n):
+def _vec(name: str, v: Any, n: int) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     if a.shape != (n,) or not np.all(np.isfinite(a)):
         raise ValueError(f"{name} must be a finite ({n},) vector, got {v!r}")
@@ -99,7 +100,7 @@ class TrackingConfig:
     rtol: float = 0.01
     extra: dict = field(default_factory=dict, compare=False)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if len(self.sensors) < 1 or not all(isinstance(s, Sensor) for s in self.sensors):
             raise ValueError(f"sensors must be a non-empty tuple of Sensor, got {self.sensors!r}")
         for name in ("steps", "trials", "gbes_cells", "gsr_sweeps"):
@@ -130,13 +131,13 @@ class TrackingConfig:
         return len(self.sensors)
 
 
-def two_sensor_config(**overrides) -> TrackingConfig:
+def two_sensor_config(**overrides: Any) -> TrackingConfig:
     """Section 3.7.2: two distance-and-bearing sensors, sigma_d^2 = 4 m^2, sigma_theta^2 = 0.5."""
     s = Sensor(sigma_d=2.0, sigma_theta=math.sqrt(0.5))
     return TrackingConfig(sensors=(s, s), **overrides)
 
 
-def three_sensor_config(**overrides) -> TrackingConfig:
+def three_sensor_config(**overrides: Any) -> TrackingConfig:
     """Section 3.7.3: distance-and-bearing (4 m^2, 0.5 rad^2), bearing (0.25), distance (2)."""
     return TrackingConfig(
         sensors=(
@@ -148,7 +149,9 @@ def three_sensor_config(**overrides) -> TrackingConfig:
     )
 
 
-def _strategy(method, cfg, rng):
+def _strategy(
+    method: str, cfg: TrackingConfig, rng: np.random.Generator
+) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     sensors = list(cfg.sensors)
     r, rho = cfg.v_max * cfg.dt, cfg.rho
     if method == "GBES":
@@ -191,7 +194,7 @@ def run_trial(cfg: TrackingConfig, trial: int, method: str, keep_states: bool = 
     xh = np.asarray(cfg.x_hat0, dtype=float)
     P = np.diag(np.asarray(cfg.P0_diag, dtype=float))
     n = cfg.steps + 1
-    out = {
+    out: dict[str, Any] = {
         "trace": np.empty(n),
         "error": np.empty(n),
         "target": np.empty((n, 2)),
@@ -202,7 +205,7 @@ def run_trial(cfg: TrackingConfig, trial: int, method: str, keep_states: bool = 
         "states": [],
     }
 
-    def record(k):
+    def record(k: int) -> None:
         out["trace"][k] = P[0, 0] + P[1, 1]
         out["error"][k] = math.hypot(x[0] - xh[0], x[1] - xh[1])
         out["target"][k] = x[:2]
@@ -259,8 +262,10 @@ def run_study(
     """
     jobs = [(t, m) for t in range(cfg.trials) for m in cfg.methods]
     it = progress(jobs, len(jobs)) if progress is not None else jobs
-    res = {m: {"trace": [], "error": [], "nees": []} for m in cfg.methods}
-    typical = {}
+    res: dict[str, dict[str, list[np.ndarray]]] = {
+        m: {"trace": [], "error": [], "nees": []} for m in cfg.methods
+    }
+    typical: dict[str, dict[str, Any]] = {}
     for t, m in it:
         out = run_trial(cfg, t, m)
         res[m]["trace"].append(out["trace"])
@@ -268,7 +273,7 @@ def run_study(
         res[m]["nees"].append(out["nees"])
         if t == 0:
             typical[m] = out
-    data = {"time": np.arange(cfg.steps + 1) * cfg.dt, "methods": list(cfg.methods)}
+    data: dict[str, Any] = {"time": np.arange(cfg.steps + 1) * cfg.dt, "methods": list(cfg.methods)}
     for m in cfg.methods:
         tr = np.array(res[m]["trace"])
         er = np.array(res[m]["error"])
@@ -285,7 +290,7 @@ def run_study(
 
 def summary(data: dict) -> dict:
     """Scalar summary per method: mean trace, error and NEES over time and trials, final values."""
-    out = {}
+    out: dict[str, Any] = {}
     for m in data["methods"]:
         d = data[m]
         out[m] = {
