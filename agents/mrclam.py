@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import time
 
+from activesense.agents.sim import open_player, player_commands
 from activesense.roles import sim
 from activesense.runtime import protocol as pr
 from activesense.runtime.process import Context, ProcessConfig, run_main
-from activesense.agents.sim import open_player, player_commands
 
 
 def main(config: ProcessConfig) -> None:

@@ -13,7 +13,8 @@ the recorded step time, relative to the first step, or later when the team is sl
 After every step it rewrites DIR/replay.progress with the number of steps done (DIR: ``--out``),
 which ``activesense replay`` shows as its progress bar.
 
-    python -m activesense.agents.replay --scenario S.json --session ID --recording R.mcap --pace fast ...
+    python -m activesense.agents.replay --scenario S.json --session ID --recording R.mcap \
+        --pace fast ...
 """
 
 from __future__ import annotations
@@ -22,11 +23,11 @@ import os
 import time
 from pathlib import Path
 
+from activesense.agents.sim import open_player, player_commands
 from activesense.runtime import keys
 from activesense.runtime import protocol as pr
 from activesense.runtime import sessionfile as sf
 from activesense.runtime.process import Context, ProcessConfig, run_main
-from activesense.agents.sim import open_player, player_commands
 
 PROGRESS_NAME = "replay.progress"
 

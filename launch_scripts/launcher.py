@@ -641,9 +641,16 @@ def spawn_session(
     specs = [("recorder", py + ["activesense.runtime.recorder"] + common_argv)]
     specs.append(("fusion", py + ["activesense.fusion.center"] + common_argv))
     for i in scn.robot_ids:
-        specs.append((f"robot/{i}", py + ["activesense.agents.robot"] + common_argv + ["--id", str(i)]))
+        specs.append(
+            (f"robot/{i}", py + ["activesense.agents.robot"] + common_argv + ["--id", str(i)])
+        )
     if sim is None:
-        sim = ("activesense.agents.mrclam" if scn.robots.role == "replay" else "activesense.agents.sim", [])
+        sim = (
+            "activesense.agents.mrclam"
+            if scn.robots.role == "replay"
+            else "activesense.agents.sim",
+            [],
+        )
     specs.append(("sim", py + [sim[0]] + common_argv + list(sim[1])))
     live = options.live
     envs = {}

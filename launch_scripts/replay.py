@@ -101,10 +101,10 @@ def _fmt(v: float) -> float | str:
 
 
 def main(args: argparse.Namespace) -> int:
+    from activesense.launch_scripts.launcher import SessionOptions, run_distributed
     from activesense.runtime import scenario as scmod
     from activesense.runtime import sessionfile as sf
     from activesense.runtime.summary import summarize
-    from activesense.launch_scripts.launcher import SessionOptions, run_distributed
 
     path = sf.first_segment(args.session).resolve()
     if not path.is_file():

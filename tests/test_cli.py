@@ -9,7 +9,9 @@ from activesense.launch_scripts.cli import BENCHES, EXPERIMENTS, build_parser
 
 def test_help_lists_commands():
     out = subprocess.run(
-        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "--help"], capture_output=True, text=True
+        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "--help"],
+        capture_output=True,
+        text=True,
     )
     assert out.returncode == 0
     for cmd in ("run", "experiment", "bench", "report", "replay"):
@@ -60,7 +62,9 @@ def test_version_is_the_distribution_s():
     except metadata.PackageNotFoundError:
         want = activesense.__version__
     out = subprocess.run(
-        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "--version"], capture_output=True, text=True
+        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "--version"],
+        capture_output=True,
+        text=True,
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["activesense", want]
@@ -194,8 +198,8 @@ def test_run_session_with_an_override_runs_that_many_robots(tmp_path):
     says 3."""
     import json
 
-    from activesense.runtime import scenario as scmod
     from activesense.launch_scripts.launcher import SessionOptions, run_session
+    from activesense.runtime import scenario as scmod
 
     assert scmod.load("default").robots.count == 3
     opts = SessionOptions(
@@ -213,7 +217,8 @@ def test_the_run_command_s_set_changes_the_session(tmp_path):
     import json
 
     r = subprocess.run(
-        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", "--inprocess", "--steps", "3",
+        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli",
+         "run", "--inprocess", "--steps", "3",
          "--set", "robots.count=6", "--set", "ring.rtol=1e-4", "--out", str(tmp_path / "s"),
          "--json"],
         capture_output=True, text=True,

@@ -14,6 +14,7 @@ propagation, QR-compressed CL update).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,8 +78,8 @@ def init(p: FusionParams) -> FusionState:
 def step(
     p: FusionParams,
     fs: FusionState,
-    states: list[OwnFilter | None],
-    measurements: list[Sensing | None],
+    states: Sequence[OwnFilter | None],
+    measurements: Sequence[Sensing | None],
 ) -> tuple[FusionState, FusionOutput]:
     """Fuse step k: joint propagation, CL update, target update and prediction, ring set-up.
 

@@ -318,7 +318,8 @@ def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = 
     )
     names = ["recorder", "fusion", "sim"] + [f"robot-{i}" for i in range(robots)]
     logs = [open(out / f"floor_{n}.log", "wb") for n in names]  # noqa: SIM115 (closed below)
-    argv = [sys.executable, "-P", "-m", "activesense.launch_scripts.benches.floor", "--scenario", str(scn_path),
+    argv = [sys.executable, "-P", "-m", "activesense.launch_scripts.benches.floor",
+            "--scenario", str(scn_path),
             "--session", spec["session"], "--connect", endpoint, "--mode", "peer",
             "--out", str(out)]  # fmt: skip
     env = dict(os.environ, **{LAUNCHER_PID_ENV: str(os.getpid())})  # as the launcher's children

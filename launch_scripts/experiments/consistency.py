@@ -50,7 +50,6 @@ def _plot(plt, study: dict, dt: float, path) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from activesense.runtime import scenario as sc
     from activesense.launch_scripts.common import (
         dumps_json,
         out_dir,
@@ -60,6 +59,7 @@ def main(args: argparse.Namespace) -> int:
         write_csv,
         write_json,
     )
+    from activesense.runtime import scenario as sc
 
     try:
         scn = sc.load(args.scenario)

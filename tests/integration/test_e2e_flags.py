@@ -171,7 +171,7 @@ def test_a_bad_flag_exits_2_naming_it_before_anything_starts(case, line, names, 
     cwd.mkdir()
     argv = [a.format(**places) for a in line.split()]
     before = _snapshot(places["dir"].parent)
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ)  # the installed activesense (-P: not the folder it starts in)
     r = subprocess.run(
         [sys.executable, "-P", "-c", HOOKED_CLI, *argv],
         capture_output=True,

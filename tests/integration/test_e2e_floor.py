@@ -8,8 +8,8 @@ import numpy as np
 from mcap.reader import make_reader
 from sessiontools import run_cli
 
-from activesense.runtime import messages as m
 from activesense.launch_scripts.benches import floor
+from activesense.runtime import messages as m
 
 STEPS = 14
 

@@ -21,9 +21,9 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from sessiontools import ROOT, run_cli
 
+from activesense.launch_scripts import validate
 from activesense.runtime import checkpoint as ck
 from activesense.runtime import messages as m
-from activesense.launch_scripts import validate
 
 STEPS, RATE = 30, 10.0
 #: the fusion center's estimate streams
@@ -38,10 +38,11 @@ BAR = re.compile(r"session \[[#.]+\] (\d+)/(\d+)\s+([\d.]+)s eta\s+([\d.]+s|\?)"
 def _launch(cwd: Path) -> subprocess.Popen:
     """``activesense run`` without --out (the default folder), with its table and bar."""
     return subprocess.Popen(
-        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", "default", "--steps", str(STEPS),
+        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli",
+         "run", "default", "--steps", str(STEPS),
          "--rate", str(RATE)],
         cwd=cwd,
-        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        env=dict(os.environ),  # the installed activesense (-P: not the folder it starts in)
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

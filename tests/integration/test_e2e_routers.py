@@ -84,7 +84,8 @@ class _Lines:
 
 
 def _launcher(lan: linkemu.Lan, i: int, eps: list[str], sid: str, out) -> subprocess.Popen:
-    argv = [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", "default", "--steps", str(K),
+    argv = [sys.executable, "-P", "-m", "activesense.launch_scripts.cli",
+        "run", "default", "--steps", str(K),
             "--rate", str(RATE), "--lease-ms", str(LEASE_MS), "--session", sid,
             "--only", ROLES[i], "--router-listen", eps[i], "--out", str(out / f"host{i}"),
             "--quiet"]  # fmt: skip

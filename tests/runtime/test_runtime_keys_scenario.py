@@ -402,7 +402,16 @@ def test_run_as_a_command_exits_2_before_any_process(tmp_path):
         out = tmp_path / f"out-{key}"
         t0 = time.monotonic()
         r = subprocess.run(
-            [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", str(path), "--out", str(out)],
+            [
+                sys.executable,
+                "-P",
+                "-m",
+                "activesense.launch_scripts.cli",
+                "run",
+                str(path),
+                "--out",
+                str(out),
+            ],
             capture_output=True,
             text=True,
             timeout=120,

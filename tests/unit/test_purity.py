@@ -23,7 +23,9 @@ def test_numerical_packages_load_no_io_modules():
         f"bad = {FORBIDDEN!r}\n"
         "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in bad or m in bad)))\n"
     )
-    out = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-P", "-c", code], capture_output=True, text=True, check=True
+    )
     loaded = json.loads(out.stdout.strip().splitlines()[-1])
     assert loaded == [], f"numerical packages loaded I/O modules: {loaded}"
 
