@@ -14,7 +14,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from sessiontools import ROOT
 
 from activesense.datasets.mrclam import MrclamFileError
 from activesense.launch_scripts import validate

@@ -19,7 +19,7 @@ import zstandard
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
-from sessiontools import ROOT, run_cli
+from sessiontools import run_cli
 
 from activesense.launch_scripts import validate
 from activesense.runtime import checkpoint as ck
