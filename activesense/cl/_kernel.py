@@ -23,8 +23,9 @@ Dependency note (documented deviation, shared with ``tracking/_kernel.py`` and
 ``formation/_kernel.py``): ARCHITECTURE.md lets the numerical packages import only numpy, scipy
 and the standard library. numba is pure computation (no I/O, no clocks, no messaging); its only
 side effect is the on-disk cache of compiled machine code (``cache=True``, in ``__pycache__``
-beside this file). All arithmetic is float64, no ``fastmath``: the results agree with the
-generic CSR path to round-off (only the summation order differs).
+beside this file; :func:`activesense._jit.kernel` keys it on ``estimation/angles.py`` too,
+whose ``wrap_scalar`` is compiled in). All arithmetic is float64, no ``fastmath``: the results
+agree with the generic CSR path to round-off (only the summation order differs).
 
 References
 ----------
@@ -34,12 +35,15 @@ Dissertation (shared/seed), Chapter 5, Eqs. (5.4)-(5.6), (5.48), (5.51), Algorit
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
-_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+from activesense._jit import kernel
+from activesense.estimation import angles
+
+# compiled in: angles.wrap_scalar (see activesense._jit)
+_jit = kernel(angles)
 
 
-@njit(**_JIT)
+@_jit
 def row_dot(a, b, W, g, k):
     """Row ``k`` of ``H`` times ``g``."""
     p = k // 2
@@ -57,7 +61,7 @@ def row_dot(a, b, W, g, k):
     )
 
 
-@njit(**_JIT)
+@_jit
 def _scatter(W, p, ia, ib, v0, v1, y):
     w = W[p]
     y[ia] += w[0] * v0 + w[6] * v1
@@ -68,7 +72,7 @@ def _scatter(W, p, ia, ib, v0, v1, y):
     y[ib + 2] += w[5] * v0 + w[11] * v1
 
 
-@njit(**_JIT)
+@_jit
 def fused_step(a, b, W, g, k, vk, y):
     """``y = H^T v`` with ``v = [0 (rows < k); vk (row k); (H g) rows > k]``.
 
@@ -114,7 +118,7 @@ def fused_step(a, b, W, g, k, vk, y):
         y[ib + 2] += w[5] * u0 + w[11] * u1
 
 
-@njit(**_JIT)
+@_jit
 def matvec(a, b, W, g, out):
     """``out = H g`` (out of shape (2P,), overwritten)."""
     for p in range(a.shape[0]):
@@ -139,7 +143,7 @@ def matvec(a, b, W, g, out):
         )
 
 
-@njit(**_JIT)
+@_jit
 def col_norms_sq(a, b, W, n):
     """Squared column norms of ``H``, shape (n,)."""
     c = np.zeros(n)
@@ -158,14 +162,14 @@ def col_norms_sq(a, b, W, n):
     return c
 
 
-@njit(**_JIT)
+@_jit
 def _rel_pair(D, o, gax, gay, h, gbx, gby):
     u0 = D[o] * (gbx - gax) + D[o + 1] * (gby - gay) + D[o + 2] * h
     u1 = D[o + 3] * (gbx - gax) + D[o + 4] * (gby - gay) + D[o + 5] * h
     return u0, u1
 
 
-@njit(**_JIT)
+@_jit
 def _rel_scatter(D, o, ia, ib, v0, v1, y):
     tx = D[o] * v0 + D[o + 3] * v1
     ty = D[o + 1] * v0 + D[o + 4] * v1
@@ -176,7 +180,7 @@ def _rel_scatter(D, o, ia, ib, v0, v1, y):
     y[ia + 2] += D[o + 2] * v0 + D[o + 5] * v1
 
 
-@njit(**_JIT)
+@_jit
 def fused_step_rel(ha, hb, hD, ptr, obs, tb, tD, g, k, vk, y):
     """:func:`fused_step` for the relative form of the blocks, head/tail split.
 
@@ -244,7 +248,7 @@ _EPS = np.finfo(np.float64).eps
 _RECOMPUTE = np.sqrt(_EPS)  # xLAQP2's tol3z, as in activesense.cl.qr
 
 
-@njit(**_JIT)
+@_jit
 def relative_form(a, b, W, n):
     """The arrays of :func:`fused_step_rel` built from the blocks, or ``ok = False``.
 
@@ -314,7 +318,7 @@ def relative_form(a, b, W, n):
     return True, a3[:ph].copy(), b3[:ph].copy(), D[: 6 * ph].copy(), ptr, obs, tb, tD
 
 
-@njit(**_JIT)
+@_jit
 def _top_dense(a, b, W, n, top):
     """Rows ``0 .. top - 1`` of ``H``, dense (``top`` x ``n``), duplicate columns summed."""
     out = np.zeros((top, n))
@@ -330,7 +334,7 @@ def _top_dense(a, b, W, n, top):
     return out
 
 
-@njit(**_JIT)
+@_jit
 def _tail_sq(a, b, W, g, k):
     """``||(H g)[k + 1:]||^2`` without forming ``H g``."""
     s = 0.0
@@ -354,7 +358,7 @@ def _tail_sq(a, b, W, g, k):
     return s
 
 
-@njit(**_JIT)
+@_jit
 def _flush(G, Gp, Dp, t, rows, lo):
     """Apply the pending rank-one updates: ``G[:rows, lo:] -= Gp[:t, :rows]^T Dp[:t, lo:]``.
 
@@ -372,7 +376,7 @@ def _flush(G, Gp, Dp, t, rows, lo):
             G[i, j] -= C[i, j - lo]
 
 
-@njit(**_JIT)
+@_jit
 def _gamma_t_x(G, X0, X1, b0, b1, k):
     """``[b0, b1][k + 1:] = G[:k, k + 1:]^T [X0, X1][:k]``, four rows of ``G`` per pass (the
     accumulators are read and written once per four rows: faster than BLAS dgemm here)."""
@@ -401,7 +405,7 @@ def _gamma_t_x(G, X0, X1, b0, b1, k):
         i += 1
 
 
-@njit(**_JIT)
+@_jit
 def mhqr(a, b, W, n, tol, block):
     """Algorithm 6 on the 2 x 3 blocks, the whole loop compiled.
 
@@ -574,18 +578,12 @@ def mhqr(a, b, W, n, tol, block):
     return Rfull, perm, rank, recomputed, tol
 
 
-_PI = np.pi
-_TWO_PI = 2.0 * np.pi
+# activesense.estimation.angles.wrap_scalar compiled (numba's float % is Python's: the same
+# value, bit for bit)
+_wrap = _jit(angles.wrap_scalar)
 
 
-@njit(**_JIT)
-def _wrap(a):
-    """``activesense.estimation.angles.wrap_angle`` of one float: (-pi, pi]."""
-    w = (a + _PI) % _TWO_PI - _PI  # numba's float % is numpy's mod (Python semantics)
-    return w + _TWO_PI if w <= -_PI else w
-
-
-@njit(**_JIT)
+@_jit
 def cl_whiten(x, P, obs, tgt, n_rel, lm_pos, z, Rn, thr):
     """The measurement side of the QR-compressed CL update, one pass over the measurements.
 
@@ -762,7 +760,7 @@ def warm_up():
     cl_whiten(x, np.eye(6), i1, i1[::-1].copy(), 1, np.ones((1, 2)), np.ones((2, 2)), Rn, np.inf)
 
 
-@njit(**_JIT)
+@_jit
 def propagate_ticks(pose, cov, phi, v, omega, dt, Q):
     """Every odometry tick of one robot's own block at once: the loop of
     :func:`activesense.cl.motion.propagate_robot` (its reference in the tests), Eq. (5.1).

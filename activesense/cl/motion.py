@@ -22,7 +22,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
+from activesense._compile import Backend, check_backend
 from activesense.estimation.angles import wrap_scalar
 
 
@@ -189,7 +191,16 @@ def propagate_joint(P, Phis, own_covs):
     return 0.5 * (out + out.T)
 
 
-def propagate_robot_ticks(pose, cov, Phi_acc, v, omega, dt, odo_cov, backend: str = "numba"):
+def propagate_robot_ticks(
+    pose: npt.ArrayLike,
+    cov: npt.ArrayLike,
+    Phi_acc: npt.ArrayLike,
+    v: npt.ArrayLike,
+    omega: npt.ArrayLike,
+    dt: npt.ArrayLike,
+    odo_cov: npt.ArrayLike,
+    backend: Backend = "numba",
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Every odometry tick of one robot's own block since the last fusion step, Eq. (5.1).
 
     :func:`propagate_robot` applied tick by tick (``backend="numpy"``, the reference), or the
@@ -214,6 +225,7 @@ def propagate_robot_ticks(pose, cov, Phi_acc, v, omega, dt, odo_cov, backend: st
     ----------
     Dissertation, Chapter 5, Eq. (5.1).
     """
+    backend = check_backend(backend)
     pose = _check_pose(pose)
     cov = _check_cov(cov, 3, "cov")
     Phi_acc = _check_cov(Phi_acc, 3, "Phi_acc")
@@ -229,8 +241,6 @@ def propagate_robot_ticks(pose, cov, Phi_acc, v, omega, dt, odo_cov, backend: st
         for vj, wj, dj in zip(v, omega, dt, strict=True):
             pose, cov, Phi_acc = propagate_robot(pose, cov, Phi_acc, vj, wj, dj, odo_cov)
         return pose, cov, Phi_acc
-    if backend != "numba":
-        raise ValueError(f"backend {backend!r}: expected 'numba' or 'numpy'")
     from activesense.cl import _kernel  # numba: imported on first use
 
     return _kernel.propagate_ticks(pose, cov, Phi_acc, v, omega, dt, odo_cov)

@@ -50,14 +50,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import scipy.sparse as sp
 
-try:  # compiled kernels of scipy.sparse without the per-call overhead of the matrix classes
-    from scipy.sparse._sparsetools import csc_matvec as _csc_matvec
-    from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
-except ImportError:  # pragma: no cover - a scipy without the private module: public API below
-    _csc_matvec = None
-    _csr_matvec = None
+from activesense._compile import Backend, check_backend
 
 _EPS = np.finfo(float).eps
 _RECOMPUTE = np.sqrt(_EPS)  # xLAQP2's tol3z: recompute a norm that lost this much
@@ -182,37 +178,33 @@ def _recompute_dense(A, c, c_exact, k, tol2):
 
 
 class _Kernels:
-    """Sparse products of Algorithm 6 on the CSR form of H, without per-call overhead."""
+    """Sparse products of Algorithm 6 on the CSR form of H (scipy.sparse's public products).
+
+    (Calling scipy's private ``_sparsetools.csr_matvec`` / ``csc_matvec`` directly saved the
+    matrix classes' ~10 us per call, about 15% of a factorization at N = 5 and nothing from
+    N = 50 on; small numba loops are as fast at N = 5 but 2-3x slower at N = 100. The compiled
+    path of ``cl_update`` is :func:`modified_householder_qr_blocks`, which has neither.)
+    """
 
     def __init__(self, H):
         Hr = sp.csr_matrix(H, dtype=float, copy=True)
         Hr.sum_duplicates()
         Hr.sort_indices()
         self.Hr = Hr
+        self.HrT = Hr.T  # CSC of H^T on the same arrays, formed once
         self.m, self.n = Hr.shape
 
     def matvec(self, g):
         """H g, shape (m,)."""
-        if _csr_matvec is None:  # pragma: no cover
-            return self.Hr @ g
-        out = np.zeros(self.m)
-        _csr_matvec(self.m, self.n, self.Hr.indptr, self.Hr.indices, self.Hr.data, g, out)
-        return out
+        return self.Hr @ g
 
     def matvec_into(self, g, out):
         """out += H g, in place (out of shape (m,))."""
-        if _csr_matvec is None:  # pragma: no cover
-            out += self.Hr @ g
-            return
-        _csr_matvec(self.m, self.n, self.Hr.indptr, self.Hr.indices, self.Hr.data, g, out)
+        out += self.Hr @ g
 
     def rmatvec(self, v):
-        """H^T v, shape (n,) (reads v row by row: CSR of H is CSC of H^T)."""
-        if _csc_matvec is None:  # pragma: no cover
-            return self.Hr.T @ v
-        out = np.zeros(self.n)
-        _csc_matvec(self.n, self.m, self.Hr.indptr, self.Hr.indices, self.Hr.data, v, out)
-        return out
+        """H^T v, shape (n,)."""
+        return self.HrT @ v
 
     fused = False
 
@@ -384,7 +376,9 @@ class _BlockKernels:
         return self.y[: self.n]
 
 
-def modified_householder_qr(H, tol=None):
+def modified_householder_qr(
+    H: sp.spmatrix | sp.sparray, tol: float | None = None
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.intp], int]:
     """Modified Householder QR with column pivoting, Algorithm 6 (Proposition 27).
 
     Parameters
@@ -423,7 +417,11 @@ def modified_householder_qr(H, tol=None):
     return R, perm, rank
 
 
-def modified_householder_qr_info(H, tol=None, block=32):
+def modified_householder_qr_info(
+    H: sp.spmatrix | sp.sparray,
+    tol: float | None = None,
+    block: int = 32,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.intp], int, QRInfo]:
     """:func:`modified_householder_qr`, also returning a :class:`QRInfo` as fourth value.
 
     ``block`` is the number of rank-one updates of ``Gamma`` (Eq. 5.56) kept pending and
@@ -434,25 +432,33 @@ def modified_householder_qr_info(H, tol=None, block=32):
     return _mhqr(_Kernels(H), m, n, tol, block)
 
 
-def modified_householder_qr_blocks(Hb, tol=None):
-    """:func:`modified_householder_qr` of a :class:`PairBlocks` matrix (compiled kernels).
+def modified_householder_qr_blocks(
+    Hb: PairBlocks, tol: float | None = None, backend: Backend = "numba"
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.intp], int]:
+    """:func:`modified_householder_qr` of a :class:`PairBlocks` matrix.
 
-    The same Algorithm 6, step for step; only the two sparse products of each step are done
-    by one fused pass over the 2 x 3 blocks (:mod:`activesense.cl._kernel`). Gives the R,
-    perm and rank of ``modified_householder_qr(Hb.tocsr())`` to round-off.
+    The same Algorithm 6, step for step. ``backend="numba"``: the whole loop compiled on the
+    2 x 3 blocks (:func:`activesense.cl._kernel.mhqr`, the two sparse products of each step
+    one fused pass over the blocks); ``backend="numpy"``: :func:`modified_householder_qr` of
+    ``Hb.tocsr()``, the reference the tests hold the kernel to. The same R, perm and rank to
+    round-off.
     """
-    R, perm, rank, _ = modified_householder_qr_blocks_info(Hb, tol)
+    R, perm, rank, _ = modified_householder_qr_blocks_info(Hb, tol, backend=backend)
     return R, perm, rank
 
 
-def modified_householder_qr_blocks_info(Hb, tol=None, block=32):
+def modified_householder_qr_blocks_info(
+    Hb: PairBlocks, tol: float | None = None, block: int = 32, backend: Backend = "numba"
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.intp], int, QRInfo]:
     """:func:`modified_householder_qr_blocks`, also returning a :class:`QRInfo`.
 
-    The whole loop of Algorithm 6 runs compiled (:func:`activesense.cl._kernel.mhqr`, one
-    call); :func:`_mhqr_blocks_reference` is the same loop driven from Python, kept as the
-    reference the tests hold it to.
+    ``block`` as in :func:`modified_householder_qr_info`; ``backend`` as in
+    :func:`modified_householder_qr_blocks` (ValueError for another value).
     """
+    backend = check_backend(backend)
     m, n, block = _check_blocks(Hb, tol, block)
+    if backend == "numpy":
+        return _mhqr(_Kernels(Hb.tocsr()), m, n, tol, block)
     from activesense.cl import _kernel  # numba: imported on first use
 
     RPt, perm, rank, recomputed, tol_used = _kernel.mhqr(

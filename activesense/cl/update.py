@@ -14,9 +14,13 @@ round-off:
   Standard (Algorithm 5) Householder QR, then ``P+ = P - P Pi R^T Sigma^{-1} R Pi^T P`` with
   ``Sigma = R Pi^T P Pi R^T + I`` (Eq. 5.14) and ``x+ = x + P+ H^T z~`` (Eq. 5.15).
 
-``"qr-modified"`` runs compiled end to end (``_qr_modified``: blocks, residuals, NIS, gate
-and whitening in one pass, then the whole Algorithm 6 in one call, then Eq. 5.14 with LAPACK);
-the numpy path below computes the same and is its reference in the tests.
+Backends: ``"qr-modified"`` with ``backend="numba"`` (the default) runs compiled end to end
+(``_qr_modified``: blocks, residuals, NIS, gate and whitening in one pass, then the whole
+Algorithm 6 in one call, then Eq. 5.14 with LAPACK); with ``backend="numpy"`` the numpy path
+below (numpy measurement side, Algorithm 6 on the CSR matrix,
+:func:`~activesense.cl.qr.modified_householder_qr`), which computes the same to round-off and
+is its reference in the tests. The other methods have no kernel: ``backend`` does not change
+them.
 
 The measurement noise of each measurement is whitened first (``C_n = I`` as in the
 dissertation), so any 2 x 2 positive definite ``R`` per measurement is accepted. Bearing
@@ -35,11 +39,13 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
+import numpy.typing as npt
 import scipy.linalg as sla
 import scipy.sparse as sp
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
 
+from activesense._compile import Backend, check_backend
 from activesense.cl.measurement import (
     landmark_blocks,
     landmark_predict,
@@ -210,7 +216,14 @@ def _blocks_and_cols(poses, rel, lm, landmarks):
 
 
 def cl_update(
-    x, P, rel=None, lm=None, landmarks=None, method="qr-modified", gate_prob=None
+    x: npt.ArrayLike,
+    P: npt.ArrayLike,
+    rel: RelativeObservations | None = None,
+    lm: LandmarkObservations | None = None,
+    landmarks: npt.ArrayLike | None = None,
+    method: str = "qr-modified",
+    gate_prob: float | None = None,
+    backend: Backend = "numba",
 ) -> CLUpdateResult:
     """One CL measurement update of the joint state of N robots.
 
@@ -230,10 +243,20 @@ def cl_update(
         How to process the stacked measurements (see the module docstring).
     gate_prob : float in (0, 1), optional
         Chi-square gate: drop measurements whose NIS exceeds ``chi2.ppf(gate_prob, 2)``.
+    backend : {"numba", "numpy"}
+        For ``"qr-modified"``: the compiled path or the numpy reference (module docstring).
 
     Returns
     -------
     CLUpdateResult
+
+    Raises
+    ------
+    ValueError
+        Ill-shaped or non-finite x, P; an unknown method or backend; gate_prob outside
+        (0, 1); indices out of range; a measurement between coincident positions.
+    TypeError
+        rel or lm of the wrong type.
 
     References
     ----------
@@ -249,6 +272,7 @@ def cl_update(
         raise ValueError(f"P must be a finite ({n}, {n}) array, got shape {P.shape}")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    backend = check_backend(backend)
     if gate_prob is not None and not 0.0 < float(gate_prob) < 1.0:
         raise ValueError(f"gate_prob must be in (0, 1), got {gate_prob!r}")
     if rel is not None and not isinstance(rel, RelativeObservations):
@@ -268,10 +292,11 @@ def cl_update(
                 f"lm indices out of range: robots < {N}, landmarks < {len(landmarks)}, got "
                 f"{lm.robots.max()} and {lm.landmarks.max()}"
             )
-    if method == "qr-modified":
+    if method == "qr-modified" and backend == "numba":
         out = _qr_modified(x, P, rel, lm, landmarks, gate_prob)
         if out is not None:
             return out
+        # None: a measurement between coincident positions; the path below raises for it
     poses = x.reshape(N, 3)
     blocks, cols, resid, noise = _blocks_and_cols(poses, rel, lm, landmarks)
     M = len(resid)
@@ -328,10 +353,10 @@ def cl_update(
     else:
         if Hw.shape[0] < n:  # zero rows change neither R nor the rank; the QR wants m >= n
             Hw = sp.vstack([Hw, sp.csr_matrix((n - Hw.shape[0], n))], format="csr")
-        if method == "qr-modified":  # the 2 x 3 block form: compiled fused kernels
+        if method == "qr-modified":  # the 2 x 3 block form
             c3 = cols[keep]
             Hb = PairBlocks(c3[:, 0] // 3, c3[:, 3] // 3, Bw[:, :, :3], Bw[:, :, 3:], n)
-            R, perm, rank = modified_householder_qr_blocks(Hb.padded(n))
+            R, perm, rank = modified_householder_qr_blocks(Hb.padded(n), backend=backend)
         else:
             R, perm, rank = householder_qr(Hw)
         Rt = np.zeros_like(R)
@@ -437,7 +462,7 @@ def _sequential(x, P, Bw, cols, rw):
     return x, 0.5 * (P + P.T)
 
 
-def wrap_states(x):
+def wrap_states(x: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Joint state with every heading wrapped to (-pi, pi].
 
     Parameters

@@ -48,8 +48,10 @@ only numpy, scipy and the standard library. numba is the deviation, shared with
 ``tracking/_kernel.py``: it is pure computation (no I/O, no clocks, no messaging); its only
 side effect is the on-disk cache of compiled machine code (``cache=True``, in ``__pycache__``
 beside this file), which spares later processes the compilation (seconds, once per machine
-and source version). numba keys that cache on this file only: after regenerating
-``_coeffs.py``, delete ``activesense/formation/__pycache__/*.nb*``.
+and source version). numba keys that cache on this file only; the kernels here are compiled
+with :func:`activesense._jit.kernel`, which adds the hash of ``_coeffs.py`` (and of
+``activesense/_poly.py``, ``estimation/bernstein.py``) to the cache files' names, so a
+regenerated ``_coeffs.py`` recompiles them instead of loading a stale cache.
 
 References
 ----------
@@ -61,12 +63,17 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from activesense import _poly
+from activesense._jit import kernel
+from activesense._poly import refine
+from activesense.estimation import bernstein
 from activesense.estimation.bernstein import bernstein_of_powers
 from activesense.formation import _coeffs
 
-_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+# compiled in: _poly's functions, _coeffs' formulas and degrees, the constant _CB (see
+# activesense._jit: a regenerated _coeffs.py gives new cache files, so no stale kernel)
+_jit = kernel(_poly, bernstein, _coeffs)
 
 #: status codes of :func:`ram_core`
 OK, BAD_P, BAD_SLOT, BAD_SIGMA, VANISHING, NO_CANDIDATE = 0, 1, 2, 3, 4, 5
@@ -90,9 +97,9 @@ _NC = _coeffs.ACTIVE_CIRCLE_DEGREE  # 6
 if max(_NU, _NC) > _NMAX or _NU > 7 or _NC > 8:  # the scratch layout of ram_core below
     raise RuntimeError(f"circle degrees {_NU}, {_NC} exceed the kernel's buffers")
 
-_stationarity_forms = njit(**_JIT)(_coeffs.stationarity_forms)
-_inactive_form_at = njit(**_JIT)(_coeffs.inactive_form_at)
-_active_form_at = njit(**_JIT)(_coeffs.active_form_at)
+_stationarity_forms = _jit(_coeffs.stationarity_forms)
+_inactive_form_at = _jit(_coeffs.inactive_form_at)
+_active_form_at = _jit(_coeffs.active_form_at)
 
 
 def _samples(n: int):
@@ -121,56 +128,7 @@ _CB = bernstein_of_powers(_NMAX)  # _CB[n, i, j]: see activesense.estimation.ber
 # --- real roots of a polynomial on an interval -------------------------------------------
 
 
-@njit(**_JIT)
-def _horner(p, n, x):
-    """p(x) and p'(x), p ascending of degree n."""
-    f = p[n]
-    df = 0.0
-    for j in range(n - 1, -1, -1):
-        df = df * x + f
-        f = f * x + p[j]
-    return f, df
-
-
-@njit(**_JIT)
-def _refine(p, n, lo, hi, flo, x, tol):
-    """The one simple root of p in (lo, hi), where p has the sign of flo just right of lo.
-
-    Newton's method safeguarded by bisection: a step that leaves the bracket, or does not
-    halve the step before it, is a bisection; each evaluated sign shrinks the bracket.
-    """
-    up = flo > 0.0
-    if not (lo < x < hi):
-        x = 0.5 * (lo + hi)
-    dxold = hi - lo
-    dx = dxold
-    for _ in range(100):
-        f, df = _horner(p, n, x)
-        if f == 0.0:
-            return x
-        if (f > 0.0) == up:
-            lo = x
-        else:
-            hi = x
-        if hi - lo <= tol:
-            return 0.5 * (lo + hi)
-        xn = lo - 1.0
-        if df != 0.0:
-            step = f / df
-            if abs(step) <= tol:
-                return x
-            xn = x - step
-        if not (lo < xn < hi) or abs(2.0 * f) > abs(dxold * df):
-            xn = 0.5 * (lo + hi)
-        dxold = dx
-        dx = xn - x
-        x = xn
-        if abs(dx) <= tol:
-            return x
-    return x  # pragma: no cover - 100 halvings exhaust any float interval
-
-
-@njit(**_JIT)
+@_jit
 def _extremum(p, n, lo, hi, x):
     """A zero of p' in [lo, hi] by Newton's method from x, kept in the interval (the local
     extremum of p where a pair of roots went complex)."""
@@ -190,7 +148,7 @@ def _extremum(p, n, lo, hi, x):
     return x
 
 
-@njit(**_JIT)
+@_jit
 def _sign_changes(c, n):
     """Sign changes of c[0..n] (zeros skipped), the first nonzero entry, and where the control
     polygon first crosses zero (fraction of the interval)."""
@@ -214,7 +172,7 @@ def _sign_changes(c, n):
     return v, first, ucross
 
 
-@njit(**_JIT)
+@_jit
 def real_roots(p, n, T, roots, nr, work, meta, tmp):
     """Append every real root of p (ascending, degree n <= 8) in [-T, T] to roots[nr:].
 
@@ -264,7 +222,7 @@ def real_roots(p, n, T, roots, nr, work, meta, tmp):
         hi = A + h * (u0 + wdt)
         if v == 1:
             if nr < cap:
-                roots[nr] = _refine(p, n, lo, hi, first, lo + (hi - lo) * ucross, tol)
+                roots[nr] = refine(p, n, lo, hi, first, lo + (hi - lo) * ucross, tol, False)
                 nr += 1
             continue
         if d >= _DEPTH:  # (near-)multiple root: the objective is flat here
@@ -311,7 +269,7 @@ def real_roots(p, n, T, roots, nr, work, meta, tmp):
     return nr
 
 
-@njit(**_JIT)
+@_jit
 def _chart_directions(R, n, cs, ss, work, meta, tmp, poly, troots):
     """Unit directions (cs[i], ss[i]) of the real zeros of the form R (degree n) in both
     charts, one of each antipodal pair; returns how many."""
@@ -334,7 +292,7 @@ def _chart_directions(R, n, cs, ss, work, meta, tmp, poly, troots):
 # --- the objective ----------------------------------------------------------------------
 
 
-@njit(**_JIT)
+@_jit
 def _objective(S, d0sq, sb2, x, y):
     """f_beta of Eq. (2.13) at p = (x, y), as problem.objective."""
     d2 = x * x + y * y
@@ -348,7 +306,7 @@ def _objective(S, d0sq, sb2, x, y):
     return -num / den
 
 
-@njit(**_JIT)
+@_jit
 def _q_derivatives(a, b, S, M, sb2):
     """q = N / D = -f in w-coordinates (h = [a, b, -1]), its gradient and Hessian in (a, b).
 
@@ -375,7 +333,7 @@ def _q_derivatives(a, b, S, M, sb2):
 # --- Newton polishing ---------------------------------------------------------------------
 
 
-@njit(**_JIT)
+@_jit
 def _polish_interior(S, M, d0, sb2, X0, Y0, r_feas, x, y, f):
     """Newton on grad f = 0 from (x, y) in w = 1/z; the best feasible iterate and its f."""
     d0sq = d0 * d0
@@ -407,7 +365,7 @@ def _polish_interior(S, M, d0, sb2, X0, Y0, r_feas, x, y, f):
     return x, y, f
 
 
-@njit(**_JIT)
+@_jit
 def _polish_circle(S, M, d0, sb2, X0, Y0, r, r_feas, x, y, f):
     """Newton on df/dpsi = 0 along the circle from (x, y), in w = 1/z; best iterate, its f.
 
@@ -455,7 +413,7 @@ def _polish_circle(S, M, d0, sb2, X0, Y0, r, r_feas, x, y, f):
 # --- the solver ---------------------------------------------------------------------------
 
 
-@njit(**_JIT)
+@_jit
 def _cov_ok(P):
     """problem._check_cov's conditions; True only where that check passes."""
     amax = 0.0
@@ -490,7 +448,7 @@ def _cov_ok(P):
     return d3 > 0.0
 
 
-@njit(**_JIT)
+@_jit
 def _quadratic_roots(a, b, c):
     """Both roots of a x^2 + b x + c as solvers._quadratic_roots (nan for a missing one)."""
     scale = max(max(abs(a), abs(b)), abs(c))
@@ -504,7 +462,7 @@ def _quadratic_roots(a, b, c):
     return qq / a, c / qq
 
 
-@njit(**_JIT)
+@_jit
 def _form_at(z, k, c, s):
     """Form k of the 23 numbers z (zeta_2 .. gamma_0) at the direction (c, s)."""
     off = _OFF[k]
@@ -520,7 +478,7 @@ def _form_at(z, k, c, s):
     return acc
 
 
-@njit(**_JIT)
+@_jit
 def _form_sample(z, k, E, i):
     """Form k of z at sample angle i of the table E (see _samples)."""
     off = _OFF[k]
@@ -531,7 +489,7 @@ def _form_sample(z, k, E, i):
     return acc
 
 
-@njit(**_JIT)
+@_jit
 def _circle_factor_max(R, n):
     """max |coefficient| of (c^2 + s^2)^2 R, R a form of degree n (the reference's zero test
     looks at the resultant with that factor)."""
@@ -548,7 +506,7 @@ def _circle_factor_max(R, n):
     return out
 
 
-@njit(**_JIT)
+@_jit
 def circle_resultants(z, x0, y0, q, Ru, Rc, vals):
     """R_u (Eq. 2.23) and R_c (Eqs. 2.29-2.31) on the unit circle, into Ru (8,) and Rc (7,).
 
@@ -598,7 +556,7 @@ def circle_resultants(z, x0, y0, q, Ru, Rc, vals):
         Rc[i] = acc
 
 
-@njit(**_JIT)
+@_jit
 def ram_core(P, p0, r, sigma_beta, check):
     """RAM for P (3, 3), p0 (2,), r, sigma_beta (metres, rad); see the module docstring.
 

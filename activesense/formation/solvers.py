@@ -16,12 +16,15 @@ the coefficients Eq. (2.14) produces (the dissertation's 11 and 8 count arbitrar
 gamma_j; the difference is the exact factor (c^2 + s^2)^2 of R_u, and of R_c). Those
 polynomials are :func:`inactive_polynomial` (Eq. 2.26) and :func:`active_polynomial` (Eq. 2.34).
 
-:func:`ram` and :func:`ram_solve` run the compiled kernel ``_kernel.ram_core`` (numba, one call,
-a few microseconds; its docstring gives the method: the same candidates, with the real roots
-isolated by Descartes' rule on Bernstein coefficients instead of companion eigenvalues, and
-Newton polishing with analytic derivatives). The numpy implementation below,
-``_ram_solve_numpy``, is its reference and test oracle, and serves every input the kernel hands
-back (refused or borderline inputs, which it rejects with the documented ValueError).
+Backends: with ``backend="numba"`` (the default) :func:`ram` and :func:`ram_solve` run the
+compiled kernel ``_kernel.ram_core`` (one call, a few microseconds; its docstring gives the
+method: the same candidates, with the real roots isolated by Descartes' rule on Bernstein
+coefficients instead of companion eigenvalues, and Newton polishing with analytic
+derivatives); with ``backend="numpy"`` the numpy implementation below, ``_ram_solve_numpy``,
+the kernel's reference and test oracle. The kernel checks its input itself and hands back
+what it refuses: invalid input then raises the reference's ValueError; input its Cholesky test
+finds borderline (positive semi-definite to the reference's eigenvalue tolerance only) is
+solved by the reference, and :attr:`RamResult.backend` says ``"numpy"``.
 
 The reference uses an equivalent univariate formulation (:func:`form_roots`): the zeros
 of the forms R_u, R_c on the unit circle, from companion matrices in the two charts t = tan and
@@ -46,8 +49,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from numpy.polynomial import polynomial as npoly
 
+from activesense._compile import Backend, check_backend
 from activesense.formation import _coeffs, _kernel
 from activesense.formation.problem import (
     _check_cov,
@@ -69,8 +74,6 @@ _REAL_TOL = 0.05
 #: Newton polishing: iterations and relative central-difference step
 _NEWTON_ITERS = 3
 _FD_STEP = 1e-5
-#: ram / ram_solve run the compiled kernel (``_kernel.ram_core``); False: the numpy reference
-_COMPILED = True
 _NOTE_P12 = "P12 = 0: no interior critical point off the leader, inactive case skipped"
 _NOTE_CIRCLE = "active polynomial vanishes identically: f stationary on the circle"
 
@@ -94,14 +97,18 @@ class RamResult:
     degenerate : tuple of str
         Degenerate cases met and how they were handled (empty in the regular case), e.g.
         ``"P12 = 0: no interior critical point off the leader, inactive case skipped"``.
+    backend : {"numba", "numpy"}
+        The implementation that solved it (module docstring: the kernel hands borderline
+        input to the numpy reference).
     """
 
-    p: np.ndarray
+    p: npt.NDArray[np.float64]
     objective: float
     active: bool
     n_inactive: int
     n_active: int
     degenerate: tuple[str, ...] = ()
+    backend: Backend = "numpy"
 
 
 def _elimination_maps(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -593,15 +600,14 @@ def _ram_solve_numpy(P, p0, r: float, sigma_beta: float) -> RamResult:
     )
 
 
-def _ram_compiled(P, p0, r, sigma_beta):
-    """The kernel's (x, y, f, active, n_inactive, n_active, flags), or None: use the reference.
+def _ram_kernel(P, p0, r, sigma_beta):
+    """The kernel's (x, y, f, active, n_inactive, n_active, flags), or None for an input it
+    hands back to the reference (module docstring).
 
     None for anything the kernel does not take as it stands (ill-shaped or unconvertible
     input, an input the checks refuse or find borderline, a vanishing objective): the numpy
-    reference then raises its ValueError, or solves.
+    reference then raises its ValueError, or solves (and says so in ``RamResult.backend``).
     """
-    if not _COMPILED:
-        return None
     try:
         P = np.asarray(P, dtype=np.float64)
         p0 = np.asarray(p0, dtype=np.float64)
@@ -619,7 +625,9 @@ def _ram_compiled(P, p0, r, sigma_beta):
     return out[1:] if out[0] == _kernel.OK else None
 
 
-def ram_solve(P, p0, r: float, sigma_beta: float) -> RamResult:
+def ram_solve(
+    P: npt.ArrayLike, p0: npt.ArrayLike, r: float, sigma_beta: float, backend: Backend = "numba"
+) -> RamResult:
     """Global minimiser of Pi_1 (Eq. 2.13) over the disk ||p - p0|| <= r, with diagnostics.
 
     Parameters
@@ -632,16 +640,19 @@ def ram_solve(P, p0, r: float, sigma_beta: float) -> RamResult:
         Radius of the disk, metres, 0 < r < ||p0||.
     sigma_beta : float
         Bearing noise standard deviation, rad.
+    backend : {"numba", "numpy"}
+        The compiled kernel or the numpy reference (module docstring).
 
     Returns
     -------
     RamResult
+        Its ``backend`` is the implementation that solved it.
 
     Raises
     ------
     ValueError
         Non-finite or ill-shaped input, P not symmetric positive semi-definite, p0 at the
-        origin, r outside (0, ||p0||), sigma_beta <= 0.
+        origin, r outside (0, ||p0||), sigma_beta <= 0; backend not "numba" or "numpy".
 
     Notes
     -----
@@ -656,7 +667,7 @@ def ram_solve(P, p0, r: float, sigma_beta: float) -> RamResult:
     ----------
     Dissertation, Chapter 2, Section 2.4 (Eqs. 2.16-2.34) and Section 2.4.3.
     """
-    out = _ram_compiled(P, p0, r, sigma_beta)
+    out = _ram_kernel(P, p0, r, sigma_beta) if check_backend(backend) == "numba" else None
     if out is None:
         return _ram_solve_numpy(P, p0, r, sigma_beta)
     x, y, f, active, n_in, n_ac, flags = out
@@ -672,26 +683,31 @@ def ram_solve(P, p0, r: float, sigma_beta: float) -> RamResult:
         n_inactive=n_in,
         n_active=n_ac,
         degenerate=tuple(notes),
+        backend="numba",
     )
 
 
-def ram(P, p0, r: float, sigma_beta: float) -> np.ndarray:
+def ram(
+    P: npt.ArrayLike, p0: npt.ArrayLike, r: float, sigma_beta: float, backend: Backend = "numba"
+) -> npt.NDArray[np.float64]:
     """RAM: the global minimiser of Eq. (2.13) over ||p - p0|| <= r, shape (2,).
 
-    See :func:`ram_solve` for parameters, errors and degenerate cases.
+    See :func:`ram_solve` for parameters (``backend`` too), errors and degenerate cases; it
+    also reports which backend solved a given input.
 
     References
     ----------
     Dissertation, Chapter 2, Section 2.4.
     """
-    out = _ram_compiled(P, p0, r, sigma_beta)
+    out = _ram_kernel(P, p0, r, sigma_beta) if check_backend(backend) == "numba" else None
     if out is None:
         return _ram_solve_numpy(P, p0, r, sigma_beta).p
     return np.array([out[0], out[1]])
 
 
 def _ram_numpy(P, p0, r: float, sigma_beta: float) -> np.ndarray:
-    """:func:`ram` by the numpy reference (the test oracle)."""
+    """:func:`ram` by the numpy reference (``ram(..., backend="numpy")``; the name the
+    formation bench imports)."""
     return _ram_solve_numpy(P, p0, r, sigma_beta).p
 
 

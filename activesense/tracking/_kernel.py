@@ -46,8 +46,10 @@ standard library. numba is the documented deviation: it is pure computation (no 
 clocks, no messaging); its only side effect is the on-disk cache of compiled machine code
 (``cache=True``, in ``__pycache__`` beside this file), which spares later processes the
 compilation (about 10 s of CPU, once per machine and source version; loading the cache
-takes about 0.5 s, numba's import included). This module is imported on first use, not by
-``import activesense.tracking``.
+takes about 0.5 s, numba's import included). The kernels are compiled with
+:func:`activesense._jit.kernel`, whose cache key also follows ``activesense/_poly.py`` (the
+shared root refinement), ``estimation/bernstein.py`` and ``stationary.py`` (constants compiled
+in). This module is imported on first use, not by ``import activesense.tracking``.
 
 References
 ----------
@@ -60,12 +62,17 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from activesense import _poly
+from activesense._jit import kernel
+from activesense._poly import refine
+from activesense.estimation import bernstein
 from activesense.estimation.bernstein import bernstein_of_powers
+from activesense.tracking import stationary
 from activesense.tracking.stationary import _BASIS
 
-_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+# compiled in: _poly's functions, the constants _BASIS and _CB (see activesense._jit)
+_jit = kernel(_poly, bernstein, stationary)
 
 #: Case codes returned by :func:`single_core`, indices into :data:`CASE_NAMES`.
 CASE_I, CASE_II, CASE_III, CASE_IV, CASE_R0 = 0, 1, 2, 3, 4
@@ -83,7 +90,7 @@ _BI = np.ascontiguousarray(_BASIS.imag)
 _CB = bernstein_of_powers(10)  # _CB[n, i, j]: see activesense.estimation.bernstein
 
 
-@njit(**_JIT)
+@_jit
 def objective_at(x, y, l1, l2, a, b):
     """f0 of Eq. (3.49) at (x, y) of the Lemma 7 frame (as stationary.objective_at)."""
     d = x * x + y * y
@@ -97,7 +104,7 @@ def objective_at(x, y, l1, l2, a, b):
     return (m11 + m22) / (m11 * m22 - m12 * m12)
 
 
-@njit(**_JIT)
+@_jit
 def _eig_info(p11, p12, p22):
     tr = p11 + p22
     half_diff = 0.5 * (p11 - p22)
@@ -109,7 +116,7 @@ def _eig_info(p11, p12, p22):
     return 1.0 / lam1, 1.0 / lam2, math.cos(phi0), math.sin(phi0), rad <= 1e-12 * tr
 
 
-@njit(**_JIT)
+@_jit
 def _case_of(cn, r, rho):
     if r <= 0.0:
         return CASE_R0
@@ -122,7 +129,7 @@ def _case_of(cn, r, rho):
     return CASE_III
 
 
-@njit(**_JIT)
+@_jit
 def circle_poly(mx, my, R, l1, l2, a, b, poly):
     """Coefficients (ascending in t) of the stationarity polynomial along |s - m| = R.
 
@@ -198,57 +205,7 @@ def circle_poly(mx, my, R, l1, l2, a, b, poly):
     return False, rx, ry
 
 
-@njit(**_JIT)
-def _horner(p, n, x):
-    f = p[n]
-    df = 0.0
-    for j in range(n - 1, -1, -1):
-        df = df * x + f
-        f = f * x + p[j]
-    return f, df
-
-
-@njit(**_JIT)
-def _refine(p, n, lo, hi, flo, x, tol):
-    """The one simple root of p in (lo, hi), p of the sign of flo just right of lo, from x.
-
-    Newton's method safeguarded by bisection (rtsafe): a Newton step that leaves the
-    bracket, or does not halve the step before it, is replaced by a bisection; each evaluated
-    sign shrinks the bracket.
-    """
-    s0 = flo > 0.0
-    if not (lo < x < hi):
-        x = 0.5 * (lo + hi)
-    dxold = hi - lo
-    dx = dxold
-    for _ in range(100):
-        f, df = _horner(p, n, x)
-        if f == 0.0:
-            return x
-        if (f > 0.0) == s0:
-            lo = x
-        else:
-            hi = x
-        if hi - lo <= tol:
-            return 0.5 * (lo + hi)
-        if df != 0.0:
-            step = f / df
-            xn = x - step
-            if abs(step) <= tol:  # converged to rounding: one last step, kept in the bracket
-                return xn if lo <= xn <= hi else x
-        else:
-            xn = lo - 1.0
-        if not (lo < xn < hi) or abs(2.0 * f) > abs(dxold * df):
-            xn = 0.5 * (lo + hi)
-        dxold = dx
-        dx = xn - x
-        x = xn
-        if abs(dx) <= tol:
-            return x
-    return x  # pragma: no cover - 100 halvings exhaust any float interval
-
-
-@njit(**_JIT)
+@_jit
 def real_roots_in(p, T, roots, work):
     """All real roots of p (ascending, degree <= 10) in [-T, T]; returns how many.
 
@@ -341,7 +298,7 @@ def real_roots_in(p, T, roots, work):
                 # start: where the control polygon crosses zero
                 lo = -T + h * u0
                 hi = -T + h * (u0 + wdt)
-                roots[nr] = _refine(p, n, lo, hi, first, lo + (hi - lo) * (ucross / n), tol)
+                roots[nr] = refine(p, n, lo, hi, first, lo + (hi - lo) * (ucross / n), tol, True)
                 nr += 1
             continue
         if d >= _DEPTH:  # (near-)multiple root: the objective is flat here
@@ -371,7 +328,7 @@ def real_roots_in(p, T, roots, work):
     return nr
 
 
-@njit(**_JIT)
+@_jit
 def _circle_points(mx, my, R, l1, l2, a, b, T, xs, ys, n, poly, roots, work):
     """Critical points on |s - m| = R with |t| <= T, then the nearest and farthest points."""
     const, rx, ry = circle_poly(mx, my, R, l1, l2, a, b, poly)
@@ -392,7 +349,7 @@ def _circle_points(mx, my, R, l1, l2, a, b, T, xs, ys, n, poly, roots, work):
     return n + 2
 
 
-@njit(**_JIT)
+@_jit
 def _tangent_points(c1, c2, cn, r, xs, ys, n):
     tau = math.sqrt(max(cn * cn - r * r, 0.0))
     phic = math.atan2(c2, c1)
@@ -404,7 +361,7 @@ def _tangent_points(c1, c2, cn, r, xs, ys, n):
     return n + 2
 
 
-@njit(**_JIT)
+@_jit
 def _disk_circle_points(c1, c2, cn, r, l1, l2, a, b, equal, T, xs, ys, n, poly, roots, work):
     """As single._disk_circle_points (finite tmax), appended to xs, ys from n."""
     ux, uy = c1 / cn, c2 / cn
@@ -432,7 +389,7 @@ def _disk_circle_points(c1, c2, cn, r, l1, l2, a, b, equal, T, xs, ys, n, poly, 
     return _circle_points(c1, c2, r, l1, l2, a, b, T, xs, ys, n, poly, roots, work)
 
 
-@njit(**_JIT)
+@_jit
 def _pick(xs, ys, n0, n, c1, c2, l1, l2, a, b, fs):
     """Index of the candidate of least objective (ties as single._pick), -1 if none."""
     best = math.inf
@@ -471,13 +428,13 @@ def _pick(xs, ys, n0, n, c1, c2, l1, l2, a, b, fs):
     return k
 
 
-@njit(**_JIT)
+@_jit
 def _arc_tmax(r, cn):
     beta = math.acos(min(1.0, r / cn))
     return math.tan(0.5 * min(beta + 1e-6, math.pi - 1e-9)) * (1.0 + 1e-9) + 1e-12
 
 
-@njit(**_JIT)
+@_jit
 def _solve_cases(case, c1, c2, cn, r, rho, l1, l2, a, b, equal, xs, ys, fs, poly, roots, work):
     """As single._solve_cases for Cases I-III, in the Lemma 7 frame."""
     tol = 1e-10 * (cn + r + rho)
@@ -529,7 +486,7 @@ def _solve_cases(case, c1, c2, cn, r, rho, l1, l2, a, b, equal, xs, ys, fs, poly
     return xs[i], ys[i]
 
 
-@njit(**_JIT)
+@_jit
 def single_core(p11, p12, p22, c1, c2, cn, r, rho, a, b, xs, ys, fs, poly, roots, work):
     """Algorithm 1 without obstacles (as single._solve_single_numpy): x, y, case, objective.
 
@@ -557,7 +514,7 @@ def single_core(p11, p12, p22, c1, c2, cn, r, rho, a, b, xs, ys, fs, poly, roots
     return co * sx - si * sy, si * sx + co * sy, case, fval
 
 
-@njit(**_JIT)
+@_jit
 def single(p11, p12, p22, c1, c2, cn, r, rho, a, b):
     """:func:`single_core` with its own scratch buffers (one robot's turn)."""
     xs = np.empty(_CAND)
@@ -569,7 +526,7 @@ def single(p11, p12, p22, c1, c2, cn, r, rho, a, b):
     return single_core(p11, p12, p22, c1, c2, cn, r, rho, a, b, xs, ys, fs, poly, roots, work)
 
 
-@njit(**_JIT)
+@_jit
 def nearest(c1, c2, r, rho):
     """As single._nearest without obstacles: the feasible point nearest the target."""
     cn = math.hypot(c1, c2)
@@ -585,7 +542,7 @@ def nearest(c1, c2, r, rho):
     return c1 * k, c2 * k
 
 
-@njit(**_JIT)
+@_jit
 def _fsum(v, partials):
     """math.fsum of v (finite values): Shewchuk's exact partials, then CPython's rounding.
 
@@ -632,7 +589,7 @@ def _fsum(v, partials):
     return hi
 
 
-@njit(**_JIT)
+@_jit
 def gsr_ring(y11, y12, y22, cs, cns, rs, rhos, a, b, ps, max_sweeps, rtol, hist):
     """At most ``max_sweeps`` sweeps of Algorithm 2 from the positions ps (M, 2) (in/out).
 

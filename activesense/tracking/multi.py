@@ -1,15 +1,21 @@
 """Multi-sensor one-step motion: GSR (Algorithm 2) and the baselines of Section 3.7.
 
-GSR's sweeps run in the compiled kernel of :mod:`activesense.tracking._kernel` (numba) when
-there are no obstacles; :func:`_gsr_ring_numpy` is the numpy reference ring.
+GSR's sweeps run in the compiled kernel of :mod:`activesense.tracking._kernel` (numba,
+``backend="numba"``) or in :func:`_gsr_ring_numpy`, the numpy reference ring
+(``backend="numpy"``, and any input with obstacles, which the kernel has not).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
+from activesense._compile import Backend, check_backend
+from activesense.estimation.measurement import Sensor
 from activesense.tracking.geometry import project_feasible, theta_grid, theta_random
 from activesense.tracking.information import (
     _gradient,
@@ -75,16 +81,17 @@ def _check_team(prior_cov, cs, rs, rhos, sensors):
 
 
 def gsr(
-    prior_cov,
-    cs,
-    rs,
-    rhos,
-    sensors,
-    max_sweeps=4,
-    rtol=0.01,
-    obstacles=(),
-    return_info=False,
-):
+    prior_cov: npt.ArrayLike,
+    cs: npt.ArrayLike,
+    rs: npt.ArrayLike,
+    rhos: npt.ArrayLike,
+    sensors: Sequence[Sensor | None],
+    max_sweeps: int = 4,
+    rtol: float = 0.01,
+    obstacles: Sequence[tuple[npt.ArrayLike, float]] = (),
+    return_info: bool = False,
+    backend: Backend = "numba",
+) -> npt.NDArray[np.float64] | tuple[npt.NDArray[np.float64], dict[str, Any]]:
     """Gauss-Seidel relaxation (GSR), Algorithm 2 with Eqs. (3.81)-(3.82).
 
     Starting from s_i = c_i, robots take turns i = 1..M; robot i minimizes the trace given the
@@ -92,9 +99,10 @@ def gsr(
     repeat until ``max_sweeps`` or :func:`gsr_converged`. The objective never increases across
     sweeps (each turn is a global minimization over a set holding the previous point).
 
-    Without obstacles the whole ring runs compiled (:mod:`activesense.tracking._kernel`, the
-    same Algorithm 1 that :func:`optimal_single` runs); with obstacles, in numpy (the
-    reference ring, ``_gsr(..., compiled=False)``, which the tests compare it against).
+    ``backend="numba"``: the whole ring runs compiled (:mod:`activesense.tracking._kernel`,
+    the same Algorithm 1 that :func:`optimal_single` runs); ``backend="numpy"``, and any
+    input with obstacles (the kernel has none): the numpy reference ring, which the tests
+    hold the kernel to. ``return_info`` reports which ran.
 
     Parameters
     ----------
@@ -116,7 +124,9 @@ def gsr(
     obstacles : sequence of (center (2,), radius)
         Circular obstacles in the relative frame, shared by all robots (Section 3.5.6).
     return_info : bool
-        Also return ``{"sweeps", "objective_start", "objectives", "converged"}``.
+        Also return ``{"sweeps", "objective_start", "objectives", "converged", "backend"}``.
+    backend : {"numba", "numpy"}
+        The compiled ring or the numpy reference (above); ValueError for another value.
 
     Returns
     -------
@@ -128,11 +138,7 @@ def gsr(
     ----------
     Chapter 3, Section 3.6, Eqs. (3.81)-(3.82), Algorithm 2.
     """
-    return _gsr(prior_cov, cs, rs, rhos, sensors, max_sweeps, rtol, obstacles, return_info)
-
-
-def _gsr(prior_cov, cs, rs, rhos, sensors, max_sweeps, rtol, obstacles, return_info, compiled=True):
-    """:func:`gsr`; ``compiled=False`` runs the numpy reference ring (the test oracle)."""
+    backend = check_backend(backend)
     P, cs, rs, rhos, a, b = _check_team(prior_cov, cs, rs, rhos, sensors)
     if int(max_sweeps) < 1:
         raise ValueError(f"max_sweeps must be >= 1, got {max_sweeps!r}")
@@ -146,7 +152,9 @@ def _gsr(prior_cov, cs, rs, rhos, sensors, max_sweeps, rtol, obstacles, return_i
     blind = (a == 0.0) & (b == 0.0)
     for i in np.nonzero(blind)[0]:
         ps[i] = _nearest(cs[i, 0], cs[i, 1], rs[i], rhos[i], obs)
-    if obs or not compiled:  # obstacles: the numpy path (the kernel has none)
+    if obs:  # the kernel has no obstacles
+        backend = "numpy"
+    if backend == "numpy":
         out, start, history, converged = _gsr_ring_numpy(
             (y11, y12, y22), cs, rs, rhos, a, b, ps, blind, max_sweeps, rtol, obs
         )
@@ -160,6 +168,7 @@ def _gsr(prior_cov, cs, rs, rhos, sensors, max_sweeps, rtol, obstacles, return_i
             "objective_start": start,
             "objectives": history,
             "converged": converged,
+            "backend": backend,
         }
     return out
 

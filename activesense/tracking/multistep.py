@@ -30,6 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import lapack
 
+from activesense.estimation.angles import wrap_scalar
+
 __all__ = [
     "PlanReport",
     "grid_search",
@@ -414,11 +416,6 @@ def _quotient(C: np.ndarray, D: np.ndarray, phi: float) -> float:
     return float(num / (D[0, 0] * c * c + 2.0 * D[0, 1] * c * s + D[1, 1] * s * s))
 
 
-def _wrap(a: float) -> float:
-    """Angle in (-pi, pi]."""
-    return math.pi - (math.pi - a) % (2.0 * math.pi)
-
-
 def feasible_arc(cbar, r: float, rho: float) -> tuple[float, float]:
     """The polar angles reachable by ||p - cbar|| <= r, ||p|| >= rho: centre and half-width.
 
@@ -518,7 +515,7 @@ def _single_step(C, D, cbar, r: float, rho: float, toward=None) -> np.ndarray:
     phi0 = math.atan2(v[1], v[0])
     best = None
     for phi in (phi0, phi0 + math.pi):
-        d = abs(_wrap(phi - phi_c))
+        d = abs(wrap_scalar(phi - phi_c))
         if d <= w and (best is None or d < best[0]):
             best = (d, phi)
     if best is not None:

@@ -12,18 +12,23 @@ target; on each boundary circle it is a critical point of the objective along th
 dissertation gives), or an end of an arc (an intersection of two circles). Algorithm 1 splits
 the cases by the geometry of c, r and rho; every case is solved here.
 
-Without obstacles, :func:`solve_single` (and so :func:`optimal_single`) runs the compiled
-Algorithm 1 of :mod:`activesense.tracking._kernel` (numba), the same code GSR's compiled ring
-calls on each turn; :func:`_solve_single_numpy` below is the numpy reference it is tested
-against, and the path for obstacles.
+Backends: ``backend="numba"`` (the default) runs the compiled Algorithm 1 of
+:mod:`activesense.tracking._kernel`, the same code GSR's compiled ring calls on each turn;
+``backend="numpy"`` runs :func:`_solve_single_numpy` below, the numpy reference the kernel is
+tested against. The kernel has no obstacles: with obstacles the numpy path runs whatever the
+backend, and ``return_info`` reports ``backend="numpy"``.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
+from activesense._compile import Backend, check_backend
 from activesense.estimation.measurement import Sensor
 from activesense.tracking.information import check_prior_cov
 from activesense.tracking.stationary import critical_points_on_circle, objective_at
@@ -91,7 +96,16 @@ def _validate_obstacles(obstacles):
     return tuple(out)
 
 
-def optimal_single(prior_cov, c, r, rho, sensor, obstacles=(), return_info=False):
+def optimal_single(
+    prior_cov: npt.ArrayLike,
+    c: npt.ArrayLike,
+    r: float,
+    rho: float,
+    sensor: Sensor,
+    obstacles: Sequence[tuple[npt.ArrayLike, float]] = (),
+    return_info: bool = False,
+    backend: Backend = "numba",
+) -> npt.NDArray[np.float64] | tuple[npt.NDArray[np.float64], dict[str, Any]]:
     """Globally optimal next relative position of one sensor, Algorithm 1.
 
     Parameters
@@ -114,7 +128,10 @@ def optimal_single(prior_cov, c, r, rho, sensor, obstacles=(), return_info=False
         outside each.
     return_info : bool
         Also return a dict: ``case`` (see :data:`CASES`), ``objective`` (the minimum),
-        ``fallback`` (True when the feasible set is empty and the Case IV rule was applied).
+        ``fallback`` (True when the feasible set is empty and the Case IV rule was applied),
+        ``backend`` (the one that ran: "numpy" with obstacles, see the module docstring).
+    backend : {"numba", "numpy"}
+        The compiled kernel or the numpy reference (module docstring).
 
     Returns
     -------
@@ -130,13 +147,15 @@ def optimal_single(prior_cov, c, r, rho, sensor, obstacles=(), return_info=False
     ------
     ValueError
         prior_cov not symmetric positive definite or not finite; c not a finite (2,) vector;
-        r or rho negative or not finite; sensor not a Sensor; a malformed obstacle.
+        r or rho negative or not finite; sensor not a Sensor; a malformed obstacle; backend
+        not "numba" or "numpy".
 
     References
     ----------
     Chapter 3, Section 3.5 (Lemmas 7 and 13, Cases I-IV, Remark 15), Section 3.5.6,
     Algorithm 1, Appendix A.1-A.11.
     """
+    backend = check_backend(backend)
     P = check_prior_cov(prior_cov)
     c, r, rho = _validate_single(c, r, rho)
     if not isinstance(sensor, Sensor):
@@ -153,10 +172,12 @@ def optimal_single(prior_cov, c, r, rho, sensor, obstacles=(), return_info=False
         sensor.info_d,
         sensor.info_theta,
         obs,
+        backend,
     )
     p = np.array([x, y])
     if return_info:
-        return p, {"case": case, "objective": fval, "fallback": fallback}
+        ran = "numpy" if obs else backend
+        return p, {"case": case, "objective": fval, "fallback": fallback, "backend": ran}
     return p
 
 
@@ -172,14 +193,27 @@ def _eig_info(p11, p12, p22):
     return 1.0 / lam1, 1.0 / lam2, math.cos(phi0), math.sin(phi0), rad <= 1e-12 * tr
 
 
-def solve_single(p11, p12, p22, c1, c2, r, rho, a, b, obstacles=()):
+def solve_single(
+    p11: float,
+    p12: float,
+    p22: float,
+    c1: float,
+    c2: float,
+    r: float,
+    rho: float,
+    a: float,
+    b: float,
+    obstacles: tuple[tuple[float, float, float], ...] = (),
+    backend: Backend = "numba",
+) -> tuple[float, float, str, float, bool]:
     """Algorithm 1 on validated scalars (the fast path of :func:`optimal_single`).
 
-    Without obstacles, the compiled kernel (:func:`activesense.tracking._kernel.single`);
-    with obstacles, the numpy reference :func:`_solve_single_numpy`. Arguments and returns
-    as :func:`_solve_single_numpy`.
+    ``backend="numba"`` without obstacles: the compiled kernel
+    (:func:`activesense.tracking._kernel.single`); ``backend="numpy"``, or any obstacles:
+    the numpy reference :func:`_solve_single_numpy`. Arguments and returns as
+    :func:`_solve_single_numpy`; ValueError for another backend.
     """
-    if obstacles:
+    if check_backend(backend) == "numpy" or obstacles:
         return _solve_single_numpy(p11, p12, p22, c1, c2, r, rho, a, b, obstacles)
     from activesense.tracking import _kernel  # numba: imported on first use
 

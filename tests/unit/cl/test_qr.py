@@ -276,6 +276,11 @@ def _check_compiled(Hb, Hd, tol=None, block=32):
     scale = max(1.0, np.abs(Hd).max())
     if _assert_agree(Rc, pc, kc, Rr, pr, kr, ic.tol, scale) == kc == kr:
         assert ic.recomputed == ir.recomputed
+    # the numpy backend: the same loop on the CSR matrix, scipy's products
+    Rn, pn, kn, inf = modified_householder_qr_blocks_info(Hb, tol, block, backend="numpy")
+    assert kn == inf.rank
+    assert inf.tol == pytest.approx(ic.tol, rel=1e-15)
+    _assert_agree(Rc, pc, kc, Rn, pn, kn, ic.tol, scale)
     assert sorted(pc.tolist()) == list(range(Hb.n))
     assert np.allclose(np.tril(Rc, -1), 0.0)
     Hp = Hd[:, pc]
@@ -387,3 +392,12 @@ def test_compiled_relative_form_equals_python():
     W = Hb.W.copy()
     W[3, 5] = 0.5  # a non-relative block: the general kernel
     assert not relative_form(Hb.a, Hb.b, W, Hb.n)[0]
+
+
+def test_blocks_unknown_backend_raises_naming_it():
+    from activesense.cl import PairBlocks, modified_householder_qr_blocks
+
+    A = np.ones((3, 2, 3))
+    Hb = PairBlocks([0, 0, 1], [1, 1, 0], A, -A, 6)
+    with pytest.raises(ValueError, match="'numbaa'"):
+        modified_householder_qr_blocks(Hb, backend="numbaa")

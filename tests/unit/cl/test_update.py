@@ -78,11 +78,12 @@ def _dense_reference(x, P, rel, lm, L, keep=None):
     [dict(), dict(n_pairs=7), dict(n_pairs=3, n_lm=0), dict(n_pairs=0)],
     ids=["all", "subset", "few", "lm-only"],
 )
-def test_methods_agree_with_dense_batch(method, case):
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_methods_agree_with_dense_batch(method, case, backend):
     x, P, rel, lm, L = _problem(11, **case)
     if case.get("n_pairs") == 0:
         rel = RelativeObservations(np.zeros((0, 2), int), [], [])
-    res = cl_update(x, P, rel, lm, L, method=method)
+    res = cl_update(x, P, rel, lm, L, method=method, backend=backend)
     xr, Pr = _dense_reference(x, P, rel, lm, L)
     dx = res.x - xr
     dx[2::3] = wrap_angle(dx[2::3])
@@ -182,14 +183,10 @@ def test_no_measurements_returns_prior():
 # --- The compiled qr-modified path (update._qr_modified) against the general numpy path.
 
 
-def _general_path(monkeypatch, *args, **kw):
-    """cl_update by its general numpy path (blocks, NIS, gate and whitening in numpy, CSR
-    H, scipy Cholesky), the compiled shortcut ``_qr_modified`` disabled."""
-    from activesense.cl import update
-
-    with monkeypatch.context() as m:
-        m.setattr(update, "_qr_modified", lambda *a: None)
-        return update.cl_update(*args, **kw)
+def _general_path(*args, **kw):
+    """cl_update by its numpy backend (blocks, NIS, gate and whitening in numpy, Algorithm 6
+    on the CSR H, scipy Cholesky)."""
+    return cl_update(*args, **kw, backend="numpy")
 
 
 @pytest.mark.parametrize("gate", [None, 0.9], ids=["no-gate", "gate"])
@@ -199,12 +196,12 @@ def _general_path(monkeypatch, *args, **kw):
     ids=["all", "subset", "few", "lm-only", "N12"],
 )
 @pytest.mark.parametrize("seed", [1, 2, 3])
-def test_compiled_qr_path_equals_general_path(monkeypatch, case, gate, seed):
+def test_compiled_qr_path_equals_general_path(case, gate, seed):
     x, P, rel, lm, L = _problem(seed, **case)
     if case.get("n_pairs") == 0:
         rel = RelativeObservations(np.zeros((0, 2), int), [], [])
     fast = cl_update(x, P, rel, lm, L, method="qr-modified", gate_prob=gate)
-    ref = _general_path(monkeypatch, x, P, rel, lm, L, method="qr-modified", gate_prob=gate)
+    ref = _general_path(x, P, rel, lm, L, method="qr-modified", gate_prob=gate)
     assert np.array_equal(fast.accepted, ref.accepted)
     assert np.allclose(fast.nis, ref.nis, rtol=1e-10, atol=0)
     assert fast.rank == ref.rank
@@ -231,11 +228,18 @@ def test_runtime_input_layouts():
     assert np.array_equal(x, x0) and np.array_equal(P, P0)
 
 
-def test_qr_modified_coincident_robots_raise():
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_qr_modified_coincident_robots_raise(backend):
     x = np.array([1.0, 2.0, 0.0, 1.0, 2.0, 0.3])
     rel = RelativeObservations([[0, 1]], [[1.0, 0.0]], [np.eye(2)])
     with pytest.raises(ValueError, match="coincident"):
-        cl_update(x, np.eye(6), rel, method="qr-modified")
+        cl_update(x, np.eye(6), rel, method="qr-modified", backend=backend)
+
+
+def test_unknown_backend_raises_naming_it():
+    x = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="'numba-cuda'"):
+        cl_update(x, np.eye(6), method="qr-modified", backend="numba-cuda")
 
 
 def test_runtime_warm_up_compiles_the_cl_kernels():

@@ -15,7 +15,8 @@ TOL = 1e-9  # relative: the kernel is never worse than the reference by more
 def check_against_reference(P, p0, r, sb):
     """Kernel result vs numpy reference: feasible, consistent, never worse, same reports."""
     res = ram_solve(P, p0, r, sb)
-    ref = S._ram_solve_numpy(P, p0, r, sb)
+    ref = ram_solve(P, p0, r, sb, backend="numpy")
+    assert ref.backend == "numpy"
     d0 = np.hypot(*p0)
     assert np.hypot(*(res.p - p0)) <= r * (1 + 1e-9)
     assert np.isclose(res.objective, objective(P, res.p, sb, d0), rtol=1e-12)
@@ -136,7 +137,8 @@ def test_kernel_checks_accept_only_what_the_reference_accepts():
     P = 0.5 * (P + P.T)
     assert _kernel.ram_core(P, p0, 0.2, 0.02, True)[0] == _kernel.BAD_P
     res, ref = ram_solve(P, p0, 0.2, 0.02), S._ram_solve_numpy(P, p0, 0.2, 0.02)
-    np.testing.assert_array_equal(res.p, ref.p)  # served by the reference
+    np.testing.assert_array_equal(res.p, ref.p)  # served by the reference, and reported
+    assert res.backend == "numpy"
     P = Q @ np.diag([-2e-12, 0.5, 0.8]) @ Q.T
     with pytest.raises(ValueError, match="positive semi-definite"):
         ram(0.5 * (P + P.T), p0, 0.2, 0.02)
@@ -152,11 +154,15 @@ def test_inputs_of_any_layout_and_type():
     np.testing.assert_allclose(ram(P.astype(np.float32), p0, 0.2, 0.02), want, atol=1e-5)
 
 
-def test_numpy_path_when_the_kernel_is_off(monkeypatch):
+def test_numpy_backend_is_the_reference():
     P = np.array([[0.1, 0.02, 0.004], [0.02, 0.08, -0.003], [0.004, -0.003, 4e-4]])
     p0 = np.array([-1.0, 2.0])
-    monkeypatch.setattr(S, "_COMPILED", False)
-    np.testing.assert_array_equal(ram(P, p0, 0.2, 0.02), S._ram_numpy(P, p0, 0.2, 0.02))
+    ref = S._ram_solve_numpy(P, p0, 0.2, 0.02)
+    np.testing.assert_array_equal(ram(P, p0, 0.2, 0.02, backend="numpy"), ref.p)
+    got = ram_solve(P, p0, 0.2, 0.02, backend="numpy")
+    np.testing.assert_array_equal(got.p, ref.p)
+    assert (got.objective, got.degenerate, got.backend) == (ref.objective, (), "numpy")
+    assert ram_solve(P, p0, 0.2, 0.02).backend == "numba"
 
 
 def test_dissertation_setting_same_point_as_the_reference():

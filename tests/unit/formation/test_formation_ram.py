@@ -40,12 +40,14 @@ finite = st.floats(-1.0, 1.0, allow_nan=False)
     frac=st.floats(0.02, 0.9),
     log_sb=st.floats(-3.0, -0.5),
 )
-def test_ram_is_never_worse_than_a_dense_grid(L, scales, p0, frac, log_sb):
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_ram_is_never_worse_than_a_dense_grid(backend, L, scales, p0, frac, log_sb):
     P = prior_from(L, scales, 0)
     p0 = np.array(p0)
     r = frac * np.hypot(*p0)
     sb = 10.0**log_sb
-    res = ram_solve(P, p0, r, sb)
+    res = ram_solve(P, p0, r, sb, backend=backend)
+    assert res.backend == backend
     assert np.hypot(*(res.p - p0)) <= r * (1 + 1e-9)
     fg = grid_min(P, p0, r, sb)
     assert res.objective <= fg + 1e-9 * abs(fg)
@@ -161,10 +163,11 @@ def test_resultant_form_matches_the_dissertations_sylvester_determinant():
     ],
     ids=["P12=0", "equal-eigenvalues", "P12=0-aniso", "isotropic-P11", "singular"],
 )
-def test_degenerate_priors_still_beat_the_grid(P):
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_degenerate_priors_still_beat_the_grid(P, backend):
     p0 = np.array([-1.0, 2.0])
     r = 0.1 * np.hypot(*p0)
-    res = ram_solve(P, p0, r, 0.02)
+    res = ram_solve(P, p0, r, 0.02, backend=backend)
     assert res.objective <= grid_min(P, p0, r, 0.02) + 1e-9 * abs(res.objective)
     if np.all(P[:2, 2] == 0):
         assert any("P12 = 0" in n for n in res.degenerate)
@@ -184,9 +187,16 @@ def test_degenerate_priors_still_beat_the_grid(P):
         ((np.eye(3), [-1, 2], 0.2, np.nan), "sigma_beta"),
     ],
 )
-def test_bad_inputs_are_refused_naming_the_input(args, field):
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_bad_inputs_are_refused_naming_the_input(args, field, backend):
     with pytest.raises(ValueError, match=field):
-        ram(*args)
+        ram(*args, backend=backend)
+
+
+@pytest.mark.parametrize("fn", [ram, ram_solve])
+def test_unknown_backend_raises_naming_it(fn):
+    with pytest.raises(ValueError, match="'jax'"):
+        fn(np.eye(3), [-1.0, 2.0], 0.2, 0.02, backend="jax")
 
 
 def test_gbs_converges_to_ram_and_never_beats_it():

@@ -1,7 +1,7 @@
 """The compiled Algorithm 1 / GSR ring (activesense.tracking._kernel) against the numpy reference.
 
 The reference is the code the kernel replaced, kept in the package: stationary's companion-
-matrix roots, single._solve_single_numpy and the numpy ring of multi._gsr(compiled=False).
+matrix roots, single._solve_single_numpy and the numpy ring of gsr(backend="numpy").
 """
 
 import math
@@ -14,13 +14,14 @@ from hypothesis import strategies as st
 from activesense.tracking import Sensor, gsr, objective, optimal_single
 from activesense.tracking import _kernel as K
 from activesense.tracking.information import _inv2
-from activesense.tracking.multi import _check_team, _gsr, _gsr_ring_compiled
+from activesense.tracking.multi import _check_team, _gsr_ring_compiled
 from activesense.tracking.single import (
     _arc_tmax,
     _eig_info,
     _nearest,
     _solve_single_numpy,
     case_of,
+    solve_single,
 )
 from activesense.tracking.stationary import (
     _BASIS,
@@ -197,7 +198,8 @@ def single_instances(draw, conditioned=False):
 
 def _both(P, c, r, rho, sensor):
     args = (P[0, 0], P[0, 1], P[1, 1], c[0], c[1], r, rho, sensor.info_d, sensor.info_theta)
-    ref = _solve_single_numpy(*args)
+    ref = solve_single(*args, backend="numpy")
+    assert ref == _solve_single_numpy(*args)
     p, info = optimal_single(P, c, r, rho, sensor, return_info=True)
     return ref, p, info
 
@@ -273,10 +275,9 @@ def test_gsr_compiled_matches_numpy_ring(M, hetero):
     for k in range(10 if M < 40 else 3):
         P, cs, rs, rhos, sensors = random_team(rng, M, hetero)
         kw = [{"max_sweeps": 4, "rtol": 0.01}, {"max_sweeps": 6, "rtol": 0.0}][k % 2]
-        got, gi = _gsr(P, cs, rs, rhos, sensors, kw["max_sweeps"], kw["rtol"], (), True)
-        ref, ri = _gsr(
-            P, cs, rs, rhos, sensors, kw["max_sweeps"], kw["rtol"], (), True, compiled=False
-        )
+        got, gi = gsr(P, cs, rs, rhos, sensors, **kw, return_info=True, backend="numba")
+        ref, ri = gsr(P, cs, rs, rhos, sensors, **kw, return_info=True, backend="numpy")
+        assert (gi["backend"], ri["backend"]) == ("numba", "numpy")
         assert math.isclose(gi["objective_start"], ri["objective_start"], rel_tol=1e-13)
         if kw["rtol"] > 0:  # the dissertation's rule: the same sweeps, the same points
             np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
@@ -314,8 +315,9 @@ def test_gsr_with_obstacles_is_the_numpy_ring():
     rng = np.random.default_rng(8)
     P, cs, rs, rhos, sensors = random_team(rng, 4, False)
     obs = [(cs[0] * 0.8, 0.4)]
-    got = gsr(P, cs, rs, rhos, sensors, obstacles=obs)
-    ref = _gsr(P, cs, rs, rhos, sensors, 4, 0.01, obs, False, compiled=False)
+    got, info = gsr(P, cs, rs, rhos, sensors, obstacles=obs, return_info=True)
+    ref = gsr(P, cs, rs, rhos, sensors, obstacles=obs, backend="numpy")
+    assert info["backend"] == "numpy"  # the kernel has no obstacles: reported
     np.testing.assert_array_equal(got, ref)
 
 

@@ -40,25 +40,30 @@ def feasible(ps, cs, r, rho, tol=1e-7):
     return np.all(np.hypot(*(ps - cs).T) <= rs + tol) and np.all(np.hypot(*ps.T) >= rho - tol)
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
 @pytest.mark.parametrize("M", [2, 3])
-def test_gsr_matches_gbes_within_one_percent(M):
+def test_gsr_matches_gbes_within_one_percent(M, backend):
     rng = np.random.default_rng(10 + M)
     sensors = [DB] * M if M == 2 else HETERO
     f_gsr, f_gbes = [], []
     for _ in range(30 if M == 2 else 12):
         P, cs, r, rho = random_instance(rng, M)
-        f_gsr.append(objective(P, gsr(P, cs, r, rho, sensors), sensors))
+        f_gsr.append(objective(P, gsr(P, cs, r, rho, sensors, backend=backend), sensors))
         f_gbes.append(objective(P, gbes(P, cs, r, rho, sensors), sensors))
     assert np.mean(f_gsr) <= 1.01 * np.mean(f_gbes)
 
 
-def test_gsr_objective_never_increases_and_is_feasible():
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_gsr_objective_never_increases_and_is_feasible(backend):
     rng = np.random.default_rng(1)
     for M in (2, 5, 12):
         for _ in range(8):
             P, cs, r, rho = random_instance(rng, M)
             sensors = [HETERO[i % 3] for i in range(M)]
-            ps, info = gsr(P, cs, r, rho, sensors, max_sweeps=6, rtol=0.0, return_info=True)
+            ps, info = gsr(
+                P, cs, r, rho, sensors, max_sweeps=6, rtol=0.0, return_info=True, backend=backend
+            )
+            assert info["backend"] == backend
             objs = info["objectives"]
             assert all(b <= a * (1 + 1e-12) for a, b in zip(objs, objs[1:], strict=False))
             assert feasible(ps, cs, r, rho)
@@ -67,7 +72,8 @@ def test_gsr_objective_never_increases_and_is_feasible():
             assert info["sweeps"] == 6 or objs[-1] == objs[-2]
 
 
-def test_gsr_turns_are_conditional_prior_then_optimal_single():
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_gsr_turns_are_conditional_prior_then_optimal_single(backend):
     # one sweep, written out with the public pieces the distributed runtime uses
     rng = np.random.default_rng(2)
     P, cs, r, rho = random_instance(rng, 4)
@@ -76,8 +82,8 @@ def test_gsr_turns_are_conditional_prior_then_optimal_single():
     for i in range(4):
         others = [j for j in range(4) if j != i]
         Pi = conditional_prior(P, ps[others], [sensors[j] for j in others])
-        ps[i] = optimal_single(Pi, cs[i], r, rho, sensors[i])
-    got = gsr(P, cs, r, rho, sensors, max_sweeps=1)
+        ps[i] = optimal_single(Pi, cs[i], r, rho, sensors[i], backend=backend)
+    got = gsr(P, cs, r, rho, sensors, max_sweeps=1, backend=backend)
     np.testing.assert_allclose(got, ps, atol=1e-9)
 
 
@@ -209,3 +215,8 @@ def test_team_validation(kw, field):
     args.update(kw)
     with pytest.raises(ValueError, match=field):
         gsr(**args)
+
+
+def test_gsr_unknown_backend_raises_naming_it():
+    with pytest.raises(ValueError, match="'cuda'"):
+        gsr(np.eye(2), np.array([[3.0, 0.0], [0.0, 3.0]]), 1.0, 1.0, [DB, DB], backend="cuda")

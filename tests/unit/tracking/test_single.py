@@ -99,8 +99,11 @@ def instances(draw, case=None, with_obstacles=False):
     return P, c, r, rho, sensor, obstacles
 
 
-def check(P, c, r, rho, sensor, obstacles=()):
-    p, info = optimal_single(P, c, r, rho, sensor, obstacles=obstacles, return_info=True)
+def check(P, c, r, rho, sensor, obstacles=(), backend="numba"):
+    p, info = optimal_single(
+        P, c, r, rho, sensor, obstacles=obstacles, return_info=True, backend=backend
+    )
+    assert info["backend"] == ("numpy" if obstacles else backend)
     ref = dense_min(P, c, r, rho, sensor, obstacles)
     if ref is None:  # empty (or measure-zero) feasible set: a feasible point or D'
         if feasible(p, c, r, rho, obstacles):
@@ -117,12 +120,13 @@ def check(P, c, r, rho, sensor, obstacles=()):
     return info
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
 @pytest.mark.parametrize("case", ["I", "II", "III", "IV"])
 @settings(max_examples=60, deadline=None, derandomize=True)
 @given(data=st.data())
-def test_never_worse_than_dense_search(case, data):
+def test_never_worse_than_dense_search(case, backend, data):
     P, c, r, rho, sensor, _ = data.draw(instances(case=case))
-    info = check(P, c, r, rho, sensor)
+    info = check(P, c, r, rho, sensor, backend=backend)
     # ||c|| as optimal_single computes it (math.hypot): instances drawn on a case boundary
     # (rho = sqrt(||c||^2 - r^2) exactly) are split by the last bit of ||c||
     assert info["case"] == case_of(math.hypot(c[0], c[1]), r, rho)
@@ -299,3 +303,9 @@ def test_objective_matches_independent_formula():
         H = np.array(H)
         Y = Y + H.T @ np.diag(1 / np.array(R)) @ H
     assert math.isclose(objective(P, ps, s), np.trace(np.linalg.inv(Y)), rel_tol=1e-12)
+
+
+@pytest.mark.parametrize("bad", ["numba ", "NumPy", None, "compiled"])
+def test_unknown_backend_raises_naming_it(bad):
+    with pytest.raises(ValueError, match=repr(bad).replace("(", r"\(")):
+        optimal_single(np.eye(2), np.array([4.0, 1.0]), 1.0, 1.0, Sensor(sigma_d=1.0), backend=bad)
