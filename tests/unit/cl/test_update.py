@@ -272,3 +272,21 @@ print(after, [len(f.signatures) for f in fns])
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=True
     ).stdout.split("\n")[-2]
     assert out == "[1, 1] [1, 1]", out
+
+
+def test_ensure_compiled_compiles_every_kernel_and_reports_progress():
+    """activesense._compile.ensure_compiled: progress before each kernel module, then every
+    entry-point kernel has a compiled (or cache-loaded) signature; a second call finds them
+    all compiled already (nothing cold)."""
+    from activesense._compile import ensure_compiled, kernel_dispatchers
+
+    calls = []
+    out = ensure_compiled(lambda name, i, n: calls.append((name, i, n)))
+    names = [name for name, _, _ in out]
+    assert names == ["tracking", "formation", "cl"]
+    assert calls == [(name, i, 3) for i, name in enumerate(names)]
+    assert all(isinstance(t, float) and t >= 0.0 and isinstance(c, bool) for _, t, c in out)
+    for name, kernels in kernel_dispatchers().items():
+        for k in kernels:
+            assert k.signatures, f"{name}: {k.py_func.__name__} not compiled"
+    assert not any(cold for _, _, cold in ensure_compiled())

@@ -294,3 +294,64 @@ def test_tiny_inactive_resultant_is_still_searched():
     f_grid = objective(P, pts, sb, np.hypot(*p0)).min()
     assert not res.active and res.n_inactive > 0
     assert res.objective <= f_grid
+
+
+_CACHE_SCRIPT = """
+import json, sys
+import numpy as np
+from activesense.formation import _kernel, solvers
+P = np.array([[0.1, 0.02, 0.004], [0.02, 0.08, -0.003], [0.004, -0.003, 4e-4]])
+p0 = np.array([-1.0, 2.0])
+res = solvers.ram_solve(P, p0, 0.2, 0.02)
+ref = solvers.ram_solve(P, p0, 0.2, 0.02, backend="numpy")
+st = _kernel.ram_core.stats
+print(json.dumps({"p": res.p.tolist(), "degenerate": list(res.degenerate),
+                  "ref_degenerate": list(ref.degenerate), "backend": res.backend,
+                  "misses": sum(st.cache_misses.values()), "hits": sum(st.cache_hits.values())}))
+"""
+
+
+def test_regenerated_coefficients_recompile_the_kernel(tmp_path):
+    """A changed _coeffs.py (as after running _gen/derive.py) must not load the kernel compiled
+    from the old one out of numba's cache: in a copy of the package, compile and cache, load
+    from the cache, then change the coefficients; the kernel recompiles and follows them."""
+    import json
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import activesense
+
+    src = Path(activesense.__file__).parent
+    shutil.copytree(src, tmp_path / "activesense", ignore=shutil.ignore_patterns("__pycache__"))
+
+    def run():
+        out = subprocess.run(
+            [sys.executable, "-c", _CACHE_SCRIPT],
+            cwd=tmp_path,
+            env={"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"},
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    cold, warm = run(), run()
+    assert cold["misses"] > 0 and cold["hits"] == 0  # compiled, and cached
+    assert warm["misses"] == 0 and warm["hits"] > 0  # loaded from the cache
+    assert warm["p"] == cold["p"] and cold["degenerate"] == [] and cold["backend"] == "numba"
+    # "Regenerate": every coefficient of Eq. (2.14) taken as zero in the closed forms, so both
+    # resultants vanish identically (f stationary on the whole circle, a reported case)
+    coeffs = tmp_path / "activesense" / "formation" / "_coeffs.py"
+    text = coeffs.read_text()
+    head = (
+        "def stationarity_forms(Au11, Au12, Au22, bu1, bu2, cu, Av11, Av12, Av22, bv1, bv2, cv):\n"
+    )
+    assert head in text
+    zero = "    Au11 = Au12 = Au22 = bu1 = bu2 = cu = Av11 = Av12 = Av22 = bv1 = bv2 = cv = 0.0\n"
+    coeffs.write_text(text.replace(head, head + zero))
+    new = run()
+    assert new["misses"] > 0 and new["hits"] == 0  # recompiled, not the stale cache
+    assert S._NOTE_CIRCLE in new["degenerate"]  # the new coefficients are the ones used
+    assert new["degenerate"] == new["ref_degenerate"]  # as the numpy path, which reads them
