@@ -226,21 +226,21 @@ def propagate_robot_ticks(
     Dissertation, Chapter 5, Eq. (5.1).
     """
     backend = check_backend(backend)
-    pose = _check_pose(pose)
-    cov = _check_cov(cov, 3, "cov")
-    Phi_acc = _check_cov(Phi_acc, 3, "Phi_acc")
-    odo_cov = _check_cov(odo_cov, 2, "odo_cov")
-    v, omega, dt = (np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (v, omega, dt))
-    if not v.shape == omega.shape == dt.shape:
-        raise ValueError(f"v, omega, dt: shapes {v.shape}, {omega.shape}, {dt.shape} differ")
-    if v.size and not (
-        math.isfinite(float(np.sum(v) + np.sum(omega) + np.sum(dt))) and dt.min() >= 0
+    x = _check_pose(pose)
+    C = _check_cov(cov, 3, "cov")
+    A = _check_cov(Phi_acc, 3, "Phi_acc")
+    Q = _check_cov(odo_cov, 2, "odo_cov")
+    vs, ws, dts = (np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (v, omega, dt))
+    if not vs.shape == ws.shape == dts.shape:
+        raise ValueError(f"v, omega, dt: shapes {vs.shape}, {ws.shape}, {dts.shape} differ")
+    if vs.size and not (
+        math.isfinite(float(np.sum(vs) + np.sum(ws) + np.sum(dts))) and dts.min() >= 0
     ):
         raise ValueError("v, omega, dt must be finite, with dt >= 0")
     if backend == "numpy":
-        for vj, wj, dj in zip(v, omega, dt, strict=True):
-            pose, cov, Phi_acc = propagate_robot(pose, cov, Phi_acc, vj, wj, dj, odo_cov)
-        return pose, cov, Phi_acc
+        for vj, wj, dj in zip(vs, ws, dts, strict=True):
+            x, C, A = propagate_robot(x, C, A, vj, wj, dj, Q)
+        return x, C, A
     from activesense.cl import _kernel  # numba: imported on first use
 
-    return _kernel.propagate_ticks(pose, cov, Phi_acc, v, omega, dt, odo_cov)
+    return _kernel.propagate_ticks(x, C, A, vs, ws, dts, Q)

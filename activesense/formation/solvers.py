@@ -337,7 +337,7 @@ _S10 = _Samples(10)
 def _inactive_form_fast(forms) -> np.ndarray:
     """Coefficients of R_u (Eq. 2.23), degree 11, via values at 12 angles."""
     vals = [_S11.values(f) for f in forms]
-    return _S11.Vinv @ _coeffs.inactive_form(*vals, mul=np.multiply)
+    return _S11.Vinv @ _coeffs.inactive_form(*vals, mul=np.multiply)  # type: ignore[misc]
 
 
 def _active_form_fast(forms, x0, y0, r) -> np.ndarray:

@@ -138,6 +138,10 @@ def gsr(
     ----------
     Chapter 3, Section 3.6, Eqs. (3.81)-(3.82), Algorithm 2.
     """
+    return _gsr(prior_cov, cs, rs, rhos, sensors, max_sweeps, rtol, obstacles, return_info, backend)
+
+
+def _gsr(prior_cov, cs, rs, rhos, sensors, max_sweeps, rtol, obstacles, return_info, backend):
     backend = check_backend(backend)
     P, cs, rs, rhos, a, b = _check_team(prior_cov, cs, rs, rhos, sensors)
     if int(max_sweeps) < 1:

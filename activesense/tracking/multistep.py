@@ -25,6 +25,7 @@ Dissertation (shared/seed/), Chapter 4: Sections 4.3-4.5, Eqs. (4.1)-(4.43), Alg
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -726,7 +727,8 @@ def plan_report(
     if d0 <= 1e-12:
         c0, d0 = np.array([rho, 0.0]), rho  # on the predicted target: any direction will do
     phi0 = math.atan2(c0[1], c0[0])
-    best, total = None, 0
+    best: tuple | None = None
+    total = 0
     for i in range(int(starts)):
         phi = phi0 + 2.0 * math.pi * i / int(starts)
         if i == 0:
@@ -737,6 +739,8 @@ def plan_report(
         total += n_run
         if best is None or run[1][run[2]] < best[1][best[2]]:
             best = (*run, i)
+    if best is None:  # pragma: no cover - starts >= 1 runs at least one
+        raise RuntimeError(f"no start was run (starts = {starts!r})")
     rel, history, sweeps, converged, rejected, chosen = best
     positions = rel + pT[1:]
     dist = np.hypot(rel[:, 0], rel[:, 1])
@@ -764,7 +768,7 @@ class _Context:
     sensor_pos: np.ndarray
     r: float
     rho: float
-    solve: object
+    solve: Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def _gsr(ctx: _Context, rel: np.ndarray, max_sweeps: int, rtol: float):

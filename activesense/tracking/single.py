@@ -157,7 +157,7 @@ def optimal_single(
     """
     backend = check_backend(backend)
     P = check_prior_cov(prior_cov)
-    c, r, rho = _validate_single(c, r, rho)
+    cv, r, rho = _validate_single(c, r, rho)
     if not isinstance(sensor, Sensor):
         raise ValueError(f"sensor must be a Sensor with at least one modality, got {sensor!r}")
     obs = _validate_obstacles(obstacles)
@@ -165,8 +165,8 @@ def optimal_single(
         float(P[0, 0]),
         float(P[0, 1]),
         float(P[1, 1]),
-        float(c[0]),
-        float(c[1]),
+        float(cv[0]),
+        float(cv[1]),
         r,
         rho,
         sensor.info_d,
