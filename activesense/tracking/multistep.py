@@ -25,10 +25,13 @@ Dissertation (shared/seed/), Chapter 4: Sections 4.3-4.5, Eqs. (4.1)-(4.43), Alg
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import lapack
+
+from activesense.estimation.angles import wrap_scalar
 
 __all__ = [
     "PlanReport",
@@ -414,11 +417,6 @@ def _quotient(C: np.ndarray, D: np.ndarray, phi: float) -> float:
     return float(num / (D[0, 0] * c * c + 2.0 * D[0, 1] * c * s + D[1, 1] * s * s))
 
 
-def _wrap(a: float) -> float:
-    """Angle in (-pi, pi]."""
-    return math.pi - (math.pi - a) % (2.0 * math.pi)
-
-
 def feasible_arc(cbar, r: float, rho: float) -> tuple[float, float]:
     """The polar angles reachable by ||p - cbar|| <= r, ||p|| >= rho: centre and half-width.
 
@@ -518,7 +516,7 @@ def _single_step(C, D, cbar, r: float, rho: float, toward=None) -> np.ndarray:
     phi0 = math.atan2(v[1], v[0])
     best = None
     for phi in (phi0, phi0 + math.pi):
-        d = abs(_wrap(phi - phi_c))
+        d = abs(wrap_scalar(phi - phi_c))
         if d <= w and (best is None or d < best[0]):
             best = (d, phi)
     if best is not None:
@@ -729,7 +727,8 @@ def plan_report(
     if d0 <= 1e-12:
         c0, d0 = np.array([rho, 0.0]), rho  # on the predicted target: any direction will do
     phi0 = math.atan2(c0[1], c0[0])
-    best, total = None, 0
+    best: tuple | None = None
+    total = 0
     for i in range(int(starts)):
         phi = phi0 + 2.0 * math.pi * i / int(starts)
         if i == 0:
@@ -740,6 +739,8 @@ def plan_report(
         total += n_run
         if best is None or run[1][run[2]] < best[1][best[2]]:
             best = (*run, i)
+    if best is None:  # pragma: no cover - starts >= 1 runs at least one
+        raise RuntimeError(f"no start was run (starts = {starts!r})")
     rel, history, sweeps, converged, rejected, chosen = best
     positions = rel + pT[1:]
     dist = np.hypot(rel[:, 0], rel[:, 1])
@@ -767,7 +768,7 @@ class _Context:
     sensor_pos: np.ndarray
     r: float
     rho: float
-    solve: object
+    solve: Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def _gsr(ctx: _Context, rel: np.ndarray, max_sweeps: int, rtol: float):
