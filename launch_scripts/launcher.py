@@ -789,32 +789,53 @@ def watch(children: list[Child], scn=None, log_dir: Path | None = None) -> list[
     return Watch(children, scn, log_dir or Path(".")).run()
 
 
-def _kernels_cached() -> bool:
-    """Have the numba kernels (cache=True) of ``cl/_kernel.py`` and ``tracking/_kernel.py``
-    been compiled on this machine since their source last changed? (numba keys its cache on
-    the source file's time stamp: an edited kernel module's old cache is stale.)"""
-    import activesense
-
-    root = Path(activesense.__file__).resolve().parent
-    for pkg in ("cl", "tracking"):
-        src = (root / pkg / "_kernel.py").stat().st_mtime
-        index = (root / pkg / "__pycache__").glob("_kernel.*.nbi")
-        if not any(f.stat().st_mtime >= src for f in index):
-            return False
-    return True
+#: a kernel module that takes longer than this to load is being compiled: say so, s
+COMPILE_NOTICE_S = 0.5
 
 
-def compile_kernels_once(scn) -> None:
-    """On a machine where the kernels were never compiled, compile them here, once, before
-    the processes start (each would otherwise compile the same kernels at the same time)."""
-    if _kernels_cached():
-        return
-    from activesense.roles.warmup import warm_up
+def compile_kernels(quiet: bool = False, stream=None) -> list[tuple[str, float, bool]]:
+    """Compile (or load from numba's cache) every numba kernel, here, before any process
+    starts: each process would otherwise compile the same kernels at the same time (tens of
+    seconds on a fresh install, during which a slow robot misses the session's start-up).
 
-    print("activesense run: compiling the numba kernels (first run here, once) ...",
-          file=sys.stderr)  # fmt: skip
-    for role in ("sim", "robot"):  # the robot's warm-up runs the fusion step too
-        warm_up(scn, role)
+    On a warm cache this takes a fraction of a second and prints nothing. When a kernel module
+    takes longer than :data:`COMPILE_NOTICE_S` (it is being compiled), a line says which one
+    (``[i/n]``) and, when it is done, how long it took; ``quiet`` prints nothing.
+
+    Returns :func:`activesense._compile.ensure_compiled`'s (name, seconds, cold) per module.
+    """
+    import threading
+
+    from activesense._compile import ensure_compiled
+
+    stream = sys.stderr if stream is None else stream
+    state: dict = {"timer": None, "shown": False}
+
+    def notice(name: str, i: int, n: int) -> None:
+        if not state["shown"]:
+            print("activesense: compiling the numba kernels (first run of this install; "
+                  "once, then loaded from the cache)", file=stream, flush=True)  # fmt: skip
+            state["shown"] = True
+        print(f"activesense:   [{i + 1}/{n}] {name} ...", file=stream, flush=True)
+
+    def progress(name: str, i: int, n: int) -> None:
+        if state["timer"] is not None:
+            state["timer"].cancel()
+        if quiet:
+            return
+        state["timer"] = threading.Timer(COMPILE_NOTICE_S, notice, (name, i, n))
+        state["timer"].daemon = True
+        state["timer"].start()
+
+    try:
+        done = ensure_compiled(progress)
+    finally:
+        if state["timer"] is not None:
+            state["timer"].cancel()
+    if state["shown"]:
+        spent = ", ".join(f"{name} {dt:.1f} s" for name, dt, cold in done if cold)
+        print(f"activesense: kernels compiled ({spent or 'loaded'})", file=stream, flush=True)
+    return done
 
 
 class StepProgress:
@@ -941,7 +962,7 @@ def run_distributed(scn, scn_path: Path, out: Path, options: SessionOptions, sim
     old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     old_term = signal.signal(signal.SIGTERM, on_term)
     try:
-        compile_kernels_once(scn)
+        compile_kernels(quiet=options.quiet or options.print_json)
         bar = StepProgress(router, sid, scn.steps, quiet=options.quiet or options.print_json)
         children = spawn_session(scn_path, sid, scn, endpoint, out, options, sim, credentials)
         watcher = Watch(children, scn, out / "logs")
@@ -1044,6 +1065,7 @@ def run_session(scenario="default", options: SessionOptions | None = None) -> Su
     if options.inprocess:
         from activesense.roles import inprocess
 
+        compile_kernels(quiet=options.quiet or options.print_json)
         inprocess.run(scn, out)
         data = report(out, options, {"mode": "inprocess"})
         return Summary(0, out, scn, "inprocess", data)
