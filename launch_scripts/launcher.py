@@ -1063,7 +1063,7 @@ def run_session(scenario="default", options: SessionOptions | None = None) -> Su
     )
     scn_path = scmod.save_json(scn, out / "scenario.json")
     if options.inprocess:
-        from activesense.roles import inprocess
+        from activesense.runtime import inprocess
 
         compile_kernels(quiet=options.quiet or options.print_json)
         inprocess.run(scn, out)

@@ -1,7 +1,7 @@
 """The per-step logic of a session, one module per role; the processes (agents/, fusion/) and
 the in-process run call the same functions, which is how the two agree to the last bit.
 
-A step k (ARCHITECTURE.md, "Processes of one session"):
+A step k (docs/architecture.md):
 
 1. :mod:`~activesense.roles.sim` -- the sim's odometry (k-1 -> k) and measurements at k;
 2. :mod:`~activesense.roles.robot` -- robot i's own pose EKF over its odometry ticks;
@@ -14,9 +14,10 @@ A step k (ARCHITECTURE.md, "Processes of one session"):
 Each role's functions take a small frozen parameter object (:mod:`~activesense.roles.params`,
 ``X.from_scenario(scn)``), not the whole Scenario. No formula lives here: the maths is
 :mod:`activesense.estimation`, :mod:`activesense.cl`, :mod:`activesense.tracking` and
-:mod:`activesense.formation`. :mod:`~activesense.roles.inprocess` runs the roles in one
-process with no wire; :mod:`~activesense.roles.warmup` runs each role's calls once before a
-session's clock starts.
+:mod:`activesense.formation`; nothing here knows the wire (:mod:`activesense.runtime`
+imports the roles, never the reverse: tests/unit/test_purity.py). The in-process twin is
+:mod:`activesense.runtime.inprocess`; :mod:`~activesense.roles.warmup` runs each role's calls
+once before a session's clock starts.
 
 Nothing is imported here: a process loads only what it uses.
 """

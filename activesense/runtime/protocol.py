@@ -2,7 +2,7 @@
 
 Converters between the roles' objects (:mod:`activesense.roles`) and the wire messages
 (:mod:`activesense.runtime.messages`) live here, so that a distributed run and the
-in-process run (:mod:`activesense.roles.inprocess`) write the very same messages on the very
+in-process run (:mod:`activesense.runtime.inprocess`) write the very same messages on the very
 same keys. :class:`Mailbox` is a process's single inbox: it decodes and validates every sample,
 keeps messages of later steps for later, rejects stale ones, and waits with a deadline (it
 lives in :mod:`activesense.runtime.mailbox`, re-exported here).

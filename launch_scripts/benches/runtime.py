@@ -151,7 +151,7 @@ def _link_rtt(out: Path, n: int = LINK_PINGS) -> dict:
 def _inprocess(scenario, robots, steps, seed):
     import numpy as np
 
-    from activesense.roles import inprocess
+    from activesense.runtime import inprocess
     from activesense.runtime import scenario as scmod
 
     scn = scmod.load(scenario).with_overrides(steps=steps, robots_count=robots, seed=seed)

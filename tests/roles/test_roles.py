@@ -4,9 +4,10 @@ behaviour is reached through the strategy registry, and the in-process run is de
 import numpy as np
 import pytest
 
-from activesense.roles import fusion, inprocess, ring, robot, sim
+from activesense.roles import fusion, ring, robot, sim
 from activesense.roles.params import FusionParams, RingParams, RobotParams, SimParams
 from activesense.roles.strategies import STRATEGIES, Belief, strategy_class, strategy_for
+from activesense.runtime import inprocess
 from activesense.runtime import scenario as sc
 from activesense.tracking import gsr
 

@@ -557,7 +557,7 @@ MRCLAM = Path(__file__).resolve().parents[3] / "shared" / "data" / "mrclam" / "D
 def test_every_message_of_every_scenario_passes(name, tmp_path):
     from mcap.reader import make_reader
 
-    from activesense.roles import inprocess
+    from activesense.runtime import inprocess
 
     scn = sc.load(name)
     if scn.robots.role == "replay":

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from test_runtime_fuzz import MUTATORS
 
-from activesense.roles import inprocess
+from activesense.runtime import inprocess
 from activesense.runtime import messages as m
 from activesense.runtime import scenario as sc
 from activesense.runtime.mailbox import FUTURE_WINDOW, Mailbox, Timeout

@@ -106,3 +106,81 @@ def test_the_import_finder_sees_every_form(tmp_path):
         ("agents.robot", 1),
     ]  # fmt: skip
     assert not _is_application("activesense.tracking") and not _is_application("numpy")
+
+
+#: the library's layers, bottom up; a layer imports only from the layers below it (and itself)
+LAYERS = (
+    ("numerics", ("_compile", "_jit", "_poly", "errors", "estimation", "tracking", "formation",
+                  "cl", "datasets")),
+    ("roles", ("roles",)),
+    ("wire", ("runtime", "scenarios")),
+    ("experiments", ("experiments",)),
+)  # fmt: skip
+
+
+def _layer_of(module: str) -> int | None:
+    parts = module.split(".")
+    if parts[0] != "activesense" or len(parts) < 2:
+        return None
+    for rank, (_, names) in enumerate(LAYERS):
+        if parts[1] in names:
+            return rank
+    return None
+
+
+def _runtime_imports(path):
+    """The imports of a file that run (those under ``if TYPE_CHECKING:`` only name types)."""
+    import ast
+
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    skip = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            skip.update(id(n) for b in node.body for n in ast.walk(b))
+    for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield alias.name, node.lineno
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [f"{node.module}.{a.name}" for a in node.names]
+            yield (names[0] if node.module == "activesense" else node.module), node.lineno
+
+
+def test_every_layer_imports_only_the_layers_below():
+    """numerics <- roles <- wire (runtime) <- experiments: the numerical packages know nothing
+    of a session, the roles nothing of the wire, the wire nothing of the experiments."""
+    from pathlib import Path
+
+    lib = Path(__file__).resolve().parents[2] / "activesense"
+    bad, seen = [], set()
+    for f in sorted(lib.rglob("*.py")):
+        own = _layer_of(".".join(f.relative_to(lib.parent).with_suffix("").parts))
+        if own is None:
+            continue
+        seen.add(own)
+        for name, line in _runtime_imports(f):
+            other = _layer_of(name)
+            if other is not None and other > own:
+                bad.append(f"{f.relative_to(lib.parent)}:{line} ({LAYERS[own][0]}) imports "
+                           f"{name} ({LAYERS[other][0]})")  # fmt: skip
+    assert seen == set(range(len(LAYERS)))  # every layer was read
+    assert bad == []
+
+
+def test_the_layer_rule_sees_an_upward_import(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text(
+        "from typing import TYPE_CHECKING\n"
+        "from activesense.runtime import messages\n"
+        "if TYPE_CHECKING:\n"
+        "    from activesense.runtime.scenario import Scenario\n"
+        "def g():\n"
+        "    from activesense import roles\n"
+    )
+    found = sorted(_runtime_imports(f))
+    assert ("activesense.runtime", 2) in found and ("activesense.roles", 6) in found
+    assert all("scenario" not in n for n, _ in found)  # a type-only import does not count
+    assert _layer_of("activesense.runtime.bus") > _layer_of("activesense.roles.ring")
+    assert _layer_of("activesense.roles.ring") > _layer_of("activesense.cl.qr")

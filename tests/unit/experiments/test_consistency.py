@@ -16,11 +16,12 @@ from activesense.estimation import measurement as meas
 from activesense.estimation.angles import wrap_angle
 from activesense.estimation.consider import target_update
 from activesense.experiments import consistency as cons
-from activesense.roles import fusion, inprocess, robot, sim
+from activesense.roles import fusion, robot, sim
 from activesense.roles.fusion import FusionState
 from activesense.roles.params import FusionParams, RobotParams, SimParams, TargetModel
 from activesense.roles.robot import OwnFilter
 from activesense.roles.sim import World
+from activesense.runtime import inprocess
 from activesense.runtime import scenario as sc
 
 
