@@ -49,6 +49,7 @@ import numpy as np
 from mcap.writer import CompressionType, IndexType, Writer
 from numpy.typing import ArrayLike
 
+from activesense.estimation.metrics import ellipse_xy, position_error, rmse
 from activesense.runtime import messages as m
 
 if TYPE_CHECKING:
@@ -361,36 +362,6 @@ def _color(r: float, g: float, b: float, a: float = 1.0) -> str:
 
 
 _IDENTITY = _pose_json(0.0, 0.0)
-_UNIT = np.linspace(0.0, 2 * np.pi, 36, endpoint=False)
-_COS, _SIN = np.cos(_UNIT), np.sin(_UNIT)
-
-
-def _ellipse_xy(
-    mean: Sequence[float] | np.ndarray,
-    cov: Sequence[Sequence[float]] | np.ndarray,
-    nsigma: float = 3.0,
-    n: int = 36,
-) -> tuple[np.ndarray, np.ndarray]:
-    """x and y of n points of the ``nsigma`` ellipse of a 2-D Gaussian: mean + nsigma L u, u on
-    the unit circle, L L^T = cov (closed-form 2 x 2 Cholesky factor; any square root of cov
-    maps the unit circle onto the same ellipse; eigenvalues for a singular cov)."""
-    a, b, c = float(cov[0][0]), 0.5 * (float(cov[0][1]) + float(cov[1][0])), float(cov[1][1])
-    if n == 36:
-        cs, sn = _COS, _SIN
-    else:
-        t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
-        cs, sn = np.cos(t), np.sin(t)
-    if a > 0.0 and c - b * b / a > 0.0:
-        l11 = math.sqrt(a)
-        l21 = b / l11
-        l22 = math.sqrt(c - l21 * l21)
-        dx, dy = l11 * cs, l21 * cs + l22 * sn
-    else:
-        w, V = np.linalg.eigh(np.array([[a, b], [b, c]]))
-        w = np.sqrt(np.clip(w, 0.0, None))
-        dx = V[0, 0] * w[0] * cs + V[0, 1] * w[1] * sn
-        dy = V[1, 0] * w[0] * cs + V[1, 1] * w[1] * sn
-    return float(mean[0]) + nsigma * dx, float(mean[1]) + nsigma * dy
 
 
 def ellipse_points(
@@ -398,7 +369,7 @@ def ellipse_points(
 ) -> list[dict[str, float]]:
     """Points (foxglove.Point3 dicts) of the ``nsigma`` ellipse of a 2-D Gaussian, a closed
     loop: the points p with (p - mean)^T cov^-1 (p - mean) = nsigma^2."""
-    xs, ys = _ellipse_xy(mean, np.asarray(cov, dtype=float)[:2, :2], nsigma, n)
+    xs, ys = ellipse_xy(mean, np.asarray(cov, dtype=float)[:2, :2], nsigma, n)
     return [{"x": float(x), "y": float(y), "z": 0.0} for x, y in zip(xs, ys, strict=True)]
 
 
@@ -554,7 +525,7 @@ class Visualizer:
                         f"estimate/robot_{i}",
                         ns,
                         arrows=[_arrow(*p, EST_COLOR)],  # type: ignore[call-arg]  # 3 values
-                        lines=[_line(_points_json(*_ellipse_xy(p, cov)), EST_COLOR, 1)],
+                        lines=[_line(_points_json(*ellipse_xy(p, cov)), EST_COLOR, 1)],
                         texts=[_label(p[0], p[1], f"robot {i}", EST_COLOR)],
                     )
                 )
@@ -570,7 +541,7 @@ class Visualizer:
                 "estimate/target",
                 ns,
                 spheres=[_sphere(x[0], x[1], 0.4, TARGET_COLOR)],
-                lines=[_line(_points_json(*_ellipse_xy(x, P)), TARGET_COLOR, 1)],
+                lines=[_line(_points_json(*ellipse_xy(x, P)), TARGET_COLOR, 1)],
                 texts=[_label(x[0], x[1], "target", TARGET_COLOR)],
             )
             self.emit("/viz/target", "foxglove.SceneUpdate", _scene(ent), ns)
@@ -613,16 +584,16 @@ class Visualizer:
             true_xy = {int(i): p for i, p in zip(truth.ids, truth.poses, strict=True)}
             for i, (x, y) in sorted(rec["est"].items()):
                 if i in true_xy:
-                    err[f"robot_{i}"] = math.hypot(x - true_xy[i][0], y - true_xy[i][1])
+                    err[f"robot_{i}"] = position_error((x, y), true_xy[i])
             if "target_est" in rec and truth.target.size:
                 x, y = rec["target_est"]
-                err["target"] = math.hypot(x - truth.target[0], y - truth.target[1])
+                err["target"] = position_error((x, y), truth.target)
         robots = [v for n, v in tr.items() if n.startswith("robot_")]
         if robots:
             tr["robots_mean"] = float(np.mean(robots))
         robots = [v for n, v in err.items() if n.startswith("robot_")]
         if robots:
-            err["robots_rms"] = float(np.sqrt(np.mean(np.square(robots))))
+            err["robots_rms"] = rmse(robots)
         for topic, fields in (("/plot/trace", tr), ("/plot/error", err)):
             if fields:
                 self.emit(topic, VIZ_TOPICS[topic], json.dumps({"step": k, **fields}), ns)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from activesense.estimation.metrics import position_error, rmse, to_local
 from activesense.runtime import messages as m
 from activesense.runtime import sessionfile as sf
 
@@ -61,11 +62,6 @@ def by_type(wire) -> dict:
     for _, env in wire:
         out[env.type][(env.sender, env.step)].append(env)
     return out
-
-
-def _rmse(errs) -> float:
-    e = np.asarray(errs, dtype=float)
-    return float(np.sqrt(np.mean(e**2))) if e.size else float("nan")
 
 
 SUMMARY_TYPES = ("truth", "posterior", "target_belief", "relative_pose", "stats", "command")
@@ -153,12 +149,12 @@ def summarize(path: str | Path) -> dict:
     out: dict = {"steps": len(steps)}
     if bel:
         err = [
-            np.hypot(*(bel[k].x_post[:2] - truth[k].target[:2]))
+            position_error(bel[k].x_post, truth[k].target)
             for k in sorted(bel)
             if k in truth and truth[k].target.size
         ]
         last = bel[max(bel)]
-        out["target_rmse"] = _rmse(err)
+        out["target_rmse"] = rmse(err)
         out["target_final_trace"] = float(np.trace(last.P_post[:2, :2]))
     cl: dict[int, list[float]] = {}
     for k in steps:
@@ -167,9 +163,9 @@ def summarize(path: str | Path) -> dict:
         true_rows = {int(i): r for i, r in zip(truth[k].ids, truth[k].poses, strict=True)}
         for j, i in enumerate(post[k].ids):
             if int(i) in true_rows:
-                err = np.hypot(*(post[k].x[j, :2] - true_rows[int(i)][:2]))
+                err = position_error(post[k].x[j], true_rows[int(i)])
                 cl.setdefault(int(i), []).append(err)
-    out["cl_rmse"] = {str(i): _rmse(e) for i, e in sorted(cl.items())}
+    out["cl_rmse"] = {str(i): rmse(e) for i, e in sorted(cl.items())}
     rel: dict[str, list[float]] = {}
     for (sender, k), es in t["relative_pose"].items():
         if k not in truth:
@@ -178,12 +174,10 @@ def summarize(path: str | Path) -> dict:
         rows = {int(j): r for j, r in zip(truth[k].ids, truth[k].poses, strict=True)}
         if 0 not in rows or i not in rows:
             continue
-        c, s_ = np.cos(rows[0][2]), np.sin(rows[0][2])
-        d = rows[i][:2] - rows[0][:2]
-        true_rel = np.array([c * d[0] + s_ * d[1], -s_ * d[0] + c * d[1]])
-        rel.setdefault(str(i), []).append(np.hypot(*(es[0].msg.x[:2] - true_rel)))
+        true_rel = to_local(rows[0], rows[i])  # the follower in the leader's frame
+        rel.setdefault(str(i), []).append(position_error(es[0].msg.x, true_rel))
     if rel:
-        out["follower_rel_rmse"] = {i: _rmse(e) for i, e in sorted(rel.items())}
+        out["follower_rel_rmse"] = {i: rmse(e) for i, e in sorted(rel.items())}
     if rec["invalid"] or len(wire) < len(rec["wire"]):
         out["invalid_in_log"] = {
             "count": len(rec["invalid"]) + len(rec["wire"]) - len(wire),
