@@ -229,8 +229,9 @@ def catch_up(rb: Robot, exc: Exception) -> bool:
     """After a wait for odometry ran out: jump to the newest step heard of (True), wait on
     while the sim is up (True), or end (False: the sim is gone, the session is over)."""
     newest = rb.mail.newest_step(m.Odometry)
-    if newest is None and (rb.mail.ahead or -1) > rb.k:  # so far ahead the mailbox kept none
-        newest = rb.mail.ahead + 1
+    ahead = rb.mail.ahead
+    if newest is None and ahead is not None and ahead > rb.k:  # so far ahead it kept none
+        newest = ahead + 1
     if newest is not None and newest > rb.k:
         rb.ctx.log.warning("step %d: behind the session, jumping to step %d", rb.k, newest)
         rb.k = newest

@@ -75,7 +75,7 @@ def _jsonable(obj: Any) -> Any:
     try:
         import numpy as np
     except ImportError:  # pragma: no cover
-        np = None
+        np = None  # type: ignore[assignment]  # numpy is optional here
     if np is not None:
         if isinstance(obj, np.ndarray):
             return obj.tolist()
@@ -118,7 +118,7 @@ def progress(
         return
     stream = sys.stderr
     start = time.monotonic()
-    first = None  # when the first item was done
+    first: float | None = None  # when the first item was done
     last = 0.0
     width = 30
     i = 0
@@ -131,7 +131,7 @@ def progress(
             bar = "#" * int(frac * width) + "." * (width - int(frac * width))
             if i >= total:
                 eta = f"{0.0:6.1f}s"
-            elif i >= 2:
+            elif i >= 2 and first is not None:  # first is set once an item is done
                 eta = f"{(now - first) / (i - 1) * (total - i):6.1f}s"
             else:
                 eta = f"{'?':>6} "

@@ -664,7 +664,7 @@ def spawn_session(
     return [Child(name, argv, logs, envs.get(name)) for name, argv in specs]
 
 
-def _router_links(options: SessionOptions) -> tuple[list[str], list[str]]:
+def _router_links(options: SessionOptions) -> tuple[list[str], list[str]] | tuple[()]:
     """(--router-listen, --router-connect) endpoints, or () for a router of this host only."""
     listen, connect = list(options.router_listen), list(options.router_connect)
     return (listen, connect) if listen or connect else ()
@@ -925,8 +925,8 @@ def run_distributed(scn, scn_path: Path, out: Path, options: SessionOptions, sim
 
         if secure:
             cfg, endpoint = busmod.router_config(lease_ms=lease_ms, credentials=credentials)
-        elif _router_links(options):  # router per host: linked to the other hosts' routers
-            listen, connect = _router_links(options)
+        elif links := _router_links(options):  # router per host: linked to the other hosts'
+            listen, connect = links
             cfg, endpoint = busmod.linked_router_config(listen, connect, lease_ms)
         else:
             cfg, endpoint = busmod.router_config(lease_ms=lease_ms, gossip=True)
@@ -1049,7 +1049,7 @@ def run_session(scenario="default", options: SessionOptions | None = None) -> Su
         return Summary(0, out, scn, "inprocess", data)
     started_ns = time.time_ns()
     rc = run_distributed(scn, scn_path, out, options)
-    data: dict = {}
+    data = {}
     if (out / "session.mcap").exists():
         try:
             extra = {"mode": "distributed", "exit": rc, "started_ns": started_ns}

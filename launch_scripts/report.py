@@ -92,11 +92,11 @@ def series(rec) -> dict:
         if tr is not None:
             for i, p in zip(tr.ids, tr.poses, strict=True):
                 robots.setdefault(int(i), blank())["true"][j] = p[:2]
-    for e in [target, *robots.values()]:
-        if e is None:
+    for ent in [target, *robots.values()]:
+        if ent is None:
             continue
-        e["err"] = np.hypot(*(e["est"] - e["true"]).T)
-        e["trace"] = np.trace(e["cov"], axis1=1, axis2=2)
+        ent["err"] = np.hypot(*(ent["est"] - ent["true"]).T)
+        ent["trace"] = np.trace(ent["cov"], axis1=1, axis2=2)
     return {"steps": steps, "target": target, "robots": dict(sorted(robots.items()))}
 
 
@@ -135,16 +135,18 @@ def _ellipse(ax, mean, cov, color) -> None:
 
 
 def fig_trajectories(plt, s: dict, path: Path) -> Path:
-    pts = [
+    tracks = [
         e[q] for e in [s["target"], *s["robots"].values()] if e is not None for q in ("true", "est")
     ]
-    pts = np.concatenate(pts) if pts else np.zeros((0, 2))
+    pts = np.concatenate(tracks) if tracks else np.zeros((0, 2))
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     span = np.ptp(pts, axis=0) if len(pts) else np.ones(2)
     aspect = float(np.clip((span[0] + 1.0) / (span[1] + 1.0), 0.6, 1.8))
     fig, ax = plt.subplots(figsize=(6.0 * aspect + 2.8, 6.5))  # room for the legend beside
     K = len(s["steps"])
-    marks = np.unique(np.linspace(0, K - 1, min(ELLIPSES, K)).astype(int)) if K else []
+    marks: np.ndarray | list[int] = (
+        np.unique(np.linspace(0, K - 1, min(ELLIPSES, K)).astype(int)) if K else []
+    )
     ents = [
         (f"robot {i}", ROBOT_COLORS[n % len(ROBOT_COLORS)], e)
         for n, (i, e) in enumerate(s["robots"].items())
@@ -392,7 +394,8 @@ def write_html(out: Path, title: str, sub: str, summary: dict, figs, data_files)
 
 def _ranges(steps) -> str:
     """[3, 4, 5, 9] -> '3-5, 9'."""
-    out, run = [], []
+    out: list[str] = []
+    run: list[int] = []
     for k in steps:
         if run and k == run[-1] + 1:
             run.append(k)

@@ -311,7 +311,10 @@ def command_name(args: argparse.Namespace) -> str:
 
 def _flag(action: argparse.Action) -> str:
     longs = [o for o in action.option_strings if o.startswith("--")]
-    return (longs or action.option_strings or [action.metavar or action.dest])[0]
+    # a positional's metavar may be a tuple (one name per nargs): argparse's own usage line
+    # joins it; here the first name is enough
+    metavar = action.metavar[0] if isinstance(action.metavar, tuple) else action.metavar
+    return (longs or action.option_strings or [metavar or action.dest])[0]
 
 
 def _check_value(command: str, action: argparse.Action, flag: str, v, args) -> None:

@@ -54,15 +54,16 @@ def relative_observations(rels, sigma_range: float, sigma_bearing: float, x=None
     skipped : int
         Measurements left out by the short-range rule.
     """
-    pairs, z = [], []
+    pair_rows: list[list[int]] = []
+    z_rows: list[list[float]] = []
     for i, rel in enumerate(rels):
         for row in rel:
-            pairs.append([i, int(row[0])])
-            z.append([row[1], row[2]])
-    if not pairs:
+            pair_rows.append([i, int(row[0])])
+            z_rows.append([row[1], row[2]])
+    if not pair_rows:
         return None, 0
-    pairs = np.array(pairs, dtype=np.int64)
-    z = np.array(z, dtype=float)
+    pairs = np.array(pair_rows, dtype=np.int64)
+    z = np.array(z_rows, dtype=float)
     skipped = 0
     if x is not None:
         delta = x[pairs[:, 1], :2] - x[pairs[:, 0], :2]

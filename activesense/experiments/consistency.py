@@ -188,7 +188,9 @@ def run_once(scn: Scenario) -> dict[str, Any]:
 
     if scn.robots.role in ("replay", "formation"):
         raise ValueError(f"role {scn.robots.role!r} is not supported (tracker, cl, multistep)")
-    sp, rp, fp = (X.from_scenario(scn) for X in (SimParams, RobotParams, FusionParams))
+    sp = SimParams.from_scenario(scn)
+    rp = RobotParams.from_scenario(scn)
+    fp = FusionParams.from_scenario(scn)
     strategy = strategy_for(scn)
     rng = np.random.default_rng(scn.seed)
     world = sim.init(sp, rng)

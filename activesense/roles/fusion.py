@@ -147,6 +147,8 @@ def step(
     if tx.size:
         targets = [np.zeros(0) if m is None else m.target for m in measurements]
         tx, tP, C = consider.target_update(tx, tP, x, P, targets, p.sensors, C)
+        if p.target is None:
+            raise ValueError(f"a target prior {tx!r} with no target model (target is None)")
         x_pred, P_pred, C_pred = consider.predict(tx, tP, C, p.target.Phi, p.target.Q)
         P_joint = np.block([[P, C_pred], [C_pred.T, P_pred]])
         if order.size:

@@ -59,7 +59,9 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
     try:
         for role in ("sim", "fusion", "robot"):  # as every process does before its clock starts
             warm_up(scn, role)
-        sp, rp, fp = (X.from_scenario(scn) for X in (SimParams, RobotParams, FusionParams))
+        sp = SimParams.from_scenario(scn)
+        rp = RobotParams.from_scenario(scn)
+        fp = FusionParams.from_scenario(scn)
         strategy = strategy_for(scn)
         rng = np.random.default_rng(scn.seed)
         replay = sim.recording_of(scn) if strategy.recorded else None
@@ -68,7 +70,9 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
         fs = fusion.init(fp)
         locals_ = {i: strategy.init_local(i) for i in scn.robot_ids}
         locals_ = {i: f for i, f in locals_.items() if f is not None}
-        latency, sweeps, cpu_ns = [], [], []
+        latency: list[int] = []
+        sweeps: list[int] = []
+        cpu_ns: list[int] = []
         for k in range(scn.steps):
             spent = cpu = 0
             t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
@@ -129,13 +133,11 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
             cpu_ns.append(cpu)
         wire.send(SIM, pr.k_truth(sid), pr.truth_msg(world), scn.steps)
         for name, codec in list(wire.codecs.items()):
-            extra = {}
-            if name == SIM:
-                extra["latency_ns"] = latency
-            if name == FUS:
-                extra["sweeps"] = sweeps
+            stats = codec.stats(
+                latency_ns=latency if name == SIM else (), sweeps=sweeps if name == FUS else ()
+            )
             role, ident = name.split("/")
-            wire.send(name, pr.k_stats(sid, role, ident), codec.stats(**extra), scn.steps)
+            wire.send(name, pr.k_stats(sid, role, ident), stats, scn.steps)
         return {"latency_ns": latency, "sweeps": sweeps, "cpu_ns": cpu_ns}
     finally:
         if log is not None:

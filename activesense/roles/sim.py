@@ -56,6 +56,8 @@ def init(p: SimParams, rng: np.random.Generator) -> World:
     poses[:, 2] = wrap_angle(poses[:, 2])
     if p.target_enabled:
         target = p.target_x0 + p.target_sigma0 * rng.standard_normal(4)
+        if p.target is None:
+            raise ValueError("SimParams.target_enabled with no target model (target is None)")
         if p.target.static:
             target[2:] = 0.0
     else:
@@ -135,6 +137,8 @@ def apply(
     target = world.target
     if target.size:
         model = p.target
+        if model is None:
+            raise ValueError(f"a world target {target!r} with no target model (target is None)")
         target = model.Phi @ target
         if not model.static:
             target = target + model.Lq @ rng.standard_normal(4)

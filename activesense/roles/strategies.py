@@ -18,11 +18,14 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from activesense.estimation import planar
+
+if TYPE_CHECKING:
+    from activesense.roles.fusion import FusionOutput
 
 
 @dataclass(frozen=True)
@@ -32,9 +35,10 @@ class Belief:
     robot: int  #: its id
     step: int  #: the step k
     pose: np.ndarray  #: (3,) its own pose estimate (the fused one, when it has it)
-    fused: object  #: the fusion center's output as the robot has it (FusionOutput)
+    fused: FusionOutput  #: the fusion center's output as the robot has it
     ring_s: np.ndarray | None = None  #: its final ring proposal s_i (None: not in a ring)
-    local: object = None  #: its own filter of the behaviour (:meth:`Strategy.init_local`)
+    #: its own filter of the behaviour (:meth:`Strategy.init_local`; its type is the behaviour's)
+    local: Any = None
 
 
 class Strategy:

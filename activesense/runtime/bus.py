@@ -429,7 +429,9 @@ class AliveSet:
     def up(self) -> set[tuple[str, str]]:
         return {m for m, insts in self.members.items() if insts}
 
-    def wait_for(self, expected: Iterable[tuple[str, str]], timeout: float) -> set[tuple[str, str]]:
+    def wait_for(
+        self, expected: Iterable[tuple[str, str | int]], timeout: float
+    ) -> set[tuple[str, str]]:
         """Wait until every ``(role, id)`` of ``expected`` is up; returns those still missing."""
         want = {(r, str(i)) for r, i in expected}
         deadline = time.monotonic() + timeout

@@ -222,7 +222,7 @@ class Scenario:
     def modality(self, i: int) -> str:
         return self.robots.modalities[i % len(self.robots.modalities)]
 
-    def with_overrides(self, values: dict | None = None, **kw) -> Scenario:
+    def with_overrides(self, values: Mapping[str, Any] | None = None, **kw: Any) -> Scenario:
         """A validated copy with changes: top-level keywords (``steps=``, ``seed=``;
         ``robots_count=`` for robots.count) or dotted keys in ``values``
         (``{"cl.sigma_range": 0.1}``). None values are skipped."""
@@ -364,7 +364,8 @@ def available() -> list[str]:
 
 def _field_at(key: str, value=NO_VALUE) -> dataclasses.Field:
     """The field of :class:`Scenario` at a dotted ``key`` (ScenarioError if there is none)."""
-    cls, f = Scenario, None
+    cls: type[Any] | None = Scenario
+    f: dataclasses.Field[Any] | None = None
     parts = key.split(".")
     for j, part in enumerate(parts):
         if cls is None:
@@ -376,6 +377,8 @@ def _field_at(key: str, value=NO_VALUE) -> dataclasses.Field:
         f = fields[part]
         typ = f.type if isinstance(f.type, type) else eval(f.type)  # noqa: S307 (our own)
         cls = typ if dataclasses.is_dataclass(typ) else None
+    if f is None:  # unreachable: str.split gives at least one part
+        raise ScenarioError(key, "empty key", value)
     return f
 
 

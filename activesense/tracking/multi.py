@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -78,6 +78,52 @@ def _check_team(prior_cov, cs, rs, rhos, sensors):
     cn = np.hypot(cs[:, 0], cs[:, 1])
     rs = np.minimum(rs, cn)  # Eq. (3.27)
     return P, cs, rs, rhos, a, b
+
+
+@overload
+def gsr(
+    prior_cov: npt.ArrayLike,
+    cs: npt.ArrayLike,
+    rs: npt.ArrayLike,
+    rhos: npt.ArrayLike,
+    sensors: Sequence[Sensor | None],
+    max_sweeps: int = 4,
+    rtol: float = 0.01,
+    obstacles: Sequence[tuple[npt.ArrayLike, float]] = (),
+    return_info: Literal[False] = False,
+    backend: Backend = "numba",
+) -> npt.NDArray[np.float64]: ...
+
+
+@overload
+def gsr(
+    prior_cov: npt.ArrayLike,
+    cs: npt.ArrayLike,
+    rs: npt.ArrayLike,
+    rhos: npt.ArrayLike,
+    sensors: Sequence[Sensor | None],
+    max_sweeps: int = 4,
+    rtol: float = 0.01,
+    obstacles: Sequence[tuple[npt.ArrayLike, float]] = (),
+    *,
+    return_info: Literal[True],
+    backend: Backend = "numba",
+) -> tuple[npt.NDArray[np.float64], dict[str, Any]]: ...
+
+
+@overload
+def gsr(
+    prior_cov: npt.ArrayLike,
+    cs: npt.ArrayLike,
+    rs: npt.ArrayLike,
+    rhos: npt.ArrayLike,
+    sensors: Sequence[Sensor | None],
+    max_sweeps: int = 4,
+    rtol: float = 0.01,
+    obstacles: Sequence[tuple[npt.ArrayLike, float]] = (),
+    return_info: bool = False,
+    backend: Backend = "numba",
+) -> npt.NDArray[np.float64] | tuple[npt.NDArray[np.float64], dict[str, Any]]: ...
 
 
 def gsr(

@@ -235,7 +235,7 @@ def _recorder(spec: dict, ctx) -> None:
     # as the session's recorder takes them: a FIFO channel emptied every BATCH_TICK_S
     box = node.bus.batches(f"{node.prefix}/**", 20_000)
     node.wait_up(M + 3)
-    counts: dict[str, int] = {}
+    counts: dict[str | None, int] = {}  # None: a key of no stream of the protocol
     last_commands = 0
     posterior_in = False
     idle_since = time.monotonic()

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
 
 import numpy as np
 
@@ -56,19 +58,24 @@ def scenario(q: float):
     return x0, P0, Phi, Q, sensor
 
 
-def _time(fn, repeats: int) -> tuple[float, float, object]:
+T = TypeVar("T")
+
+
+def _time(fn: Callable[[], T], repeats: int) -> tuple[float, float, T]:
     """Median wall time, median process (CPU) time, last result.
 
     Both are reported: on a shared machine the wall time also counts the time the process
     waited for a core, the CPU time does not.
     """
-    walls, cpus, out = [], [], None
+    walls: list[float] = []
+    cpus: list[float] = []
+    out = None
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         cpus.append(time.process_time() - c0)
         walls.append(time.perf_counter() - t0)
-    return float(np.median(walls)), float(np.median(cpus)), out
+    return float(np.median(walls)), float(np.median(cpus)), cast(T, out)
 
 
 def fit_exponent(ks, ts) -> float:
@@ -80,7 +87,7 @@ def run(args: argparse.Namespace) -> dict:
     from activesense.tracking import multistep as ms
 
     x0, P0, Phi, Q, sensor = scenario(args.q)
-    common = dict(r=1.2, rho=0.2, sigma=0.2)
+    common: dict[str, Any] = dict(r=1.2, rho=0.2, sigma=0.2)
     rows = []
     for K in progress(list(args.ks), desc="bench multistep", quiet=args.quiet):
         ms.plan(x0, P0, Phi, Q, sensor, K, **common)  # warm-up
@@ -88,9 +95,10 @@ def run(args: argparse.Namespace) -> dict:
         def banded(K=K):
             return ms.plan_report(x0, P0, Phi, Q, sensor, K, **common, starts=args.starts)
 
-        t_plan, c_plan, _ = _time(
-            lambda K=K: ms.plan(x0, P0, Phi, Q, sensor, K, **common), args.repeats
-        )
+        def planned(K: int = K) -> np.ndarray:
+            return ms.plan(x0, P0, Phi, Q, sensor, K, **common)
+
+        t_plan, c_plan, _ = _time(planned, args.repeats)
         _, c_rep, rep = _time(banded, max(3, args.repeats // 3))
         row = {
             "K": K,

@@ -34,6 +34,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 # launcher first: it sets one BLAS thread per process before numpy loads (numpy is imported
 # inside the functions below for that reason).
@@ -116,7 +117,7 @@ def _link_rtt(out: Path, n: int = LINK_PINGS) -> dict:
     creds = security.prepare(out / "credentials", sid, types.SimpleNamespace(robot_ids=[1]))
     ping, pong = f"activesense/{sid}/robot/1/ping", f"activesense/{sid}/fusion/0/pong"
     with contextlib.ExitStack() as stack:
-        pairs = {}
+        pairs: dict[str, tuple[Any, threading.Event, list[float]]] = {}
         for name, folder in (("plain", None), ("secure", creds)):
             cfg, endpoint = busmod.router_config(credentials=folder)
             stack.enter_context(zenoh.open(cfg))
@@ -127,8 +128,15 @@ def _link_rtt(out: Path, n: int = LINK_PINGS) -> dict:
                 for r, i in (("robot", 1), ("fusion", 0))
             )
             got = threading.Event()
-            b.subscribe(ping, lambda k, p, b=b: b.publish(pong, p))
-            a.subscribe(pong, lambda k, p, got=got: got.set())
+
+            def echo(k: str, p: bytes, b: Any = b) -> None:
+                b.publish(pong, p)
+
+            def arrived(k: str, p: bytes, got: threading.Event = got) -> None:
+                got.set()
+
+            b.subscribe(ping, echo)
+            a.subscribe(pong, arrived)
             pairs[name] = (a, got, [])
         payload = bytes(PING_BYTES)
         for i in range(n + WARMUP_PINGS):
@@ -294,8 +302,10 @@ def main(args: argparse.Namespace) -> int:
 
     out = common.out_dir(args.out)
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
-    rows, results = [], {"latency": [], "realtime": None}
-    cpu_rows, goal_rows = [], []
+    rows: list[list[Any]] = []
+    results: dict[str, Any] = {"latency": [], "realtime": None}
+    cpu_rows: list[list[Any]] = []
+    goal_rows: list[list[Any]] = []
     for M in sizes:
         s = _distributed(out / f"M{M}", args.scenario, M, args.steps, args.seed)
         ref, ref_cpu = _inprocess(args.scenario, M, args.steps, args.seed)

@@ -45,6 +45,7 @@ import threading
 import time
 from array import array
 from pathlib import Path
+from typing import Any
 
 # launcher first: it sets one BLAS thread per process before numpy loads
 from activesense.errors import ActiveSenseError
@@ -265,7 +266,8 @@ class Sampler:
             self._first_step = (now, step)
         from activesense.runtime.cpu import thread_times
 
-        rss, cpu = {}, {}
+        rss: dict[str, tuple[int, int, int]] = {}
+        cpu: dict[str, tuple[int, int]] = {}
         for name, pid in self.pids().items():
             got = rss_kb(pid)
             if got is not None:
@@ -273,7 +275,7 @@ class Sampler:
                 t = thread_times(pid)
                 if t is not None:
                     cpu[name] = (pid, t[0] + t[1])
-        s = {
+        s: dict[str, Any] = {
             "t_s": now - self.t0,
             "step": step,
             "mcap_bytes": _file_size(self.mcap),
@@ -284,17 +286,17 @@ class Sampler:
         nan = math.nan
         self._buf.extend((s["t_s"], step, s["mcap_bytes"], s["spool_bytes"]))
         for name in self.names:
-            pid, r, a = rss.get(name, (nan, nan, nan))
-            self._buf.extend((pid, r, a, cpu.get(name, (nan, nan))[1]))
+            p, r, a = rss.get(name, (nan, nan, nan))
+            self._buf.extend((p, r, a, cpu.get(name, (nan, nan))[1]))
         self.count += 1
         if self.warmup_step <= step < self.total:
             first = not self.smaps_warmup
             into = self.smaps_warmup if first else self.smaps_last
             if first or self.count % SMAPS_EVERY == 0:
-                for name, (pid, _, _) in rss.items():
-                    kinds = smaps_kb(pid)
+                for name, (p_id, _, _) in rss.items():
+                    kinds = smaps_kb(p_id)
                     if kinds is not None:
-                        into[name] = (step, pid, kinds)
+                        into[name] = (step, p_id, kinds)
         return s
 
     @property
@@ -652,10 +654,10 @@ def plot(path: Path, samples, names, lat_ms, res: dict) -> Path:
         _legend(x, loc="upper left", ncol=2 if x is a else 1)
 
     a = ax[1, 0]
-    pts = [(s["step"], s["mcap_bytes"], s["spool_bytes"]) for s in samples
-           if 0 <= s["step"] < steps]  # fmt: skip
-    if len(pts) > 1:
-        k, by, sp = (np.asarray(v, dtype=float) for v in zip(*pts, strict=True))
+    sizes = [(s["step"], s["mcap_bytes"], s["spool_bytes"]) for s in samples
+             if 0 <= s["step"] < steps]  # fmt: skip
+    if len(sizes) > 1:
+        k, by, sp = (np.asarray(v, dtype=float) for v in zip(*sizes, strict=True))
         dk = np.diff(k)
         ok = dk > 0
         kk = (k[1:] + k[:-1])[ok] / 2

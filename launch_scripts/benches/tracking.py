@@ -85,9 +85,9 @@ def run(args: argparse.Namespace) -> dict:
         sensors = [s] * M
         rng = np.random.default_rng(args.seed)
         fns = _strategies(sensors, r, rho, rng, gbes_too=M <= 3)
-        times = {k: [] for k in fns}
-        cpu = {k: [] for k in fns}
-        objs = {k: [] for k in fns}
+        times: dict[str, list[float]] = {k: [] for k in fns}
+        cpu: dict[str, list[float]] = {k: [] for k in fns}
+        objs: dict[str, list[float]] = {k: [] for k in fns}
         names = list(fns)
         for j, (P, cs) in enumerate(states):
             order = names[j % len(names) :] + names[: j % len(names)]  # rotate the order
