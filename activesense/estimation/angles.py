@@ -5,9 +5,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 
-def wrap_angle(a):
+def wrap_angle(a: npt.ArrayLike) -> npt.NDArray[np.float64] | float:
     """Wrap angles to (-pi, pi].
 
     Parameters

@@ -31,14 +31,18 @@ Tracking and Navigation* (2001), Section 10.3.3.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from activesense.estimation import ekf
 from activesense.estimation import measurement as meas
 
 
-def second_order_noise(delta, P_delta, rows: tuple) -> np.ndarray:
+def second_order_noise(
+    delta: npt.NDArray[np.float64], P_delta: npt.NDArray[np.float64], rows: tuple[str, ...]
+) -> npt.NDArray[np.float64]:
     """Second-order term of the innovation covariance of a distance / bearing measurement.
 
     A measurement h(delta) of the relative position delta = p_target - p_sensor with
@@ -105,7 +109,16 @@ def second_order_noise(delta, P_delta, rows: tuple) -> np.ndarray:
     return out
 
 
-def schmidt_update(x, P, P_cx, P_cc, r, H_x, H_c, R):
+def schmidt_update(
+    x: npt.NDArray[np.float64],
+    P: npt.NDArray[np.float64],
+    P_cx: npt.NDArray[np.float64],
+    P_cc: npt.NDArray[np.float64],
+    r: npt.NDArray[np.float64],
+    H_x: npt.NDArray[np.float64],
+    H_c: npt.NDArray[np.float64],
+    R: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Schmidt-Kalman (consider) update: x is estimated, the consider states c are not.
 
     With the joint covariance [[P_cc, P_cx], [P_xc, P]] and a measurement whose innovation
@@ -162,7 +175,15 @@ def schmidt_update(x, P, P_cx, P_cc, r, H_x, H_c, R):
     return x, 0.5 * (P + P.T), P_cx
 
 
-def target_update(tx, tP, robot_x, robot_P, targets, sensors, cross=None):
+def target_update(
+    tx: npt.NDArray[np.float64],
+    tP: npt.NDArray[np.float64],
+    robot_x: npt.NDArray[np.float64],
+    robot_P: npt.NDArray[np.float64],
+    targets: Sequence[npt.NDArray[np.float64]],
+    sensors: Sequence[meas.Sensor],
+    cross: npt.ArrayLike | None = None,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Schmidt update of the target with every robot's target measurement, stacked.
 
     Robot i measures z_i = h(p_T - p_i) + v_i from its fused position p_i, so the innovation
@@ -235,7 +256,14 @@ def target_update(tx, tP, robot_x, robot_P, targets, sensors, cross=None):
     return schmidt_update(tx, tP, C, robot_P, r, H_T, H_R, R)
 
 
-def correlated_update(tx, tP, cross, P_prior, P_post, dx):
+def correlated_update(
+    tx: npt.NDArray[np.float64],
+    tP: npt.NDArray[np.float64],
+    cross: npt.NDArray[np.float64],
+    P_prior: npt.NDArray[np.float64],
+    P_post: npt.NDArray[np.float64],
+    dx: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """The target after a robots-only update (the CL update), through its correlation.
 
     A measurement of the robots alone leaves p(T | R) unchanged, so with
@@ -272,7 +300,9 @@ def correlated_update(tx, tP, cross, P_prior, P_post, dx):
     return tx, 0.5 * (tP + tP.T), P_post @ At
 
 
-def propagate_cross(cross, Phis):
+def propagate_cross(
+    cross: npt.NDArray[np.float64], Phis: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """P_RT through the robots' propagation: P_iT <- Phi_i P_iT for each robot's block.
 
     Parameters
@@ -290,7 +320,13 @@ def propagate_cross(cross, Phis):
     return (Phis @ cross.reshape(N, 3, n_T)).reshape(3 * N, n_T)
 
 
-def predict(tx, tP, cross, Phi, Q):
+def predict(
+    tx: npt.ArrayLike,
+    tP: npt.ArrayLike,
+    cross: npt.NDArray[np.float64],
+    Phi: npt.NDArray[np.float64],
+    Q: npt.ArrayLike,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """The target's prediction with its cross-covariance: x = Phi x, P = Phi P Phi^T + Q
     (Eqs. 3.3-3.4), P_RT <- P_RT Phi^T.
 

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 
-def predict(x, P, Phi, Q):
+def predict(
+    x: npt.ArrayLike, P: npt.ArrayLike, Phi: npt.ArrayLike, Q: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Propagate the estimate and its covariance one step.
 
     Parameters
@@ -38,7 +41,13 @@ def predict(x, P, Phi, Q):
     return x_new, 0.5 * (P_new + P_new.T)
 
 
-def update(x, P, innovation, H, R):
+def update(
+    x: npt.ArrayLike,
+    P: npt.ArrayLike,
+    innovation: npt.ArrayLike,
+    H: npt.ArrayLike,
+    R: npt.ArrayLike,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float]:
     """EKF update with a stacked measurement, Joseph form.
 
     Parameters
@@ -86,7 +95,9 @@ def update(x, P, innovation, H, R):
     return x_new, 0.5 * (P_new + P_new.T), nis
 
 
-def position_posterior_cov(prior_pos_cov, He, R):
+def position_posterior_cov(
+    prior_pos_cov: npt.ArrayLike, He: npt.ArrayLike, R: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """Lemma 4: the posterior position covariance from the prior position block only.
 
     Parameters

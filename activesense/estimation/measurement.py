@@ -6,11 +6,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from activesense.estimation.angles import wrap_angle
 
 
-def _check_sigma(name, value):
+def _check_sigma(name: str, value: float | None) -> float | None:
     if value is None:
         return None
     try:
@@ -46,7 +47,7 @@ class Sensor:
     sigma_d: float | None = None
     sigma_theta: float | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         sd = _check_sigma("sigma_d", self.sigma_d)
         st = _check_sigma("sigma_theta", self.sigma_theta)
         if sd is None and st is None:
@@ -82,12 +83,12 @@ class Sensor:
         return self.kappa_d + self.kappa_theta
 
 
-def _check_sensor(sensor):
+def _check_sensor(sensor: Sensor) -> None:
     if not isinstance(sensor, Sensor):
         raise ValueError(f"sensor must be a Sensor, got {sensor!r}")
 
 
-def _delta(target_pos, sensor_pos):
+def _delta(target_pos: npt.ArrayLike, sensor_pos: npt.ArrayLike) -> npt.NDArray[np.float64]:
     t = np.asarray(target_pos, dtype=float)
     s = np.asarray(sensor_pos, dtype=float)
     if t.shape != (2,) or s.shape != (2,):
@@ -102,7 +103,9 @@ def _delta(target_pos, sensor_pos):
     return d
 
 
-def measure(target_pos, sensor_pos, sensor):
+def measure(
+    target_pos: npt.ArrayLike, sensor_pos: npt.ArrayLike, sensor: Sensor
+) -> npt.NDArray[np.float64]:
     """Noise-free measurement of the target by the sensor, Eqs. (3.7)-(3.8).
 
     Parameters
@@ -133,7 +136,9 @@ def measure(target_pos, sensor_pos, sensor):
     return np.array(out)
 
 
-def jacobian(target_pos, sensor_pos, sensor):
+def jacobian(
+    target_pos: npt.ArrayLike, sensor_pos: npt.ArrayLike, sensor: Sensor
+) -> npt.NDArray[np.float64]:
     """Jacobian of :func:`measure` w.r.t. the target position (w.r.t. the sensor's: -H).
 
     Parameters
@@ -162,7 +167,7 @@ def jacobian(target_pos, sensor_pos, sensor):
     return np.array(rows)
 
 
-def noise_cov(sensor):
+def noise_cov(sensor: Sensor) -> npt.NDArray[np.float64]:
     """Measurement-noise covariance R = diag(sigma_d^2, sigma_theta^2) of the present modalities.
 
     Returns
@@ -175,14 +180,14 @@ def noise_cov(sensor):
     """
     _check_sensor(sensor)
     v = []
-    if sensor.kappa_d:
+    if sensor.sigma_d is not None:  # kappa_d = 1
         v.append(sensor.sigma_d**2)
-    if sensor.kappa_theta:
+    if sensor.sigma_theta is not None:  # kappa_theta = 1
         v.append(sensor.sigma_theta**2)
     return np.diag(v)
 
 
-def residual(z, z_pred, sensor):
+def residual(z: npt.ArrayLike, z_pred: npt.ArrayLike, sensor: Sensor) -> npt.NDArray[np.float64]:
     """Innovation z - z_pred with the bearing component wrapped to (-pi, pi].
 
     Parameters
@@ -211,7 +216,9 @@ def residual(z, z_pred, sensor):
     return r
 
 
-def full_jacobian(target_pos, sensor_pos, sensor, n):
+def full_jacobian(
+    target_pos: npt.ArrayLike, sensor_pos: npt.ArrayLike, sensor: Sensor, n: int
+) -> npt.NDArray[np.float64]:
     """Measurement matrix w.r.t. the full target state of dimension n = 2N, Eq. (3.10).
 
     Returns

@@ -11,13 +11,17 @@ Chapter 3 (the speed limit r = v_max dt of Eq. 3.33), Chapter 5 (unicycle robots
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from activesense.estimation.angles import wrap_angle, wrap_scalar
 
 
-def unicycle(pose, v: float, w: float, dt: float) -> np.ndarray:
+def unicycle(
+    pose: npt.NDArray[np.float64], v: float, w: float, dt: float
+) -> npt.NDArray[np.float64]:
     """Exact unicycle motion over dt at constant (v, w).
 
     x' = x + v/w (sin(th + w dt) - sin th), y' = y - v/w (cos(th + w dt) - cos th),
@@ -49,7 +53,13 @@ def unicycle(pose, v: float, w: float, dt: float) -> np.ndarray:
     )
 
 
-def drive(pose, goal, v_max: float, dt: float, ticks: int) -> tuple:
+def drive(
+    pose: npt.NDArray[np.float64],
+    goal: npt.NDArray[np.float64],
+    v_max: float,
+    dt: float,
+    ticks: int,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Commanded (v, omega) per odometry tick taking ``pose`` towards ``goal`` in one step.
 
     Turn in place on the first tick, then drive straight; the displacement is clipped to
@@ -94,7 +104,10 @@ def drive(pose, goal, v_max: float, dt: float, ticks: int) -> tuple:
     return v, w
 
 
-def range_bearing(pose_i, xy_j) -> tuple[float, float]:
+def range_bearing(
+    pose_i: Sequence[float] | npt.NDArray[np.float64],
+    xy_j: Sequence[float] | npt.NDArray[np.float64],
+) -> tuple[float, float]:
     """Noise-free (range, bearing before wrapping) of point ``xy_j`` seen from ``pose_i``:
     ||p_j - p_i|| and atan2(dy, dx) - th_i (the caller adds noise, then wraps)."""
     xi, yi, thi = pose_i
@@ -102,7 +115,9 @@ def range_bearing(pose_i, xy_j) -> tuple[float, float]:
     return math.hypot(dx, dy), math.atan2(dy, dx) - thi
 
 
-def to_global(pose, p_local) -> np.ndarray:
+def to_global(
+    pose: npt.NDArray[np.float64], p_local: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """A point given in the frame of ``pose`` in the global frame: p + R(th) p_local."""
     c, s_ = math.cos(pose[2]), math.sin(pose[2])
     return pose[:2] + np.array([c * p_local[0] - s_ * p_local[1], s_ * p_local[0] + c * p_local[1]])
@@ -123,7 +138,9 @@ def circle_pose(i: int, n: int, radius: float) -> np.ndarray:
     return np.array([radius * math.cos(a), radius * math.sin(a), wrap_angle(a + math.pi)])
 
 
-def circle_waypoint(i: int, n: int, radius: float, v_max: float, dt: float, k: int):
+def circle_waypoint(
+    i: int, n: int, radius: float, v_max: float, dt: float, k: int
+) -> npt.NDArray[np.float64]:
     """Robot i's waypoint for step k+1 on its spawn circle, driven at half the speed limit."""
     w = 0.5 * v_max / radius
     a = 2.0 * math.pi * i / n + w * dt * (k + 1)

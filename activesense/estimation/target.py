@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 from scipy.linalg import expm
 
 
-def discretize(F, G, Qc, dt):
+def discretize(
+    F: npt.ArrayLike, G: npt.ArrayLike, Qc: npt.ArrayLike, dt: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Exact discretization of dx/dt = F x + G w, E[w(t) w(t')^T] = Qc delta(t - t').
 
     Van Loan's method: one matrix exponential of the block matrix [[-F, G Qc G^T], [0, F^T]]
@@ -61,7 +64,9 @@ def discretize(F, G, Qc, dt):
     return Phi, 0.5 * (Q + Q.T)
 
 
-def nth_order_model(order, dt, q):
+def nth_order_model(
+    order: int, dt: float, q: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Continuous white-noise model of order N: the N-th derivative of position is white noise.
 
     Parameters
@@ -97,7 +102,7 @@ def nth_order_model(order, dt, q):
     return discretize(F, G, q * np.eye(2), dt)
 
 
-def cv_model(dt, q):
+def cv_model(dt: float, q: float) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """The zero-acceleration (constant-velocity) model of Eq. (3.83), discretized exactly.
 
     State [px, py, vx, vy] (position first). Closed form:

@@ -1,0 +1,200 @@
+"""Every public function of the numerical packages and the roles is annotated (the package
+ships py.typed): each parameter and the return. mypy's disallow_untyped_defs on these packages
+([tool.mypy] in pyproject.toml) holds the same rule for a checker; this holds it for anyone
+running the tests."""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import pkgutil
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import pytest
+
+PACKAGES = (
+    "activesense.tracking",
+    "activesense.formation",
+    "activesense.cl",
+    "activesense.estimation",
+    "activesense.roles",
+)
+
+
+def _public_modules(package: str) -> Iterator[str]:
+    """The package and its public modules (no part starting with an underscore)."""
+    pkg = importlib.import_module(package)
+    yield package
+    for info in pkgutil.iter_modules(pkg.__path__, package + "."):
+        if not info.name.rsplit(".", 1)[-1].startswith("_"):
+            yield info.name
+
+
+def _python_function(obj: Any) -> Callable[..., Any] | None:
+    """The Python function behind ``obj``: itself, or a numba dispatcher's ``py_func``."""
+    if inspect.isfunction(obj):
+        return obj
+    py_func = getattr(obj, "py_func", None)  # numba's CPUDispatcher: check what it compiles
+    return py_func if inspect.isfunction(py_func) else None
+
+
+def _functions() -> Iterator[tuple[str, Callable[..., Any]]]:
+    """(dotted name, function) of every public function defined in those modules, module
+    level and methods of their public classes (re-exports of another module left out)."""
+    for modname in sorted({m for p in PACKAGES for m in _public_modules(p)}):
+        module = importlib.import_module(modname)
+        for name, obj in vars(module).items():
+            if name.startswith("_"):
+                continue
+            fn = _python_function(obj)
+            if fn is not None and fn.__module__ == modname:
+                yield f"{modname}.{name}", fn
+            elif inspect.isclass(obj) and obj.__module__ == modname:
+                for attr, member in vars(obj).items():
+                    if attr.startswith("_"):
+                        continue
+                    if isinstance(member, (staticmethod, classmethod)):
+                        member = member.__func__
+                    fn = _python_function(member)
+                    # a dataclass's generated methods carry no annotations of their own
+                    if fn is not None and fn.__module__ == modname:
+                        yield f"{modname}.{name}.{attr}", fn
+
+
+FUNCTIONS = dict(_functions())
+
+#: not annotated yet (the rest of the typing issue): this list may only shrink; a name
+#: annotated since fails test_not_yet_annotated_is_current until it is taken off
+NOT_YET = frozenset(
+    {
+        "activesense.cl.measurement.all_pairs",
+        "activesense.cl.measurement.jacobian",
+        "activesense.cl.measurement.jacobian_blocks",
+        "activesense.cl.measurement.landmark_blocks",
+        "activesense.cl.measurement.landmark_jacobian",
+        "activesense.cl.measurement.landmark_predict",
+        "activesense.cl.measurement.relative_blocks",
+        "activesense.cl.measurement.relative_predict",
+        "activesense.cl.motion.pose_jacobians",
+        "activesense.cl.motion.propagate_joint",
+        "activesense.cl.motion.propagate_pose",
+        "activesense.cl.motion.propagate_robot",
+        "activesense.cl.observations.landmark_observations",
+        "activesense.cl.observations.relative_observations",
+        "activesense.cl.qr.PairBlocks.padded",
+        "activesense.cl.qr.PairBlocks.toarray",
+        "activesense.cl.qr.PairBlocks.tocsr",
+        "activesense.cl.qr.householder_qr",
+        "activesense.formation.follower.apply_command",
+        "activesense.formation.follower.bearing",
+        "activesense.formation.follower.bearing_jacobian",
+        "activesense.formation.follower.motion",
+        "activesense.formation.follower.motion_jacobians",
+        "activesense.formation.follower.predict",
+        "activesense.formation.follower.rotate_then_translate",
+        "activesense.formation.follower.update",
+        "activesense.formation.problem.objective",
+        "activesense.formation.problem.objective_polar",
+        "activesense.formation.problem.polar_coefficients",
+        "activesense.formation.problem.posterior_weighted_trace",
+        "activesense.formation.problem.weighted_trace",
+        "activesense.formation.solvers.active_polynomial",
+        "activesense.formation.solvers.crm",
+        "activesense.formation.solvers.disk_grid",
+        "activesense.formation.solvers.gbs",
+        "activesense.formation.solvers.inactive_polynomial",
+        "activesense.formation.solvers.mme",
+        "activesense.formation.solvers.mtf",
+        "activesense.formation.solvers.stationarity",
+        "activesense.roles.params.RingParams.sensors_in",
+        "activesense.roles.params.sensors_of",
+        "activesense.roles.params.spawn_poses",
+        "activesense.roles.ring.final_proposal",
+        "activesense.roles.ring.objective",
+        "activesense.roles.ring.run",
+        "activesense.roles.ring.setup",
+        "activesense.roles.ring.step",
+        "activesense.roles.ring.turn",
+        "activesense.roles.robot.propagate",
+        "activesense.roles.sim.load_recording",
+        "activesense.roles.sim.recorded_sensing",
+        "activesense.roles.sim.recorded_world",
+        "activesense.roles.sim.recording_of",
+        "activesense.roles.strategies.CirclePath.from_scenario",
+        "activesense.roles.strategies.Formation.from_scenario",
+        "activesense.roles.strategies.Formation.init_local",
+        "activesense.roles.strategies.Formation.step_local",
+        "activesense.roles.strategies.Multistep.from_scenario",
+        "activesense.roles.strategies.Strategy.from_scenario",
+        "activesense.roles.strategies.Strategy.init_local",
+        "activesense.roles.strategies.Strategy.step_local",
+        "activesense.roles.warmup.warm_up",
+        "activesense.tracking.conditional.best_response_scalar",
+        "activesense.tracking.conditional.conditional_prior_adj",
+        "activesense.tracking.conditional.objective_scalar",
+        "activesense.tracking.geometry.project_feasible",
+        "activesense.tracking.geometry.theta_arcs",
+        "activesense.tracking.geometry.theta_grid",
+        "activesense.tracking.geometry.theta_random",
+        "activesense.tracking.information.check_prior_cov",
+        "activesense.tracking.information.conditional_prior",
+        "activesense.tracking.information.information",
+        "activesense.tracking.information.objective",
+        "activesense.tracking.information.objective_gradient",
+        "activesense.tracking.information.posterior_cov",
+        "activesense.tracking.information.sensor_weights",
+        "activesense.tracking.multi.gbes",
+        "activesense.tracking.multi.gdc",
+        "activesense.tracking.multi.gsr_converged",
+        "activesense.tracking.multi.random_motion",
+        "activesense.tracking.multistep.feasible_arc",
+        "activesense.tracking.multistep.grid_search",
+        "activesense.tracking.multistep.inflated_variances",
+        "activesense.tracking.multistep.objective",
+        "activesense.tracking.multistep.one_step",
+        "activesense.tracking.multistep.plan",
+        "activesense.tracking.multistep.plan_report",
+        "activesense.tracking.multistep.predict_horizon",
+        "activesense.tracking.multistep.single_step",
+        "activesense.tracking.single.case_of",
+        "activesense.tracking.single.nearest_feasible",
+        "activesense.tracking.stationary.circle_critical_points",
+        "activesense.tracking.stationary.critical_points_on_circle",
+        "activesense.tracking.stationary.laurent_numerator",
+        "activesense.tracking.stationary.objective_at",
+        "activesense.tracking.stationary.objective_lemma7",
+    }
+)
+
+
+def _missing(fn: Callable[..., Any]) -> list[str]:
+    fn = inspect.unwrap(fn)  # functools.lru_cache and wraps keep the original here
+    hints = fn.__annotations__  # strings under `from __future__ import annotations`: enough
+    params = list(inspect.signature(fn).parameters.values())
+    if params and params[0].name in ("self", "cls"):
+        params = params[1:]
+    missing = [p.name for p in params if p.name not in hints]
+    if "return" not in hints:
+        missing.append("return")
+    return missing
+
+
+def test_there_are_functions_to_check() -> None:
+    assert len(FUNCTIONS) > 50, sorted(FUNCTIONS)
+    assert "activesense.tracking.multi.gsr" in FUNCTIONS
+    assert "activesense.roles.fusion.step" in FUNCTIONS
+
+
+@pytest.mark.parametrize("name", sorted(set(FUNCTIONS) - NOT_YET))
+def test_public_function_is_annotated(name: str) -> None:
+    missing = _missing(FUNCTIONS[name])
+    assert not missing, f"{name}: no annotation for {', '.join(missing)}"
+
+
+def test_not_yet_annotated_is_current() -> None:
+    """Every name of NOT_YET exists and still lacks an annotation (so the list shrinks)."""
+    gone = sorted(NOT_YET - set(FUNCTIONS))
+    done = sorted(n for n in NOT_YET & set(FUNCTIONS) if not _missing(FUNCTIONS[n]))
+    assert not gone, f"no longer public functions: {gone}"
+    assert not done, f"annotated now, take them off NOT_YET: {done}"
