@@ -8,13 +8,20 @@ Scenario is frozen and hashable), so a process or the in-process run may call it
 from __future__ import annotations
 
 import functools
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from activesense.estimation import measurement as meas
 from activesense.estimation import planar
+from activesense.estimation.measurement import Sensor
 from activesense.estimation.target import cv_model
+
+if TYPE_CHECKING:
+    from activesense.runtime.scenario import Scenario
 
 
 def _frozen(a) -> np.ndarray:
@@ -29,7 +36,7 @@ def _check_positive(owner, **values) -> None:
             raise ValueError(f"{owner}.{name} must be positive, got {v!r}")
 
 
-def sensors_of(scn) -> tuple:
+def sensors_of(scn: Scenario) -> tuple[Sensor, ...]:
     """Every robot's target sensor by its modality (robot-id order)."""
     robots = scn.robots
     out = []
@@ -44,7 +51,7 @@ def sensors_of(scn) -> tuple:
     return tuple(out)
 
 
-def spawn_poses(scn) -> np.ndarray:
+def spawn_poses(scn: Scenario) -> npt.NDArray[np.float64]:
     """(N, 3) nominal initial poses: the scenario's, else on the spawn circle facing the
     centre (a formation: the leader at the origin heading +x, each follower at its slot)."""
     if scn.initial_poses:
@@ -171,7 +178,7 @@ class RingParams:
     def __post_init__(self):
         _check_positive("RingParams", max_sweeps=self.max_sweeps)
 
-    def sensors_in(self, order) -> list:
+    def sensors_in(self, order: Iterable[int]) -> list[Sensor]:
         """The sensors of the robots ``order`` (ids), in that order."""
         return [self.sensors[int(i)] for i in order]
 

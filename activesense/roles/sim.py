@@ -13,6 +13,7 @@ relative measurements).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -20,6 +21,9 @@ from activesense.estimation import measurement as meas
 from activesense.estimation import planar
 from activesense.estimation.angles import wrap_angle, wrap_scalar
 from activesense.roles.params import SimParams
+
+if TYPE_CHECKING:
+    from activesense.runtime.scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -148,7 +152,7 @@ def apply(
 # -- a recorded run (MR.CLAM) in the simulator's place ---------------------------------------
 
 
-def load_recording(dataset: str, count: int, dt: float, steps: int):
+def load_recording(dataset: str, count: int, dt: float, steps: int) -> Any:
     """The MR.CLAM dataset ``dataset`` of ``count`` robots on a step grid of ``dt`` (s),
     covering ``steps`` steps."""
     from activesense.datasets import align, load_mrclam
@@ -157,7 +161,7 @@ def load_recording(dataset: str, count: int, dt: float, steps: int):
     return align(data, dt=dt, duration=(steps + 0.5) * dt)
 
 
-def recording_of(scn):
+def recording_of(scn: Scenario) -> Any:
     """:func:`load_recording` of the scenario's dataset."""
     return load_recording(scn.dataset, scn.robots.count, scn.dt, scn.steps)
 

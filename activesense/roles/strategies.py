@@ -21,11 +21,13 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
+import numpy.typing as npt
 
 from activesense.estimation import planar
 
 if TYPE_CHECKING:
     from activesense.roles.fusion import FusionOutput
+    from activesense.runtime.scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -52,14 +54,21 @@ class Strategy:
     recorded: ClassVar[bool] = False
 
     @classmethod
-    def from_scenario(cls, scn) -> Strategy:
+    def from_scenario(cls, scn: Scenario) -> Strategy:
         return cls()
 
-    def init_local(self, i: int):
+    def init_local(self, i: int) -> Any:
         """Robot i's own filter of this behaviour at k = 0 (None: it keeps none)."""
         return None
 
-    def step_local(self, local, v, omega, dt, rel):
+    def step_local(
+        self,
+        local: Any,
+        v: npt.NDArray[np.float64],
+        omega: npt.NDArray[np.float64],
+        dt: npt.NDArray[np.float64],
+        rel: npt.NDArray[np.float64],
+    ) -> Any:
         """``local`` after the step's odometry (v, omega, dt per tick) and robot-to-robot
         measurements ``rel``."""
         return local
@@ -114,7 +123,7 @@ class Multistep(Strategy):
             raise ValueError(f"Multistep.horizon must be >= 1, got {self.horizon!r}")
 
     @classmethod
-    def from_scenario(cls, scn) -> Multistep:
+    def from_scenario(cls, scn: Scenario) -> Multistep:
         from activesense.roles.params import TargetModel
 
         m = TargetModel.of(scn.target.model, scn.dt, scn.target.q)
@@ -166,7 +175,7 @@ class CirclePath(Strategy):
     name: ClassVar[str] = "cl"
 
     @classmethod
-    def from_scenario(cls, scn) -> CirclePath:
+    def from_scenario(cls, scn: Scenario) -> CirclePath:
         r = scn.robots
         return cls(r.count, r.spawn_radius, r.v_max, scn.dt)
 
@@ -208,7 +217,7 @@ class Formation(Strategy):
     name: ClassVar[str] = "formation"
 
     @classmethod
-    def from_scenario(cls, scn) -> Formation:
+    def from_scenario(cls, scn: Scenario) -> Formation:
         f, r = scn.formation, scn.robots
         return cls(
             (f.leader_speed, f.leader_turn),
@@ -226,13 +235,20 @@ class Formation(Strategy):
 
         return FollowerNoise(sigma_v=self.sigma_v, sigma_w=self.sigma_omega)
 
-    def init_local(self, i: int):
+    def init_local(self, i: int) -> FollowerFilter | None:
         if i == 0:
             return None
         p0 = planar.formation_slot(i, self.distance)
         return FollowerFilter(np.array([p0[0], p0[1], 0.0]), self.P0.copy())
 
-    def step_local(self, local, v, omega, dt, rel):
+    def step_local(
+        self,
+        local: FollowerFilter | None,
+        v: npt.NDArray[np.float64],
+        omega: npt.NDArray[np.float64],
+        dt: npt.NDArray[np.float64],
+        rel: npt.NDArray[np.float64],
+    ) -> FollowerFilter | None:
         from activesense.formation import follower as fo
 
         if local is None:
@@ -281,6 +297,6 @@ def strategy_class(role: str) -> type[Strategy]:
 
 
 @functools.lru_cache(maxsize=32)
-def strategy_for(scn) -> Strategy:
+def strategy_for(scn: Scenario) -> Strategy:
     """The behaviour of the scenario's robots, with its parameters (cached per scenario)."""
     return strategy_class(scn.robots.role).from_scenario(scn)

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from activesense.roles import fusion, ring, robot, sim
 from activesense.roles.params import FusionParams, RobotParams, SimParams
 from activesense.roles.strategies import Belief, strategy_for
 
+if TYPE_CHECKING:
+    from activesense.runtime.scenario import Scenario
 
-def warm_up(scn, role: str) -> None:
+
+def warm_up(scn: Scenario, role: str) -> None:
     """Run each library call of the process ``role`` ("sim", "fusion", "robot") once.
 
     First calls import lazily (scipy.sparse, scipy.stats) and fill caches: about a second of
