@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 import numpy.typing as npt
@@ -23,8 +24,9 @@ def rmse(errors: npt.ArrayLike) -> float:
     return float(np.sqrt(np.mean(e**2))) if e.size else float("nan")
 
 
-def position_error(estimate: Sequence[float], truth: Sequence[float]) -> float:
+def position_error(estimate: npt.ArrayLike, truth: npt.ArrayLike) -> float:
     """Euclidean distance of the first two components, ||estimate[:2] - truth[:2]|| (m)."""
+    estimate, truth = cast(Sequence[float], estimate), cast(Sequence[float], truth)
     return math.hypot(float(estimate[0]) - float(truth[0]), float(estimate[1]) - float(truth[1]))
 
 

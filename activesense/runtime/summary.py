@@ -163,8 +163,8 @@ def summarize(path: str | Path) -> dict:
         true_rows = {int(i): r for i, r in zip(truth[k].ids, truth[k].poses, strict=True)}
         for j, i in enumerate(post[k].ids):
             if int(i) in true_rows:
-                err = position_error(post[k].x[j], true_rows[int(i)])
-                cl.setdefault(int(i), []).append(err)
+                e_ij = position_error(post[k].x[j], true_rows[int(i)])
+                cl.setdefault(int(i), []).append(e_ij)
     out["cl_rmse"] = {str(i): rmse(e) for i, e in sorted(cl.items())}
     rel: dict[str, list[float]] = {}
     for (sender, k), es in t["relative_pose"].items():
