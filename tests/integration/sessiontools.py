@@ -109,6 +109,7 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
     # schemas: every one a valid JSON schema; Foxglove messages validate against theirs
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
+    assert summary is not None, path
     schemas = {s.id: s for s in summary.schemas.values()}
     for s in schemas.values():
         assert s.encoding == "jsonschema"

@@ -74,6 +74,7 @@ class _Relay:
              "--to", to, *args],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
+        assert self.proc.stdout is not None and self.proc.stderr is not None
         line = self.proc.stdout.readline()  # blocks until it listens (or dies: "")
         assert line.startswith("listening "), self.proc.stderr.read()
         self.address = line.split()[1]
@@ -94,7 +95,8 @@ def _run(tmp_path, host: linkemu.Host, relay_args=None, rate=None) -> dict:
     """One session, robot 1 behind the degraded link; returns its figures."""
     sid = "deg" + uuid.uuid4().hex[:6]
     s = Session(tmp_path, K, extra=["--skip", "robot/1", "--session", sid], hosts=[host.host_ip])
-    relay, remote, fig = None, None, {}
+    relay, remote = None, None
+    fig: dict = {}
     try:
         if relay_args is not None:  # the relay listens on the link, relays to the router
             relay = _Relay(f"{host.host_ip}:0", f"127.0.0.1:{s.port}", relay_args)

@@ -145,7 +145,8 @@ def test_an_existing_out_is_replaced_only_with_overwrite(two_at_once, tmp_path):
 def _estimate_steps(path: Path) -> set[int]:
     """Steps with a fusion estimate (joint posterior or target belief) in a (possibly cut)
     recording, read here with the mcap stream reader up to where it stops."""
-    channels, steps = {}, set()
+    channels: dict = {}
+    steps: set[int] = set()
     records = StreamReader(open(path, "rb")).records
     while True:
         try:

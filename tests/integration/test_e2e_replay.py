@@ -88,6 +88,7 @@ def _rewrite(src: Path, dst: Path, scenario_json: str) -> None:
         w.add_metadata("activesense.scenario", {"json": scenario_json})
         schemas, channels = {}, {}
         for schema, channel, msg in make_reader(f).iter_messages(log_time_order=False):
+            assert schema is not None, channel.topic
             if schema.id not in schemas:
                 schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
             if channel.id not in channels:

@@ -125,6 +125,7 @@ def test_report_reads_the_wire_channels_only(session, report, tmp_path):
 
 
 def _chromium(page: Path, tmp: Path, shot: Path | None, size=(1280, 2600)) -> str:
+    assert CHROMIUM is not None  # the test skips without it
     argv = [
         CHROMIUM,
         "--headless",
@@ -148,7 +149,9 @@ def _body_attrs(dom: str) -> dict:
     import html
     import re
 
-    body = re.search(r"<body([^>]*)>", dom).group(1)
+    found = re.search(r"<body([^>]*)>", dom)
+    assert found is not None, dom[:2000]
+    body = found.group(1)
     return {k: html.unescape(v) for k, v in re.findall(r'([\w-]+)="([^"]*)"', body)}
 
 

@@ -99,6 +99,7 @@ def test_credentials_are_owner_only_and_children_get_only_the_folder(sessions):
 def _secrets(folder: Path) -> list[bytes]:
     """Every password, and every private key as PEM body lines and as its raw scalar."""
     from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
 
     out = []
     for f in folder.glob("*.password"):
@@ -107,6 +108,7 @@ def _secrets(folder: Path) -> list[bytes]:
         pem = f.read_bytes()
         out += [line for line in pem.splitlines() if line and not line.startswith(b"-----")]
         key = serialization.load_pem_private_key(pem, None)
+        assert isinstance(key, ec.EllipticCurvePrivateKey), f
         out.append(key.private_numbers().private_value.to_bytes(32, "big"))
     assert len(out) >= 6 + 7 * 2
     return out

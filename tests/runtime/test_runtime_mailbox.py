@@ -82,7 +82,7 @@ def _fingerprint(env: m.Envelope) -> tuple:
 
 def _run(mail: Mailbox, steps: dict[int, list], script: dict[int, list]) -> list:
     """Feed each step's samples, then make that step's waits; what every wait returned."""
-    results = []
+    results: list = []
     for k in sorted(steps):
         for item in steps[k]:
             mail.box.put(item)

@@ -4,6 +4,7 @@ short by a killed recorder, read up to its last closed chunk), merged by log tim
 summary of what was lost."""
 
 import json
+from typing import Any
 
 import numpy as np
 import pytest
@@ -98,7 +99,7 @@ def _step(log: SessionLog, k: int, t0: int, rng) -> None:
     """Every drawn message of step k (truth, joint posterior, target belief, commands) at log
     times t0, t0 + 1, ..."""
     A, B = rng.standard_normal((6, 6)), rng.standard_normal((4, 4))
-    msgs = [
+    msgs: list[tuple[str, Any]] = [
         ("sim/0/truth", m.Truth(ids=np.arange(2), poses=rng.standard_normal((2, 3)),
                                 target=rng.standard_normal(4))),
         ("fusion/0/posterior", m.Posterior(ids=np.arange(2), x=rng.standard_normal((2, 3)),
@@ -107,7 +108,8 @@ def _step(log: SessionLog, k: int, t0: int, rng) -> None:
             x_post=rng.standard_normal(4), P_post=B @ B.T + np.eye(4), x_pred=np.zeros(4),
             P_pred=np.eye(4), order=np.arange(2), cs=np.zeros((2, 2)), objective0=1.0,
             max_sweeps=4, rtol=0.01)),
-    ] + [(f"robot/{i}/command", m.Command(position=[i, k])) for i in ROBOTS]  # fmt: skip
+    ] + [(f"robot/{i}/command", m.Command(position=np.array([i, k], dtype=float)))
+         for i in ROBOTS]  # fmt: skip
     for j, (stream, msg) in enumerate(msgs):
         sender = stream.rsplit("/", 1)[0]
         payload = m.encode(msg, session=SID, step=k, sender=sender, stamp=t0 + j)

@@ -34,7 +34,7 @@ def make_dataset(folder: Path) -> dict[str, int]:
         files[f"Robot{i}_Groundtruth.dat"] = [(tk, 0.05 * k, i, 0.0) for k, tk in enumerate(t)]
     for name, rows in files.items():
         (folder / name).write_text(HEADER + _rows(rows))
-    return {name: len(rows) for name, rows in files.items()}
+    return {name: len(rows) for name, rows in files.items()}  # type: ignore[arg-type]
 
 
 @pytest.fixture
