@@ -38,10 +38,13 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from activesense.errors import ActiveSenseError, OptionError, ScenarioError
 from activesense.launch_scripts import common, validate
+
+if TYPE_CHECKING:
+    from activesense.runtime.scenario import Scenario
 
 # One BLAS thread per process, set before numpy loads (this module is imported before any
 # numerical one); the children inherit it.
@@ -683,23 +686,23 @@ def _selected(name: str, options: SessionOptions) -> bool:
     return (not only or name in only) and name not in skip
 
 
-def _policy(scn, name: str) -> str:
+def _policy(scn: Scenario, name: str) -> str:
     """What a failure of child ``name`` does: ``on-failure`` (respawn it), ``never`` (a robot:
-    the session goes on without it) or ``stop`` (the session stops, non-zero)."""
-    rs = getattr(scn, "respawn", None)
+    the session goes on without it) or ``stop`` (the session stops, non-zero), by the
+    scenario's ``[respawn]``."""
     if name == "fusion":
-        return getattr(rs, "fusion", "on-failure")
+        return scn.respawn.fusion
     if name == "recorder":  # a respawned recorder writes the next segment, session.N.mcap
-        return getattr(rs, "recorder", "on-failure")
+        return scn.respawn.recorder
     if name.startswith("robot/"):
-        return getattr(rs, "robots", "never")
+        return scn.respawn.robots
     return "stop"
 
 
 class Watch:
     """The children of a session and what happened to them (failures, respawns, losses)."""
 
-    def __init__(self, children: list[Child], scn, log_dir: Path):
+    def __init__(self, children: list[Child], scn: Scenario, log_dir: Path):
         self.children = children
         self.scn = scn
         self.log_dir = log_dir
@@ -751,7 +754,7 @@ class Watch:
 
     def run(self) -> list[Child]:
         """Until every child has exited (0) or one failed beyond its policy; returns those."""
-        max_restarts = getattr(getattr(self.scn, "respawn", None), "max_restarts", 3)
+        max_restarts = self.scn.respawn.max_restarts
         ended = None
         while True:
             for c in list(self.children):
@@ -780,13 +783,6 @@ class Watch:
                     print(f"activesense run: session over; stopping {late}", file=sys.stderr)
                     return list(self.lost)
             time.sleep(0.05)
-
-
-def watch(children: list[Child], scn=None, log_dir: Path | None = None) -> list[Child]:
-    """Wait until every child has exited or one has failed (by the scenario's respawn policy:
-    a fusion center or a recorder is respawned, a robot may be let go); returns the failed
-    ones."""
-    return Watch(children, scn, log_dir or Path(".")).run()
 
 
 #: a kernel module that takes longer than this to load is being compiled: say so, s
