@@ -9,9 +9,9 @@ readable up to its last closed chunk). The Foxglove visualization (truth, poster
 belief, command: only their bodies are decoded) is drawn when the file is finished, from the
 messages spooled for it; with a live view, as they arrive. The resolved scenario goes into the
 file first, as the metadata record ``activesense.scenario`` (key ``json``). It stops when every
-process has sent its end-of-session statistics, or on SIGINT/SIGTERM (it then writes what it
-has already received, for up to ``DRAIN_S``); in both cases it finishes the file (summary,
-statistics, indexes).
+process has sent its end-of-session statistics, or on SIGINT/SIGTERM; in both cases it first
+writes what is still on its way (until ``QUIET_TICKS`` empty batch ticks, at most ``DRAIN_S``),
+then finishes the file (summary, statistics, indexes).
 
 With ``ACTIVESENSE_LIVE=HOST:PORT`` in its environment it also serves the visualization live
 over the Foxglove WebSocket protocol (:mod:`activesense.runtime.live`).
@@ -50,8 +50,11 @@ from activesense.runtime.process import Context, ProcessConfig, run_main
 MCAP_NAME = sf.MCAP_NAME
 #: environment variable that turns the live view on: HOST:PORT (loopback only)
 LIVE_ENV = "ACTIVESENSE_LIVE"
-#: on SIGINT/SIGTERM, messages already received are still written for at most this long, s
+#: at the end (every statistics seen, or SIGINT/SIGTERM), messages already on their way are
+#: still written for at most this long, s
 DRAIN_S = 1.0
+#: ... until this many batch ticks in a row bring nothing
+QUIET_TICKS = 3
 
 
 def expected_stats(scn) -> set[str]:
@@ -165,15 +168,18 @@ def main(config: ProcessConfig) -> None:
                 if not batch:
                     log.tick()
                     time.sleep(BATCH_TICK_S)
-            if stop.signum is not None:
-                drain_until = time.monotonic() + DRAIN_S
-                while time.monotonic() < drain_until:
-                    batch = box.take()
-                    if not batch:
-                        break
-                    for item in batch:
-                        handle(*item)
-            elif not want <= seen:
+            # what is already on its way is still written: the last statistics need not be the
+            # last message (another key's sample, e.g. the sim's closing truth, may be a batch
+            # behind them), so the recorder stops after QUIET_TICKS empty ticks, at most DRAIN_S
+            drain_until, quiet = time.monotonic() + DRAIN_S, 0
+            while quiet < QUIET_TICKS and time.monotonic() < drain_until:
+                batch = box.take()
+                for item in batch:
+                    handle(*item)
+                quiet = 0 if batch else quiet + 1
+                if not batch:
+                    time.sleep(BATCH_TICK_S)
+            if stop.signum is None and not want <= seen:
                 ctx.log.error("stopped without the statistics of %s", sorted(want - seen))
         finally:
             payload = m.encode(ctx.codec.stats(), session=sid, step=scn.steps, sender=ctx.name)
