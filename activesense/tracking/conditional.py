@@ -16,11 +16,19 @@ Dissertation (shared/seed/), Chapter 3, Eqs. (3.26), (3.81)-(3.82), Algorithm 2.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 
-def conditional_prior_adj(prior_cov, ps, info_d, info_theta, skip: int = -1):
+def conditional_prior_adj(
+    prior_cov: npt.ArrayLike,
+    ps: npt.ArrayLike,
+    info_d: Sequence[float],
+    info_theta: Sequence[float],
+    skip: int = -1,
+) -> tuple[float, float, float, float] | None:
     """The information Y = P^{-1} + sum_{j != skip} I_j as its adjugate and determinant.
 
     With p_j = (x, y), d = ||p_j||^2, robot j's information is (Eq. 3.82)
@@ -75,7 +83,12 @@ def conditional_prior_adj(prior_cov, ps, info_d, info_theta, skip: int = -1):
     return s22, -s12, s11, det  # adj(Y): P = adj(Y) / det
 
 
-def objective_scalar(prior_cov, ps, info_d, info_theta):
+def objective_scalar(
+    prior_cov: npt.ArrayLike,
+    ps: npt.ArrayLike,
+    info_d: Sequence[float],
+    info_theta: Sequence[float],
+) -> float | None:
     """tr(P_{k+1|k+1,11}) of Eq. (3.26), (q11 + q22) / det of :func:`conditional_prior_adj`
     with no robot skipped; None off the domain."""
     adj = conditional_prior_adj(prior_cov, ps, info_d, info_theta, -1)
@@ -85,7 +98,16 @@ def objective_scalar(prior_cov, ps, info_d, info_theta):
     return (q11 + q22) / det
 
 
-def best_response_scalar(prior_cov, ps, c, t: int, r: float, rho: float, info_d, info_theta):
+def best_response_scalar(
+    prior_cov: npt.ArrayLike,
+    ps: npt.ArrayLike,
+    c: Sequence[float] | npt.NDArray[np.float64],
+    t: int,
+    r: float,
+    rho: float,
+    info_d: Sequence[float],
+    info_theta: Sequence[float],
+) -> npt.NDArray[np.float64] | None:
     """Robot t's turn of the ring: Eq. (3.81) (Algorithm 1) on its prior P_t of Eq. (3.82).
 
     Parameters

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from activesense.tracking.single import case_of
 
+#: An arc (cx, cy, R, start, sweep) of Theta: center, radius, start angle and signed sweep.
+_Arc = tuple[float, float, float, float, float]
 
-def theta_arcs(c, r, rho):
+
+def theta_arcs(c: Sequence[float] | npt.NDArray[np.float64], r: float, rho: float) -> list[_Arc]:
     """The curve Theta of Figure 3.6 as circular arcs (the boundary part facing the target).
 
     Parameters
@@ -55,7 +60,7 @@ def theta_arcs(c, r, rho):
     ]
 
 
-def _arc_points(arcs, u):
+def _arc_points(arcs: Sequence[_Arc], u: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     """Points at arc-length fractions u in [0, 1] along the arcs."""
     lengths = np.array([R * abs(sw) for (_, _, R, _, sw) in arcs])
     total = lengths.sum()
@@ -77,7 +82,9 @@ def _arc_points(arcs, u):
     return out
 
 
-def theta_grid(c, r, rho, cells):
+def theta_grid(
+    c: Sequence[float] | npt.NDArray[np.float64], r: float, rho: float, cells: int
+) -> npt.NDArray[np.float64]:
     """Theta cut into ``cells`` arcs of equal length: the cells + 1 cell ends (GBES grid).
 
     Returns
@@ -94,7 +101,9 @@ def theta_grid(c, r, rho, cells):
     return _arc_points(arcs, np.linspace(0.0, 1.0, int(cells) + 1))
 
 
-def theta_random(c, r, rho, rng):
+def theta_random(
+    c: Sequence[float] | npt.NDArray[np.float64], r: float, rho: float, rng: np.random.Generator
+) -> npt.NDArray[np.float64]:
     """A point drawn uniformly (by arc length) on Theta (the RM baseline of Section 3.7)."""
     arcs = theta_arcs(c, r, rho)
     s = rng.uniform() * sum(R * abs(sw) for (_, _, R, _, sw) in arcs)
@@ -105,9 +114,16 @@ def theta_random(c, r, rho, rng):
             ang = st + sw * frac
             return np.array([cx + R * math.cos(ang), cy + R * math.sin(ang)])
         s -= length
+    # not reached (theta_arcs returns at least one arc, and the last one returns): for mypy
+    raise AssertionError(f"theta_arcs({c!r}, {r!r}, {rho!r}) returned no arc")
 
 
-def project_feasible(ps, cs, rs, rhos):
+def project_feasible(
+    ps: npt.NDArray[np.float64],
+    cs: npt.NDArray[np.float64],
+    rs: npt.NDArray[np.float64],
+    rhos: npt.NDArray[np.float64],
+) -> npt.NDArray[np.float64]:
     """Euclidean projection of each p_i onto {||p - c_i|| <= r_i, ||p|| >= rho_i}.
 
     Parameters

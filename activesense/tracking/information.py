@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from activesense.estimation.measurement import Sensor
 
 
-def sensor_weights(sensors):
+def sensor_weights(
+    sensors: Sequence[Sensor | None],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """kappa_d / sigma_d^2 and kappa_theta / sigma_theta^2 per sensor.
 
     Parameters
@@ -23,9 +28,9 @@ def sensor_weights(sensors):
         Distance and bearing information weights.
     """
     # Teams repeat sensor objects ([s] * M): each distinct object is read once per call.
-    seen = {}
-    a = []
-    b = []
+    seen: dict[int, tuple[float, float]] = {}
+    a: list[float] = []
+    b: list[float] = []
     for i, s in enumerate(sensors):
         if s is None:
             a.append(0.0)
@@ -41,7 +46,7 @@ def sensor_weights(sensors):
     return np.array(a, dtype=float), np.array(b, dtype=float)
 
 
-def _as_ps(ps, name="ps"):
+def _as_ps(ps: npt.ArrayLike, name: str = "ps") -> npt.NDArray[np.float64]:
     p = np.asarray(ps, dtype=float)
     if p.ndim == 1 and p.size == 0:
         p = p.reshape(0, 2)
@@ -52,7 +57,7 @@ def _as_ps(ps, name="ps"):
     return p
 
 
-def check_prior_cov(prior_cov, name="prior_cov"):
+def check_prior_cov(prior_cov: npt.ArrayLike, name: str = "prior_cov") -> npt.NDArray[np.float64]:
     """Validate a (2, 2) symmetric positive-definite covariance; return it as an ndarray."""
     P = np.asarray(prior_cov, dtype=float)
     if P.shape != (2, 2):
@@ -69,7 +74,7 @@ def check_prior_cov(prior_cov, name="prior_cov"):
     return np.array([[p11, p12], [p12, p22]])
 
 
-def information(ps, sensors):
+def information(ps: npt.ArrayLike, sensors: Sequence[Sensor | None]) -> npt.NDArray[np.float64]:
     """Per-sensor information about the target position, the summands of Eq. (3.26).
 
     Parameters
@@ -94,7 +99,9 @@ def information(ps, sensors):
     return _information(p, a, b)
 
 
-def _information(p, a, b):
+def _information(
+    p: npt.NDArray[np.float64], a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     x = p[:, 0]
     y = p[:, 1]
     d = x * x + y * y
@@ -108,12 +115,14 @@ def _information(p, a, b):
     return out
 
 
-def _inv2(m11, m12, m22):
+def _inv2(m11: float, m12: float, m22: float) -> tuple[float, float, float]:
     det = m11 * m22 - m12 * m12
     return m22 / det, -m12 / det, m11 / det
 
 
-def posterior_cov(prior_cov, ps, sensors):
+def posterior_cov(
+    prior_cov: npt.ArrayLike, ps: npt.ArrayLike, sensors: Sequence[Sensor | None]
+) -> npt.NDArray[np.float64]:
     """Target-position posterior covariance after one step, Eq. (3.26).
 
     Parameters
@@ -140,7 +149,9 @@ def posterior_cov(prior_cov, ps, sensors):
     return 0.5 * (out + out.T)
 
 
-def objective(prior_cov, ps, sensors):
+def objective(
+    prior_cov: npt.ArrayLike, ps: npt.ArrayLike, sensors: Sequence[Sensor | None]
+) -> float:
     """tr of Eq. (3.26): the cost minimized by every strategy of Chapter 3 (Eq. (3.31)).
 
     Parameters
@@ -161,7 +172,11 @@ def objective(prior_cov, ps, sensors):
     return float(np.trace(posterior_cov(prior_cov, ps, sensors)))
 
 
-def conditional_prior(prior_cov, ps_others, sensors_others):
+def conditional_prior(
+    prior_cov: npt.ArrayLike,
+    ps_others: npt.ArrayLike,
+    sensors_others: Sequence[Sensor | None],
+) -> npt.NDArray[np.float64]:
     """The prior P_i of robot i's Gauss-Seidel turn: the others' information folded in.
 
     Parameters
@@ -185,7 +200,9 @@ def conditional_prior(prior_cov, ps_others, sensors_others):
     return posterior_cov(prior_cov, ps_others, sensors_others)
 
 
-def objective_gradient(prior_cov, ps, sensors):
+def objective_gradient(
+    prior_cov: npt.ArrayLike, ps: npt.ArrayLike, sensors: Sequence[Sensor | None]
+) -> npt.NDArray[np.float64]:
     """Gradient of :func:`objective` w.r.t. each relative sensor position.
 
     Parameters
@@ -210,7 +227,12 @@ def objective_gradient(prior_cov, ps, sensors):
     return _gradient(Y0, p, a, b)
 
 
-def _gradient(Y0, p, a, b):
+def _gradient(
+    Y0: npt.NDArray[np.floating[Any]],
+    p: npt.NDArray[np.float64],
+    a: npt.NDArray[np.float64],
+    b: npt.NDArray[np.float64],
+) -> npt.NDArray[np.float64]:
     Y = Y0 + _information(p, a, b).sum(axis=0)
     Pp = np.linalg.inv(Y)
     A = Pp @ Pp
@@ -230,7 +252,7 @@ def _gradient(Y0, p, a, b):
     return g
 
 
-def _trace_posterior(y11, y12, y22):
+def _trace_posterior(y11: float, y12: float, y22: float) -> float:
     det = y11 * y22 - y12 * y12
     return (y11 + y22) / det
 

@@ -31,7 +31,7 @@ from activesense.tracking.single import (
 )
 
 
-def gsr_converged(prev_obj, obj, rtol):
+def gsr_converged(prev_obj: float, obj: float, rtol: float) -> bool:
     """The stopping rule of Algorithm 2: the objective changed by less than ``rtol``.
 
     Parameters
@@ -56,7 +56,20 @@ def gsr_converged(prev_obj, obj, rtol):
     return d == 0.0 or d < rtol * abs(prev_obj)
 
 
-def _check_team(prior_cov, cs, rs, rhos, sensors):
+def _check_team(
+    prior_cov: npt.ArrayLike,
+    cs: npt.ArrayLike,
+    rs: npt.ArrayLike,
+    rhos: npt.ArrayLike,
+    sensors: Sequence[Sensor | None],
+) -> tuple[
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+]:
     P = check_prior_cov(prior_cov)
     cs = np.asarray(cs, dtype=float)
     if cs.ndim != 2 or cs.shape[1] != 2:
@@ -76,8 +89,9 @@ def _check_team(prior_cov, cs, rs, rhos, sensors):
         raise ValueError(f"sensors has {len(sensors)} entries, cs has {M} rows")
     a, b = sensor_weights(sensors)
     cn = np.hypot(cs[:, 0], cs[:, 1])
-    rs = np.minimum(rs, cn)  # Eq. (3.27)
-    return P, cs, rs, rhos, a, b
+    # a new name: np.minimum's result is untyped, and rs is declared array_like
+    rs_clipped: npt.NDArray[np.float64] = np.minimum(rs, cn)  # Eq. (3.27)
+    return P, cs, rs_clipped, rhos, a, b
 
 
 @overload
@@ -187,7 +201,18 @@ def gsr(
     return _gsr(prior_cov, cs, rs, rhos, sensors, max_sweeps, rtol, obstacles, return_info, backend)
 
 
-def _gsr(prior_cov, cs, rs, rhos, sensors, max_sweeps, rtol, obstacles, return_info, backend):
+def _gsr(
+    prior_cov: npt.ArrayLike,
+    cs: npt.ArrayLike,
+    rs: npt.ArrayLike,
+    rhos: npt.ArrayLike,
+    sensors: Sequence[Sensor | None],
+    max_sweeps: int,
+    rtol: float,
+    obstacles: Sequence[tuple[npt.ArrayLike, float]],
+    return_info: bool,
+    backend: Backend,
+) -> npt.NDArray[np.float64] | tuple[npt.NDArray[np.float64], dict[str, Any]]:
     backend = check_backend(backend)
     P, cs, rs, rhos, a, b = _check_team(prior_cov, cs, rs, rhos, sensors)
     if int(max_sweeps) < 1:
@@ -223,7 +248,18 @@ def _gsr(prior_cov, cs, rs, rhos, sensors, max_sweeps, rtol, obstacles, return_i
     return out
 
 
-def _gsr_ring_compiled(Y0, cs, rs, rhos, a, b, ps, max_sweeps, rtol, chunk=64):
+def _gsr_ring_compiled(
+    Y0: tuple[float, float, float],
+    cs: npt.NDArray[np.float64],
+    rs: npt.NDArray[np.float64],
+    rhos: npt.NDArray[np.float64],
+    a: npt.NDArray[np.float64],
+    b: npt.NDArray[np.float64],
+    ps: npt.NDArray[np.float64],
+    max_sweeps: int,
+    rtol: float,
+    chunk: int = 64,
+) -> tuple[npt.NDArray[np.float64], float, list[float], bool]:
     """The sweeps of Algorithm 2 in the compiled kernel, from the positions ps (no obstacles).
 
     The kernel runs at most ``chunk`` sweeps per call and restarts from where it stopped:
@@ -239,7 +275,7 @@ def _gsr_ring_compiled(Y0, cs, rs, rhos, a, b, ps, max_sweeps, rtol, chunk=64):
     chunk = min(max_sweeps, chunk)
     hist = np.empty(chunk)
     start = None
-    history = []
+    history: list[float] = []
     left = max_sweeps
     while True:
         nsw, obj0, converged = _kernel.gsr_ring(
@@ -254,7 +290,19 @@ def _gsr_ring_compiled(Y0, cs, rs, rhos, a, b, ps, max_sweeps, rtol, chunk=64):
     return ps, start, history, converged
 
 
-def _gsr_ring_numpy(Y0, cs, rs, rhos, a, b, ps, blind, max_sweeps, rtol, obs):
+def _gsr_ring_numpy(
+    Y0: tuple[float, float, float],
+    cs: npt.NDArray[np.float64],
+    rs: npt.NDArray[np.float64],
+    rhos: npt.NDArray[np.float64],
+    a: npt.NDArray[np.float64],
+    b: npt.NDArray[np.float64],
+    ps: npt.NDArray[np.float64],
+    blind: npt.NDArray[np.bool_],
+    max_sweeps: int,
+    rtol: float,
+    obs: tuple[tuple[float, float, float], ...],
+) -> tuple[npt.NDArray[np.float64], float, list[float], bool]:
     """The sweeps of Algorithm 2 in Python floats and numpy (the reference; obstacles)."""
     y11, y12, y22 = Y0
     M = cs.shape[0]
@@ -272,7 +320,7 @@ def _gsr_ring_numpy(Y0, cs, rs, rhos, a, b, ps, blind, max_sweeps, rtol, obs):
     xs, ys = ps[:, 0].tolist(), ps[:, 1].tolist()
     prev = (S11 + S22) / (S11 * S22 - S12 * S12)
     start = prev
-    history = []
+    history: list[float] = []
     converged = False
     for _sweep in range(max_sweeps):
         for i in active:
@@ -302,7 +350,9 @@ def _gsr_ring_numpy(Y0, cs, rs, rhos, a, b, ps, blind, max_sweeps, rtol, obs):
     return out, start, history, converged
 
 
-def _objective_rows(Y0, I):
+def _objective_rows(
+    Y0: npt.NDArray[np.floating[Any]], I: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """Trace of (Y0 + sum of info) for stacked sums I (..., 3) -> (...)."""
     s11 = Y0[0, 0] + I[..., 0]
     s12 = Y0[0, 1] + I[..., 1]
@@ -310,7 +360,15 @@ def _objective_rows(Y0, I):
     return (s11 + s22) / (s11 * s22 - s12 * s12)
 
 
-def gbes(prior_cov, cs, rs, rhos, sensors, cells=24, max_combinations=2_000_000):
+def gbes(
+    prior_cov: npt.ArrayLike,
+    cs: npt.ArrayLike,
+    rs: npt.ArrayLike,
+    rhos: npt.ArrayLike,
+    sensors: Sequence[Sensor | None],
+    cells: int = 24,
+    max_combinations: int = 2_000_000,
+) -> npt.NDArray[np.float64]:
     """Grid-based exhaustive search (GBES), the benchmark of Section 3.7.
 
     Each robot's curve Theta (Figure 3.6) is cut into ``cells`` arcs of equal length; every
@@ -337,7 +395,7 @@ def gbes(prior_cov, cs, rs, rhos, sensors, cells=24, max_combinations=2_000_000)
     if int(cells) < 1:
         raise ValueError(f"cells must be >= 1, got {cells!r}")
     M = cs.shape[0]
-    grids = []
+    grids: list[npt.NDArray[np.float64]] = []
     for i in range(M):
         if a[i] == 0.0 and b[i] == 0.0:
             grids.append(np.array([_nearest(cs[i, 0], cs[i, 1], rs[i], rhos[i])]))
@@ -361,7 +419,16 @@ def gbes(prior_cov, cs, rs, rhos, sensors, cells=24, max_combinations=2_000_000)
     return np.array([grids[i][j] for i, j in enumerate(idx)]).reshape(M, 2)
 
 
-def gdc(prior_cov, cs, rs, rhos, sensors, step=50.0, max_iter=100, rtol=0.01):
+def gdc(
+    prior_cov: npt.ArrayLike,
+    cs: npt.ArrayLike,
+    rs: npt.ArrayLike,
+    rhos: npt.ArrayLike,
+    sensors: Sequence[Sensor | None],
+    step: float = 50.0,
+    max_iter: int = 100,
+    rtol: float = 0.01,
+) -> npt.NDArray[np.float64]:
     """Projected gradient descent with constant step (GDC), the baseline of Section 3.7.
 
     s <- Proj(s - step * grad tr(Eq. (3.33))), all robots at once, from s_i = c_i, stopping
@@ -399,14 +466,21 @@ def gdc(prior_cov, cs, rs, rhos, sensors, step=50.0, max_iter=100, rtol=0.01):
         if fixed is not None:
             ps[blind] = fixed[blind]
         I = _information(ps, a, b).sum(axis=0)
-        obj = _objective_rows(Y0, np.array([I[0, 0], I[0, 1], I[1, 1]]))
+        obj = float(_objective_rows(Y0, np.array([I[0, 0], I[0, 1], I[1, 1]])))  # 0-d array
         if prev is not None and gsr_converged(prev, obj, rtol):
             break
         prev = obj
     return ps
 
 
-def random_motion(prior_cov, cs, rs, rhos, sensors, rng):
+def random_motion(
+    prior_cov: npt.ArrayLike,
+    cs: npt.ArrayLike,
+    rs: npt.ArrayLike,
+    rhos: npt.ArrayLike,
+    sensors: Sequence[Sensor | None],
+    rng: np.random.Generator,
+) -> npt.NDArray[np.float64]:
     """Random motion (RM): each robot heads to a point drawn uniformly on its curve Theta.
 
     Parameters

@@ -25,10 +25,12 @@ Dissertation (shared/seed/), Chapter 4: Sections 4.3-4.5, Eqs. (4.1)-(4.43), Alg
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from scipy.linalg import lapack
 
 from activesense.estimation.angles import wrap_scalar
@@ -54,7 +56,9 @@ GRID_MAX_LEAVES = 5_000_000
 # --------------------------------------------------------------------------------------------
 
 
-def _finite(name: str, value, shape: tuple[int | None, ...] | None = None) -> np.ndarray:
+def _finite(
+    name: str, value: npt.ArrayLike, shape: tuple[int | None, ...] | None = None
+) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if shape is not None:
         ok = a.ndim == len(shape) and all(
@@ -68,14 +72,14 @@ def _finite(name: str, value, shape: tuple[int | None, ...] | None = None) -> np
     return a
 
 
-def _positive(name: str, value, strict: bool = True) -> float:
+def _positive(name: str, value: float, strict: bool = True) -> float:
     v = float(value)
     if not math.isfinite(v) or (v <= 0 if strict else v < 0):
         raise ValueError(f"{name} must be {'>' if strict else '>='} 0 and finite, got {value!r}")
     return v
 
 
-def _model_sequence(name: str, M, K: int, n: int) -> np.ndarray:
+def _model_sequence(name: str, M: npt.ArrayLike, K: int, n: int) -> np.ndarray:
     """Phi or Q as a (K, n, n) sequence: a constant (n, n) matrix is repeated K times."""
     a = np.asarray(M, dtype=float)
     if a.shape == (n, n):
@@ -87,7 +91,7 @@ def _model_sequence(name: str, M, K: int, n: int) -> np.ndarray:
     return a
 
 
-def _prior(x0, P0) -> tuple[np.ndarray, np.ndarray]:
+def _prior(x0: npt.ArrayLike, P0: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     x0 = _finite("x0", x0, (None,))
     n = x0.shape[0]
     if n < 2 or n % 2:
@@ -103,7 +107,9 @@ def _prior(x0, P0) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------------------------
 
 
-def predict_horizon(x0, P0, Phi, Q, K: int) -> tuple[np.ndarray, np.ndarray]:
+def predict_horizon(
+    x0: npt.ArrayLike, P0: npt.ArrayLike, Phi: npt.ArrayLike, Q: npt.ArrayLike, K: int
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Predicted target states and prior covariances over the horizon, Eqs. (4.1)-(4.2).
 
     Parameters
@@ -143,7 +149,9 @@ def predict_horizon(x0, P0, Phi, Q, K: int) -> tuple[np.ndarray, np.ndarray]:
     return x_pred, P_pred
 
 
-def inflated_variances(P_pred, sigma: float, inflate: bool = True) -> np.ndarray:
+def inflated_variances(
+    P_pred: npt.ArrayLike, sigma: float, inflate: bool = True
+) -> npt.NDArray[np.float64]:
     """Measurement variances sigma_bar_k^2 of the future distance measurements, Eq. (4.12).
 
     Parameters
@@ -174,7 +182,7 @@ def inflated_variances(P_pred, sigma: float, inflate: bool = True) -> np.ndarray
     return s2
 
 
-def _horizon(K) -> int:
+def _horizon(K: int) -> int:
     if isinstance(K, bool) or int(K) != K or int(K) < 1:
         raise ValueError(f"K must be an integer >= 1, got {K!r}")
     return int(K)
@@ -328,7 +336,15 @@ def _solve_dense(ab: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 _SOLVERS = {"banded": _solve_banded, "dense": _solve_dense}
 
 
-def objective(x0, P0, Phi, Q, sensor_positions, sigma: float, inflate: bool = True) -> float:
+def objective(
+    x0: npt.ArrayLike,
+    P0: npt.ArrayLike,
+    Phi: npt.ArrayLike,
+    Q: npt.ArrayLike,
+    sensor_positions: npt.ArrayLike,
+    sigma: float,
+    inflate: bool = True,
+) -> float:
     """Trace of the predicted posterior position covariance at step K, Eq. (4.15).
 
     The position block of the inverse of the Hessian H = A + sum_k sigma_bar_k^-2 W_k u_k u_k^T
@@ -365,12 +381,24 @@ def objective(x0, P0, Phi, Q, sensor_positions, sigma: float, inflate: bool = Tr
     return _objective(x0, P0, Phi, Q, ps, sigma, inflate, "banded")
 
 
-def _objective(x0, P0, Phi, Q, ps, sigma, inflate, solver) -> float:
+def _objective(
+    x0: npt.ArrayLike,
+    P0: npt.ArrayLike,
+    Phi: npt.ArrayLike,
+    Q: npt.ArrayLike,
+    ps: np.ndarray,
+    sigma: float,
+    inflate: bool,
+    solver: str,
+) -> float:
     K = ps.shape[0]
     x_pred, P_pred = predict_horizon(x0, P0, Phi, Q, K)
     s2 = inflated_variances(P_pred, sigma, inflate)
     n = x_pred.shape[1]
-    band = _banded_prior(P0, _model_sequence("Phi", Phi, K, n), _model_sequence("Q", Q, K, n))
+    # P_pred[0] is P0 validated (a float array, row 0 of predict_horizon), the same numbers
+    band = _banded_prior(
+        P_pred[0], _model_sequence("Phi", Phi, K, n), _model_sequence("Q", Q, K, n)
+    )
     dirs = _directions(ps - x_pred[1:, :2])
     ab = _with_info(band, _infos(dirs, s2))
     X = _SOLVERS[solver](ab, _rhs(band, None))
@@ -417,7 +445,9 @@ def _quotient(C: np.ndarray, D: np.ndarray, phi: float) -> float:
     return float(num / (D[0, 0] * c * c + 2.0 * D[0, 1] * c * s + D[1, 1] * s * s))
 
 
-def feasible_arc(cbar, r: float, rho: float) -> tuple[float, float]:
+def feasible_arc(
+    cbar: Sequence[float] | npt.NDArray[np.float64], r: float, rho: float
+) -> tuple[float, float]:
     """The polar angles reachable by ||p - cbar|| <= r, ||p|| >= rho: centre and half-width.
 
     Parameters
@@ -457,7 +487,9 @@ def feasible_arc(cbar, r: float, rho: float) -> tuple[float, float]:
     return phi_c, math.acos(min(1.0, max(-1.0, cosw)))
 
 
-def single_step(C, D, cbar, r: float, rho: float) -> np.ndarray:
+def single_step(
+    C: npt.ArrayLike, D: npt.ArrayLike, cbar: npt.ArrayLike, r: float, rho: float
+) -> npt.NDArray[np.float64]:
     """Global optimum of the single-step problem Pi_11 / Pi_12, Eqs. (4.28)-(4.38).
 
     Maximises the generalised Rayleigh quotient p^T C p / p^T D p over
@@ -503,7 +535,14 @@ def single_step(C, D, cbar, r: float, rho: float) -> np.ndarray:
     return _single_step(C, D, cbar, r, rho)
 
 
-def _single_step(C, D, cbar, r: float, rho: float, toward=None) -> np.ndarray:
+def _single_step(
+    C: np.ndarray,
+    D: np.ndarray,
+    cbar: Sequence[float] | np.ndarray,
+    r: float,
+    rho: float,
+    toward: Sequence[float] | np.ndarray | None = None,
+) -> np.ndarray:
     """:func:`single_step` without validation; ``toward`` picks the point on the ray."""
     cx, cy = float(cbar[0]), float(cbar[1])
     phi_c, w = feasible_arc((cx, cy), r, rho)
@@ -589,11 +628,11 @@ class PlanReport:
 
 
 def plan(
-    x0,
-    P0,
-    Phi,
-    Q,
-    sensor_pos,
+    x0: npt.ArrayLike,
+    P0: npt.ArrayLike,
+    Phi: npt.ArrayLike,
+    Q: npt.ArrayLike,
+    sensor_pos: npt.ArrayLike,
     K: int,
     r: float,
     rho: float,
@@ -601,7 +640,7 @@ def plan(
     inflate: bool = True,
     max_sweeps: int = 4,
     rtol: float = 0.01,
-) -> np.ndarray:
+) -> npt.NDArray[np.float64]:
     """Sensor positions over the next K steps by Gauss-Seidel relaxation, Algorithm 4.
 
     Parameters
@@ -658,11 +697,11 @@ def plan(
 
 
 def plan_report(
-    x0,
-    P0,
-    Phi,
-    Q,
-    sensor_pos,
+    x0: npt.ArrayLike,
+    P0: npt.ArrayLike,
+    Phi: npt.ArrayLike,
+    Q: npt.ArrayLike,
+    sensor_pos: npt.ArrayLike,
     K: int,
     r: float,
     rho: float,
@@ -735,6 +774,7 @@ def plan_report(
             init = np.tile(c0, (K, 1))
         else:
             init = np.tile([d0 * math.cos(phi), d0 * math.sin(phi)], (K, 1))
+        run: list[Any]  # (rel, history, sweeps, converged, rejected) of this start
         *run, n_run = _gsr(ctx, init, int(max_sweeps), rtol)
         total += n_run
         if best is None or run[1][run[2]] < best[1][best[2]]:
@@ -771,7 +811,9 @@ class _Context:
     solve: Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
-def _gsr(ctx: _Context, rel: np.ndarray, max_sweeps: int, rtol: float):
+def _gsr(
+    ctx: _Context, rel: np.ndarray, max_sweeps: int, rtol: float
+) -> tuple[np.ndarray, list[float], int, bool, bool, int]:
     """Gauss-Seidel sweeps of Algorithm 4 from the relative positions ``rel`` (K, 2).
 
     Returns (rel, history, sweeps, converged, rejected, run); history[0] is the objective of the
@@ -831,11 +873,11 @@ def _gsr(ctx: _Context, rel: np.ndarray, max_sweeps: int, rtol: float):
 
 
 def grid_search(
-    x0,
-    P0,
-    Phi,
-    Q,
-    sensor_pos,
+    x0: npt.ArrayLike,
+    P0: npt.ArrayLike,
+    Phi: npt.ArrayLike,
+    Q: npt.ArrayLike,
+    sensor_pos: npt.ArrayLike,
     K: int,
     r: float,
     rho: float,
@@ -843,7 +885,7 @@ def grid_search(
     inflate: bool = True,
     n_angles: int = 16,
     n_radii: int = 2,
-) -> np.ndarray:
+) -> npt.NDArray[np.float64]:
     """Grid-based exhaustive search (GBES) of Section 4.5 over the K steps.
 
     Each step moves the sensor by one of ``1 + n_angles * n_radii`` moves: stay, or
@@ -923,7 +965,16 @@ def grid_search(
     return out
 
 
-def one_step(x0, P0, Phi, Q, sensor_pos, r: float, rho: float, sigma: float) -> np.ndarray:
+def one_step(
+    x0: npt.ArrayLike,
+    P0: npt.ArrayLike,
+    Phi: npt.ArrayLike,
+    Q: npt.ArrayLike,
+    sensor_pos: npt.ArrayLike,
+    r: float,
+    rho: float,
+    sigma: float,
+) -> npt.NDArray[np.float64]:
     """One-step-ahead strategy (OSA) of Section 4.5: Chapter 3's exact solver, distance-only.
 
     Parameters

@@ -22,7 +22,7 @@ backend, and ``return_info`` reports ``backend="numpy"``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -36,10 +36,14 @@ from activesense.tracking.stationary import critical_points_on_circle, objective
 #: Case labels of Algorithm 1 (Figure 3.6) and of the extensions.
 CASES = ("I", "II", "III", "IV", "r=0", "obstacles", "infeasible")
 
+#: A point (x, y) and the circular obstacles (ox, oy, R) of the scalar path.
+_Point = tuple[float, float]
+_Obstacles = tuple[tuple[float, float, float], ...]
+
 _TIE = 1e-9  # relative tolerance of objective ties (Remark 15, Appendix A.11 tie-breaks)
 
 
-def case_of(c_norm, r, rho):
+def case_of(c_norm: float, r: float, rho: float) -> str:
     """The case of Algorithm 1 for ||c||, r, rho (Figure 3.6).
 
     Returns
@@ -64,7 +68,9 @@ def case_of(c_norm, r, rho):
     return "III"
 
 
-def _validate_single(c, r, rho, name_c="c"):
+def _validate_single(
+    c: npt.ArrayLike, r: float, rho: float, name_c: str = "c"
+) -> tuple[npt.NDArray[np.float64], float, float]:
     c = np.asarray(c, dtype=float)
     if c.shape != (2,):
         raise ValueError(f"{name_c} must have shape (2,), got {c.shape}")
@@ -79,8 +85,8 @@ def _validate_single(c, r, rho, name_c="c"):
     return c, r, rho
 
 
-def _validate_obstacles(obstacles):
-    out = []
+def _validate_obstacles(obstacles: Iterable[tuple[npt.ArrayLike, float]]) -> _Obstacles:
+    out: list[tuple[float, float, float]] = []
     for j, ob in enumerate(obstacles):
         try:
             center, radius = ob
@@ -181,7 +187,7 @@ def optimal_single(
     return p
 
 
-def _eig_info(p11, p12, p22):
+def _eig_info(p11: float, p12: float, p22: float) -> tuple[float, float, float, float, bool]:
     """Lemma 7: P^{-1} = C(phi0) diag(l1, l2) C(-phi0), l1 <= l2 (lambda1 >= lambda2)."""
     tr = p11 + p22
     half_diff = 0.5 * (p11 - p22)
@@ -235,7 +241,18 @@ def solve_single(
     return x, y, _kernel.CASE_NAMES[case], fval, False
 
 
-def _solve_single_numpy(p11, p12, p22, c1, c2, r, rho, a, b, obstacles=()):
+def _solve_single_numpy(
+    p11: float,
+    p12: float,
+    p22: float,
+    c1: float,
+    c2: float,
+    r: float,
+    rho: float,
+    a: float,
+    b: float,
+    obstacles: _Obstacles = (),
+) -> tuple[float, float, str, float, bool]:
     """Algorithm 1 on validated scalars, in Python and numpy (the reference implementation).
 
     Parameters
@@ -289,17 +306,19 @@ def _solve_single_numpy(p11, p12, p22, c1, c2, r, rho, a, b, obstacles=()):
     return co * sx - si * sy, si * sx + co * sy, case, fval, fallback
 
 
-def _d_prime(c1, c2, cn, r):
+def _d_prime(c1: float, c2: float, cn: float, r: float) -> _Point:
     if cn == 0.0:
         return c1, c2
     k = (cn + r) / cn
     return c1 * k, c2 * k
 
 
-def _pick(cands, c1, c2, l1, l2, a, b):
+def _pick(
+    cands: Sequence[_Point], c1: float, c2: float, l1: float, l2: float, a: float, b: float
+) -> _Point | None:
     """The candidate of least objective; ties to the one nearest the target, then to c."""
     best = math.inf
-    fs = []
+    fs: list[float] = []
     for x, y in cands:
         f = objective_at(x, y, l1, l2, a, b)
         if f != f:  # nan
@@ -320,7 +339,7 @@ def _pick(cands, c1, c2, l1, l2, a, b):
     return min(near, key=lambda q: math.hypot(q[0] - c1, q[1] - c2))
 
 
-def _tangent_points(c1, c2, cn, r):
+def _tangent_points(c1: float, c2: float, cn: float, r: float) -> list[_Point]:
     """A and B of Eq. (3.70) (tangent points from the origin to ||s - c|| = r)."""
     tau = math.sqrt(max(cn * cn - r * r, 0.0))
     phic = math.atan2(c2, c1)
@@ -331,7 +350,18 @@ def _tangent_points(c1, c2, cn, r):
     ]
 
 
-def _disk_circle_points(c1, c2, cn, r, l1, l2, a, b, equal, tmax=math.inf):
+def _disk_circle_points(
+    c1: float,
+    c2: float,
+    cn: float,
+    r: float,
+    l1: float,
+    l2: float,
+    a: float,
+    b: float,
+    equal: bool,
+    tmax: float = math.inf,
+) -> list[_Point]:
     """Critical points of f0 on the circle ||s - c|| = r (Case I, Section 3.5.1), as a list.
 
     Always contains D (nearest the target) and D' (farthest), the tie-break points.
@@ -354,13 +384,13 @@ def _disk_circle_points(c1, c2, cn, r, l1, l2, a, b, equal, tmax=math.inf):
     return pts
 
 
-def _rho_circle_points(c1, c2, cn, rho):
+def _rho_circle_points(c1: float, c2: float, cn: float, rho: float) -> list[_Point]:
     """Critical points on ||s|| = rho (Case II, Eq. (3.75)) and G (Remark 15)."""
     g = rho / cn
     return [(rho, 0.0), (-rho, 0.0), (0.0, rho), (0.0, -rho), (c1 * g, c2 * g)]
 
 
-def _e_f(c1, c2, cn, r, rho):
+def _e_f(c1: float, c2: float, cn: float, r: float, rho: float) -> list[_Point]:
     """Intersections E, F of ||s - c|| = r and ||s|| = rho, Eq. (3.78)."""
     cw = (rho * rho + cn * cn - r * r) / (2.0 * rho * cn)
     w = math.acos(max(-1.0, min(1.0, cw)))
@@ -371,13 +401,25 @@ def _e_f(c1, c2, cn, r, rho):
     ]
 
 
-def _arc_tmax(r, cn):
+def _arc_tmax(r: float, cn: float) -> float:
     """tan(beta / 2) (slightly widened) for the arc ADB, cos(beta) = r / ||c||."""
     beta = math.acos(min(1.0, r / cn))
     return math.tan(0.5 * min(beta + 1e-6, math.pi - 1e-9)) * (1.0 + 1e-9) + 1e-12
 
 
-def _solve_cases(case, c1, c2, cn, r, rho, l1, l2, a, b, equal):
+def _solve_cases(
+    case: str,
+    c1: float,
+    c2: float,
+    cn: float,
+    r: float,
+    rho: float,
+    l1: float,
+    l2: float,
+    a: float,
+    b: float,
+    equal: bool,
+) -> _Point:
     tol = 1e-10 * (cn + r + rho)
     if case == "I":
         if equal:  # Section 3.5.1, lambda1 = lambda2: s = D
@@ -407,7 +449,9 @@ def _solve_cases(case, c1, c2, cn, r, rho, l1, l2, a, b, equal):
     return res if res is not None else cands[-1]
 
 
-def _circle_intersections(x1, y1, r1, x2, y2, r2):
+def _circle_intersections(
+    x1: float, y1: float, r1: float, x2: float, y2: float, r2: float
+) -> list[_Point]:
     dx, dy = x2 - x1, y2 - y1
     d = math.hypot(dx, dy)
     if d == 0.0 or d > r1 + r2 or d < abs(r1 - r2):
@@ -419,7 +463,9 @@ def _circle_intersections(x1, y1, r1, x2, y2, r2):
     return [(mx - h * dy / d, my + h * dx / d), (mx + h * dy / d, my - h * dx / d)]
 
 
-def _generic_circle_points(m1, m2, R, l1, l2, a, b, equal):
+def _generic_circle_points(
+    m1: float, m2: float, R: float, l1: float, l2: float, a: float, b: float, equal: bool
+) -> list[_Point]:
     """Critical points on any circle (obstacles, Section 3.5.6), as a list."""
     mn = math.hypot(m1, m2)
     if mn == 0.0:
@@ -430,14 +476,25 @@ def _generic_circle_points(m1, m2, R, l1, l2, a, b, equal):
     return pts
 
 
-def _feasible_mask(X, Y, c1, c2, r, rho, obstacles, tol):
+def _feasible_mask(
+    X: npt.NDArray[np.float64],
+    Y: npt.NDArray[np.float64],
+    c1: float,
+    c2: float,
+    r: float,
+    rho: float,
+    obstacles: _Obstacles,
+    tol: float,
+) -> npt.NDArray[np.bool_]:
     ok = (np.hypot(X - c1, Y - c2) <= r + tol) & (np.hypot(X, Y) >= rho - tol)
     for ox, oy, R in obstacles:
         ok &= np.hypot(X - ox, Y - oy) >= R - tol
     return ok
 
 
-def _boundary_candidates(c1, c2, r, rho, obstacles, extra):
+def _boundary_candidates(
+    c1: float, c2: float, r: float, rho: float, obstacles: _Obstacles, extra: Iterable[_Point]
+) -> list[_Point]:
     """Candidate set of Section 3.5.6: critical points on every circle and all intersections."""
     circles = [(c1, c2, r)]
     if rho > 0.0:
@@ -450,7 +507,18 @@ def _boundary_candidates(c1, c2, r, rho, obstacles, extra):
     return pts
 
 
-def _solve_generic(c1, c2, r, rho, l1, l2, a, b, equal, obstacles):
+def _solve_generic(
+    c1: float,
+    c2: float,
+    r: float,
+    rho: float,
+    l1: float,
+    l2: float,
+    a: float,
+    b: float,
+    equal: bool,
+    obstacles: _Obstacles,
+) -> _Point | None:
     cn = math.hypot(c1, c2)
     if r == 0.0:
         ok = _feasible_mask(np.array([c1]), np.array([c2]), c1, c2, 0.0, rho, obstacles, 0.0)
@@ -473,7 +541,12 @@ def _solve_generic(c1, c2, r, rho, l1, l2, a, b, equal, obstacles):
     return _pick([pts[i] for i in np.nonzero(ok)[0]], c1, c2, l1, l2, a, b)
 
 
-def nearest_feasible(c, r, rho, obstacles=()):
+def nearest_feasible(
+    c: npt.ArrayLike,
+    r: float,
+    rho: float,
+    obstacles: Sequence[tuple[npt.ArrayLike, float]] = (),
+) -> npt.NDArray[np.float64]:
     """The feasible point nearest the predicted target (Remark 6: a sensor that sees nothing).
 
     Parameters
@@ -499,7 +572,7 @@ def nearest_feasible(c, r, rho, obstacles=()):
     return np.array(_nearest(c[0], c[1], r, rho, obs))
 
 
-def _nearest(c1, c2, r, rho, obstacles=()):
+def _nearest(c1: float, c2: float, r: float, rho: float, obstacles: _Obstacles = ()) -> _Point:
     cn = math.hypot(c1, c2)
     r = min(r, cn)
     if cn == 0.0 or r == 0.0:

@@ -25,15 +25,17 @@ optimal_single without obstacles use the compiled transcription of the same coef
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 from scipy.linalg import lapack
 
 
-def _basis():
+def _basis() -> npt.NDArray[np.complex128]:
     # Row k (k = 0..5): coefficients (ascending in t) of (1 + i t)^(5+k) (1 - i t)^(5-k), so
     # that (1 + t^2)^5 sum_k N_k z^k = Re(sum_k w_k N_k row_k), z = (1 + i t) / (1 - i t).
-    rows = []
+    rows: list[npt.NDArray[np.complex128]] = []
     for k in range(6):
         p = np.polynomial.polynomial.polypow([1.0, 1j], 5 + k)
         q = np.polynomial.polynomial.polypow([1.0, -1j], 5 - k)
@@ -57,7 +59,11 @@ _CONV = tuple(
 )
 
 
-def laurent_numerator(m, R, l1, l2, a, b):
+def laurent_numerator(
+    m: complex, R: complex, l1: float, l2: float, a: float, b: float
+) -> tuple[
+    list[complex], tuple[complex, complex, complex], tuple[complex, complex, complex, complex]
+]:
     """Laurent coefficients N_0..N_5 of N(phi) along the circle w = m + R z.
 
     Parameters
@@ -119,7 +125,7 @@ def laurent_numerator(m, R, l1, l2, a, b):
 _COMPANION = {n: np.asfortranarray(np.eye(n, k=-1)) for n in range(2, 11)}
 
 
-def _real_roots(p):
+def _real_roots(p: npt.NDArray[np.float64]) -> list[float]:
     """Real parts of the (nearly) real roots of a polynomial (ascending coefficients, ndarray).
 
     The roots are the eigenvalues of the companion matrix (LAPACK dgeev on the Hessenberg
@@ -152,7 +158,16 @@ def _real_roots(p):
     ]
 
 
-def critical_points_on_circle(mx, my, R, l1, l2, a, b, tmax=math.inf):
+def critical_points_on_circle(
+    mx: float,
+    my: float,
+    R: float,
+    l1: float,
+    l2: float,
+    a: float,
+    b: float,
+    tmax: float = math.inf,
+) -> tuple[list[tuple[float, float]], bool]:
     """Critical points of f0 along the circle |s - m| = R (Lemma 7 frame), companion roots.
 
     Parameters
@@ -196,7 +211,7 @@ def critical_points_on_circle(mx, my, R, l1, l2, a, b, tmax=math.inf):
     extra = [(mx + rx, my + ry), (mx - rx, my - ry)]
     if not max(abs(v) for v in N) > 1e-12 * scale:
         return extra, True
-    pts = []
+    pts: list[tuple[float, float]] = []
     for t in _real_roots((np.array(N) @ _BASIS).real):
         if abs(t) > tmax:
             continue
@@ -208,13 +223,20 @@ def critical_points_on_circle(mx, my, R, l1, l2, a, b, tmax=math.inf):
     return pts + extra, False
 
 
-def circle_critical_points(m, R, l1, l2, a, b):
+def circle_critical_points(
+    m: Sequence[float] | npt.NDArray[np.float64],
+    R: float,
+    l1: float,
+    l2: float,
+    a: float,
+    b: float,
+) -> tuple[npt.NDArray[np.float64], bool]:
     """Array form of :func:`critical_points_on_circle`: ((K, 2) ndarray, constant flag)."""
     pts, const = critical_points_on_circle(float(m[0]), float(m[1]), float(R), l1, l2, a, b)
     return np.array(pts), const
 
 
-def objective_at(x, y, l1, l2, a, b):
+def objective_at(x: float, y: float, l1: float, l2: float, a: float, b: float) -> float:
     """f0 of Eq. (3.49) at one point (x, y) of the Lemma 7 frame (scalar; inf at s = 0)."""
     d = x * x + y * y
     if d == 0.0:
@@ -227,7 +249,14 @@ def objective_at(x, y, l1, l2, a, b):
     return (m11 + m22) / (m11 * m22 - m12 * m12)
 
 
-def objective_lemma7(x, y, l1, l2, a, b):
+def objective_lemma7(
+    x: npt.NDArray[np.float64],
+    y: npt.NDArray[np.float64],
+    l1: float,
+    l2: float,
+    a: float,
+    b: float,
+) -> npt.NDArray[np.float64]:
     """f0 of Eq. (3.49) at points (x, y) of the Lemma 7 frame (vectorized).
 
     Returns
