@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from activesense.estimation.angles import wrap_angle
 
@@ -51,21 +52,21 @@ class FollowerNoise:
         return np.diag([self.sigma_v**2, self.sigma_w**2])
 
 
-def _vec3(x, name: str) -> np.ndarray:
+def _vec3(x: npt.ArrayLike, name: str) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     if x.shape != (3,) or not np.all(np.isfinite(x)):
         raise ValueError(f"{name} must be a finite array of shape (3,), got {x!r}")
     return x
 
 
-def _cov3(P, name: str = "P") -> np.ndarray:
+def _cov3(P: npt.ArrayLike, name: str = "P") -> np.ndarray:
     P = np.asarray(P, dtype=float)
     if P.shape != (3, 3) or not np.all(np.isfinite(P)):
         raise ValueError(f"{name} must be a finite array of shape (3, 3), got {P!r}")
     return P
 
 
-def _inputs(u, name: str) -> tuple[float, float]:
+def _inputs(u: npt.ArrayLike, name: str) -> tuple[float, float]:
     u = np.asarray(u, dtype=float).reshape(-1)
     if u.shape == (1,):
         u = np.array([u[0], 0.0])
@@ -74,7 +75,9 @@ def _inputs(u, name: str) -> tuple[float, float]:
     return float(u[0]), float(u[1])
 
 
-def motion(x, u_leader, u_follower, dt: float) -> np.ndarray:
+def motion(
+    x: npt.ArrayLike, u_leader: npt.ArrayLike, u_follower: npt.ArrayLike, dt: float
+) -> npt.NDArray[np.float64]:
     """Euler step of the relative kinematics, Eq. (2.7) (plus -omega_L J p when omega_L != 0).
 
     Parameters
@@ -112,7 +115,9 @@ def motion(x, u_leader, u_follower, dt: float) -> np.ndarray:
     return out
 
 
-def motion_jacobians(x, u_leader, u_follower, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def motion_jacobians(
+    x: npt.ArrayLike, u_leader: npt.ArrayLike, u_follower: npt.ArrayLike, dt: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Phi_k and G_k of the error propagation, Eq. (2.9).
 
     Returns
@@ -141,7 +146,14 @@ def motion_jacobians(x, u_leader, u_follower, dt: float) -> tuple[np.ndarray, np
     return Phi, G
 
 
-def predict(x, P, u_leader, u_follower, dt: float, noise: FollowerNoise):
+def predict(
+    x: npt.ArrayLike,
+    P: npt.ArrayLike,
+    u_leader: npt.ArrayLike,
+    u_follower: npt.ArrayLike,
+    dt: float,
+    noise: FollowerNoise,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """EKF propagation of the follower's relative pose, Eqs. (2.8)-(2.10).
 
     Parameters
@@ -180,7 +192,7 @@ def predict(x, P, u_leader, u_follower, dt: float, noise: FollowerNoise):
     return x_new, 0.5 * (P_new + P_new.T)
 
 
-def bearing(x) -> float:
+def bearing(x: npt.ArrayLike) -> float:
     """Expected bearing to the leader, beta = atan2(y, x) - phi + pi, wrapped (Section 2.3.3).
 
     References
@@ -191,7 +203,7 @@ def bearing(x) -> float:
     return float(wrap_angle(np.arctan2(x[1], x[0]) - x[2] + np.pi))
 
 
-def bearing_jacobian(p) -> np.ndarray:
+def bearing_jacobian(p: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """h_beta of Eq. (2.11) at the relative position p (the heading enters only as -1).
 
     Parameters
@@ -215,7 +227,9 @@ def bearing_jacobian(p) -> np.ndarray:
     return np.stack([-y / d2, x / d2, -np.ones_like(x)], axis=-1)
 
 
-def update(x, P, z_bearing: float, sigma_beta: float):
+def update(
+    x: npt.ArrayLike, P: npt.ArrayLike, z_bearing: float, sigma_beta: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """EKF update with one bearing to the leader, Eq. (2.12).
 
     Parameters
@@ -291,7 +305,9 @@ class MotionCommand:
         return (0.0, self.omega), (self.v, 0.0)
 
 
-def rotate_then_translate(x, p_next, u_leader, dt: float) -> MotionCommand:
+def rotate_then_translate(
+    x: npt.ArrayLike, p_next: npt.ArrayLike, u_leader: npt.ArrayLike, dt: float
+) -> MotionCommand:
     """Command that takes the (estimated) follower from x to p_next in the leader frame.
 
     Inverts the two half-steps of :class:`MotionCommand` through the kinematics of Eq. (2.7):
@@ -340,7 +356,13 @@ def rotate_then_translate(x, p_next, u_leader, dt: float) -> MotionCommand:
     return MotionCommand(omega=omega, v=v, dt=dt)
 
 
-def apply_command(x, P, command: MotionCommand, u_leader, noise: FollowerNoise):
+def apply_command(
+    x: npt.ArrayLike,
+    P: npt.ArrayLike,
+    command: MotionCommand,
+    u_leader: npt.ArrayLike,
+    noise: FollowerNoise,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """EKF propagation through both halves of a rotate-then-translate command, Eqs. (2.8)-(2.10).
 
     Returns
@@ -349,6 +371,7 @@ def apply_command(x, P, command: MotionCommand, u_leader, noise: FollowerNoise):
     P_pred : (3, 3) ndarray
     """
     h = 0.5 * command.dt
-    for u in command.phases():
-        x, P = predict(x, P, u_leader, u, h, noise)
-    return x, P
+    # the two halves spelled out (not a loop over phases()): the names stay arrays for mypy
+    rotation, translation = command.phases()
+    x_mid, P_mid = predict(x, P, u_leader, rotation, h, noise)
+    return predict(x_mid, P_mid, u_leader, translation, h, noise)

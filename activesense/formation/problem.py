@@ -22,11 +22,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from activesense.formation.follower import bearing_jacobian
 
 
-def _check_cov(P, name: str = "P") -> np.ndarray:
+def _check_cov(P: npt.ArrayLike, name: str = "P") -> np.ndarray:
     P = np.asarray(P, dtype=float)
     if P.shape != (3, 3):
         raise ValueError(f"{name} must have shape (3, 3), got {P.shape}")
@@ -40,7 +41,7 @@ def _check_cov(P, name: str = "P") -> np.ndarray:
     return 0.5 * (P + P.T)
 
 
-def _check_slot(p0, r=None) -> tuple[np.ndarray, float]:
+def _check_slot(p0: npt.ArrayLike, r: float | None = None) -> tuple[np.ndarray, float]:
     p0 = np.asarray(p0, dtype=float)
     if p0.shape != (2,):
         raise ValueError(f"p0 must have shape (2,), got {p0.shape}")
@@ -62,7 +63,7 @@ def _check_slot(p0, r=None) -> tuple[np.ndarray, float]:
     return p0, d0
 
 
-def _check_sigma(sigma_beta) -> float:
+def _check_sigma(sigma_beta: float) -> float:
     sigma_beta = float(sigma_beta)
     if not np.isfinite(sigma_beta) or sigma_beta <= 0.0:
         raise ValueError(f"sigma_beta must be finite and > 0, got {sigma_beta}")
@@ -79,7 +80,7 @@ def weight_matrix(d0: float) -> np.ndarray:
     return np.diag([1.0, 1.0, float(d0)])
 
 
-def weighted_trace(P, d0: float) -> float:
+def weighted_trace(P: npt.ArrayLike, d0: float) -> float:
     """tr(W P W) with W = diag(1, 1, d0), the cost of Section 2.3.4 and Figure 2.4.
 
     Parameters
@@ -93,7 +94,9 @@ def weighted_trace(P, d0: float) -> float:
     return float(P[0, 0] + P[1, 1] + d0 * d0 * P[2, 2])
 
 
-def objective(P, p, sigma_beta: float, d0: float) -> np.ndarray:
+def objective(
+    P: npt.ArrayLike, p: npt.ArrayLike, sigma_beta: float, d0: float
+) -> npt.NDArray[np.float64]:
     """f_beta(p) of Eq. (2.13), evaluated directly from h of Eq. (2.11) (no polar form).
 
     Parameters
@@ -124,7 +127,9 @@ def objective(P, p, sigma_beta: float, d0: float) -> np.ndarray:
     return -num / den
 
 
-def posterior_weighted_trace(P, p, sigma_beta: float, d0: float) -> np.ndarray:
+def posterior_weighted_trace(
+    P: npt.ArrayLike, p: npt.ArrayLike, sigma_beta: float, d0: float
+) -> npt.NDArray[np.float64]:
     """tr(W P_{k+1|k+1} W) after a bearing taken at p, Eqs. (2.12)-(2.13); shape of p[..., 0]."""
     return weighted_trace(P, d0) + objective(P, p, sigma_beta, d0)
 
@@ -176,7 +181,7 @@ class PolarCoefficients:
         )  # fmt: skip
 
 
-def polar_coefficients(P, d0: float, sigma_beta: float) -> PolarCoefficients:
+def polar_coefficients(P: npt.ArrayLike, d0: float, sigma_beta: float) -> PolarCoefficients:
     """A_u, b_u, c_u, A_v, b_v, c_v of Eq. (2.14).
 
     Parameters
@@ -205,7 +210,9 @@ def polar_coefficients(P, d0: float, sigma_beta: float) -> PolarCoefficients:
     )
 
 
-def objective_polar(coeffs: PolarCoefficients, d, theta) -> np.ndarray:
+def objective_polar(
+    coeffs: PolarCoefficients, d: npt.ArrayLike, theta: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """f_beta(d, theta) of Eq. (2.14), broadcasting d and theta.
 
     References

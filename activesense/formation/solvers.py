@@ -46,6 +46,7 @@ Dissertation (shared/seed), Chapter 2, Sections 2.4 and 2.5, Eqs. (2.13)-(2.34).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -193,7 +194,9 @@ def _eval_form(a: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
     return (a[None, :] * c[:, None] ** k * s[:, None] ** (n - k)).sum(axis=1)
 
 
-def _normalised(P, p0, r, sigma_beta):
+def _normalised(
+    P: np.ndarray, p0: np.ndarray, r: float, sigma_beta: float
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Coefficients of Eq. (2.14) in units of d0 (p = d0 p~), u- and v-parts scaled to max 1.
 
     f changes by a positive factor only, so the minimiser is the same; the polynomials then have
@@ -213,7 +216,9 @@ def _normalised(P, p0, r, sigma_beta):
     return u / su, v / sv, d0
 
 
-def stationarity(u, v) -> tuple[np.ndarray, ...]:
+def stationarity(
+    u: Sequence[float] | npt.NDArray[np.float64], v: Sequence[float] | npt.NDArray[np.float64]
+) -> tuple[npt.NDArray[np.float64], ...]:
     """zeta_2, zeta_1, zeta_0, gamma_3, gamma_2, gamma_1, gamma_0 of Eqs. (2.21)-(2.22).
 
     Parameters
@@ -239,7 +244,9 @@ def stationarity(u, v) -> tuple[np.ndarray, ...]:
     return tuple(z[cuts[i] : cuts[i + 1]] for i in range(7))
 
 
-def inactive_polynomial(u, v) -> np.ndarray:
+def inactive_polynomial(
+    u: Sequence[float] | npt.NDArray[np.float64], v: Sequence[float] | npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """delta_j of Eq. (2.26), lowest first, up to the structural degree 7 (delta_8..11 = 0).
 
     References
@@ -250,7 +257,13 @@ def inactive_polynomial(u, v) -> np.ndarray:
     return _s_polynomial(R, _coeffs.INACTIVE_SIGMA_DEGREE)
 
 
-def active_polynomial(u, v, x0: float, y0: float, r: float) -> np.ndarray:
+def active_polynomial(
+    u: Sequence[float] | npt.NDArray[np.float64],
+    v: Sequence[float] | npt.NDArray[np.float64],
+    x0: float,
+    y0: float,
+    r: float,
+) -> npt.NDArray[np.float64]:
     """eta_j of Eq. (2.34), lowest first, up to the structural degree 6 (eta_7, eta_8 = 0).
 
     Parameters as for :func:`inactive_polynomial`, plus the disk in units of d0: centre
@@ -334,13 +347,13 @@ _S11 = _Samples(11)
 _S10 = _Samples(10)
 
 
-def _inactive_form_fast(forms) -> np.ndarray:
+def _inactive_form_fast(forms: Sequence[np.ndarray]) -> np.ndarray:
     """Coefficients of R_u (Eq. 2.23), degree 11, via values at 12 angles."""
     vals = [_S11.values(f) for f in forms]
     return _S11.Vinv @ _coeffs.inactive_form(*vals, mul=np.multiply)  # type: ignore[misc]
 
 
-def _active_form_fast(forms, x0, y0, r) -> np.ndarray:
+def _active_form_fast(forms: Sequence[np.ndarray], x0: float, y0: float, r: float) -> np.ndarray:
     """Coefficients of Res(g, Q; d) (Eqs. 2.29-2.31), degree 10, via values at 11 angles."""
     z2, z1, z0, g3, g2, g1, g0 = (_S10.values(f) for f in forms)
     c, s = _S10.c, _S10.s
@@ -403,7 +416,9 @@ def _both_ways(c: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([c, -c]), np.concatenate([s, -s])
 
 
-def _inactive_candidates(forms, roots=None) -> np.ndarray:
+def _inactive_candidates(
+    forms: Sequence[np.ndarray], roots: tuple[np.ndarray, np.ndarray] | None = None
+) -> np.ndarray:
     """Points p~ (units of d0) with F_d = F_theta = 0, Section 2.4.1; shape (m, 2).
 
     ``roots``: the (cos, sin) zeros of R_u if already computed (batched), else computed here.
@@ -423,7 +438,7 @@ def _inactive_candidates(forms, roots=None) -> np.ndarray:
     return pts[np.all(np.isfinite(pts), axis=1)]
 
 
-def _quadratic_roots(a, b, c) -> np.ndarray:
+def _quadratic_roots(a: npt.ArrayLike, b: npt.ArrayLike, c: npt.ArrayLike) -> np.ndarray:
     """Real parts of both roots of a x^2 + b x + c, stable form; shape (2, m)."""
     a, b, c = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float), np.asarray(c, float))
     scale = np.maximum(np.maximum(np.abs(a), np.abs(b)), np.abs(c))
@@ -441,7 +456,9 @@ def _quadratic_roots(a, b, c) -> np.ndarray:
     return np.stack([x1, x2])
 
 
-def _active_form(forms, x0, y0, r) -> tuple[np.ndarray, float]:
+def _active_form(
+    forms: Sequence[np.ndarray], x0: float, y0: float, r: float
+) -> tuple[np.ndarray, float]:
     """Res(g, Q; d) of Eqs. (2.29)-(2.31) as a form of degree 10, and the scale of its inputs."""
     z2, z1, z0, g3, g2, g1, g0 = forms
     cv_ = np.convolve
@@ -459,7 +476,13 @@ def _active_form(forms, x0, y0, r) -> tuple[np.ndarray, float]:
     return _coeffs.active_form(Q4, Q3, Q2, Q1, Q0, p1, q2), zscale
 
 
-def _active_candidates(forms, x0, y0, rr, roots=None) -> tuple[np.ndarray, tuple[str, ...]]:
+def _active_candidates(
+    forms: Sequence[np.ndarray],
+    x0: float,
+    y0: float,
+    rr: float,
+    roots: tuple[np.ndarray, np.ndarray] | str | None = None,
+) -> tuple[np.ndarray, tuple[str, ...]]:
     """Points p~ on the circle where Q = g = 0, Section 2.4.2; shape (m, 2).
 
     ``roots``: the (cos, sin) zeros of R_c if already computed (batched); ``"zero"`` when R_c
@@ -493,7 +516,7 @@ def _active_candidates(forms, x0, y0, rr, roots=None) -> tuple[np.ndarray, tuple
     return centre + off[good] * (rr / nrm[good])[:, None], ()
 
 
-def _polish_interior(P, pts, sigma_beta, d0):
+def _polish_interior(P: np.ndarray, pts: np.ndarray, sigma_beta: float, d0: float) -> np.ndarray:
     """Newton steps on grad f = 0 (central differences of Eq. 2.13) from each point; (m, 2)."""
     h = _FD_STEP * d0
     E = np.array([[0.0, 0.0], [h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h], [h, h], [-h, -h]])
@@ -515,7 +538,9 @@ def _polish_interior(P, pts, sigma_beta, d0):
     return x
 
 
-def _polish_circle(P, pts, p0, r, sigma_beta, d0):
+def _polish_circle(
+    P: np.ndarray, pts: np.ndarray, p0: np.ndarray, r: float, sigma_beta: float, d0: float
+) -> np.ndarray:
     """Newton steps on df/dphi = 0 along the circle p0 + r [cos phi, sin phi]; (m, 2)."""
     phi = np.arctan2(pts[:, 1] - p0[1], pts[:, 0] - p0[0])
     h = 1e-4
@@ -533,7 +558,7 @@ def _polish_circle(P, pts, p0, r, sigma_beta, d0):
     return p0 + r * np.stack([np.cos(phi), np.sin(phi)], axis=-1)
 
 
-def _ram_solve_numpy(P, p0, r: float, sigma_beta: float) -> RamResult:
+def _ram_solve_numpy(P: npt.ArrayLike, p0: npt.ArrayLike, r: float, sigma_beta: float) -> RamResult:
     """The numpy reference of :func:`ram_solve` (companion eigenproblems, finite-difference
     Newton); the test oracle of the compiled kernel and its fallback for inputs it refuses.
     Same parameters, results and errors as :func:`ram_solve`."""
@@ -563,7 +588,7 @@ def _ram_solve_numpy(P, p0, r: float, sigma_beta: float) -> RamResult:
     pac = pac * d0
     r = float(r)
 
-    def best(pts):
+    def best(pts: np.ndarray) -> np.ndarray:
         f = objective(P, pts, sigma_beta, d0) if len(pts) else np.zeros(0)
         return np.where(np.isfinite(f), f, np.inf)
 
@@ -600,7 +625,9 @@ def _ram_solve_numpy(P, p0, r: float, sigma_beta: float) -> RamResult:
     )
 
 
-def _ram_kernel(P, p0, r, sigma_beta):
+def _ram_kernel(
+    P: npt.ArrayLike, p0: npt.ArrayLike, r: float, sigma_beta: float
+) -> tuple[float, float, float, bool, int, int, int] | None:
     """The kernel's (x, y, f, active, n_inactive, n_active, flags), or None for an input it
     hands back to the reference (module docstring).
 
@@ -671,7 +698,7 @@ def ram_solve(
     if out is None:
         return _ram_solve_numpy(P, p0, r, sigma_beta)
     x, y, f, active, n_in, n_ac, flags = out
-    notes = []
+    notes: list[str] = []
     if flags & _kernel.NOTE_P12:
         notes.append(_NOTE_P12)
     if flags & _kernel.NOTE_CIRCLE:
@@ -705,13 +732,15 @@ def ram(
     return np.array([out[0], out[1]])
 
 
-def _ram_numpy(P, p0, r: float, sigma_beta: float) -> np.ndarray:
+def _ram_numpy(
+    P: npt.ArrayLike, p0: npt.ArrayLike, r: float, sigma_beta: float
+) -> npt.NDArray[np.float64]:
     """:func:`ram` by the numpy reference (``ram(..., backend="numpy")``; the name the
     formation bench imports)."""
     return _ram_solve_numpy(P, p0, r, sigma_beta).p
 
 
-def disk_grid(p0, r: float, cells: int) -> np.ndarray:
+def disk_grid(p0: npt.ArrayLike, r: float, cells: int) -> npt.NDArray[np.float64]:
     """Centres of a cells x cells square grid over the disk's bounding box, inside the disk.
 
     Returns
@@ -730,7 +759,9 @@ def disk_grid(p0, r: float, cells: int) -> np.ndarray:
     return np.asarray(p0, dtype=float) + float(r) * pts
 
 
-def gbs(P, p0, r: float, sigma_beta: float, cells: int = 50) -> np.ndarray:
+def gbs(
+    P: npt.ArrayLike, p0: npt.ArrayLike, r: float, sigma_beta: float, cells: int = 50
+) -> npt.NDArray[np.float64]:
     """GBS: the best cell of a square grid of the disk (Section 2.5), shape (2,).
 
     Parameters
@@ -752,13 +783,13 @@ def gbs(P, p0, r: float, sigma_beta: float, cells: int = 50) -> np.ndarray:
     return pts[int(np.argmin(f))].copy()
 
 
-def mtf(p0) -> np.ndarray:
+def mtf(p0: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """MTF: keep the formation, move to the slot p0 (Section 2.5), shape (2,)."""
     p0, _ = _check_slot(p0)
     return p0.copy()
 
 
-def crm(p0, r: float, rng: np.random.Generator) -> np.ndarray:
+def crm(p0: npt.ArrayLike, r: float, rng: np.random.Generator) -> npt.NDArray[np.float64]:
     """CRM: a uniformly random point of the disk ||p - p0|| <= r (Section 2.5), shape (2,)."""
     p0, _ = _check_slot(p0, r)
     rho = float(r) * np.sqrt(rng.uniform())
@@ -766,7 +797,7 @@ def crm(p0, r: float, rng: np.random.Generator) -> np.ndarray:
     return p0 + rho * np.array([np.cos(ang), np.sin(ang)])
 
 
-def mme(p0, r: float, k: int, period: int = 20) -> np.ndarray:
+def mme(p0: npt.ArrayLike, r: float, k: int, period: int = 20) -> npt.NDArray[np.float64]:
     """MME: the periodic active-formation perturbation of Mariottini et al. [61], shape (2,).
 
     When the leader moves straight, [61] switches to an active controller that drives the
