@@ -15,20 +15,21 @@ Dissertation (shared/seed), Chapter 5, Section 5.3.2, Eqs. (5.2)-(5.6).
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 import scipy.sparse as sp
 
 from activesense.cl.qr import PairBlocks
 from activesense.estimation.angles import wrap_angle
 
 
-def _check_poses(poses):
+def _check_poses(poses: npt.ArrayLike) -> npt.NDArray[np.float64]:
     poses = np.asarray(poses, dtype=float)
     if poses.ndim != 2 or poses.shape[1] != 3 or not np.all(np.isfinite(poses)):
         raise ValueError(f"poses must be a finite (N, 3) array, got shape {poses.shape}")
     return poses
 
 
-def _check_pairs(pairs, N):
+def _check_pairs(pairs: npt.ArrayLike, N: int) -> npt.NDArray[np.int64]:
     pairs = np.asarray(pairs)
     if pairs.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
@@ -44,7 +45,7 @@ def _check_pairs(pairs, N):
     return pairs.astype(np.int64)
 
 
-def all_pairs(N):
+def all_pairs(N: int) -> npt.NDArray[np.int64]:
     """Every ordered pair ``(i, j)``, ``i != j``, in the row order of Eq. (5.6).
 
     Parameters
@@ -65,7 +66,14 @@ def all_pairs(N):
     return np.stack([np.c_[i, j], np.c_[j, i]], axis=1).reshape(-1, 2).astype(np.int64)
 
 
-def _geometry(p_obs, p_tgt):
+def _geometry(
+    p_obs: npt.NDArray[np.float64], p_tgt: npt.NDArray[np.float64]
+) -> tuple[
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+]:
     d = p_tgt - p_obs
     r2 = np.einsum("ij,ij->i", d, d)
     if np.any(r2 <= 0.0):
@@ -76,7 +84,7 @@ def _geometry(p_obs, p_tgt):
     return d, r, E, B
 
 
-def relative_predict(poses, pairs):
+def relative_predict(poses: npt.ArrayLike, pairs: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Predicted relative measurements ``h^{i,j}``, Eq. (5.2).
 
     Parameters
@@ -102,7 +110,9 @@ def relative_predict(poses, pairs):
     return np.c_[rng, np.atleast_1d(brg)]
 
 
-def relative_blocks(poses, pairs):
+def relative_blocks(
+    poses: npt.ArrayLike, pairs: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """The 2 x 3 blocks ``Psi^{i,j}`` and ``Upsilon^{i,j}`` of Eqs. (5.4)-(5.5).
 
     Returns
@@ -124,7 +134,7 @@ def relative_blocks(poses, pairs):
     return Psi, Ups
 
 
-def jacobian(poses, pairs):
+def jacobian(poses: npt.ArrayLike, pairs: npt.ArrayLike) -> sp.csr_matrix:
     """The sparse measurement matrix ``H`` of Eq. (5.6) for any set of ordered pairs.
 
     Parameters
@@ -168,7 +178,7 @@ def jacobian(poses, pairs):
     return H
 
 
-def jacobian_blocks(poses, pairs):
+def jacobian_blocks(poses: npt.ArrayLike, pairs: npt.ArrayLike) -> PairBlocks:
     """``H`` of Eq. (5.6) as its 2 x 3 blocks, for :func:`modified_householder_qr_blocks`.
 
     Same matrix as :func:`jacobian` (``jacobian_blocks(p, q).tocsr()`` equals
@@ -190,7 +200,9 @@ def jacobian_blocks(poses, pairs):
     return PairBlocks(pairs[:, 0], pairs[:, 1], Psi, Ups, 3 * len(poses))
 
 
-def landmark_predict(poses, robots, landmark_pos):
+def landmark_predict(
+    poses: npt.ArrayLike, robots: npt.ArrayLike, landmark_pos: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """Predicted range-bearing of known landmarks, Eq. (5.2) with ``p^j`` fixed.
 
     Parameters
@@ -214,7 +226,9 @@ def landmark_predict(poses, robots, landmark_pos):
     return np.c_[np.hypot(d[:, 0], d[:, 1]), np.atleast_1d(brg)]
 
 
-def landmark_jacobian(poses, robots, landmark_pos):
+def landmark_jacobian(
+    poses: npt.ArrayLike, robots: npt.ArrayLike, landmark_pos: npt.ArrayLike
+) -> sp.csr_matrix:
     """Sparse Jacobian of landmark measurements with respect to the joint state.
 
     Returns
@@ -245,7 +259,9 @@ def landmark_jacobian(poses, robots, landmark_pos):
     return sp.csr_matrix((vals.ravel(), cols.ravel(), indptr), shape=(2 * L, 3 * N))
 
 
-def landmark_blocks(poses, robots, landmark_pos):
+def landmark_blocks(
+    poses: npt.ArrayLike, robots: npt.ArrayLike, landmark_pos: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """The observer block ``Psi`` (Eq. 5.4) of each landmark measurement.
 
     Returns

@@ -28,14 +28,14 @@ from activesense._compile import Backend, check_backend
 from activesense.estimation.angles import wrap_scalar
 
 
-def _check_pose(pose, name="pose"):
+def _check_pose(pose: npt.ArrayLike, name: str = "pose") -> npt.NDArray[np.float64]:
     pose = np.asarray(pose, dtype=float)
     if pose.shape != (3,) or not math.isfinite(pose[0] + pose[1] + pose[2]):
         raise ValueError(f"{name} must be a finite (3,) array [x, y, phi], got {pose!r}")
     return pose
 
 
-def _check_scalar(value, name, positive=False):
+def _check_scalar(value: float, name: str, positive: bool = False) -> float:
     value = float(value)
     if not math.isfinite(value) or (positive and value < 0.0):
         kind = "a finite number >= 0" if positive else "a finite number"
@@ -43,7 +43,9 @@ def _check_scalar(value, name, positive=False):
     return value
 
 
-def propagate_pose(pose, v, omega, dt):
+def propagate_pose(
+    pose: npt.ArrayLike, v: float, omega: float, dt: float
+) -> npt.NDArray[np.float64]:
     """One unicycle step of a pose, the mean of Eq. (5.1) (noise set to zero).
 
     Parameters
@@ -74,7 +76,9 @@ def propagate_pose(pose, v, omega, dt):
     )
 
 
-def pose_jacobians(pose, v, omega, dt):
+def pose_jacobians(
+    pose: npt.ArrayLike, v: float, omega: float, dt: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Jacobians of one unicycle step, ``Phi^i`` and ``G^i`` of Eq. (5.1).
 
     Parameters
@@ -105,14 +109,22 @@ def pose_jacobians(pose, v, omega, dt):
     return Phi, G
 
 
-def _check_cov(cov, dim, name):
+def _check_cov(cov: npt.ArrayLike, dim: int, name: str) -> npt.NDArray[np.float64]:
     cov = np.asarray(cov, dtype=float)
     if cov.shape != (dim, dim) or not math.isfinite(cov.sum()):
         raise ValueError(f"{name} must be a finite ({dim}, {dim}) array, got shape {cov.shape}")
     return cov
 
 
-def propagate_robot(pose, cov, Phi_acc, v, omega, dt, odo_cov):
+def propagate_robot(
+    pose: npt.ArrayLike,
+    cov: npt.ArrayLike,
+    Phi_acc: npt.ArrayLike,
+    v: float,
+    omega: float,
+    dt: float,
+    odo_cov: npt.ArrayLike,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """One odometry tick of one robot's own block (distributed propagation, Eq. 5.1).
 
     Parameters
@@ -150,7 +162,9 @@ def propagate_robot(pose, cov, Phi_acc, v, omega, dt, odo_cov):
     return new_pose, new_cov, Phi @ Phi_acc
 
 
-def propagate_joint(P, Phis, own_covs):
+def propagate_joint(
+    P: npt.ArrayLike, Phis: npt.ArrayLike, own_covs: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """Joint covariance after every robot propagated its own block, Eq. (5.1).
 
     Parameters

@@ -11,7 +11,10 @@ Dissertation (shared/seed/), Chapter 5, Section 5.3 (relative range and bearing)
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+import numpy.typing as npt
 
 from activesense.cl.update import LandmarkObservations, RelativeObservations
 
@@ -28,7 +31,12 @@ def _noise(sigma_range: float, sigma_bearing: float, n: int) -> np.ndarray:
     return np.broadcast_to(R, (n, 2, 2))
 
 
-def relative_observations(rels, sigma_range: float, sigma_bearing: float, x=None):
+def relative_observations(
+    rels: Sequence[npt.NDArray[np.float64]],
+    sigma_range: float,
+    sigma_bearing: float,
+    x: npt.NDArray[np.float64] | None = None,
+) -> tuple[RelativeObservations | None, int]:
     """The robot-to-robot measurements of one step with their noise, and how many were left out.
 
     With the prior poses ``x``, a measurement whose predicted range is under
@@ -75,7 +83,9 @@ def relative_observations(rels, sigma_range: float, sigma_bearing: float, x=None
     return RelativeObservations(pairs, z, _noise(sigma_range, sigma_bearing, len(z))), skipped
 
 
-def landmark_observations(lms, sigma_range: float, sigma_bearing: float):
+def landmark_observations(
+    lms: Sequence[npt.NDArray[np.float64]], sigma_range: float, sigma_bearing: float
+) -> LandmarkObservations | None:
     """The landmark measurements of one step with their noise.
 
     Parameters
@@ -90,7 +100,9 @@ def landmark_observations(lms, sigma_range: float, sigma_bearing: float):
     LandmarkObservations or None
         None when there is no measurement.
     """
-    robots, idx, z = [], [], []
+    robots: list[int] = []
+    idx: list[int] = []
+    z: list[list[float]] = []
     for i, lm in enumerate(lms):
         for row in lm:
             robots.append(i)

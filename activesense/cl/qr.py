@@ -19,11 +19,12 @@ never formed; ``R^T R = (H^T H)[perm][:, perm]`` up to round-off.
   Jacobian held as its 2 x 3 blocks (:class:`PairBlocks`, built by
   :func:`activesense.cl.jacobian_blocks` or from whitened blocks in ``cl_update``): the two
   sparse products of a step (Eqs. 5.48 and 5.51) are one fused pass over the pairs in a
-  compiled kernel (:mod:`activesense.cl._kernel`, numba: the documented deviation from
-  ARCHITECTURE.md's numpy/scipy/stdlib rule, see that module), which never stores the
-  m-vector ``u`` and reads ``H`` once per step. Relative measurements (``Upsilon =
-  [-Psi[:, :2], 0]``, Eqs. 5.4-5.5) and landmark ones (``Upsilon = 0``) take a compact 6-float
-  form; any other blocks a general 12-float one. Same R, perm and rank as the generic path to
+  compiled kernel (:mod:`activesense.cl._kernel`, numba: the one import beyond numpy, scipy
+  and the standard library that docs/architecture.md allows the numerical packages, for their
+  compiled kernels; see that module), which never stores the m-vector ``u`` and reads ``H``
+  once per step. Relative measurements (``Upsilon = [-Psi[:, :2], 0]``, Eqs. 5.4-5.5) and
+  landmark ones (``Upsilon = 0``) take a compact 6-float form; any other blocks a general
+  12-float one. Same R, perm and rank as the generic path to
   round-off (tests), any ``scipy.sparse`` H still goes through :func:`modified_householder_qr`.
   The whole loop of the block form runs compiled, in one call
   (:func:`activesense.cl._kernel.mhqr`: pivoting, the implicit trailing updates, R): at
@@ -48,6 +49,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -78,7 +80,7 @@ class QRInfo:
     recomputed: int
 
 
-def _check_matrix(H, name: str = "H"):
+def _check_matrix(H: Any, name: str = "H") -> tuple[int, int]:
     if not sp.issparse(H):
         raise TypeError(f"{name} must be a scipy.sparse matrix, got {type(H).__name__}")
     m, n = H.shape
@@ -89,7 +91,7 @@ def _check_matrix(H, name: str = "H"):
     return m, n
 
 
-def _default_tol(col_norm_max: float, m: int, n: int, tol) -> float:
+def _default_tol(col_norm_max: float, m: int, n: int, tol: float | None) -> float:
     if tol is None:
         return max(m, n) * _EPS * max(col_norm_max, 1.0)
     tol = float(tol)
@@ -98,7 +100,9 @@ def _default_tol(col_norm_max: float, m: int, n: int, tol) -> float:
     return tol
 
 
-def householder_qr(H, tol=None):
+def householder_qr(
+    H: sp.spmatrix | sp.sparray, tol: float | None = None
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.intp], int]:
     """Standard Householder QR with column pivoting, Algorithm 5.
 
     Parameters
@@ -167,7 +171,13 @@ def householder_qr(H, tol=None):
     return R, perm, rank
 
 
-def _recompute_dense(A, c, c_exact, k, tol2):
+def _recompute_dense(
+    A: npt.NDArray[np.float64],
+    c: npt.NDArray[np.float64],
+    c_exact: npt.NDArray[np.float64],
+    k: int,
+    tol2: float,
+) -> None:
     """Recompute downdated norms that lost accuracy (xLAQP2), dense trailing matrix."""
     ce = c_exact[k + 1 :]
     idx = np.flatnonzero((c[k + 1 :] <= _RECOMPUTE * ce) & (ce > tol2)) + (k + 1)
@@ -186,7 +196,7 @@ class _Kernels:
     path of ``cl_update`` is :func:`modified_householder_qr_blocks`, which has neither.)
     """
 
-    def __init__(self, H):
+    def __init__(self, H: sp.spmatrix | sp.sparray) -> None:
         Hr = sp.csr_matrix(H, dtype=float, copy=True)
         Hr.sum_duplicates()
         Hr.sort_indices()
@@ -194,25 +204,25 @@ class _Kernels:
         self.HrT = Hr.T  # CSC of H^T on the same arrays, formed once
         self.m, self.n = Hr.shape
 
-    def matvec(self, g):
+    def matvec(self, g: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """H g, shape (m,)."""
         return self.Hr @ g
 
-    def matvec_into(self, g, out):
+    def matvec_into(self, g: npt.NDArray[np.float64], out: npt.NDArray[np.float64]) -> None:
         """out += H g, in place (out of shape (m,))."""
         out += self.Hr @ g
 
-    def rmatvec(self, v):
+    def rmatvec(self, v: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """H^T v, shape (n,)."""
         return self.HrT @ v
 
     fused = False
 
-    def col_norms_sq(self):
+    def col_norms_sq(self) -> npt.NDArray[np.float64]:
         Hr = self.Hr
         return np.bincount(Hr.indices, weights=Hr.data * Hr.data, minlength=self.n).astype(float)
 
-    def top_dense(self, top):
+    def top_dense(self, top: int) -> npt.NDArray[np.float64]:
         return self.Hr[:top].toarray()
 
 
@@ -233,7 +243,9 @@ class PairBlocks:
         Number of columns of ``H`` (a multiple of 3).
     """
 
-    def __init__(self, a, b, A, B, n):
+    def __init__(
+        self, a: npt.ArrayLike, b: npt.ArrayLike, A: npt.ArrayLike, B: npt.ArrayLike, n: int
+    ) -> None:
         n = int(n)
         if n <= 0 or n % 3:
             raise ValueError(f"n must be a positive multiple of 3, got {n}")
@@ -259,10 +271,10 @@ class PairBlocks:
         self.W = W
 
     @property
-    def shape(self):
+    def shape(self) -> tuple[int, int]:
         return (2 * len(self.a), self.n)
 
-    def padded(self, rows):
+    def padded(self, rows: int) -> PairBlocks:
         """The same matrix with zero row pairs appended up to at least ``rows`` rows."""
         extra = max(0, -(-(rows - self.shape[0]) // 2))
         if not extra:
@@ -274,7 +286,9 @@ class PairBlocks:
         out.W = np.r_[self.W, np.zeros((extra, 12))]
         return out
 
-    def _coo(self, pairs=None):
+    def _coo(
+        self, pairs: int | None = None
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.intp], npt.NDArray[np.int64], int]:
         W = self.W if pairs is None else self.W[:pairs]
         a = self.a[: len(W)].astype(np.int64)
         b = self.b[: len(W)].astype(np.int64)
@@ -284,7 +298,7 @@ class PairBlocks:
         cols = np.tile(cols6, (1, 2)).reshape(-1)
         return W.reshape(-1), rows, cols, P
 
-    def tocsr(self):
+    def tocsr(self) -> sp.csr_matrix:
         """``H`` as a scipy.sparse CSR matrix (duplicates summed, zeros dropped)."""
         vals, rows, cols, P = self._coo()
         H = sp.csr_matrix((vals, (rows, cols)), shape=(2 * P, self.n))
@@ -292,7 +306,7 @@ class PairBlocks:
         H.eliminate_zeros()
         return H
 
-    def toarray(self):
+    def toarray(self) -> npt.NDArray[np.float64]:
         return self.tocsr().toarray()
 
 
@@ -301,7 +315,7 @@ class _BlockKernels:
 
     fused = True
 
-    def __init__(self, Hb):
+    def __init__(self, Hb: PairBlocks) -> None:
         from activesense.cl import _kernel  # numba: imported on first use
 
         self.k = _kernel
@@ -311,7 +325,7 @@ class _BlockKernels:
         self.gx = np.zeros(self.n + 3)  # g and the dummy robot of the landmark rows (zero)
         self.rel = self._relative_form()
 
-    def _relative_form(self):
+    def _relative_form(self) -> tuple[npt.NDArray[Any], ...] | None:
         """The compact arrays of :func:`~activesense.cl._kernel.fused_step_rel`, or None.
 
         Applies when every pair is a relative measurement (``B = [-A[:, :2], 0]`` exactly, as
@@ -323,7 +337,7 @@ class _BlockKernels:
         rel = np.all(B[:, :, 2] == 0.0, axis=1) & np.all(B[:, :, :2] == -A[:, :, :2], axis=(1, 2))
         if not np.all(lm | rel):
             return None
-        D = np.empty((len(W), 2, 3))
+        D: npt.NDArray[np.float64] = np.empty((len(W), 2, 3))  # reshaped to (P, 6) below
         D[:, :, :2] = -A[:, :, :2]
         D[:, :, 2] = A[:, :, 2]
         a3 = 3 * self.Hb.a.astype(np.int64)
@@ -345,27 +359,27 @@ class _BlockKernels:
             np.ascontiguousarray(D[order].reshape(-1)),
         )
 
-    def col_norms_sq(self):
+    def col_norms_sq(self) -> npt.NDArray[np.float64]:
         Hb = self.Hb
         return self.k.col_norms_sq(Hb.a, Hb.b, Hb.W, self.n)
 
-    def top_dense(self, top):
+    def top_dense(self, top: int) -> npt.NDArray[np.float64]:
         vals, rows, cols, _ = self.Hb._coo(-(-top // 2))
         out = np.zeros((2 * (-(-top // 2)), self.n))
         np.add.at(out, (rows, cols), vals)
         return out[:top]
 
-    def matvec(self, g):
+    def matvec(self, g: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         out = np.zeros(self.m)
         Hb = self.Hb
         self.k.matvec(Hb.a, Hb.b, Hb.W, g, out)
         return out
 
-    def row_dot(self, g, k):
+    def row_dot(self, g: npt.NDArray[np.float64], k: int) -> float:
         Hb = self.Hb
         return float(self.k.row_dot(Hb.a, Hb.b, Hb.W, g, k))
 
-    def fused_step(self, g, k, vk):
+    def fused_step(self, g: npt.NDArray[np.float64], k: int, vk: float) -> npt.NDArray[np.float64]:
         """``H^T v``, ``v`` zero above row ``k``, ``vk`` on it, ``(H g)`` below; (n,)."""
         if self.rel is not None:
             self.gx[: self.n] = g
@@ -468,7 +482,7 @@ def modified_householder_qr_blocks_info(
     return R, perm, int(rank), QRInfo(rank=int(rank), tol=float(tol_used), recomputed=recomputed)
 
 
-def _check_blocks(Hb, tol, block):
+def _check_blocks(Hb: PairBlocks, tol: float | None, block: int) -> tuple[int, int, int]:
     if not isinstance(Hb, PairBlocks):
         raise TypeError(f"Hb must be a PairBlocks, got {type(Hb).__name__}")
     m, n = Hb.shape
@@ -482,7 +496,9 @@ def _check_blocks(Hb, tol, block):
     return m, n, block
 
 
-def _mhqr_blocks_reference(Hb, tol=None, block=32):
+def _mhqr_blocks_reference(
+    Hb: PairBlocks, tol: float | None = None, block: int = 32
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.intp], int, QRInfo]:
     """:func:`modified_householder_qr_blocks_info` by the Python loop :func:`_mhqr` over the
     compiled per-step kernels (the implementation before the loop was compiled whole): the
     reference of the tests."""
@@ -490,7 +506,9 @@ def _mhqr_blocks_reference(Hb, tol=None, block=32):
     return _mhqr(_BlockKernels(Hb), m, n, tol, block)
 
 
-def _mhqr(K, m, n, tol, block):
+def _mhqr(
+    K: _Kernels | _BlockKernels, m: int, n: int, tol: float | None, block: int
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.intp], int, QRInfo]:
     """The loop of Algorithm 6 on either kernel set (CSR or 2 x 3 blocks)."""
     block = int(block)
     if block < 1:
@@ -516,7 +534,7 @@ def _mhqr(K, m, n, tol, block):
     recomputed = 0
     rank = 0
 
-    def flush(rows):
+    def flush(rows: int) -> None:
         nonlocal t, lo
         if t:
             G[:rows, lo:] -= Gp[:t, :rows].T @ Dp[:t, lo:]
@@ -538,9 +556,11 @@ def _mhqr(K, m, n, tol, block):
         # Line 8, Eq. (5.48): u = (h_l)_{-(l-1)} + H^1_{-(l-1)} gamma_l, rows k.. of H g.
         g_full[perm[:k]] = gamma
         g_full[perm[k]] = 1.0
-        if K.fused:  # u is formed inside the fused pass below; its first entry now
+        # isinstance rather than K.fused (the same test): it tells mypy which methods K has
+        if isinstance(K, _BlockKernels):  # u is formed inside the fused pass below; u1 now
             u1 = K.row_dot(g_full, k)
         else:
+            assert v_full is not None  # for mypy: allocated for the unfused kernels
             v_full[:] = 0.0
             K.matvec_into(g_full, v_full)  # H g; rows k.. are u
             g_full[perm[: k + 1]] = 0.0
@@ -557,10 +577,11 @@ def _mhqr(K, m, n, tol, block):
             break
         # Line 10, Eq. (5.51): [delta_1; delta_2] = beta H_{-(l-1)}^T v (v_full: zero above
         # row k, v1 at row k, u below).
-        if K.fused:  # one pass: u = H g (Eq. 5.48) and H^T v, v never stored
+        if isinstance(K, _BlockKernels):  # one pass: u = H g (Eq. 5.48) and H^T v, v unstored
             y = K.fused_step(g_full, k, v1)
             g_full[perm[: k + 1]] = 0.0
         else:
+            assert v_full is not None  # for mypy, as above
             v_full[:k] = 0.0
             v_full[k] = v1
             y = K.rmatvec(v_full)
@@ -606,7 +627,15 @@ def _mhqr(K, m, n, tol, block):
     return R, perm, rank, QRInfo(rank=rank, tol=tol, recomputed=recomputed)
 
 
-def _recompute_sparse(K, G, perm, c, c_exact, k, bad):
+def _recompute_sparse(
+    K: _Kernels | _BlockKernels,
+    G: npt.NDArray[np.float64],
+    perm: npt.NDArray[np.intp],
+    c: npt.NDArray[np.float64],
+    c_exact: npt.NDArray[np.float64],
+    k: int,
+    bad: npt.NDArray[np.intp],
+) -> int:
     """Exact norms of the trailing columns ``bad`` (xLAQP2's recomputation).
 
     The explicit column j of H^{(k)}_{2,2} is rows k+1.. of H [Gamma_j; e_j] (Eq. 5.47):

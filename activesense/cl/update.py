@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -58,7 +59,7 @@ from activesense.estimation.angles import wrap_angle
 METHODS = ("qr-modified", "qr-standard", "batch", "sequential", "information")
 
 
-def _check_noise(R, m, name):
+def _check_noise(R: npt.ArrayLike, m: int, name: str) -> npt.NDArray[np.float64]:
     R = np.asarray(R, dtype=float)
     if R.shape != (m, 2, 2) or not np.all(np.isfinite(R)):
         raise ValueError(f"{name} must be a finite ({m}, 2, 2) array, got shape {R.shape}")
@@ -88,7 +89,7 @@ class RelativeObservations:
     z: np.ndarray
     R: np.ndarray = field(repr=False)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         pairs = np.asarray(self.pairs)
         if pairs.size == 0:
             pairs = np.zeros((0, 2), dtype=np.int64)
@@ -134,7 +135,7 @@ class LandmarkObservations:
     z: np.ndarray
     R: np.ndarray = field(repr=False)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         robots = np.asarray(self.robots).reshape(-1)
         lms = np.asarray(self.landmarks).reshape(-1)
         for name, a in (("robots", robots), ("landmarks", lms)):
@@ -183,9 +184,22 @@ class CLUpdateResult:
     rank: int
 
 
-def _blocks_and_cols(poses, rel, lm, landmarks):
+def _blocks_and_cols(
+    poses: npt.NDArray[np.float64],
+    rel: RelativeObservations | None,
+    lm: LandmarkObservations | None,
+    landmarks: Any,  # (L, 2) float ndarray when lm has measurements (cl_update checks it)
+) -> tuple[
+    npt.NDArray[np.float64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+]:
     """Dense 2 x 6 Jacobian blocks and the 6 state columns each touches, per measurement."""
-    blocks, cols, resid, noise = [], [], [], []
+    blocks: list[npt.NDArray[np.float64]] = []
+    cols: list[npt.NDArray[np.int64]] = []
+    resid: list[npt.NDArray[np.float64]] = []
+    noise: list[npt.NDArray[np.float64]] = []
     if rel is not None and len(rel):
         Psi, Ups = relative_blocks(poses, rel.pairs)
         a, b = rel.pairs[:, 0], rel.pairs[:, 1]
@@ -370,14 +384,21 @@ def cl_update(
     return CLUpdateResult(wrap_states(x_new), P_new, nis, accepted, int(rank))
 
 
-def _c(a):
+def _c(a: npt.NDArray[Any]) -> npt.NDArray[np.float64]:
     """``a`` as a writable C-contiguous float64 array (one compiled signature of the kernels)."""
     if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
         return a
     return np.array(a, dtype=np.float64, order="C")
 
 
-def _qr_modified(x, P, rel, lm, landmarks, gate_prob):
+def _qr_modified(
+    x: npt.NDArray[np.float64],
+    P: npt.NDArray[np.float64],
+    rel: RelativeObservations | None,
+    lm: LandmarkObservations | None,
+    landmarks: Any,  # (L, 2) float ndarray when lm has measurements (cl_update checks it)
+    gate_prob: float | None,
+) -> CLUpdateResult | None:
     """``method="qr-modified"`` with the measurement side and Algorithm 6 compiled.
 
     The same computation as the general path below (which the tests hold it to): blocks,
@@ -394,15 +415,21 @@ def _qr_modified(x, P, rel, lm, landmarks, gate_prob):
     M = n_rel + n_lm
     if M == 0:
         return CLUpdateResult(x.copy(), P.copy(), np.zeros(0), np.zeros(0, bool), 0)
-    if n_lm:
-        obs = np.concatenate([rel.pairs[:, 0], lm.robots]) if n_rel else lm.robots
-        tgt = np.concatenate([rel.pairs[:, 1], lm.robots]) if n_rel else lm.robots
-        z = np.concatenate([rel.z, lm.z]) if n_rel else lm.z
-        Rn = np.concatenate([rel.R, lm.R]) if n_rel else lm.R
+    # the tests on rel / lm name them (not only n_rel / n_lm) so that mypy sees them not None
+    if lm is not None and n_lm:
+        if rel is not None and n_rel:
+            obs = np.concatenate([rel.pairs[:, 0], lm.robots])
+            tgt = np.concatenate([rel.pairs[:, 1], lm.robots])
+            z = np.concatenate([rel.z, lm.z])
+            Rn = np.concatenate([rel.R, lm.R])
+        else:
+            obs, tgt, z, Rn = lm.robots, lm.robots, lm.z, lm.R
         lm_pos = _c(landmarks[lm.landmarks])
-    else:
+    elif rel is not None:  # M > 0 and no landmark measurement: all are relative
         obs, tgt, z, Rn = rel.pairs[:, 0], rel.pairs[:, 1], rel.z, rel.R
         lm_pos = _NO_LANDMARKS
+    else:  # not reached: M > 0 needs rel or lm
+        raise AssertionError(f"{M} measurements with neither rel nor lm")
     thr = np.inf if gate_prob is None else _chi2_threshold(float(gate_prob))
     Pc = _c(P)
     ok, nis, accepted, a, b, W, rw, Htr = _kernel.cl_whiten(
@@ -433,7 +460,7 @@ def _qr_modified(x, P, rel, lm, landmarks, gate_prob):
 _NO_LANDMARKS = np.zeros((0, 2))
 
 
-def _i64(a):
+def _i64(a: npt.NDArray[Any]) -> npt.NDArray[np.int64]:
     return a if a.dtype == np.int64 and a.flags.c_contiguous else np.ascontiguousarray(a, np.int64)
 
 
@@ -444,7 +471,13 @@ def _chi2_threshold(prob: float) -> float:
     return -2.0 * math.log1p(-prob)
 
 
-def _sequential(x, P, Bw, cols, rw):
+def _sequential(
+    x: npt.NDArray[np.float64],
+    P: npt.NDArray[np.float64],
+    Bw: npt.NDArray[np.float64],
+    cols: npt.NDArray[np.int64],
+    rw: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Sequential EKF over whitened 2-D measurements at a fixed linearization point."""
     x_prior = x
     x = x.copy()
