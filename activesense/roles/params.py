@@ -24,13 +24,13 @@ if TYPE_CHECKING:
     from activesense.runtime.scenario import Scenario
 
 
-def _frozen(a) -> np.ndarray:
+def _frozen(a: npt.ArrayLike) -> np.ndarray:
     # a new float array, shared read-only by convention: not flagged so, for a read-only
     # array is another type to numba's kernels (another compiled specialization)
     return np.array(a, dtype=float)
 
 
-def _check_positive(owner, **values) -> None:
+def _check_positive(owner: str, **values: float) -> None:
     for name, v in values.items():
         if not v > 0:
             raise ValueError(f"{owner}.{name} must be positive, got {v!r}")
@@ -113,12 +113,12 @@ class SimParams:
     target_sigma0: np.ndarray  #: (4,) its initial error std
     target: TargetModel | None  #: its motion (None: no target)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _check_positive("SimParams", count=self.count, dt=self.dt, ticks=self.ticks)
 
     @staticmethod
     @functools.lru_cache(maxsize=32)
-    def from_scenario(scn) -> SimParams:
+    def from_scenario(scn: Scenario) -> SimParams:
         r, t = scn.robots, scn.target
         return SimParams(
             count=r.count,
@@ -153,7 +153,7 @@ class RobotParams:
 
     @staticmethod
     @functools.lru_cache(maxsize=32)
-    def from_scenario(scn) -> RobotParams:
+    def from_scenario(scn: Scenario) -> RobotParams:
         r = scn.robots
         return RobotParams(
             spawn=spawn_poses(scn),
@@ -175,7 +175,7 @@ class RingParams:
     max_sweeps: int  #: sweeps at most
     rtol: float  #: relative objective change that stops the ring
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _check_positive("RingParams", max_sweeps=self.max_sweeps)
 
     def sensors_in(self, order: Iterable[int]) -> list[Sensor]:
@@ -184,7 +184,7 @@ class RingParams:
 
     @staticmethod
     @functools.lru_cache(maxsize=32)
-    def from_scenario(scn) -> RingParams:
+    def from_scenario(scn: Scenario) -> RingParams:
         from activesense.roles.strategies import strategy_class
 
         sensors = sensors_of(scn)
@@ -221,12 +221,12 @@ class FusionParams:
     target: TargetModel | None  #: its motion
     ring: RingParams  #: the ring set up at each step
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _check_positive("FusionParams", count=self.count)
 
     @staticmethod
     @functools.lru_cache(maxsize=32)
-    def from_scenario(scn) -> FusionParams:
+    def from_scenario(scn: Scenario) -> FusionParams:
         t = scn.target
         x0 = np.asarray(t.x0, dtype=float).copy()
         if t.model == "static":

@@ -13,12 +13,17 @@ Dissertation (shared/seed/), Chapter 3 (Algorithm 2, Eqs. 3.26, 3.81-3.82).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from activesense.roles.params import RingParams
 from activesense.tracking import conditional as cond
+
+if TYPE_CHECKING:  # roles.fusion imports this module
+    from activesense.roles.fusion import FusionOutput
 
 
 @dataclass(frozen=True)
@@ -35,7 +40,7 @@ class Turn:
     done: bool
 
 
-def _weights(p: RingParams, order):
+def _weights(p: RingParams, order: Sequence[int]) -> tuple[list[float], list[float]] | None:
     """(a, b) of the robots ``order`` (None: an id outside the ring's robots)."""
     a_id, b_id = p.info_d, p.info_theta
     if not all(0 <= j < len(a_id) for j in order):
@@ -43,7 +48,9 @@ def _weights(p: RingParams, order):
     return [a_id[j] for j in order], [b_id[j] for j in order]
 
 
-def objective(p: RingParams, P_pred: np.ndarray, ss: np.ndarray, order=None) -> float:
+def objective(
+    p: RingParams, P_pred: np.ndarray, ss: np.ndarray, order: Iterable[int] | None = None
+) -> float:
     """Trace of the posterior position covariance with relative positions ``ss`` of the ring's
     robots ``order`` (robot ids; default every member), Eq. (3.26)."""
     order = list(p.members) if order is None else [int(j) for j in order]
@@ -62,9 +69,9 @@ def turn(
     cs: np.ndarray,
     ss: np.ndarray,
     t: int,
-    evaluate=True,
-    order=None,
-):
+    evaluate: bool = True,
+    order: Iterable[int] | None = None,
+) -> tuple[np.ndarray, np.ndarray, float | None]:
     """Turn t of the ring: robot order[t] solves Eq. (3.81) on P_i of Eq. (3.82).
 
     Parameters
@@ -123,7 +130,7 @@ def done(p: RingParams, sweep: int, t: int, m: int, prev_obj: float, obj: float)
     return bool(gsr_converged(prev_obj, obj, p.rtol))
 
 
-def setup(p: RingParams, out, present):
+def setup(p: RingParams, out: FusionOutput, present: Iterable[int]) -> FusionOutput:
     """``out`` (a :class:`~activesense.roles.fusion.FusionOutput`) with the ring restricted
     to the robots ``present`` (ids; those the fusion center heard from and sees alive), in
     ring order: order, c_i and the initial objective."""
@@ -137,7 +144,7 @@ def setup(p: RingParams, out, present):
     return dataclasses.replace(out, order=new_order, cs=cs, objective0=obj0)
 
 
-def step(p: RingParams, out, last: Turn | None) -> Turn:
+def step(p: RingParams, out: FusionOutput, last: Turn | None) -> Turn:
     """The turn that follows ``last`` (None: the first turn of the step) on the fusion
     output ``out``."""
     m = len(out.order)
@@ -148,14 +155,15 @@ def step(p: RingParams, out, last: Turn | None) -> Turn:
     else:
         sweep, t, ss, prev = last.sweep, last.turn + 1, last.ss, last.prev_objective
     last_turn = t == m - 1
-    s, ss, obj = turn(p, out.P_pred, out.cs, ss, t, last_turn, out.order)
-    if not last_turn:
-        obj = prev  # evaluated once per sweep, at its end (all the stop rule needs)
+    s, ss, evaluated = turn(p, out.P_pred, out.cs, ss, t, last_turn, out.order)
+    # evaluated once per sweep, at its end (all the stop rule needs): None on the other turns
+    # (the test on None, not on last_turn, is the same one and tells mypy obj is a float)
+    obj = prev if evaluated is None else evaluated
     stop = done(p, sweep, t, m, prev, obj)
     return Turn(int(out.order[t]), sweep, t, s, ss, obj, prev, stop)
 
 
-def run(p: RingParams, out) -> list[Turn]:
+def run(p: RingParams, out: FusionOutput) -> list[Turn]:
     """The whole ring of one step, in one process (the in-process reference)."""
     turns: list[Turn] = []
     if len(out.order) == 0:
@@ -168,7 +176,7 @@ def run(p: RingParams, out) -> list[Turn]:
             return turns
 
 
-def final_proposal(turns: list[Turn], order, i: int):
+def final_proposal(turns: list[Turn], order: Iterable[int], i: int) -> np.ndarray | None:
     """Robot i's final proposal s_i of a played ring (None: not in it, or no ring)."""
     order = [int(j) for j in order]
     if not turns or i not in order:

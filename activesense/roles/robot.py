@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from activesense.roles.params import RobotParams
 
@@ -29,7 +30,9 @@ def init(p: RobotParams, i: int) -> OwnFilter:
     return OwnFilter(p.spawn[i].copy(), p.P0.copy(), np.eye(3))
 
 
-def propagate(p: RobotParams, filt: OwnFilter, v, omega, dt) -> OwnFilter:
+def propagate(
+    p: RobotParams, filt: OwnFilter, v: npt.ArrayLike, omega: npt.ArrayLike, dt: npt.ArrayLike
+) -> OwnFilter:
     """One EKF propagation per odometry tick (the odometry's own rate), Chapter 5."""
     from activesense.cl.motion import propagate_robot_ticks
 

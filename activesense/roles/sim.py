@@ -1,5 +1,5 @@
 """The simulator's step: ground truth, odometry and measurements (step 1 and the end of a step
-k, ARCHITECTURE.md "Processes of one session"), and a recorded run played in its place.
+k, docs/architecture.md "Processes of one session"), and a recorded run played in its place.
 
 Randomness is the sim's alone: one ``numpy.random.Generator``, drawn in robot-id order, never
 in message-arrival order. Pure functions: state in, new state out.
@@ -23,6 +23,7 @@ from activesense.estimation.angles import wrap_angle, wrap_scalar
 from activesense.roles.params import SimParams
 
 if TYPE_CHECKING:
+    from activesense.datasets.mrclam import AlignedRun
     from activesense.runtime.scenario import Scenario
 
 
@@ -166,10 +167,10 @@ def recording_of(scn: Scenario) -> Any:
     return load_recording(scn.dataset, scn.robots.count, scn.dt, scn.steps)
 
 
-def recorded_sensing(run, k: int, n: int) -> list[Sensing]:
+def recorded_sensing(run: AlignedRun, k: int, n: int) -> list[Sensing]:
     """What each robot's hardware delivered over step k of a recorded run (odometry pieces,
     robot and landmark measurements); nothing at k = 0, where the filters start."""
-    out = []
+    out: list[Sensing] = []
     for i in range(n):
         seg = run.segments[k][i] if k else np.zeros((0, 3))
         rel = run.rel[k] if k else np.zeros((0, 4))
@@ -189,6 +190,6 @@ def recorded_sensing(run, k: int, n: int) -> list[Sensing]:
     return out
 
 
-def recorded_world(run, k: int) -> World:
+def recorded_world(run: AlignedRun, k: int) -> World:
     """Ground truth at step k (robots outside their ground-truth span left out: NaN rows)."""
     return World(k, run.truth[k], np.zeros(0))

@@ -26,6 +26,7 @@ import numpy.typing as npt
 from activesense.estimation import planar
 
 if TYPE_CHECKING:
+    from activesense.formation.follower import FollowerNoise
     from activesense.roles.fusion import FusionOutput
     from activesense.runtime.scenario import Scenario
 
@@ -118,7 +119,7 @@ class Multistep(Strategy):
 
     name: ClassVar[str] = "multistep"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.horizon < 1:
             raise ValueError(f"Multistep.horizon must be >= 1, got {self.horizon!r}")
 
@@ -230,7 +231,7 @@ class Formation(Strategy):
             2.0 * np.diag(np.square(r.pose_sigma0)),
         )
 
-    def _noise(self):
+    def _noise(self) -> FollowerNoise:
         from activesense.formation.follower import FollowerNoise
 
         return FollowerNoise(sigma_v=self.sigma_v, sigma_w=self.sigma_omega)

@@ -64,22 +64,6 @@ def _functions() -> Iterator[tuple[str, Callable[..., Any]]]:
 
 FUNCTIONS = dict(_functions())
 
-#: not annotated yet (the rest of the typing issue): this list may only shrink; a name
-#: annotated since fails test_not_yet_annotated_is_current until it is taken off
-NOT_YET = frozenset(
-    {
-        "activesense.roles.ring.final_proposal",
-        "activesense.roles.ring.objective",
-        "activesense.roles.ring.run",
-        "activesense.roles.ring.setup",
-        "activesense.roles.ring.step",
-        "activesense.roles.ring.turn",
-        "activesense.roles.robot.propagate",
-        "activesense.roles.sim.recorded_sensing",
-        "activesense.roles.sim.recorded_world",
-    }
-)
-
 
 def _missing(fn: Callable[..., Any]) -> list[str]:
     fn = inspect.unwrap(fn)  # functools.lru_cache and wraps keep the original here
@@ -99,15 +83,7 @@ def test_there_are_functions_to_check() -> None:
     assert "activesense.roles.fusion.step" in FUNCTIONS
 
 
-@pytest.mark.parametrize("name", sorted(set(FUNCTIONS) - NOT_YET))
+@pytest.mark.parametrize("name", sorted(FUNCTIONS))
 def test_public_function_is_annotated(name: str) -> None:
     missing = _missing(FUNCTIONS[name])
     assert not missing, f"{name}: no annotation for {', '.join(missing)}"
-
-
-def test_not_yet_annotated_is_current() -> None:
-    """Every name of NOT_YET exists and still lacks an annotation (so the list shrinks)."""
-    gone = sorted(NOT_YET - set(FUNCTIONS))
-    done = sorted(n for n in NOT_YET & set(FUNCTIONS) if not _missing(FUNCTIONS[n]))
-    assert not gone, f"no longer public functions: {gone}"
-    assert not done, f"annotated now, take them off NOT_YET: {done}"
