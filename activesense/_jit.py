@@ -11,9 +11,10 @@ dependencies' sources in the function's qualified name, which numba puts in the 
 cache files: changed dependencies give new cache files (the kernel recompiles once), unchanged
 ones the same files (loaded as before). The kernel's own file needs no tag (numba's stamp).
 
-Dependency note: ARCHITECTURE.md lets the numerical packages import only numpy, scipy and the
-standard library; numba is the documented deviation (pure computation, no I/O but its cache).
-Modules importing this one are imported on first use, never by ``import activesense.<pkg>``.
+Dependency note: the dependency rule of docs/architecture.md lets the numerical packages import
+numpy, scipy, the standard library and, for their compiled kernels only, numba (pure
+computation, no I/O but its cache). Modules importing this one are imported on first use, never
+by ``import activesense.<pkg>``.
 """
 
 from __future__ import annotations

@@ -19,13 +19,14 @@ reference), and so is the measurement side of the QR-compressed update (:func:`c
 blocks, residuals, NIS, gate, whitening), so that ``cl_update(method="qr-modified")`` at the
 team sizes of the runtime (N = 3..20) is a handful of calls instead of a few hundred.
 
-Dependency note (documented deviation, shared with ``tracking/_kernel.py`` and
-``formation/_kernel.py``): ARCHITECTURE.md lets the numerical packages import only numpy, scipy
-and the standard library. numba is pure computation (no I/O, no clocks, no messaging); its only
-side effect is the on-disk cache of compiled machine code (``cache=True``, in ``__pycache__``
-beside this file; :func:`activesense._jit.kernel` keys it on ``estimation/angles.py`` too,
-whose ``wrap_scalar`` is compiled in). All arithmetic is float64, no ``fastmath``: the results
-agree with the generic CSR path to round-off (only the summation order differs).
+Dependency note (shared with ``tracking/_kernel.py`` and ``formation/_kernel.py``): the
+dependency rule of docs/architecture.md lets the numerical packages import numpy, scipy, the
+standard library and, for their compiled kernels only, numba. numba is pure computation (no
+I/O, no clocks, no messaging); its only side effect is the on-disk cache of compiled machine
+code (``cache=True``, in ``__pycache__`` beside this file; :func:`activesense._jit.kernel` keys
+it on ``estimation/angles.py`` too, whose ``wrap_scalar`` is compiled in). All arithmetic is
+float64, no ``fastmath``: the results agree with the generic CSR path to round-off (only the
+summation order differs).
 
 References
 ----------

@@ -43,13 +43,13 @@
   identically zero (f stationary on the circle: 64 points of the circle stand for all), a
   vanishing objective (P = 0, reported by the caller as the same ValueError).
 
-Dependency note (documented deviation): ARCHITECTURE.md lets the numerical packages import
-only numpy, scipy and the standard library. numba is the deviation, shared with
-``tracking/_kernel.py``: it is pure computation (no I/O, no clocks, no messaging); its only
-side effect is the on-disk cache of compiled machine code (``cache=True``, in ``__pycache__``
-beside this file), which spares later processes the compilation (seconds, once per machine
-and source version). numba keys that cache on this file only; the kernels here are compiled
-with :func:`activesense._jit.kernel`, which adds the hash of ``_coeffs.py`` (and of
+Dependency note: the dependency rule of docs/architecture.md lets the numerical packages import
+numpy, scipy, the standard library and, for their compiled kernels only, numba (as
+``tracking/_kernel.py`` does): it is pure computation (no I/O, no clocks, no messaging); its
+only side effect is the on-disk cache of compiled machine code (``cache=True``, in
+``__pycache__`` beside this file), which spares later processes the compilation (seconds, once
+per machine and source version). numba keys that cache on this file only; the kernels here are
+compiled with :func:`activesense._jit.kernel`, which adds the hash of ``_coeffs.py`` (and of
 ``activesense/_poly.py``, ``estimation/bernstein.py``) to the cache files' names, so a
 regenerated ``_coeffs.py`` recompiles them instead of loading a stale cache.
 

@@ -41,12 +41,12 @@ reference); evaluating the stationarity numerator directly along the circle woul
 With rho > 0 (the experiments: rho = 2 m, r = 1.2 m) Case I has ||c|| - r >= rho and this
 does not arise. Obstacles (Section 3.5.6) stay on the numpy path.
 
-Dependency note: ARCHITECTURE.md lets the numerical packages import only numpy, scipy and the
-standard library. numba is the documented deviation: it is pure computation (no I/O, no
-clocks, no messaging); its only side effect is the on-disk cache of compiled machine code
-(``cache=True``, in ``__pycache__`` beside this file), which spares later processes the
-compilation (about 10 s of CPU, once per machine and source version; loading the cache
-takes about 0.5 s, numba's import included). The kernels are compiled with
+Dependency note: the dependency rule of docs/architecture.md lets the numerical packages import
+numpy, scipy, the standard library and, for their compiled kernels only, numba: it is pure
+computation (no I/O, no clocks, no messaging); its only side effect is the on-disk cache of
+compiled machine code (``cache=True``, in ``__pycache__`` beside this file), which spares later
+processes the compilation (about 10 s of CPU, once per machine and source version; loading the
+cache takes about 0.5 s, numba's import included). The kernels are compiled with
 :func:`activesense._jit.kernel`, whose cache key also follows ``activesense/_poly.py`` (the
 shared root refinement), ``estimation/bernstein.py`` and ``stationary.py`` (constants compiled
 in). This module is imported on first use, not by ``import activesense.tracking``.
