@@ -64,95 +64,6 @@ def _functions() -> Iterator[tuple[str, Callable[..., Any]]]:
 
 FUNCTIONS = dict(_functions())
 
-#: not annotated yet (the rest of the typing issue): this list may only shrink; a name
-#: annotated since fails test_not_yet_annotated_is_current until it is taken off
-NOT_YET = frozenset(
-    {
-        "activesense.cl.measurement.all_pairs",
-        "activesense.cl.measurement.jacobian",
-        "activesense.cl.measurement.jacobian_blocks",
-        "activesense.cl.measurement.landmark_blocks",
-        "activesense.cl.measurement.landmark_jacobian",
-        "activesense.cl.measurement.landmark_predict",
-        "activesense.cl.measurement.relative_blocks",
-        "activesense.cl.measurement.relative_predict",
-        "activesense.cl.motion.pose_jacobians",
-        "activesense.cl.motion.propagate_joint",
-        "activesense.cl.motion.propagate_pose",
-        "activesense.cl.motion.propagate_robot",
-        "activesense.cl.observations.landmark_observations",
-        "activesense.cl.observations.relative_observations",
-        "activesense.cl.qr.PairBlocks.padded",
-        "activesense.cl.qr.PairBlocks.toarray",
-        "activesense.cl.qr.PairBlocks.tocsr",
-        "activesense.cl.qr.householder_qr",
-        "activesense.formation.follower.apply_command",
-        "activesense.formation.follower.bearing",
-        "activesense.formation.follower.bearing_jacobian",
-        "activesense.formation.follower.motion",
-        "activesense.formation.follower.motion_jacobians",
-        "activesense.formation.follower.predict",
-        "activesense.formation.follower.rotate_then_translate",
-        "activesense.formation.follower.update",
-        "activesense.formation.problem.objective",
-        "activesense.formation.problem.objective_polar",
-        "activesense.formation.problem.polar_coefficients",
-        "activesense.formation.problem.posterior_weighted_trace",
-        "activesense.formation.problem.weighted_trace",
-        "activesense.formation.solvers.active_polynomial",
-        "activesense.formation.solvers.crm",
-        "activesense.formation.solvers.disk_grid",
-        "activesense.formation.solvers.gbs",
-        "activesense.formation.solvers.inactive_polynomial",
-        "activesense.formation.solvers.mme",
-        "activesense.formation.solvers.mtf",
-        "activesense.formation.solvers.stationarity",
-        "activesense.roles.ring.final_proposal",
-        "activesense.roles.ring.objective",
-        "activesense.roles.ring.run",
-        "activesense.roles.ring.setup",
-        "activesense.roles.ring.step",
-        "activesense.roles.ring.turn",
-        "activesense.roles.robot.propagate",
-        "activesense.roles.sim.recorded_sensing",
-        "activesense.roles.sim.recorded_world",
-        "activesense.tracking.conditional.best_response_scalar",
-        "activesense.tracking.conditional.conditional_prior_adj",
-        "activesense.tracking.conditional.objective_scalar",
-        "activesense.tracking.geometry.project_feasible",
-        "activesense.tracking.geometry.theta_arcs",
-        "activesense.tracking.geometry.theta_grid",
-        "activesense.tracking.geometry.theta_random",
-        "activesense.tracking.information.check_prior_cov",
-        "activesense.tracking.information.conditional_prior",
-        "activesense.tracking.information.information",
-        "activesense.tracking.information.objective",
-        "activesense.tracking.information.objective_gradient",
-        "activesense.tracking.information.posterior_cov",
-        "activesense.tracking.information.sensor_weights",
-        "activesense.tracking.multi.gbes",
-        "activesense.tracking.multi.gdc",
-        "activesense.tracking.multi.gsr_converged",
-        "activesense.tracking.multi.random_motion",
-        "activesense.tracking.multistep.feasible_arc",
-        "activesense.tracking.multistep.grid_search",
-        "activesense.tracking.multistep.inflated_variances",
-        "activesense.tracking.multistep.objective",
-        "activesense.tracking.multistep.one_step",
-        "activesense.tracking.multistep.plan",
-        "activesense.tracking.multistep.plan_report",
-        "activesense.tracking.multistep.predict_horizon",
-        "activesense.tracking.multistep.single_step",
-        "activesense.tracking.single.case_of",
-        "activesense.tracking.single.nearest_feasible",
-        "activesense.tracking.stationary.circle_critical_points",
-        "activesense.tracking.stationary.critical_points_on_circle",
-        "activesense.tracking.stationary.laurent_numerator",
-        "activesense.tracking.stationary.objective_at",
-        "activesense.tracking.stationary.objective_lemma7",
-    }
-)
-
 
 def _missing(fn: Callable[..., Any]) -> list[str]:
     fn = inspect.unwrap(fn)  # functools.lru_cache and wraps keep the original here
@@ -172,15 +83,7 @@ def test_there_are_functions_to_check() -> None:
     assert "activesense.roles.fusion.step" in FUNCTIONS
 
 
-@pytest.mark.parametrize("name", sorted(set(FUNCTIONS) - NOT_YET))
+@pytest.mark.parametrize("name", sorted(FUNCTIONS))
 def test_public_function_is_annotated(name: str) -> None:
     missing = _missing(FUNCTIONS[name])
     assert not missing, f"{name}: no annotation for {', '.join(missing)}"
-
-
-def test_not_yet_annotated_is_current() -> None:
-    """Every name of NOT_YET exists and still lacks an annotation (so the list shrinks)."""
-    gone = sorted(NOT_YET - set(FUNCTIONS))
-    done = sorted(n for n in NOT_YET & set(FUNCTIONS) if not _missing(FUNCTIONS[n]))
-    assert not gone, f"no longer public functions: {gone}"
-    assert not done, f"annotated now, take them off NOT_YET: {done}"
