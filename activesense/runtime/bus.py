@@ -14,7 +14,7 @@ client of it and every sample goes through it.
 Received samples are handed from Zenoh's thread to the process's own thread through an
 :class:`Inbox` (a queue); every wait on it has a deadline. Sessions are opened with ``with``
 (:class:`Bus` is a context manager) so that the Python callbacks are undeclared at exit (a
-process with a declared callback hangs at exit otherwise, ARCHITECTURE.md "Zenoh").
+process with a declared callback hangs at exit otherwise, docs/architecture.md, "Zenoh").
 
 A secure session (``credentials``: the folder of :func:`activesense.runtime.security.prepare`)
 has the router listen on ``tls/127.0.0.1:<port>`` only, with mutual TLS, user/password

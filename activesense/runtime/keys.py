@@ -2,7 +2,7 @@
 
 Data: ``activesense/<session>/<role>/<id>/<stream>``; liveliness:
 ``activesense/<session>/alive/<role>/<id>/<instance>`` (the instance id makes a restart visible
-to watchers, ARCHITECTURE.md "Zenoh").
+to watchers, docs/architecture.md, "Zenoh").
 
 Roles: ``hw`` (what a robot's hardware publishes: the sim or a driver), ``robot``, ``fusion``,
 ``sim``, ``recorder``.

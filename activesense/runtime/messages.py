@@ -21,7 +21,7 @@ checks (covariances symmetric positive definite, ranges, durations and counts no
 robot and landmark ids of the session). Stale, future and duplicate messages relative to a
 process's current step are the :class:`~activesense.runtime.mailbox.Mailbox`'s to reject.
 
-References: ARCHITECTURE.md, "Messages and logs".
+References: docs/architecture.md and docs/runtime.md.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""The numerical packages import only numpy, scipy and the standard library (ARCHITECTURE.md)."""
+"""The layers import only the layers below them, the library never the application, and the
+numerical packages only numpy, scipy, numba and the standard library (docs/architecture.md)."""
 
 import json
 import subprocess
