@@ -131,6 +131,7 @@ def test_a_killed_robot_is_noticed_within_1s_and_the_session_goes_on(tmp_path):
     summ = s.summary()
     assert summ["steps"] == K
     left = _left_time(summ["membership"], 1)
+    print(f"\nrobot 1 SIGKILL: dropped by the session {(left - t_kill) / 1e6:.0f} ms after")
     assert 0 < (left - t_kill) / 1e9 < 1.0, (left - t_kill) / 1e9
     t = s.wire()
     k_left = next(e["step"] for e in summ["membership"] if e["event"] == "left")
