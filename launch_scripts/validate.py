@@ -387,9 +387,11 @@ class Parser(argparse.ArgumentParser):
         return self._kept(super().add_mutually_exclusive_group(**kwargs))
 
 
-def check(parser: Parser, args: argparse.Namespace) -> None:
+def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """Check every flag of ``args`` (parsed by ``parser``, the command's own parser, a
     :class:`Parser`) by the rules of this module; FlagError on the first bad one."""
+    if not isinstance(parser, Parser):  # a parser that did not keep its flags checks nothing
+        raise TypeError(f"validate.check needs a validate.Parser, got {type(parser).__name__}")
     command = command_name(args)
     for action in parser.flags:  # the parser's own flags, in their order
         value = getattr(args, action.dest, None)
