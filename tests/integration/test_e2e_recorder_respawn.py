@@ -228,7 +228,9 @@ def test_replay_reads_the_folder_and_replays_the_steps_before_the_gap(killed, tm
     # the first step the replay cannot play (a step at the gap's edge may have lost a robot's
     # report or command, which the replay does not need, and still be played)
     first = min(k for k in range(K) if any(c[(s, k)] == 0 for s in REPLAY_STREAMS))
-    assert first <= min(_gap(out))
+    # ... which is a step of the gap (every step outside it is whole), not necessarily its
+    # first: the gap's first step may have lost only what the replay does not need
+    assert first in _gap(out), (first, sorted(_gap(out)))
     r = run_cli("replay", out, "--out", tmp_path / "replay", "--json", "--check", timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(r.stdout)
