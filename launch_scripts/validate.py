@@ -61,7 +61,7 @@ POSITIVE_REALS = frozenset(
     }
 )  # fmt: skip
 #: reals >= 0
-NONNEGATIVE_REALS = frozenset({"rate", "tol", "start"})
+NONNEGATIVE_REALS = frozenset({"rate", "tol", "start", "rho_sigmas"})
 #: reals in (0, 1)
 PROBABILITIES = frozenset({"gate"})
 

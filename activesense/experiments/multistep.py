@@ -10,18 +10,30 @@ update. All strategies of one trial see the same initial sensor position, target
 and noise draws (common random numbers); every (q, K) row of Tables 4.1-4.2 has its own trials,
 as the dissertation's OSA column (which does not depend on K) shows its did.
 
-Strategies: ``GSR`` (:func:`activesense.tracking.multistep.plan`, Algorithm 4), ``GBES``
-(:func:`activesense.tracking.multistep.grid_search`) and ``OSA``
+Strategies: ``GSR`` (:func:`activesense.tracking.multistep.plan`, Algorithm 4 from one start:
+the previous time step's plan shifted by one step, :func:`~activesense.tracking.multistep.
+shift_plan`; at the first step Algorithm 4's p_k = c_bar_0), ``GSR-multistart`` (the same plus
+``gsr_starts - 1`` turned starts, the best kept; a named variant, not in the tables by
+default), ``GBES`` (:func:`activesense.tracking.multistep.grid_search`) and ``OSA``
 (:func:`activesense.tracking.multistep.one_step`, Chapter 3's exact solver, no inflation).
 
-Assumptions where the dissertation is silent (the same as the Chapter 3 experiment's):
-P(0|0) = diag(4, 4, 100, 100); the start circle is centred at [12, 16] (20 m from the target);
-the sensor's own position is known exactly and it reaches the commanded position; GBES moves
-on a polar grid of 1 + 16 x 2 moves per step.
+The start circle: "a circle of radius 5 m, at a distance of about 20 m from the target's initial
+position" (Section 4.5.1) leaves the direction open; Figure 4.9's axes (GSR: x in [-40, 0],
+y in [0, 30]; OSA: x in [-35, 5], y in [-5, 30]) hold the sensor's whole trajectory, start
+included, so the centre lies ahead of the target: 20 m along its initial velocity [-8, 6],
+(-16, 12) (:func:`start_circle_centre`). The experiment prints and records the check.
+
+Deviation (documented in :func:`activesense.tracking.multistep.min_distances`): every strategy
+keeps rho + 3 sigma of the predicted position from the predicted target (``rho_sigmas`` = 3)
+instead of rho from the estimate (Eq. 4.14): the same settings for every cell.
+
+Assumptions where the dissertation is silent: P(0|0) = diag(4, 4, 100, 100) (as the Chapter 3
+experiment); the sensor's own position is known exactly and it reaches the commanded position;
+GBES moves on a polar grid of 1 + 16 x 2 moves per step.
 
 References
 ----------
-Dissertation, Chapter 4, Section 4.5 (Tables 4.1-4.2, Figures 4.3-4.8).
+Dissertation, Chapter 4, Section 4.5 (Tables 4.1-4.2, Figures 4.3-4.9).
 """
 
 from __future__ import annotations
@@ -44,7 +56,47 @@ from activesense.estimation.measurement import (
 from activesense.estimation.target import cv_model
 from activesense.tracking import multistep as ms
 
-METHODS = ("GBES", "GSR", "OSA")
+METHODS = ("GBES", "GSR", "GSR-multistart", "OSA")
+
+#: Figure 4.9's axis ranges [m]: method -> ((x_min, x_max), (y_min, y_max)).
+FIGURE_4_9_AXES = {"GSR": ((-40.0, 0.0), (0.0, 30.0)), "OSA": ((-35.0, 5.0), (-5.0, 30.0))}
+
+
+def start_circle_centre(x0: ArrayLike, distance: float = 20.0) -> tuple[float, float]:
+    """Centre of the sensor's start circle: ``distance`` ahead of the target, Section 4.5.1.
+
+    Parameters
+    ----------
+    x0 : (4,) array_like
+        The target's true initial state [px, py, vx, vy] ([0, 0, -8, 6]).
+    distance : float
+        Distance from the target's initial position [m] ("about 20 m").
+
+    Returns
+    -------
+    tuple of 2 float
+        p_T(0) + distance v_T(0) / ||v_T(0)||, (-16, 12) for the dissertation's x_T(0) [m].
+
+    Notes
+    -----
+    The text fixes the distance, Figure 4.9 the side: its axes hold x <= 5 m for the sensor
+    (OSA, x <= 0 for GSR) and y >= -5 m, so a circle of radius 5 m anywhere with centre x > 10
+    (e.g. [12, 16]) cannot hold the start; ahead along the velocity it can.
+
+    References
+    ----------
+    Dissertation, Chapter 4, Section 4.5.1 and Figure 4.9.
+    """
+    x = np.asarray(x0, dtype=float)
+    if x.shape != (4,) or not np.all(np.isfinite(x)):
+        raise ValueError(f"x0 must be 4 finite numbers, got {x0!r}")
+    v = x[2:]
+    speed = float(np.hypot(v[0], v[1]))
+    if speed <= 0:
+        raise ValueError(f"x0 must have a non-zero velocity to place the circle ahead, got {x0!r}")
+    d = _pos("distance", distance)
+    c = x[:2] + d * v / speed
+    return (float(c[0]), float(c[1]))
 
 
 def _tuple(name: str, value: Any, n: int) -> tuple[float, ...]:
@@ -85,8 +137,9 @@ class MultistepSetup:
         Initial estimate ([2, -2, 0, 0]).
     P0_diag : tuple of 4 float
         Diagonal of P(0|0) (assumed: [4, 4, 100, 100]).
-    sensor_center : tuple of 2 float
-        Centre of the start circle [m] (assumed: [12, 16]).
+    sensor_center : tuple of 2 float or None
+        Centre of the start circle [m]; None (default): :func:`start_circle_centre` of x0,
+        20 m ahead of the target, (-16, 12).
     sensor_radius : float
         Its radius [m] (5).
     grid_angles, grid_radii : int
@@ -96,8 +149,14 @@ class MultistepSetup:
     rtol : float
         GSR's stopping change of the objective (0.01).
     gsr_starts : int
-        Initial guesses of GSR (8, :func:`activesense.tracking.multistep.plan`'s default; 1 is
-        the dissertation's Algorithm 4 alone).
+        Initial guesses of the ``GSR-multistart`` variant (8); ``GSR`` always runs one.
+    warm_start : bool
+        GSR starts from the previous plan shifted (True, default) or from Algorithm 4's
+        p_k = c_bar_0 at every step (False).
+    rho_sigmas : float
+        Margin of the minimum distance in predicted position standard deviations, for every
+        strategy (3; 0 is Eq. 4.14 as written; :func:`activesense.tracking.multistep.
+        min_distances`).
     """
 
     q: float = 1e-6
@@ -109,13 +168,15 @@ class MultistepSetup:
     x0: tuple = (0.0, 0.0, -8.0, 6.0)
     x_hat0: tuple = (2.0, -2.0, 0.0, 0.0)
     P0_diag: tuple = (4.0, 4.0, 100.0, 100.0)
-    sensor_center: tuple = (12.0, 16.0)
+    sensor_center: tuple | None = None
     sensor_radius: float = 5.0
     grid_angles: int = 16
     grid_radii: int = 2
     max_sweeps: int = 4
     rtol: float = 0.01
     gsr_starts: int = 8
+    warm_start: bool = True
+    rho_sigmas: float = 3.0
 
     def __post_init__(self) -> None:
         q = float(self.q)
@@ -132,7 +193,13 @@ class MultistepSetup:
         object.__setattr__(self, "P0_diag", _tuple("P0_diag", self.P0_diag, 4))
         if min(self.P0_diag) <= 0:
             raise ValueError(f"P0_diag must be positive, got {self.P0_diag!r}")
-        object.__setattr__(self, "sensor_center", _tuple("sensor_center", self.sensor_center, 2))
+        rs = float(self.rho_sigmas)
+        if not math.isfinite(rs) or rs < 0:
+            raise ValueError(f"rho_sigmas must be >= 0 and finite, got {self.rho_sigmas!r}")
+        centre = self.sensor_center
+        if centre is None:
+            centre = start_circle_centre(self.x0)
+        object.__setattr__(self, "sensor_center", _tuple("sensor_center", centre, 2))
 
 
 @dataclass(frozen=True)
@@ -151,6 +218,13 @@ class TrialResult:
         True target positions [m].
     estimate : (steps + 1, 2) ndarray
         Posterior target position estimates [m].
+    pos_cov : (steps + 1, 2, 2) ndarray
+        Their covariances P(i|i)(1:2, 1:2) [m^2].
+    nees : (steps,) ndarray
+        Position NEES e^T P(i|i)(1:2, 1:2)^-1 e, e = p_T(i) - p_hat_T(i|i) (2 on average if
+        the EKF is consistent).
+    true_distance : (steps,) ndarray
+        ||p_S(i) - p_T(i)|| at each measurement [m] (the per-trial divergence diagnostic).
     plan_time : float
         Total wall time spent planning [s] (process time is not available in a pure function,
         so this is filled by the caller; 0 here).
@@ -161,6 +235,9 @@ class TrialResult:
     sensor: np.ndarray
     truth: np.ndarray
     estimate: np.ndarray
+    pos_cov: np.ndarray
+    nees: np.ndarray
+    true_distance: np.ndarray
     plan_time: float = 0.0
 
 
@@ -177,7 +254,7 @@ def run_trial(
     Parameters
     ----------
     setup : MultistepSetup
-    method : {"GSR", "GBES", "OSA"}
+    method : {"GSR", "GSR-multistart", "GBES", "OSA"}
     K : int
         Steps ahead (GSR, GBES; OSA ignores it).
     inflate : bool
@@ -214,13 +291,17 @@ def run_trial(
 
     errors = np.empty(s.steps)
     traces = np.empty(s.steps)
+    nees = np.empty(s.steps)
+    tdist = np.empty(s.steps)
     sensors = np.empty((s.steps + 1, 2))
     truth = np.empty((s.steps + 1, 2))
     est = np.empty((s.steps + 1, 2))
-    sensors[0], truth[0], est[0] = sensor, x_true[:2], x_hat[:2]
+    covs = np.empty((s.steps + 1, 2, 2))
+    sensors[0], truth[0], est[0], covs[0] = sensor, x_true[:2], x_hat[:2], P[:2, :2]
+    guess = None  # GSR's warm start: the previous plan, shifted
     for i in range(s.steps):
-        if method == "GSR":
-            nxt = ms.plan_report(
+        if method in ("GSR", "GSR-multistart"):
+            positions = ms.plan_report(
                 x_hat,
                 P,
                 Phi,
@@ -233,8 +314,12 @@ def run_trial(
                 inflate,
                 s.max_sweeps,
                 s.rtol,
-                starts=s.gsr_starts,
-            ).positions[0]
+                starts=1 if method == "GSR" else s.gsr_starts,
+                init=guess,
+                rho_sigmas=s.rho_sigmas,
+            ).positions
+            nxt = positions[0]
+            guess = ms.shift_plan(positions) if s.warm_start else None
         elif method == "GBES":
             nxt = ms.grid_search(
                 x_hat,
@@ -249,9 +334,12 @@ def run_trial(
                 inflate,
                 s.grid_angles,
                 s.grid_radii,
+                rho_sigmas=s.rho_sigmas,
             )[0]
         else:
-            nxt = ms.one_step(x_hat, P, Phi, Q, sensor, s.r, s.rho, s.sigma)
+            nxt = ms.one_step(
+                x_hat, P, Phi, Q, sensor, s.r, s.rho, s.sigma, rho_sigmas=s.rho_sigmas
+            )
         sensor = np.asarray(nxt, dtype=float)
         x_true = Phi @ x_true + Lq @ w[i]
         x_pred, P_pred = predict(x_hat, P, Phi, Q)
@@ -259,10 +347,23 @@ def run_trial(
         z_hat = measure(x_pred[:2], sensor, sensor_model)
         H = full_jacobian(x_pred[:2], sensor, sensor_model, 4)
         x_hat, P, _ = update(x_pred, P_pred, residual(z, z_hat, sensor_model), H, R)
-        errors[i] = math.hypot(*(x_true[:2] - x_hat[:2]))
+        e = x_true[:2] - x_hat[:2]
+        errors[i] = math.hypot(e[0], e[1])
         traces[i] = P[0, 0] + P[1, 1]
+        nees[i] = float(e @ np.linalg.solve(P[:2, :2], e))
+        tdist[i] = math.hypot(*(sensor - x_true[:2]))
         sensors[i + 1], truth[i + 1], est[i + 1] = sensor, x_true[:2], x_hat[:2]
-    return TrialResult(errors=errors, traces=traces, sensor=sensors, truth=truth, estimate=est)
+        covs[i + 1] = P[:2, :2]
+    return TrialResult(
+        errors=errors,
+        traces=traces,
+        sensor=sensors,
+        truth=truth,
+        estimate=est,
+        pos_cov=covs,
+        nees=nees,
+        true_distance=tdist,
+    )
 
 
 def rms_error(errors: ArrayLike) -> float:
@@ -286,6 +387,50 @@ def rms_error(errors: ArrayLike) -> float:
     if e.ndim != 2 or e.size == 0:
         raise ValueError(f"errors must be a non-empty (n_trials, m_steps) array, got {e.shape}")
     return float(np.mean(np.sqrt(np.mean(e * e, axis=0))))
+
+
+def nees_summary(nees: ArrayLike, dof: int = 2, level: float = 0.95) -> dict[str, float]:
+    """Consistency of the position estimates over Monte Carlo trials (average NEES test).
+
+    Parameters
+    ----------
+    nees : (n_trials, m_steps) ndarray
+        Position NEES e^T P^-1 e of each trial and step.
+    dof : int
+        Its degrees of freedom (2: the position).
+    level : float
+        Two-sided probability of the band, in (0, 1).
+
+    Returns
+    -------
+    dict
+        ``mean`` (over trials and steps; ``dof`` if consistent), ``median`` (of the per-step
+        averages), ``lo`` / ``hi`` (the band chi2_{n dof}((1 -/+ level) / 2) / n of the per-step
+        average over n trials) and ``in_band`` (fraction of steps whose average lies in it).
+
+    References
+    ----------
+    Bar-Shalom, Li, Kirubarajan (2001), Section 5.4.2 (the average NEES test); the
+    dissertation's consistency claim, Chapter 4, Section 4.5.3.
+    """
+    from scipy.stats import chi2
+
+    a = np.asarray(nees, dtype=float)
+    if a.ndim != 2 or a.size == 0:
+        raise ValueError(f"nees must be a non-empty (n_trials, m_steps) array, got {a.shape}")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level!r}")
+    n = a.shape[0]
+    avg = a.mean(axis=0)
+    lo = float(chi2.ppf(0.5 * (1.0 - level), n * dof) / n)
+    hi = float(chi2.ppf(0.5 * (1.0 + level), n * dof) / n)
+    return {
+        "mean": float(a.mean()),
+        "median": float(np.median(avg)),
+        "lo": lo,
+        "hi": hi,
+        "in_band": float(np.mean((avg >= lo) & (avg <= hi))),
+    }
 
 
 #: The dissertation's Tables 4.1 (q = 1) and 4.2 (q = 1e-6): K -> (GBES, GSR, OSA) [m].

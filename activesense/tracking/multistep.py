@@ -39,11 +39,13 @@ __all__ = [
     "PlanReport",
     "grid_search",
     "inflated_variances",
+    "min_distances",
     "objective",
     "one_step",
     "plan",
     "plan_report",
     "predict_horizon",
+    "shift_plan",
     "single_step",
 ]
 
@@ -180,6 +182,53 @@ def inflated_variances(
     if inflate:
         s2 = s2 + np.linalg.eigvalsh(P_pred[1:, :2, :2])[:, -1]
     return s2
+
+
+def min_distances(
+    P_pred: npt.ArrayLike, rho: float, rho_sigmas: float = 0.0
+) -> npt.NDArray[np.float64]:
+    """Minimum distances rho_k to the predicted target, Eq. (4.14) with an uncertainty margin.
+
+    rho_k = rho + rho_sigmas * sqrt(lambda_max(P_k^-(1:2, 1:2))), k = 1..K.
+
+    Parameters
+    ----------
+    P_pred : (K + 1, 2N, 2N) ndarray
+        Predicted prior covariances from :func:`predict_horizon` (row 0 is not used).
+    rho : float
+        The dissertation's minimum distance rho_k (m), > 0.
+    rho_sigmas : float
+        Margin in standard deviations of the predicted position along its worst axis, >= 0;
+        0 is Eq. (4.14) as written.
+
+    Returns
+    -------
+    (K,) ndarray
+        rho_k, k = 1..K (m).
+
+    Notes
+    -----
+    A deviation from Eq. (4.14), which measures rho from the predicted estimate p_hat_T(k):
+    the collision-avoidance constraint is about the true target, and the estimate is off by up
+    to ``rho_sigmas`` standard deviations of lambda_max(P_k^-) (the same eigenvalue the
+    inflation of Eq. (4.12) adds), so the margin keeps ||p_S(k) - p_T(k)|| >= rho with that
+    confidence. Without it the planners (which place the sensor on the constraint, Section
+    4.4.1) sit within 0-0.3 m of the true target for tens of steps, where the distance's
+    Jacobian (Eq. 4.4) is meaningless, and the EKF diverges. The objective of Eq. (4.15) does
+    not depend on the distance (only on the direction u_k), so the margin costs the planner
+    nothing but feasible directions.
+
+    References
+    ----------
+    Dissertation, Chapter 4, Eqs. (4.12), (4.14) and (4.17).
+    """
+    rho = _positive("rho", rho)
+    rho_sigmas = _positive("rho_sigmas", rho_sigmas, strict=False)
+    P_pred = np.asarray(P_pred, dtype=float)
+    if rho_sigmas == 0.0:
+        return np.full(P_pred.shape[0] - 1, rho)
+    lam = np.linalg.eigvalsh(P_pred[1:, :2, :2])[:, -1]
+    return rho + rho_sigmas * np.sqrt(np.maximum(lam, 0.0))
 
 
 def _horizon(K: int) -> int:
@@ -604,10 +653,14 @@ class PlanReport:
         Steps k (1-based) whose feasible set was empty (Case IV) in the returned plan; there
         the sensor goes to D', the reachable point farthest from the predicted target.
     start : int
-        Which initial guess the plan came from (0: Algorithm 4's, p_k = c_bar_0).
+        Which initial guess the plan came from (0: the given ``init``, or Algorithm 4's
+        p_k = c_bar_0; i >= 1: c_bar_0 turned by 2 pi i / starts).
     sweeps_run : int
         Sweeps run over all starts, rejected ones included (the work done: each costs K
         banded factorisations).
+    min_distances : tuple of float
+        rho_k, k = 1..K, the minimum distances the plan was held to (:func:`min_distances`;
+        all rho when ``rho_sigmas`` = 0).
     """
 
     positions: np.ndarray
@@ -618,6 +671,7 @@ class PlanReport:
     infeasible_steps: tuple[int, ...]
     start: int = 0
     sweeps_run: int = 0
+    min_distances: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         pos = np.asarray(self.positions, dtype=float)
@@ -640,6 +694,10 @@ def plan(
     inflate: bool = True,
     max_sweeps: int = 4,
     rtol: float = 0.01,
+    *,
+    init: npt.ArrayLike | None = None,
+    rho_sigmas: float = 0.0,
+    starts: int = 1,
 ) -> npt.NDArray[np.float64]:
     """Sensor positions over the next K steps by Gauss-Seidel relaxation, Algorithm 4.
 
@@ -667,6 +725,18 @@ def plan(
         Largest number of Gauss-Seidel sweeps (4 in the dissertation).
     rtol : float
         Stop when a sweep changes the objective by less than this fraction (1 %).
+    init : (K, 2) ndarray, optional
+        Initial guess of the absolute positions p_S(1..K) (m), e.g. the previous time step's
+        plan shifted by one step (:func:`shift_plan`); default Algorithm 4's p_k = c_bar_0
+        (the sensor keeps its current offset from the predicted target).
+    rho_sigmas : float
+        Margin of the minimum distance in predicted position standard deviations
+        (:func:`min_distances`, a documented deviation from Eq. 4.14); 0 (default) is the
+        dissertation's constraint.
+    starts : int
+        Number of initial guesses (>= 1). 1 (default) is Algorithm 4: one run from ``init``.
+        More is the named variant "GSR-multistart": start i >= 1 is c_bar_0 turned by
+        2 pi i / starts (same distance), and the plan with the smallest objective is kept.
 
     Returns
     -------
@@ -679,12 +749,13 @@ def plan(
     from B_-k = A_-k^-1 W_k (Eq. 4.42) by one banded Cholesky factorisation of A_-k (upper
     bandwidth 4N - 1, O(K)), so a sweep costs O(K^2) time and O(K) memory.
 
-    Two choices beyond the dissertation, both documented in :func:`plan_report`: the point on
-    the optimal ray is the one closest to the previous plan's next position (the objective
-    depends only on the ray's angle; this keeps the next step's old position reachable), and
-    Algorithm 4 runs from ``starts = 8`` initial guesses (the dissertation's, then the same
-    offset turned by 2 pi i / 8), keeping the best: Gauss-Seidel is a local method, and over
-    random K = 2 set-ups one start ended up to 27 % above the grid optimum, eight up to 2 %.
+    One choice beyond the dissertation, documented in :func:`plan_report`: the point on the
+    optimal ray is the one closest to the previous plan's next position (the objective
+    depends only on the ray's angle; this keeps the next step's old position reachable).
+    Gauss-Seidel is a local method: over random K = 2 set-ups 1-3 m from the target one start
+    ended up to 27 % above the grid optimum, eight up to 2 % (``starts``). In closed loop the
+    extra starts do not help (Section 4.5 runs, docs/results.md): the best plan of one step
+    jumps between far-apart local minima from one step to the next.
     :func:`plan_report` returns the same plan with the objective history and the fallbacks.
 
     References
@@ -692,8 +763,53 @@ def plan(
     Dissertation, Chapter 4, Section 4.4.2, Algorithm 4, Eqs. (4.39)-(4.43).
     """
     return plan_report(
-        x0, P0, Phi, Q, sensor_pos, K, r, rho, sigma, inflate, max_sweeps, rtol
+        x0,
+        P0,
+        Phi,
+        Q,
+        sensor_pos,
+        K,
+        r,
+        rho,
+        sigma,
+        inflate,
+        max_sweeps,
+        rtol,
+        init=init,
+        rho_sigmas=rho_sigmas,
+        starts=starts,
     ).positions
+
+
+def shift_plan(positions: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """The warm start of the next time step: p_S(2..K) of this plan, then one more move.
+
+    Parameters
+    ----------
+    positions : (K, 2) ndarray
+        The plan p_S(1..K) of this time step (m); the sensor moves to p_S(1).
+
+    Returns
+    -------
+    (K, 2) ndarray
+        p_S(2), ..., p_S(K), p_S(K) + (p_S(K) - p_S(K-1)) (for K = 1: p_S(1) again) (m).
+
+    Notes
+    -----
+    Receding-horizon use of Algorithm 4: each step's Gauss-Seidel relaxation starts from the
+    previous solution rather than from scratch, so one start follows one local minimum over
+    time; its last step repeats the plan's last move (the target moves at constant velocity).
+
+    References
+    ----------
+    Dissertation, Chapter 4, Section 4.4.2, Algorithm 4.
+    """
+    ps = _finite("positions", positions, (None, 2))
+    if ps.shape[0] < 1:
+        raise ValueError("positions must hold at least one step, got shape (0, 2)")
+    if ps.shape[0] == 1:
+        return ps.copy()
+    return np.vstack([ps[1:], 2.0 * ps[-1] - ps[-2]])
 
 
 def plan_report(
@@ -711,7 +827,9 @@ def plan_report(
     rtol: float = 0.01,
     *,
     solver: str = "banded",
-    starts: int = 8,
+    starts: int = 1,
+    init: npt.ArrayLike | None = None,
+    rho_sigmas: float = 0.0,
 ) -> PlanReport:
     """:func:`plan` with its objective history and fallbacks (see :class:`PlanReport`).
 
@@ -722,10 +840,8 @@ def plan_report(
     solver : {"banded", "dense"}
         "dense" factorises the full (non-banded) A_-k instead, O(K^3) per step: the baseline
         of the benchmark; the plan is the same up to rounding.
-    starts : int
-        Number of initial guesses Algorithm 4 runs from (>= 1; 1 is the dissertation's
-        algorithm alone): start 0 is p_k = c_bar_0 for every k (Algorithm 4), start i the same
-        offset turned by 2 pi i / starts. The plan with the smallest objective is kept.
+    starts, init, rho_sigmas
+        As for :func:`plan`.
 
     Returns
     -------
@@ -748,6 +864,7 @@ def plan_report(
         raise ValueError(f"solver must be one of {sorted(_SOLVERS)}, got {solver!r}")
     if isinstance(starts, bool) or int(starts) != starts or starts < 1:
         raise ValueError(f"starts must be an integer >= 1, got {starts!r}")
+    guess = None if init is None else _finite("init", init, (K, 2))
     solve = _SOLVERS[solver]
     n = x0.shape[0]
     Phis = _model_sequence("Phi", Phi, K, n)
@@ -755,27 +872,32 @@ def plan_report(
     x_pred, P_pred = predict_horizon(x0, P0, Phis, Qs, K)
     pT = x_pred[:, :2]  # predicted target positions, k = 0..K
     s2 = inflated_variances(P_pred, sigma, inflate)
+    rhos = min_distances(P_pred, rho, rho_sigmas)
     band = _banded_prior(P0, Phis, Qs)
     rhs = [_rhs(band, k) for k in range(1, K + 1)]
 
-    ctx = _Context(band, rhs, pT, s2, sensor_pos, r, rho, solve)
+    ctx = _Context(band, rhs, pT, s2, sensor_pos, r, rhos, solve)
     # Algorithm 4's initial guess: p_k = c_bar_0 for every k (the current offset kept); the
     # extra starts keep the same distance at headings turned by 2 pi i / starts.
     c0 = sensor_pos - pT[1]
     d0 = math.hypot(c0[0], c0[1])
     if d0 <= 1e-12:
-        c0, d0 = np.array([rho, 0.0]), rho  # on the predicted target: any direction will do
+        c0, d0 = np.array([rhos[0], 0.0]), float(rhos[0])  # on the target: any direction
     phi0 = math.atan2(c0[1], c0[0])
     best: tuple | None = None
     total = 0
     for i in range(int(starts)):
         phi = phi0 + 2.0 * math.pi * i / int(starts)
         if i == 0:
-            init = np.tile(c0, (K, 1))
+            init_rel = np.tile(c0, (K, 1))
+            if guess is not None:
+                rel0 = guess - pT[1:]
+                ok = np.hypot(rel0[:, 0], rel0[:, 1]) > 1e-9  # a direction to start from
+                init_rel[ok] = rel0[ok]
         else:
-            init = np.tile([d0 * math.cos(phi), d0 * math.sin(phi)], (K, 1))
+            init_rel = np.tile([d0 * math.cos(phi), d0 * math.sin(phi)], (K, 1))
         run: list[Any]  # (rel, history, sweeps, converged, rejected) of this start
-        *run, n_run = _gsr(ctx, init, int(max_sweeps), rtol)
+        *run, n_run = _gsr(ctx, init_rel, int(max_sweeps), rtol)
         total += n_run
         if best is None or run[1][run[2]] < best[1][best[2]]:
             best = (*run, i)
@@ -784,7 +906,7 @@ def plan_report(
     rel, history, sweeps, converged, rejected, chosen = best
     positions = rel + pT[1:]
     dist = np.hypot(rel[:, 0], rel[:, 1])
-    infeasible = tuple(int(k) + 1 for k in np.flatnonzero(dist < rho * (1 - 1e-9)))
+    infeasible = tuple(int(k) + 1 for k in np.flatnonzero(dist < rhos * (1 - 1e-9)))
     return PlanReport(
         positions=positions,
         objectives=tuple(history),
@@ -794,6 +916,7 @@ def plan_report(
         infeasible_steps=infeasible,
         start=chosen,
         sweeps_run=total,
+        min_distances=tuple(float(v) for v in rhos),
     )
 
 
@@ -807,7 +930,7 @@ class _Context:
     s2: np.ndarray  # (K,) sigma_bar_k^2
     sensor_pos: np.ndarray
     r: float
-    rho: float
+    rho: np.ndarray  # (K,) rho_k
     solve: Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -817,7 +940,8 @@ def _gsr(
     """Gauss-Seidel sweeps of Algorithm 4 from the relative positions ``rel`` (K, 2).
 
     Returns (rel, history, sweeps, converged, rejected, run); history[0] is the objective of the
-    initial guess, history[sweeps] that of the returned plan.
+    initial guess, history[sweeps] that of the returned plan. The first sweep is always
+    accepted (an initial guess need not be feasible).
     """
     band, pT, s2 = ctx.band, ctx.pT, ctx.s2
     n, K = band.n, band.K
@@ -843,7 +967,7 @@ def _gsr(
             prev_abs = ctx.sensor_pos if k == 1 else new[k - 2] + pT[k - 1]
             cbar = prev_abs - pT[k]
             toward = new[k] + pT[k + 1] - pT[k] if k < K else None  # old p_S(k+1)
-            p = _single_step(Cm, Dm, cbar, ctx.r, ctx.rho, toward)
+            p = _single_step(Cm, Dm, cbar, ctx.r, float(ctx.rho[k - 1]), toward)
             new[k - 1] = p
             phi = math.atan2(p[1], p[0])
             ux, uy = math.cos(phi), math.sin(phi)
@@ -885,6 +1009,8 @@ def grid_search(
     inflate: bool = True,
     n_angles: int = 16,
     n_radii: int = 2,
+    *,
+    rho_sigmas: float = 0.0,
 ) -> npt.NDArray[np.float64]:
     """Grid-based exhaustive search (GBES) of Section 4.5 over the K steps.
 
@@ -902,6 +1028,8 @@ def grid_search(
         As for :func:`plan`.
     n_angles, n_radii : int
         Grid resolution of one step.
+    rho_sigmas : float
+        Margin of the minimum distance, as for :func:`plan` (:func:`min_distances`).
 
     Returns
     -------
@@ -930,6 +1058,7 @@ def grid_search(
     Qs = _model_sequence("Q", Q, K, n)
     x_pred, P_pred = predict_horizon(x0, P0, Phis, Qs, K)
     s2 = inflated_variances(P_pred, sigma, inflate)
+    rhos = min_distances(P_pred, rho, rho_sigmas)
     th = 2.0 * np.pi * np.arange(int(n_angles)) / int(n_angles)
     rad = r * np.arange(1, int(n_radii) + 1) / int(n_radii)
     moves = np.vstack(
@@ -948,7 +1077,7 @@ def grid_search(
         P = Phis[k - 1] @ P @ Phis[k - 1].T + Qs[k - 1]
         rel = pos - x_pred[k, :2]
         dist = np.hypot(rel[:, 0], rel[:, 1])
-        short = short + np.maximum(0.0, rho - dist)
+        short = short + np.maximum(0.0, rhos[k - 1] - dist)
         u = rel / np.maximum(dist, 1e-300)[:, None]
         Ph = np.einsum("mij,mj->mi", P[:, :, :2], u)  # P h, h = W_p u
         S = np.einsum("mi,mi->m", Ph[:, :2], u) + s2[k - 1]
@@ -974,6 +1103,8 @@ def one_step(
     r: float,
     rho: float,
     sigma: float,
+    *,
+    rho_sigmas: float = 0.0,
 ) -> npt.NDArray[np.float64]:
     """One-step-ahead strategy (OSA) of Section 4.5: Chapter 3's exact solver, distance-only.
 
@@ -987,6 +1118,8 @@ def one_step(
         Current sensor position (m).
     r, rho, sigma : float
         As for :func:`plan`.
+    rho_sigmas : float
+        Margin of the minimum distance, as for :func:`plan` (:func:`min_distances`).
 
     Returns
     -------
@@ -1002,5 +1135,6 @@ def one_step(
     x_pred, P_pred = predict_horizon(x0, P0, Phi, Q, 1)
     sensor_pos = _finite("sensor_pos", sensor_pos, (2,))
     c = sensor_pos - x_pred[1, :2]
-    p = optimal_single(P_pred[1, :2, :2], c, float(r), float(rho), Sensor(sigma_d=float(sigma)))
+    rho1 = float(min_distances(P_pred, rho, rho_sigmas)[0])
+    p = optimal_single(P_pred[1, :2, :2], c, float(r), rho1, Sensor(sigma_d=float(sigma)))
     return np.asarray(p, dtype=float) + x_pred[1, :2]
