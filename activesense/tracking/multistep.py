@@ -1072,17 +1072,21 @@ def grid_search(
     short = np.zeros(1)  # summed shortfall below rho
     for k in range(1, K + 1):
         pos = (pos[:, None, :] + moves[None, :, :]).reshape(-1, 2)
-        P = np.repeat(P, m, axis=0)
         short = np.repeat(short, m)
-        P = Phis[k - 1] @ P @ Phis[k - 1].T + Qs[k - 1]
+        # predict once per parent, then branch (the m children share the prediction)
+        P = np.repeat(Phis[k - 1] @ P @ Phis[k - 1].T + Qs[k - 1], m, axis=0)
         rel = pos - x_pred[k, :2]
         dist = np.hypot(rel[:, 0], rel[:, 1])
         short = short + np.maximum(0.0, rhos[k - 1] - dist)
         u = rel / np.maximum(dist, 1e-300)[:, None]
-        Ph = np.einsum("mij,mj->mi", P[:, :, :2], u)  # P h, h = W_p u
-        S = np.einsum("mi,mi->m", Ph[:, :2], u) + s2[k - 1]
-        P = P - Ph[:, :, None] * Ph[:, None, :] / S[:, None, None]
-    cost = P[:, 0, 0] + P[:, 1, 1]
+        if k < K:
+            Ph = np.einsum("mij,mj->mi", P[:, :, :2], u)  # P h, h = W_p u
+            S = np.einsum("mi,mi->m", Ph[:, :2], u) + s2[k - 1]
+            P = P - Ph[:, :, None] * Ph[:, None, :] / S[:, None, None]
+        else:  # the leaves: only tr P(1:2, 1:2) after the update is needed
+            Pu = np.einsum("mij,mj->mi", P[:, :2, :2], u)
+            S = np.einsum("mi,mi->m", Pu, u) + s2[k - 1]
+            cost = P[:, 0, 0] + P[:, 1, 1] - np.einsum("mi,mi->m", Pu, Pu) / S
     ok = short <= 0.0
     best = int(np.argmin(np.where(ok, cost, np.inf))) if ok.any() else int(np.argmin(short))
     idx = np.unravel_index(best, (m,) * K)

@@ -44,7 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--dense-max-k", type=int, default=80, help="largest K for the dense baseline"
     )
     parser.add_argument("--q", type=float, default=1e-6, help="process-noise intensity q")
-    parser.add_argument("--starts", type=int, default=8, help="initial guesses of the planner")
+    parser.add_argument(
+        "--starts", type=int, default=1, help="initial guesses of the planner (1: Algorithm 4)"
+    )
 
 
 def scenario(q: float):

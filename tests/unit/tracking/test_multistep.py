@@ -316,12 +316,12 @@ def test_plan_k2_against_the_grid_close_to_the_target():
     """Close to the target Gauss-Seidel is a local method: measured, not hidden.
 
     At 1-3 m from a target moving 1 m per step one start of Algorithm 4 ended up to 27 %
-    above the grid optimum over random set-ups; eight starts (the default) stay within a few
-    per cent, and mostly within the grid's resolution."""
+    above the grid optimum over random set-ups; eight starts (the GSR-multistart variant)
+    stay within a few per cent, and mostly within the grid's resolution."""
     gaps = []
     for seed in range(6):
         x0, P0, Phi, Q, sensor = setup((1.0, 1e-6)[seed % 2], (1.0, 3.0)[seed % 3 == 0], seed)
-        ps = plan(x0, P0, Phi, Q, sensor, 2, 1.2, 0.2, 0.2)
+        ps = plan(x0, P0, Phi, Q, sensor, 2, 1.2, 0.2, 0.2, starts=8)
         f_plan = kf_trace(x0, P0, [Phi] * 2, [Q] * 2, ps, 0.2, True)
         f_grid, res = grid_k2(x0, P0, Phi, Q, sensor, 1.2, 0.2, 0.2, True, n_ang=36, n_rad=4)
         gaps.append((f_plan - f_grid - res) / f_grid)
@@ -443,3 +443,147 @@ def test_objective_rejects_a_sensor_on_the_predicted_target():
     on = (Phi @ x0)[:2]
     with pytest.raises(ValueError, match="step"):
         objective(x0, P0, Phi, Q, np.array([on]), 0.2)
+
+
+# ------------------------------------------------------- one start, warm start, rho margin
+
+
+def grid_k(x0, P0, Phi, Q, sensor, K, r, rho_k, sigma, inflate, n_ang=24, n_rad=2):
+    """Exhaustive search over K steps on a polar grid of moves (written here, covariance form):
+    the smallest tr P_K(1:2, 1:2) over the sequences that keep ||p_S(k) - p_hat_T(k)|| >=
+    rho_k, with rho_k given per step."""
+    a = 2 * np.pi * np.arange(n_ang) / n_ang
+    t = r * np.arange(1, n_rad + 1) / n_rad
+    moves = np.vstack(
+        [[0.0, 0.0], (t[:, None, None] * np.stack([np.cos(a), np.sin(a)], -1)).reshape(-1, 2)]
+    )
+    x, Pp = np.array(x0, float), np.array(P0, float)
+    pos, P, ok = np.array([sensor], float), np.array([P0], float), np.ones(1, bool)
+    for k in range(K):
+        x = Phi @ x
+        Pp = Phi @ Pp @ Phi.T + Q
+        s2 = sigma**2 + (np.linalg.eigvalsh(Pp[:2, :2])[-1] if inflate else 0.0)
+        pos = (pos[:, None] + moves[None]).reshape(-1, 2)
+        ok = np.repeat(ok, len(moves)) & (np.linalg.norm(pos - x[:2], axis=1) >= rho_k[k])
+        P = np.repeat(np.einsum("ij,mjk,lk->mil", Phi, P, Phi) + Q, len(moves), 0)
+        P = _kf_update_batch(P, pos - x[:2], s2)
+    f = np.where(ok, P[:, 0, 0] + P[:, 1, 1], np.inf)
+    return float(f.min())
+
+
+def prior_lambda_max(P0, Phi, Q, K):
+    """lambda_max of the predicted position covariance P_k^-(1:2, 1:2), k = 1..K (closed form
+    of a symmetric 2 x 2 eigenvalue, computed here)."""
+    out, P = [], np.array(P0, float)
+    for _ in range(K):
+        P = Phi @ P @ Phi.T + Q
+        a, b, c = P[0, 0], P[0, 1], P[1, 1]
+        out.append(0.5 * (a + c) + math.hypot(0.5 * (a - c), b))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("K", [1, 2, 3])
+def test_one_start_plan_is_as_good_as_a_dense_grid_far_from_the_target(K, seed):
+    """Algorithm 4 from its one start (c_bar_0) against an exhaustive grid over K steps, 20 m
+    from the target as at the start of Section 4.5: the continuous plan must not be worse than
+    the grid's best (the grid's sequences are feasible plans too), up to 1 %."""
+    q = (1.0, 1e-6)[seed % 2]
+    x0, P0, Phi, Q, sensor = setup(q, 20.0, 40 + seed)
+    ps = plan(x0, P0, Phi, Q, sensor, K, 1.2, 0.2, 0.2, starts=1)
+    f_plan = kf_trace(x0, P0, [Phi] * K, [Q] * K, ps, 0.2, True)
+    f_grid = grid_k(x0, P0, Phi, Q, sensor, K, 1.2, np.full(K, 0.2), 0.2, True)
+    assert f_plan <= f_grid * 1.01
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_rho_margin_holds_in_the_plan_and_against_a_grid(seed):
+    """With rho_sigmas = 3 every planned position keeps rho + 3 sqrt(lambda_max(P_k^-)) from
+    the predicted target (P_k^- and lambda_max computed here), where the plain constraint lets
+    the plan come closer; the margin plan is still as good as a grid held to the same
+    distances."""
+    K, r, rho, sigma = 3, 1.2, 0.2, 0.2
+    x0, P0, Phi, Q, sensor = setup(1e-6, 1.5, 60 + seed)
+    P0 = P0 + np.diag([0.3, 0.3, 0.0, 0.0])  # a position sigma of >= 0.5 m: a margin >= 1.5 m
+    rho_k = rho + 3.0 * np.sqrt(prior_lambda_max(P0, Phi, Q, K))
+    x_pred = [np.linalg.matrix_power(Phi, k) @ x0 for k in range(1, K + 1)]
+    rep = ms.plan_report(x0, P0, Phi, Q, sensor, K, r, rho, sigma, rho_sigmas=3.0)
+    assert np.allclose(rep.min_distances, rho_k, rtol=1e-10)
+    dist = np.array([np.linalg.norm(rep.positions[k] - x_pred[k][:2]) for k in range(K)])
+    for k in range(K):
+        assert dist[k] >= rho_k[k] * (1 - 1e-9) or (k + 1) in rep.infeasible_steps
+    steps = np.diff(np.vstack([sensor, rep.positions]), axis=0)
+    assert np.all(np.linalg.norm(steps, axis=1) <= r * (1 + 1e-9))
+    f_plan = kf_trace(x0, P0, [Phi] * K, [Q] * K, rep.positions, sigma, True)
+    f_grid = grid_k(x0, P0, Phi, Q, sensor, K, r, rho_k, sigma, True)
+    assert f_plan <= f_grid * 1.01
+    # the baselines keep the same distances
+    g = ms.grid_search(x0, P0, Phi, Q, sensor, K, r, rho, sigma, True, 8, 1, rho_sigmas=3.0)
+    dg = np.array([np.linalg.norm(g[k] - x_pred[k][:2]) for k in range(K)])
+    assert np.all(dg >= rho_k * (1 - 1e-9)) or dg.min() < 0.2 + 1.2 * 3  # grid fallback
+    o = ms.one_step(x0, P0, Phi, Q, sensor, r, rho, sigma, rho_sigmas=3.0)
+    assert (
+        np.linalg.norm(o - x_pred[0][:2]) >= rho_k[0] * (1 - 1e-9)
+        or np.linalg.norm(sensor - x_pred[0][:2]) + r < rho_k[0]
+    )
+
+
+def test_rho_margin_binds_where_the_plain_constraint_comes_close():
+    """The margin is not vacuous: 0.6 m from a target with a 0.5 m position sigma the plain
+    plan comes within 1.7 m (rho + 3 sigma) of the predicted target at some step; the margin
+    plan does not."""
+    K, r, rho, sigma = 4, 1.2, 0.2, 0.2
+    Phi, Q = cv_reference(DT, 1e-6)
+    x0 = np.array([0.0, 0.0, -8.0, 6.0])
+    P0 = np.diag([0.25, 0.25, 0.01, 0.01])
+    sensor = np.array([0.6, 0.0])
+    lam = prior_lambda_max(P0, Phi, Q, K)
+    rho_k = rho + 3.0 * np.sqrt(lam)
+    x_pred = np.array([(np.linalg.matrix_power(Phi, k) @ x0)[:2] for k in range(1, K + 1)])
+    plain = ms.plan(x0, P0, Phi, Q, sensor, K, r, rho, sigma)
+    margin = ms.plan_report(x0, P0, Phi, Q, sensor, K, r, rho, sigma, rho_sigmas=3.0)
+    assert np.any(np.linalg.norm(plain - x_pred, axis=1) < rho_k)
+    d = np.linalg.norm(margin.positions - x_pred, axis=1)
+    assert all(d[k] >= rho_k[k] * (1 - 1e-9) or k + 1 in margin.infeasible_steps for k in range(K))
+    # where infeasible (too close to get out in time), the sensor goes straight away (D')
+    for k in margin.infeasible_steps:
+        prev = sensor if k == 1 else margin.positions[k - 2]
+        assert np.linalg.norm(margin.positions[k - 1] - prev) == pytest.approx(r, rel=1e-9)
+
+
+def test_min_distances_closed_form_and_validation():
+    rng = np.random.default_rng(2)
+    x0, P0, Phis, Qs = random_model(rng, 3, 4)
+    _, P_pred = ms.predict_horizon(x0, P0, Phis, Qs, 3)
+    lam = []
+    for k in range(1, 4):
+        a, b, c = P_pred[k][0, 0], P_pred[k][0, 1], P_pred[k][1, 1]
+        lam.append(0.5 * (a + c) + math.hypot(0.5 * (a - c), b))
+    got = ms.min_distances(P_pred, 0.2, 2.5)
+    assert np.allclose(got, 0.2 + 2.5 * np.sqrt(lam), rtol=1e-12)
+    assert np.array_equal(ms.min_distances(P_pred, 0.2), np.full(3, 0.2))  # Eq. (4.14)
+    with pytest.raises(ValueError, match="rho_sigmas"):
+        ms.min_distances(P_pred, 0.2, -1.0)
+    with pytest.raises(ValueError, match="rho must"):
+        ms.min_distances(P_pred, 0.0, 1.0)
+
+
+def test_shift_plan_and_warm_start():
+    ps = np.array([[0.0, 0.0], [1.0, 0.5], [2.0, 1.5]])
+    assert np.array_equal(ms.shift_plan(ps), [[1.0, 0.5], [2.0, 1.5], [3.0, 2.5]])
+    assert np.array_equal(ms.shift_plan(ps[:1]), ps[:1])
+    with pytest.raises(ValueError, match="positions"):
+        ms.shift_plan(np.zeros((0, 2)))
+    # a warm start is Algorithm 4 from that guess: objective history[0] is the guess's, and
+    # the sweeps do not end above it when the guess is feasible (its own converged plan), up
+    # to the 1e-5 relative agreement of the objective's two evaluations at q = 1e-6 (the
+    # banded solve with Q^-1 ~ 1e9 against Eq. 4.24's kappa - quotient; docs/results.md)
+    x0, P0, Phi, Q, sensor = setup(1e-6, 6.0, 5)
+    first = ms.plan_report(x0, P0, Phi, Q, sensor, 4, 1.2, 0.2, 0.2)
+    again = ms.plan_report(x0, P0, Phi, Q, sensor, 4, 1.2, 0.2, 0.2, init=first.positions)
+    f_init = kf_trace(x0, P0, [Phi] * 4, [Q] * 4, first.positions, 0.2, True)
+    assert again.objectives[0] == pytest.approx(f_init, rel=1e-7)
+    assert again.objectives[again.sweeps] <= f_init * (1 + 1e-5)
+    assert again.start == 0 and again.sweeps_run >= 1
+    with pytest.raises(ValueError, match="init"):
+        ms.plan_report(x0, P0, Phi, Q, sensor, 4, 1.2, 0.2, 0.2, init=np.zeros((3, 2)))
