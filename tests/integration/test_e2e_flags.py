@@ -89,6 +89,7 @@ CASES = [
     ("multistep-nan-q", "experiment multistep --qs 1 nan", "--qs"),
     ("multistep-workers", "experiment multistep --workers 0", "--workers"),
     ("multistep-methods", "experiment multistep --methods NOPE", "--methods"),
+    ("multistep-rho-sigmas", "experiment multistep --rho-sigmas -1", "--rho-sigmas"),
     ("cl-qr-methods", "experiment cl-qr --methods modified,NOPE", "--methods"),
     ("cl-qr-ns", "experiment cl-qr --ns 3,-4", "--ns"),
     ("formation-strategies", "experiment formation --strategies RAM,NOPE", "--strategies"),

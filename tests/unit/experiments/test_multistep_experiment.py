@@ -25,21 +25,56 @@ def test_trials_share_their_random_draws_and_respect_the_motion_limits():
     seed = ex.trial_seed(0, setup.q, 2, 0)
     runs = {
         m: ex.run_trial(setup, m, 2, True, np.random.default_rng(seed))
-        for m in ("GSR", "OSA", "GBES")
+        for m in ("GSR", "GSR-multistart", "OSA", "GBES")
     }
     for res in runs.values():
         assert res.errors.shape == (12,) and res.traces.shape == (12,)
         assert np.all(np.isfinite(res.errors)) and np.all(res.traces > 0)
         steps = np.linalg.norm(np.diff(res.sensor, axis=0), axis=1)
         assert np.all(steps <= setup.r * (1 + 1e-9))
-        # the sensor starts in the 5 m circle about the assumed centre
-        assert np.linalg.norm(res.sensor[0] - np.array(setup.sensor_center)) <= 5.0
+        # the sensor starts in the 5 m circle about the centre, 20 m ahead of the target
+        assert np.linalg.norm(res.sensor[0] - np.array([-16.0, 12.0])) <= 5.0
+        # the diagnostics, recomputed here from the recorded trajectories
+        e = res.truth[1:] - res.estimate[1:]
+        assert np.allclose(res.errors, np.linalg.norm(e, axis=1), rtol=1e-12)
+        nees = [e[i] @ np.linalg.inv(res.pos_cov[i + 1]) @ e[i] for i in range(12)]
+        assert np.allclose(res.nees, nees, rtol=1e-9)
+        assert np.allclose(res.traces, np.trace(res.pos_cov[1:], axis1=1, axis2=2), rtol=1e-12)
+        d = np.linalg.norm(res.sensor[1:] - res.truth[1:], axis=1)
+        assert np.allclose(res.true_distance, d, rtol=1e-12)
     # common random numbers: same start and same target trajectory for every strategy
-    for m in ("OSA", "GBES"):
+    for m in ("OSA", "GBES", "GSR-multistart"):
         assert np.array_equal(runs[m].truth, runs["GSR"].truth)
         assert np.array_equal(runs[m].sensor[0], runs["GSR"].sensor[0])
     # the distance-only EKF reduces the initial uncertainty (tr P(0|0) = 8 m^2)
     assert runs["GSR"].traces[-1] < 8.0
+
+
+def test_start_circle_is_20_m_ahead_of_the_target():
+    assert ex.start_circle_centre([0.0, 0.0, -8.0, 6.0]) == pytest.approx((-16.0, 12.0))
+    assert ex.start_circle_centre([1.0, 2.0, 0.0, 3.0], 5.0) == pytest.approx((1.0, 7.0))
+    assert ex.MultistepSetup().sensor_center == pytest.approx((-16.0, 12.0))
+    assert ex.MultistepSetup(sensor_center=(12, 16)).sensor_center == (12.0, 16.0)
+    with pytest.raises(ValueError, match="velocity"):
+        ex.start_circle_centre([0.0, 0.0, 0.0, 0.0])
+    # Figure 4.9's axes hold the circle about (-16, 12) and not the one about (12, 16)
+    for (x0, x1), (y0, y1) in ex.FIGURE_4_9_AXES.values():
+        assert x0 <= -21 and -11 <= x1 and y0 <= 7 and 17 <= y1
+        assert 12 - 5 > x1
+
+
+def test_nees_summary_against_the_chi2_closed_form():
+    # 2 degrees of freedom: P(chi2_2 <= x) = 1 - exp(-x / 2), so the 95 % band of one trial
+    # is [-2 ln 0.975, -2 ln 0.025]
+    one = ex.nees_summary(np.array([[0.01, 1.0, 2.0, 8.0]]))
+    assert one["lo"] == pytest.approx(-2 * math.log(0.975), rel=1e-9)
+    assert one["hi"] == pytest.approx(-2 * math.log(0.025), rel=1e-9)
+    assert one["in_band"] == pytest.approx(0.5)
+    assert one["mean"] == pytest.approx(11.01 / 4)
+    many = ex.nees_summary(np.full((50, 3), 2.0))
+    assert many["lo"] < 2.0 < many["hi"] and many["in_band"] == 1.0
+    with pytest.raises(ValueError, match="nees"):
+        ex.nees_summary(np.zeros(3))
 
 
 def test_trial_seeds_differ_by_row_and_trial():
@@ -49,7 +84,12 @@ def test_trial_seeds_differ_by_row_and_trial():
 
 @pytest.mark.parametrize(
     "kwargs,match",
-    [({"q": 0.0}, "q must"), ({"steps": 0}, "steps"), ({"P0_diag": (1, 1, 1)}, "P0_diag")],
+    [
+        ({"q": 0.0}, "q must"),
+        ({"steps": 0}, "steps"),
+        ({"P0_diag": (1, 1, 1)}, "P0_diag"),
+        ({"rho_sigmas": -1.0}, "rho_sigmas"),
+    ],
 )
 def test_setup_validates(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -70,6 +110,7 @@ def test_command_writes_tables_figures_and_json(tmp_path, capsys):
             "--ks",
             "2",
             "3",
+            "5",
             "--qs",
             "1e-6",
             "--workers",
@@ -82,11 +123,23 @@ def test_command_writes_tables_figures_and_json(tmp_path, capsys):
     assert rc == 0
     with open(tmp_path / "table_4_2.csv") as f:
         rows = list(csv.DictReader(f))
-    assert [r["K"] for r in rows] == ["2", "3"]
-    assert all(float(r["GSR"]) > 0 and float(r["OSA"]) > 0 and float(r["GBES"]) > 0 for r in rows)
+    assert [r["K"] for r in rows] == ["2", "3", "5"]
+    assert all(float(r["GSR"]) > 0 and float(r["OSA"]) > 0 for r in rows)
+    assert float(rows[0]["GBES"]) > 0 and rows[2]["GBES"] == ""  # GBES for K <= 3 only
+    assert all(float(r["GSR_nees"]) > 0 for r in rows)
     assert rows[0]["diss_GSR"] == "0.6292"  # Table 4.2 beside ours
-    for n in ("4_3", "4_4", "4_5", "4_6", "4_7", "4_8"):
+    for n in ("4_3", "4_4", "4_5", "4_6", "4_7", "4_8", "4_9"):
         assert (tmp_path / f"fig_{n}.png").stat().st_size > 1000
     summary = json.loads((tmp_path / "multistep.json").read_text())
     assert summary["trials"] == 2 and "q=1e-06" in summary["tables"]
-    assert "table_4_2" in capsys.readouterr().out
+    assert summary["sensor_center"] == [-16.0, 12.0] and summary["rho_sigmas"] == 3.0
+    assert set(summary["nees"]["q=1e-06 K=5 GSR inflate=True"]) >= {"mean", "in_band"}
+    check = summary["figure_4_9_check"]
+    assert set(check["methods"]) == {"GSR", "OSA"}
+    assert check["circle_fits_axes"] == {"GSR": True, "OSA": True}
+    with open(tmp_path / "per_trial.csv") as f:
+        trials = list(csv.DictReader(f))
+    assert len(trials) == 2 * len(summary["per_trial"])
+    assert all(float(t["min_true_distance"]) >= 0 for t in trials)
+    out = capsys.readouterr().out
+    assert "table_4_2" in out and "Figure 4.9 check" in out and "NEES" in out
