@@ -753,9 +753,9 @@ def plan(
     optimal ray is the one closest to the previous plan's next position (the objective
     depends only on the ray's angle; this keeps the next step's old position reachable).
     Gauss-Seidel is a local method: over random K = 2 set-ups 1-3 m from the target one start
-    ended up to 27 % above the grid optimum, eight up to 2 % (``starts``). In closed loop the
-    extra starts do not help (Section 4.5 runs, docs/results.md): the best plan of one step
-    jumps between far-apart local minima from one step to the next.
+    ended up to 27 % above the grid optimum, eight up to 2 % (``starts``); the extra starts
+    are a named variant ("GSR-multistart"), not the dissertation's algorithm, and in the
+    closed loop of Section 4.5 they did not pay (docs/results.md).
     :func:`plan_report` returns the same plan with the objective history and the fallbacks.
 
     References
