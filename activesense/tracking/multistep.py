@@ -754,8 +754,10 @@ def plan(
     depends only on the ray's angle; this keeps the next step's old position reachable).
     Gauss-Seidel is a local method: over random K = 2 set-ups 1-3 m from the target one start
     ended up to 27 % above the grid optimum, eight up to 2 % (``starts``); the extra starts
-    are a named variant ("GSR-multistart"), not the dissertation's algorithm, and in the
-    closed loop of Section 4.5 they did not pay (docs/results.md).
+    are a named variant ("GSR-multistart"), not the dissertation's algorithm. In the closed
+    loop of Section 4.5 (K = 8, q = 1e-6, docs/results.md) they gave 7.3 m RMS against 0.89 m
+    from one start without a distance margin, and 0.32 m against 0.37 m (10 trials) with the
+    3-sigma margin of :func:`min_distances`.
     :func:`plan_report` returns the same plan with the objective history and the fallbacks.
 
     References
