@@ -72,6 +72,9 @@ class TrackingConfig:
         Center of the circle the sensors start in [m] (assumed: [12, 16], 20 m away).
     sensor_radius : float
         Its radius [m] (5).
+    sensor_start : tuple
+        Fixed initial sensor positions, M pairs [m]; empty (the default): drawn uniformly in
+        the circle above (Section 3.7.1). Section 3.8 gives them (``experiments.pioneer``).
     methods : tuple of str
         Subset of GBES, GDC, GSR, RM.
     seed : int
@@ -92,6 +95,7 @@ class TrackingConfig:
     P0_diag: tuple = (4.0, 4.0, 100.0, 100.0)
     sensor_center: tuple = (12.0, 16.0)
     sensor_radius: float = 5.0
+    sensor_start: tuple = ()
     methods: tuple = METHODS
     seed: int = 0
     gbes_cells: int = 24
@@ -120,6 +124,13 @@ class TrackingConfig:
         if np.any(_vec("P0_diag", self.P0_diag, 4) <= 0):
             raise ValueError(f"P0_diag must be positive, got {self.P0_diag!r}")
         _vec("sensor_center", self.sensor_center, 2)
+        if self.sensor_start:
+            a = np.asarray(self.sensor_start, dtype=float)
+            if a.shape != (len(self.sensors), 2) or not np.all(np.isfinite(a)):
+                raise ValueError(
+                    f"sensor_start must be {len(self.sensors)} finite (x, y) pairs, "
+                    f"got {self.sensor_start!r}"
+                )
         bad = [m for m in self.methods if m not in METHODS]
         if bad or not self.methods:
             raise ValueError(
@@ -187,6 +198,8 @@ def run_trial(cfg: TrackingConfig, trial: int, method: str, keep_states: bool = 
     rad = cfg.sensor_radius * np.sqrt(rng.uniform(size=M))
     ang = rng.uniform(-np.pi, np.pi, size=M)
     pS = np.asarray(cfg.sensor_center) + np.stack([rad * np.cos(ang), rad * np.sin(ang)], 1)
+    if cfg.sensor_start:  # drawn above all the same: the later draws do not depend on it
+        pS = np.array(cfg.sensor_start, dtype=float)
     w = rng.standard_normal((cfg.steps, 4)) @ L.T
     nz = rng.standard_normal((cfg.steps, M, 2))
     move = _strategy(method, cfg, np.random.default_rng([cfg.seed, trial, 1]))
