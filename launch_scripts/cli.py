@@ -25,6 +25,7 @@ from dataclasses import dataclass
 EXPERIMENTS = {
     "tracking-2": "tracking",
     "tracking-3": "tracking",
+    "pioneer": "pioneer",
     "formation": "formation",
     "multistep": "multistep",
     "cl-qr": "cl_qr",

@@ -76,6 +76,7 @@ CASES = [
     ("tracking-type-steps", "experiment tracking-2 --steps 1.5", "--steps"),
     ("tracking-methods", "experiment tracking-2 --methods NOPE", "--methods"),
     ("tracking-out-file", "experiment tracking-2 --out {file}", "--out"),
+    ("pioneer-zero-trials", "experiment pioneer --trials 0", "--trials"),
     ("mrclam-missing", "experiment mrclam --dataset {missing}", "--dataset"),
     ("mrclam-not-a-dataset", "experiment mrclam --dataset {dir}", "--dataset"),
     ("mrclam-garbage-line", "experiment mrclam --dataset {bad}", "Robot1_Odometry.dat, line 6"),
