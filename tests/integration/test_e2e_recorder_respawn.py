@@ -32,7 +32,11 @@ from activesense.runtime.summary import read
 
 pytestmark = pytest.mark.slow
 
-K, RATE, KILL_AT = 60, 20.0, 15
+#: the session goes on for (K - KILL_AT) / RATE = 9 s after the kill: the respawned recorder's
+#: start-up (0.5-1 s on a quiet machine, 2.8 s measured at load 13) must end well before the
+#: session does, or the session's tail is lost with the gap (that is the documented behaviour,
+#: not what this test is about)
+K, RATE, KILL_AT = 195, 20.0, 15
 ROBOTS = (0, 1, 2)
 #: the wire streams every step has, once each (key without ``activesense/<session>/``)
 STREAMS = ("sim/0/truth", "fusion/0/posterior", "fusion/0/target") + tuple(
@@ -57,7 +61,7 @@ def _cmdline(pid: int) -> str:
 
 @pytest.fixture(scope="module")
 def killed(tmp_path_factory):
-    """A 60-step 20 Hz session whose recorder gets SIGKILL once the sim has sent step 15."""
+    """A 195-step 20 Hz session whose recorder gets SIGKILL once the sim has sent step 15."""
     out = tmp_path_factory.mktemp("respawn") / "s"
     cfg, endpoint = bus.router_config(lease_ms=1000)
     router = zenoh.open(cfg)
@@ -138,6 +142,10 @@ def test_every_step_is_in_the_segments_but_for_the_gap_of_the_kill(killed):
     segs = read(out, viz=False)["segments"]
     last0, first1 = segs[0].last_ns, segs[1].first_ns
     assert last0 < t_kill < first1
+    assert first1 < sent[K], (
+        f"the respawned recorder's first message came {(first1 - sent[K]) / 1e9:.1f} s after the "
+        "session's end: its start-up outlasted the session (a loaded machine?)"
+    )
     lost_ms, respawn_ms = (t_kill - last0) / 1e6, (first1 - t_kill) / 1e6
     print(
         f"\nrecorder SIGKILL at step {KILL_AT} of {K} ({RATE:g} Hz): {len(gap)} steps lost "
