@@ -26,6 +26,7 @@ EXPERIMENTS = {
     "tracking-2": "tracking",
     "tracking-3": "tracking",
     "formation": "formation",
+    "formation-team": "formation_team",
     "multistep": "multistep",
     "cl-qr": "cl_qr",
     "mrclam": "mrclam",

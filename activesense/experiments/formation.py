@@ -56,7 +56,10 @@ class FormationConfig:
     dt : float
         Step, s.
     v_leader : float
-        Leader speed, m/s (straight line).
+        Leader speed, m/s.
+    omega_leader : float
+        Leader turn rate, rad/s (0: the straight line of Section 2.5; otherwise the turning
+        leader's terms of :func:`activesense.formation.motion`).
     sigma_v, sigma_w : float
         Follower velocity noise, m/s and rad/s.
     sigma_beta : float
@@ -80,6 +83,7 @@ class FormationConfig:
     P_init: tuple[float, float, float] = (0.1, 0.1, 4e-4)
     dt: float = 0.05
     v_leader: float = 1.0
+    omega_leader: float = 0.0
     sigma_v: float = 0.2
     sigma_w: float = 0.1
     sigma_beta: float = 0.02
@@ -97,6 +101,9 @@ class FormationConfig:
             raise ValueError(f"r_frac must be in (0, 1), got {self.r_frac!r}")
         if len(self.P_init) != 3 or min(self.P_init) <= 0:
             raise ValueError(f"P_init must be 3 positive variances, got {self.P_init!r}")
+        for name in ("v_leader", "omega_leader"):
+            if not np.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
         for name in ("dt", "sigma_beta"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
@@ -134,7 +141,7 @@ class FormationResult:
     chosen : dict str -> (steps, 2) ndarray
         Positions chosen by the strategy in trial 0 (leader frame).
     leader : (steps + 1, 2) ndarray
-        Leader positions in the global frame (trial-independent).
+        Leader positions in the global frame (trial-independent; :func:`leader_poses`).
     """
 
     config: FormationConfig
@@ -169,7 +176,7 @@ def run_trial(cfg: FormationConfig, name: str, draws: dict, rng: np.random.Gener
     """One trial of one strategy with pre-drawn noise; returns its histories."""
     p0 = np.asarray(cfg.p0, dtype=float)
     d0 = float(np.hypot(*p0))
-    uL = (cfg.v_leader, 0.0)
+    uL = (cfg.v_leader, cfg.omega_leader)
     noise = FollowerNoise(cfg.sigma_v, cfg.sigma_w)
     pick = _strategy(name, cfg, rng)
     x = np.array([p0[0], p0[1], 0.0])
@@ -199,18 +206,51 @@ def run_trial(cfg: FormationConfig, name: str, draws: dict, rng: np.random.Gener
     return {"trace": tr, "est": est, "cov": cov, "truth": truth, "chosen": chosen}
 
 
+def draw_noise(cfg: FormationConfig, rng: np.random.Generator) -> dict:
+    """One trial's noise, shared by every strategy (common random numbers).
+
+    Returns
+    -------
+    dict
+        ``x0`` (3,) the true initial pose (x_hat_{1|1} plus a draw of P_{1|1}); ``vw``
+        (steps, 2, 2) the velocity noise of each half-step, m/s and rad/s; ``beta`` (steps,)
+        the bearing noise, rad.
+    """
+    return {
+        "x0": np.array([cfg.p0[0], cfg.p0[1], 0.0]) + rng.normal(size=3) * np.sqrt(cfg.P_init),
+        "vw": rng.normal(size=(cfg.steps, 2, 2)) * [cfg.sigma_v, cfg.sigma_w],
+        "beta": rng.normal(size=cfg.steps) * cfg.sigma_beta,
+    }
+
+
+def trial_histories(cfg: FormationConfig, rng: np.random.Generator) -> dict:
+    """One trial, every strategy of ``cfg`` on the same draws: {strategy: histories}.
+
+    ``rng`` is split into the noise draws and CRM's own stream.
+    """
+    draws_rng, crm_rng = rng.spawn(2)
+    draws = draw_noise(cfg, draws_rng)
+    return {s: run_trial(cfg, s, draws, crm_rng) for s in cfg.strategies}
+
+
 def trials(cfg: FormationConfig) -> Iterable[dict]:
     """Yield, trial by trial, {strategy: histories} (for a progress bar)."""
     root = np.random.default_rng(cfg.seed)
     for child in root.spawn(cfg.trials):
-        draws_rng, crm_rng = child.spawn(2)
-        draws = {
-            "x0": np.array([cfg.p0[0], cfg.p0[1], 0.0])
-            + draws_rng.normal(size=3) * np.sqrt(cfg.P_init),
-            "vw": draws_rng.normal(size=(cfg.steps, 2, 2)) * [cfg.sigma_v, cfg.sigma_w],
-            "beta": draws_rng.normal(size=cfg.steps) * cfg.sigma_beta,
-        }
-        yield {s: run_trial(cfg, s, draws, crm_rng) for s in cfg.strategies}
+        yield trial_histories(cfg, child)
+
+
+def leader_poses(cfg: FormationConfig) -> np.ndarray:
+    """(steps + 1, 3) leader [x, y, heading] in the global frame, starting at the origin.
+
+    The exact unicycle path of (v_leader, omega_leader): a straight line, or an arc of radius
+    v_leader / omega_leader.
+    """
+    t = np.arange(cfg.steps + 1) * cfg.dt
+    v, w = cfg.v_leader, cfg.omega_leader
+    if w == 0.0:
+        return np.stack([v * t, np.zeros_like(t), np.zeros_like(t)], axis=-1)
+    return np.stack([v / w * np.sin(w * t), v / w * (1.0 - np.cos(w * t)), w * t], axis=-1)
 
 
 def collect(cfg: FormationConfig, per_trial: Iterable[dict]) -> FormationResult:
@@ -226,7 +266,7 @@ def collect(cfg: FormationConfig, per_trial: Iterable[dict]) -> FormationResult:
         cov={s: first[s]["cov"] for s in cfg.strategies},
         truth={s: first[s]["truth"] for s in cfg.strategies},
         chosen={s: first[s]["chosen"] for s in cfg.strategies},
-        leader=np.stack([cfg.v_leader * t, np.zeros_like(t)], axis=-1),
+        leader=leader_poses(cfg)[:, :2],
     )
 
 
