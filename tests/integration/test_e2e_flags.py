@@ -93,6 +93,9 @@ CASES = [
     ("cl-qr-ns", "experiment cl-qr --ns 3,-4", "--ns"),
     ("formation-strategies", "experiment formation --strategies RAM,NOPE", "--strategies"),
     ("formation-trials", "experiment formation --trials -1", "--trials"),
+    ("formation-team-followers", "experiment formation-team --followers 0", "--followers"),
+    ("formation-team-distance", "experiment formation-team --distance -1", "--distance"),
+    ("formation-team-layout", "experiment formation-team --layout circle", "--layout"),
     # bench
     ("bench-cl-repeats", "bench cl --repeats -1", "--repeats"),
     ("bench-cl-out", "bench cl --out {file}/x", "--out"),
