@@ -74,14 +74,19 @@ def test_each_follower_stays_in_its_own_disk(small):
 
 def test_followers_are_independent_of_one_another(small):
     """Follower j's draws and results do not depend on how many followers there are, and
-    two followers do not share draws (the V's first two are mirror images: with the same
-    draws their traces would be equal)."""
+    no two followers share draws (with the same draws, their true initial poses would be
+    drawn at the same offset from their slots)."""
     two = run(replace(small.config, followers=2))
     for j in range(2):
         for s in small.config.base.strategies:
             np.testing.assert_array_equal(two.followers[j].trace[s], small.followers[j].trace[s])
-    f1, f2 = small.followers[0].trace["RAM"], small.followers[1].trace["RAM"]
-    assert not np.allclose(f1, f2, rtol=1e-3)
+    offsets = [
+        fr.truth["RAM"][0] - [*small.config.follower_config(j).p0, 0.0]
+        for j, fr in enumerate(small.followers)
+    ]
+    for j in range(len(offsets)):
+        for k in range(j):
+            assert np.min(np.abs(offsets[j] - offsets[k])) > 1e-9, (j, k)
 
 
 def test_leader_arc_against_integration_and_rigid_formation_when_turning():
