@@ -27,6 +27,7 @@ EXPERIMENTS = {
     "tracking-3": "tracking",
     "pioneer": "pioneer",
     "formation": "formation",
+    "formation-team": "formation_team",
     "multistep": "multistep",
     "cl-qr": "cl_qr",
     "mrclam": "mrclam",
