@@ -46,7 +46,7 @@ COUNTS = frozenset(
         "steps", "robots", "trials", "runs", "repeats", "states", "starts", "priors", "workers",
         "threads", "lease_ms", "big_n", "small_calls", "dense_repeats", "dense_max_k", "max_n",
         "max_standard", "max_suitesparse", "max_lapack", "gbs_cells", "traj_steps", "gbes_max_k",
-        "gsr_starts", "realtime_robots", "realtime_steps", "ks", "ms",
+        "gsr_starts", "realtime_robots", "realtime_steps", "ks", "ms", "max_generic",
     }
 )  # fmt: skip
 #: integers >= 0
@@ -57,7 +57,7 @@ COUNT_LISTS = frozenset({"sizes", "ns"})
 POSITIVE_REALS = frozenset(
     {
         "dt", "duration", "sigma_v", "sigma_w", "sigma_range", "sigma_bearing", "q", "qs",
-        "tolerance", "realtime_rate",
+        "tolerance", "realtime_rate", "cell_budget",
     }
 )  # fmt: skip
 #: reals >= 0

@@ -1,8 +1,15 @@
-"""``activesense experiment cl-qr``: Tables 5.2-5.3 and Figures 5.2-5.3 on this machine."""
+"""``activesense experiment cl-qr``: Tables 5.2-5.3 and Figures 5.1-5.3 on this machine.
+
+The MH-QR column is the compiled block kernel that ``cl_update`` runs
+(``modified``: :func:`activesense.cl.modified_householder_qr_blocks`); the generic sparse path
+(``modified-generic``) is the second column. Runtimes are process CPU seconds, mean (as the
+dissertation's tables) and median over the trials; see :mod:`activesense.experiments.cl_qr`.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from activesense.launch_scripts.common import (
@@ -11,7 +18,6 @@ from activesense.launch_scripts.common import (
     out_dir,
     pin_blas_threads,
     print_table,
-    progress,
     pyplot,
     write_csv,
     write_json,
@@ -20,12 +26,22 @@ from activesense.launch_scripts.validate import names_type
 
 #: the methods of activesense.experiments.cl_qr.METHODS, named here so that parsing the
 #: command line does not load numpy before --threads is applied (set_blas_threads)
-METHODS = ("modified", "standard", "suitesparse", "lapack")
+METHODS = ("modified", "modified-generic", "standard", "suitesparse", "lapack")
+#: column titles of the printed table
+TITLES = {
+    "modified": "MH-QR blocks",
+    "modified-generic": "MH-QR generic",
+    "standard": "Std HQR",
+    "suitesparse": "SS-QR",
+    "lapack": "LAPACK",
+}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--ns", default=None, help="comma-separated team sizes (default: 3..10, 20..50, 100..1000)"
+        "--ns",
+        default=None,
+        help="comma-separated team sizes >= 2 (default: every N of Tables 5.2-5.3, 3..1000)",
     )
     parser.add_argument("--max-n", type=int, default=1000, help="drop team sizes above this")
     parser.add_argument(
@@ -34,14 +50,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=",".join(METHODS),
         help=f"comma-separated subset of {','.join(METHODS)}",
     )
-    parser.add_argument("--trials", type=int, default=5, help="trials per N (fewer for N >= 100)")
     parser.add_argument(
-        "--max-standard", type=int, default=None, help="largest N of the Standard QR"
+        "--trials",
+        type=int,
+        default=120,
+        help="largest number of trials per N and method (default 120, as the dissertation)",
     )
     parser.add_argument(
-        "--max-suitesparse", type=int, default=None, help="largest N of SuiteSparseQR"
+        "--cell-budget",
+        type=float,
+        default=15.0,
+        help="CPU seconds after which an (N, method) cell adds no more trials (default 15; "
+        "at least one trial always runs)",
     )
-    parser.add_argument("--max-lapack", type=int, default=None, help="largest N of dense LAPACK")
+    parser.add_argument(
+        "--max-generic", type=int, default=None, help="largest N of the generic MH-QR (500)"
+    )
+    parser.add_argument(
+        "--max-standard", type=int, default=None, help="largest N of the Standard QR (100)"
+    )
+    parser.add_argument(
+        "--max-suitesparse", type=int, default=None, help="largest N of SuiteSparseQR (200)"
+    )
+    parser.add_argument(
+        "--max-lapack", type=int, default=None, help="largest N of dense LAPACK (100)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--threads",
@@ -58,116 +91,196 @@ def set_blas_threads(n: int) -> None:
         print("cl-qr: numpy already loaded, --threads has no effect", file=sys.stderr)
 
 
-# Tables 5.2-5.3 of the dissertation (SS-QR, MH-QR), for the side-by-side columns.
-DISSERTATION = {
-    3: (3.4478e-05, 2.2894e-06, 8.1188e-14, 6.2962e-14),
-    4: (3.6947e-05, 6.0830e-06, 3.1230e-13, 2.3758e-13),
-    5: (4.8356e-05, 1.2463e-05, 8.7691e-13, 3.9107e-13),
-    6: (6.1540e-05, 2.1875e-05, 7.8818e-13, 5.4605e-13),
-    7: (7.8234e-05, 3.5728e-05, 1.3542e-12, 7.4759e-13),
-    8: (9.8992e-05, 5.5599e-05, 1.7164e-12, 1.0002e-12),
-    9: (1.2526e-04, 8.1345e-05, 3.3196e-12, 1.6660e-12),
-    10: (1.5649e-04, 1.1524e-04, 6.1658e-12, 3.2150e-12),
-    20: (1.2550e-03, 1.1416e-03, 3.1072e-11, 1.1443e-11),
-    30: (4.2463e-03, 3.8503e-03, 2.0070e-10, 5.6430e-11),
-    40: (1.0732e-02, 9.5553e-03, 4.9004e-10, 1.3051e-10),
-    50: (2.1999e-02, 1.8594e-02, 1.1505e-09, 2.4006e-10),
-    100: (2.1057e-01, 1.5690e-01, 1.9087e-08, 2.6235e-09),
-    200: (2.4867e00, 1.3535e00, 6.1207e-07, 4.7511e-08),
-    300: (1.0515e01, 5.7690e00, 1.0625e-06, 4.2499e-08),
-    500: (6.2230e03, 3.4965e01, 1.2407e-05, 3.7327e-07),
-    1000: (float("nan"), 3.4350e02, float("nan"), 5.1291e-06),
-}
-
-
 def main(args: argparse.Namespace) -> int:
+    ns = [int(v) for v in args.ns.split(",") if v.strip()] if args.ns else None
+    if ns is not None and min(ns) < 2:
+        print(
+            f"activesense experiment cl-qr: --ns {args.ns!r}: expected team sizes >= 2",
+            file=sys.stderr,
+        )
+        return 2
     set_blas_threads(args.threads)
-    from activesense.experiments.cl_qr import DEFAULT_NS, run_cl_qr
+    from activesense.experiments.cl_qr import (
+        DEFAULT_NS,
+        DISSERTATION_FITS,
+        DISSERTATION_TABLES,
+        CLQRConfig,
+        run_cl_qr,
+        sparsity_patterns,
+    )
 
-    ns = [int(v) for v in args.ns.split(",")] if args.ns else list(DEFAULT_NS)
-    ns = [N for N in ns if N <= args.max_n]
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    ns = [N for N in (ns or DEFAULT_NS) if N <= args.max_n]
+    if not ns:
+        print(
+            f"activesense experiment cl-qr: no team size <= --max-n {args.max_n}", file=sys.stderr
+        )
+        return 2
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     max_n = {
         k: v
         for k, v in (
+            ("modified-generic", args.max_generic),
             ("standard", args.max_standard),
             ("suitesparse", args.max_suitesparse),
             ("lapack", args.max_lapack),
         )
         if v is not None
     }
-    res = run_cl_qr(
-        ns,
-        methods,
-        args.trials,
-        max_n,
-        args.seed,
-        progress=lambda it, total, desc: progress(it, total=total, desc=desc, quiet=args.quiet),
+    cfg = CLQRConfig(
+        ns=tuple(ns),
+        methods=methods,
+        trials=args.trials,
+        cell_budget=args.cell_budget,
+        max_n=max_n,
+        seed=args.seed,
     )
+    quiet = args.quiet
+    res = run_cl_qr(cfg, report=None if quiet else lambda s: print(s, file=sys.stderr, flush=True))
     for m, why in res["skipped"].items():
         print(f"cl-qr: skipping {m}: {why}", file=sys.stderr)
     out = out_dir(args.out)
     rows = res["rows"]
     write_csv(
         out / "cl_qr.csv",
-        ["N", "method", "median_s", "frob_HtH_minus_RtR", "rank", "trials"],
-        [[r.N, r.method, r.median_s, r.frob, r.rank, r.trials] for r in rows],
+        [
+            "N",
+            "method",
+            "mean_cpu_s",
+            "median_cpu_s",
+            "median_wall_s",
+            "frob_mean",
+            "frob_median",
+            "ranks",
+            "trials",
+        ],
+        [
+            [
+                r.N,
+                r.method,
+                r.mean_cpu_s,
+                r.median_cpu_s,
+                r.median_wall_s,
+                r.frob_mean,
+                r.frob_median,
+                " ".join(map(str, r.ranks)),
+                r.trials,
+            ]
+            for r in rows
+        ],
     )
-    # Side-by-side table: one row per N, runtime and error per method, then the dissertation.
-    present = [m for m in methods if any(r.method == m for r in rows)]
+    present = [m for m in methods if m not in res["skipped"]]
     by = {(r.N, r.method): r for r in rows}
-    header = ["N"] + [f"t_{m}" for m in present] + [f"frob_{m}" for m in present]
+    nr = {(c.N, c.method): c for c in res["not_run"]}
+
+    def cell(N: int, m: str, key: str) -> object:
+        if (N, m) in by:
+            return getattr(by[(N, m)], key)
+        if (N, m) in nr:
+            return nr[(N, m)].text if key == "mean_cpu_s" else "not run"
+        return ""
+
+    # Side-by-side table: per N, mean (and median) CPU s and mean Frobenius norm per method,
+    # then the dissertation's (SS-QR, MH-QR) of Tables 5.2-5.3.
+    header = ["N"]
+    header += [f"t_mean_{m}" for m in present] + [f"t_median_{m}" for m in present]
+    header += [f"frob_mean_{m}" for m in present] + [f"trials_{m}" for m in present]
     header += ["diss_t_SS", "diss_t_MH", "diss_frob_SS", "diss_frob_MH"]
     table = []
-    for N in sorted({r.N for r in rows}):
-        row = [N]
-        row += [by[(N, m)].median_s if (N, m) in by else "" for m in present]
-        row += [by[(N, m)].frob if (N, m) in by else "" for m in present]
-        row += list(DISSERTATION.get(N, ("",) * 4))
+    for N in ns:
+        row: list[object] = [N]
+        row += [cell(N, m, "mean_cpu_s") for m in present]
+        row += [cell(N, m, "median_cpu_s") for m in present]
+        row += [cell(N, m, "frob_mean") for m in present]
+        row += [cell(N, m, "trials") for m in present]
+        row += [_na(v) for v in DISSERTATION_TABLES.get(N, (math.nan,) * 4)]
         table.append(row)
     write_csv(out / "cl_qr_tables.csv", header, table)
+    H_nz, HtH_nz = sparsity_patterns(11, args.seed)
     summary = {
+        "timer": res["timer"],
+        "config": res["config"],
         "rows": [r.__dict__ for r in rows],
+        "not_run": [{**c.__dict__, "text": c.text} for c in res["not_run"]],
         "fits_log_t_vs_log_N_for_N_ge_20": res["fits"],
-        "dissertation_fits": {"suitesparse": 3.854, "modified": 3.240},
+        "dissertation_fits": DISSERTATION_FITS,
+        "modified_faster_than_suitesparse": res["modified_faster_than_suitesparse"],
+        "figure_5_1": {
+            "N": 11,
+            "H_shape": list(H_nz.shape),
+            "H_nnz": int(H_nz.sum()),
+            "HtH_nnz": int(HtH_nz.sum()),
+            "HtH_size": int(HtH_nz.size),
+        },
         "skipped": res["skipped"],
     }
     write_json(out / "cl_qr.json", summary)
-    _plot(out, rows, present, res["fits"])
+    _plot(out, rows, present, res["fits"], DISSERTATION_TABLES)
+    _plot_sparsity(out / "cl_qr_sparsity.png", H_nz, HtH_nz)
     if args.json:
         print(dumps_json(summary))
     else:
-        print_table(header, table)
+        short = ["N"] + [f"{TITLES[m]} mean" for m in present]
+        short += ["MH blocks median", "diss SS", "diss MH"]
+        short += [f"frob {TITLES[m]}" for m in present] + ["diss frob SS", "diss frob MH"]
+        lines = []
+        for N in ns:
+            d = DISSERTATION_TABLES.get(N, (math.nan,) * 4)
+            line: list[object] = [N] + [_fmt(cell(N, m, "mean_cpu_s")) for m in present]
+            line += [_fmt(cell(N, "modified", "median_cpu_s")), _fmt(d[0]), _fmt(d[1])]
+            line += [_fmt(cell(N, m, "frob_mean")) for m in present] + [_fmt(d[2]), _fmt(d[3])]
+            lines.append(line)
+        print(f"cl-qr: {res['timer']}; mean over the trials (counts in cl_qr_tables.csv)")
+        print_table(short, lines)
         for m, f in res["fits"].items():
             print(f"fit {m}: log t = {f['slope']:.3f} log N + {f['intercept']:.3f} (N >= 20)")
+        chk = res["modified_faster_than_suitesparse"]
+        if chk["holds"] is None:
+            print("MH-QR blocks faster than SS-QR: not compared (no N with both)")
+        else:
+            ratios = ", ".join(f"{p['N']}: {p['ratio_mean']:.1f}x" for p in chk["per_N"])
+            verdict = "yes, at every N" if chk["holds"] else f"NO at N = {chk['slower_at']}"
+            print(f"MH-QR blocks faster than SS-QR where both ran: {verdict} ({ratios})")
         print(
-            f"wrote {out}/cl_qr.csv, cl_qr_tables.csv, cl_qr.json, "
-            "cl_qr_runtime.png, cl_qr_error.png"
+            f"wrote {out}/cl_qr.csv, cl_qr_tables.csv, cl_qr.json, cl_qr_runtime.png, "
+            "cl_qr_error.png, cl_qr_sparsity.png"
         )
     return 0
 
 
-def _plot(out, rows, methods, fits):
-    import numpy as np
+def _na(v: float) -> object:
+    return "N/A" if isinstance(v, float) and math.isnan(v) else v
 
+
+def _fmt(v: object) -> str:
+    if isinstance(v, float):
+        return "N/A" if math.isnan(v) else f"{v:.3e}"
+    return str(v)
+
+
+def _plot(out, rows, methods, fits, diss):
+    """Figures 5.2 (mean CPU s) and 5.3 (mean Frobenius norm), the dissertation's dashed."""
     plt = pyplot()
     for key, fname, ylabel in (
-        ("median_s", "cl_qr_runtime.png", "median runtime (s)"),
-        ("frob", "cl_qr_error.png", "||H^T H - R^T R||_F"),
+        ("mean_cpu_s", "cl_qr_runtime.png", "mean CPU runtime (s)"),
+        ("frob_mean", "cl_qr_error.png", "mean ||H^T H - R^T R||_F"),
     ):
         fig, ax = plt.subplots(figsize=(7, 5))
         for m in methods:
             pts = sorted((r.N, getattr(r, key)) for r in rows if r.method == m)
-            lab = m
-            if key == "median_s" and m in fits:
+            if not pts:
+                continue
+            lab = TITLES[m]
+            if key == "mean_cpu_s" and m in fits:
                 lab += f" (slope {fits[m]['slope']:.2f})"
-            ax.loglog([p[0] for p in pts], [p[1] for p in pts], "o-", label=lab)
-        ns = sorted(DISSERTATION)
-        col = 1 if key == "median_s" else 3
-        ax.loglog(ns, [DISSERTATION[n][col] for n in ns], "k--", lw=0.8, label="dissertation MH-QR")
-        ax.loglog(
-            ns, [DISSERTATION[n][col - 1] for n in ns], "k:", lw=0.8, label="dissertation SS-QR"
-        )
+            ax.loglog([p[0] for p in pts], [p[1] for p in pts], "o-", ms=3, label=lab)
+        ns = sorted(diss)
+        col = 1 if key == "mean_cpu_s" else 3
+        for c, style, lab in (
+            (col, "k--", "dissertation MH-QR"),
+            (col - 1, "k:", "dissertation SS-QR"),
+        ):
+            pts = [(n, diss[n][c]) for n in ns if not math.isnan(diss[n][c])]
+            ax.loglog([p[0] for p in pts], [p[1] for p in pts], style, lw=0.8, label=lab)
         ax.set_xlabel("N (robots)")
         ax.set_ylabel(ylabel)
         ax.grid(True, which="both", alpha=0.3)
@@ -175,4 +288,23 @@ def _plot(out, rows, methods, fits):
         fig.tight_layout()
         fig.savefig(out / fname, dpi=110)
         plt.close(fig)
-    del np
+
+
+def _plot_sparsity(path, H_nz, HtH_nz):
+    """Figure 5.1: spy plots of H (a) and H^T H (b)."""
+    plt = pyplot()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 6), gridspec_kw={"width_ratios": [1, 2.2]})
+    for ax, M, title in (
+        (a, H_nz, f"(a) H, {_shape(H_nz)}, nnz = {int(H_nz.sum())}"),
+        (b, HtH_nz, f"(b) H^T H, {_shape(HtH_nz)}, nnz = {int(HtH_nz.sum())}"),
+    ):
+        ax.spy(M, markersize=1.5 if M is H_nz else 3, color="tab:blue", aspect="auto")
+        ax.set_title(title, fontsize=9)
+    fig.suptitle("Sparsity patterns for N = 11 (Figure 5.1)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _shape(M) -> str:
+    return f"{M.shape[0]} x {M.shape[1]}"
