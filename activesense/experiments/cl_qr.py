@@ -16,7 +16,10 @@ other one (the ``2N(N-1) x 3N`` Jacobian of Eq. 5.6), and each method factors th
 
 Timing: process CPU time (:func:`time.process_time`, every thread of the process; BLAS is
 pinned to one thread by the command) of the factorization call alone, with the garbage
-collector off during the call (as :mod:`timeit` does); the wall time is kept beside it. The
+collector off during the call (as :mod:`timeit` does); the wall time is kept beside it. A
+trial times one call on the freshly built ``H`` of that trial, as one EKF update would; at
+N <= 10, where a factorization takes microseconds, such a cold call takes about twice as long
+as the same call repeated on the same ``H`` (its data then in cache). The
 dissertation averages 120 trials per N (Section 5.6); here each (N, method) cell runs up to
 ``trials`` trials (fresh random poses each, the same ``H`` for every method of a trial) and
 stops early once it has spent ``cell_budget`` CPU seconds (always at least one trial), so
@@ -450,7 +453,8 @@ def run_cl_qr(
         ``rows`` (list of :class:`Row`), ``not_run`` (list of :class:`NotRun`, the cells above
         a method's largest N), ``fits`` (method -> {"slope", "intercept", "points"} of
         log t vs log N over N >= 20, mean CPU s), ``skipped`` (method -> reason),
-        ``modified_faster_than_suitesparse`` (:func:`faster_check`), ``timer``, ``config``.
+        ``modified_faster_than_suitesparse`` (:func:`faster_check`), ``timer``, ``config``,
+        ``total_wall_s`` and ``total_cpu_s`` (the whole run, warm-up and error norms included).
     """
     cfg = config or CLQRConfig()
     say = report or (lambda s: None)
@@ -461,6 +465,7 @@ def run_cl_qr(
         skipped["suitesparse"] = (
             "sparseqr not importable (pip install '.[suitesparse]' with libsuitesparse-dev)"
         )
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     _warm_up(methods)
     rng = np.random.default_rng(cfg.seed)
     rows: list[Row] = []
@@ -522,6 +527,8 @@ def run_cl_qr(
         "modified_faster_than_suitesparse": faster_check(rows),
         "timer": TIMER,
         "config": {**asdict(cfg), "max_n": dict(cfg.max_n)},
+        "total_wall_s": time.perf_counter() - wall0,
+        "total_cpu_s": time.process_time() - cpu0,
     }
 
 

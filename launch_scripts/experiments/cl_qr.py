@@ -212,6 +212,8 @@ def main(args: argparse.Namespace) -> int:
             "HtH_size": int(HtH_nz.size),
         },
         "skipped": res["skipped"],
+        "total_wall_s": res["total_wall_s"],
+        "total_cpu_s": res["total_cpu_s"],
     }
     write_json(out / "cl_qr.json", summary)
     _plot(out, rows, present, res["fits"], DISSERTATION_TABLES)
@@ -240,6 +242,7 @@ def main(args: argparse.Namespace) -> int:
             ratios = ", ".join(f"{p['N']}: {p['ratio_mean']:.1f}x" for p in chk["per_N"])
             verdict = "yes, at every N" if chk["holds"] else f"NO at N = {chk['slower_at']}"
             print(f"MH-QR blocks faster than SS-QR where both ran: {verdict} ({ratios})")
+        print(f"cl-qr: {res['total_wall_s']:.0f} s wall, {res['total_cpu_s']:.0f} s CPU in all")
         print(
             f"wrote {out}/cl_qr.csv, cl_qr_tables.csv, cl_qr.json, cl_qr_runtime.png, "
             "cl_qr_error.png, cl_qr_sparsity.png"

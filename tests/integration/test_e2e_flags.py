@@ -91,6 +91,10 @@ CASES = [
     ("multistep-methods", "experiment multistep --methods NOPE", "--methods"),
     ("cl-qr-methods", "experiment cl-qr --methods modified,NOPE", "--methods"),
     ("cl-qr-ns", "experiment cl-qr --ns 3,-4", "--ns"),
+    ("cl-qr-cell-budget", "experiment cl-qr --cell-budget 0", "--cell-budget"),
+    ("cl-qr-nan-cell-budget", "experiment cl-qr --cell-budget nan", "--cell-budget"),
+    ("cl-qr-max-generic", "experiment cl-qr --max-generic 0", "--max-generic"),
+    ("cl-qr-trials", "experiment cl-qr --trials 0", "--trials"),
     ("formation-strategies", "experiment formation --strategies RAM,NOPE", "--strategies"),
     ("formation-trials", "experiment formation --trials -1", "--trials"),
     # bench
