@@ -25,7 +25,9 @@ from dataclasses import dataclass
 EXPERIMENTS = {
     "tracking-2": "tracking",
     "tracking-3": "tracking",
+    "pioneer": "pioneer",
     "formation": "formation",
+    "formation-team": "formation_team",
     "multistep": "multistep",
     "cl-qr": "cl_qr",
     "mrclam": "mrclam",
