@@ -10,7 +10,13 @@ from activesense.estimation.measurement import (
     noise_cov,
     residual,
 )
-from activesense.estimation.target import cv_model, discretize, nth_order_model
+from activesense.estimation.target import (
+    cv_model,
+    discretize,
+    nth_order_model,
+    ou_model,
+    ou_speed_sigma,
+)
 
 __all__ = [
     "Sensor",
@@ -21,6 +27,8 @@ __all__ = [
     "measure",
     "noise_cov",
     "nth_order_model",
+    "ou_model",
+    "ou_speed_sigma",
     "position_posterior_cov",
     "predict",
     "residual",

@@ -1,4 +1,10 @@
-"""Target motion models: the linear Gauss-Markov model of Eqs. (3.1)-(3.4) and Eq. (3.83)."""
+"""Target motion models: the linear Gauss-Markov model of Eqs. (3.1)-(3.4) and Eq. (3.83).
+
+The constant-velocity model of Eq. (3.83) (:func:`cv_model`) is the dissertation's; its
+velocity is a random walk, unbounded in time. :func:`ou_model` is Eq. (3.83) with a mean-
+reverting velocity (Ornstein-Uhlenbeck), whose speed stays bounded in distribution: the model of
+a target that robots with a speed limit can follow for as long as a session runs.
+"""
 
 from __future__ import annotations
 
@@ -125,3 +131,87 @@ def cv_model(dt: float, q: float) -> tuple[npt.NDArray[np.float64], npt.NDArray[
     Chapter 3, Eq. (3.83) and Section 3.7.1 (q = 1, dt = 0.1 s in the simulations).
     """
     return nth_order_model(2, dt, q)
+
+
+def ou_model(
+    dt: float, q: float, tau: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Ornstein-Uhlenbeck velocity model, discretized exactly in closed form.
+
+    Eq. (3.83) with a mean-reverting velocity: per axis dp = v dt, dv = -v / tau dt + sqrt(q)
+    dW, i.e. F = [[0, I], [0, -I / tau]], G = [0; I], E[w w^T] = q I_2 delta. With
+    a = 1 / tau and e = exp(-a dt),
+
+    Phi = [[I, (1 - e) / a I], [0, e I]],
+    Q_vv = q (1 - e^2) / (2 a),
+    Q_pv = q (1 - e)^2 / (2 a^2),
+    Q_pp = q / a^2 (dt - 2 (1 - e) / a + (1 - e^2) / (2 a)),
+
+    each block times I_2. The velocity is stationary with variance sigma_v^2 = q tau / 2 per
+    axis (the speed is Rayleigh-distributed with that sigma_v); as tau -> inf the model tends to
+    :func:`cv_model` with the same q.
+
+    Parameters
+    ----------
+    dt : float
+        Time step [s], positive.
+    q : float
+        Noise intensity of w(t) [m^2/s^3], non-negative.
+    tau : float
+        Velocity correlation time [s], positive.
+
+    Returns
+    -------
+    Phi : (4, 4) ndarray
+        State transition of Eq. (3.2), state [px, py, vx, vy].
+    Q : (4, 4) ndarray
+        Process-noise covariance of Eq. (3.2) (symmetric).
+
+    References
+    ----------
+    Chapter 3, Eqs. (3.2) and (3.83) (Phi_k "an arbitrary, but known, matrix"); the
+    Ornstein-Uhlenbeck / Singer-type velocity model, Bar-Shalom, Li and Kirubarajan,
+    *Estimation with Applications to Tracking and Navigation*, Section 8.2.
+    """
+    if not np.isfinite(dt) or dt <= 0:
+        raise ValueError(f"dt must be positive and finite, got {dt!r}")
+    if not np.isfinite(q) or q < 0:
+        raise ValueError(f"q must be non-negative and finite, got {q!r}")
+    if not np.isfinite(tau) or tau <= 0:
+        raise ValueError(f"tau must be positive and finite, got {tau!r}")
+    a = 1.0 / tau
+    one_m_e = -np.expm1(-a * dt)  # 1 - e, accurate for a dt << 1
+    one_m_e2 = -np.expm1(-2.0 * a * dt)  # 1 - e^2
+    e = 1.0 - one_m_e
+    q_vv = q * one_m_e2 / (2.0 * a)
+    q_pv = q * one_m_e**2 / (2.0 * a**2)
+    q_pp = q / a**3 * _ou_pp(a * dt)
+    I2 = np.eye(2)
+    Phi = np.block([[I2, one_m_e / a * I2], [0.0 * I2, e * I2]])
+    Q = np.block([[q_pp * I2, q_pv * I2], [q_pv * I2, q_vv * I2]])
+    return Phi, Q
+
+
+def _ou_pp(x: float) -> float:
+    """f(x) = x - 2 (1 - e^-x) + (1 - e^-2x) / 2, so that Q_pp = q tau^3 f(dt / tau).
+
+    f(x) ~ x^3 / 3 for small x, where the three terms cancel: there its power series
+    sum_{n >= 3} (-1)^n (2 - 2^(n-1)) / n! x^n (24 terms reach double precision for x < 0.5).
+    """
+    if x >= 0.5:
+        return float(x + 2.0 * np.expm1(-x) - 0.5 * np.expm1(-2.0 * x))
+    total, term = 0.0, x * x / 2.0  # term = x^n / n!
+    for n in range(3, 27):
+        term *= x / n
+        total += (-1) ** n * (2.0 - 2.0 ** (n - 1)) * term
+    return total
+
+
+def ou_speed_sigma(q: float, tau: float) -> float:
+    """The stationary velocity std per axis of :func:`ou_model`, sigma_v = sqrt(q tau / 2) [m/s].
+
+    References
+    ----------
+    Chapter 3, Eq. (3.83) with F's velocity block -I / tau (see :func:`ou_model`).
+    """
+    return float(np.sqrt(q * tau / 2.0))
