@@ -18,7 +18,7 @@ import numpy.typing as npt
 from activesense.estimation import measurement as meas
 from activesense.estimation import planar
 from activesense.estimation.measurement import Sensor
-from activesense.estimation.target import cv_model
+from activesense.estimation.target import cv_model, ou_model
 
 if TYPE_CHECKING:
     from activesense.runtime.scenario import Scenario
@@ -77,16 +77,33 @@ class TargetModel:
 
     @staticmethod
     @functools.lru_cache(maxsize=16)
-    def of(model: str, dt: float, q: float) -> TargetModel:
+    def of(model: str, dt: float, q: float, tau: float | None = None) -> TargetModel:
+        """The model ``model`` over a step of ``dt`` s: ``ou`` (:func:`~activesense.
+        estimation.target.ou_model`, correlation time ``tau`` s, required), ``cv``
+        (:func:`~activesense.estimation.target.cv_model`, Eq. 3.83) or ``static``; ``q`` the
+        velocity noise intensity, m^2/s^3. ValueError names an unknown model or a missing tau.
+        """
         if model == "static":
             Phi = np.eye(4)
             Phi[2:, 2:] = 0.0
             Q = 1e-9 * np.eye(4)
-        else:
+        elif model == "cv":
             Phi, Q = cv_model(dt, q)
+        elif model == "ou":
+            if tau is None:
+                raise ValueError("TargetModel.of: model 'ou' needs tau (s), got None")
+            Phi, Q = ou_model(dt, q, tau)
+        else:
+            raise ValueError(f"TargetModel.of: model {model!r}, expected ou, cv or static")
         return TargetModel(
             _frozen(Phi), _frozen(Q), _frozen(np.linalg.cholesky(Q)), model == "static"
         )
+
+    @staticmethod
+    def of_scenario(scn: Scenario) -> TargetModel:
+        """The model of the scenario's ``[target]`` (sim, fusion and planners share it)."""
+        t = scn.target
+        return TargetModel.of(t.model, scn.dt, t.q, t.tau if t.model == "ou" else None)
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,7 +156,7 @@ class SimParams:
             target_enabled=t.enabled,
             target_x0=_frozen(t.x0),
             target_sigma0=_frozen(t.prior_sigma),
-            target=TargetModel.of(t.model, scn.dt, t.q) if t.enabled else None,
+            target=TargetModel.of_scenario(scn) if t.enabled else None,
         )
 
 
@@ -245,6 +262,6 @@ class FusionParams:
             target_enabled=t.enabled,
             target_x0=_frozen(x0),
             target_P0=_frozen(np.diag(np.square(t.prior_sigma))),
-            target=TargetModel.of(t.model, scn.dt, t.q) if t.enabled else None,
+            target=TargetModel.of_scenario(scn) if t.enabled else None,
             ring=RingParams.from_scenario(scn),
         )

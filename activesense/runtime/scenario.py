@@ -32,7 +32,9 @@ RESPAWN = ("never", "on-failure")
 #: the two equal, without importing the numerical package here)
 CL_METHODS = ("qr-modified", "qr-standard", "batch", "sequential", "information")
 ROLES = ("tracker", "multistep", "formation", "cl", "replay")
-TARGET_MODELS = ("cv", "static")
+#: the target motion models: ou (Ornstein-Uhlenbeck velocity, bounded speed), cv (the
+#: constant-velocity model of Eq. (3.83), velocity a random walk), static
+TARGET_MODELS = ("ou", "cv", "static")
 
 
 def _f(doc: str, default, check=None, kind=None):
@@ -55,11 +57,14 @@ def _frac(v):
 class TargetSpec:
     enabled: bool = _f("a target to track", True)
     model: str = _f(
-        "target motion model: cv (constant velocity) or static",
-        "cv",
+        "target motion model: ou (Ornstein-Uhlenbeck velocity, dv = -v/tau dt + sqrt(q) dW: "
+        "stationary speed std sqrt(q tau / 2) per axis), cv (constant velocity, Eq. 3.83: the "
+        "velocity a random walk, its speed unbounded in time) or static",
+        "ou",
         lambda v: None if v in TARGET_MODELS else f"expected one of {TARGET_MODELS}",
     )
-    q: float = _f("CV process noise intensity, m^2/s^3", 0.01, _nonneg)
+    q: float = _f("process noise intensity of the velocity (ou, cv), m^2/s^3", 0.01, _nonneg)
+    tau: float = _f("velocity correlation time of model ou, s", 20.0, _pos)
     x0: tuple = _f(
         "true initial state [px, py, vx, vy], m and m/s",
         (0.0, 0.0, 0.2, 0.1),
@@ -132,6 +137,13 @@ class RobotsSpec:
         "floats",
     )
     horizon: int = _f("multi-step horizon K (role multistep)", 3, _pos)
+    keep_range: float = _f(
+        "a tracker (roles tracker, multistep) commands no point farther than this fraction of "
+        "sensing_range from the predicted target (at least rho): a farther one is pulled in "
+        "radially; 0: no limit (Algorithms 2 and 4 as the dissertation states them)",
+        0.5,
+        lambda v: None if 0 <= v <= 1 else "must be in [0, 1]",
+    )
 
 
 @dataclass(frozen=True)

@@ -213,7 +213,7 @@ def test_fusion_step_carries_the_cross_covariance_like_a_joint_ekf():
     np.testing.assert_allclose(out.x_post, tx2, atol=1e-8)
     np.testing.assert_allclose(out.P_post, tP2, atol=1e-8)
     # 3. prediction: P_RT <- P_RT Phi^T, kept in the fusion state for the next step
-    model = TargetModel.of(scn.target.model, scn.dt, scn.target.q)
+    model = TargetModel.of_scenario(scn)
     Phi, Q = model.Phi, model.Q
     np.testing.assert_allclose(out.x_pred, Phi @ tx2, atol=1e-8)
     np.testing.assert_allclose(fs2.P[:n, n:], C2 @ Phi.T, atol=1e-8)
