@@ -90,23 +90,57 @@ class Hold(Strategy):
     recorded = True
 
 
+def keep_within(s: npt.ArrayLike, radius: float) -> np.ndarray:
+    """The relative position ``s`` (robot minus predicted target, m) pulled in radially to
+    ||s|| = ``radius`` when it lies farther out; unchanged inside (or with radius = inf).
+
+    The range a tracker keeps to its target (``robots.keep_range``): the objective of a
+    distance-only sensor, Eq. (3.26) with constant sigma_d, does not depend on its range to the
+    target, only on its direction; its best point within one step's reach (Eq. 3.33) lies
+    farther out each step (a step across the line of sight lengthens it), so without this
+    rule a distance sensor drifts out of its sensing range in a long session.
+    """
+    s = np.asarray(s, dtype=float)
+    d = float(np.hypot(s[0], s[1]))
+    if d <= radius:
+        return s
+    return s * (radius / d)
+
+
+@dataclass(frozen=True)
 class Tracker(Strategy):
     """Role ``tracker``: the one-step Gauss-Seidel ring (Algorithm 2); p_S(k+1) =
-    p_T(k+1|k) + s_i. A tracker out of the ring holds its position."""
+    p_T(k+1|k) + s_i, with s_i kept within ``keep`` of the predicted target
+    (:func:`keep_within`). A tracker out of the ring holds its position."""
 
-    name = "tracker"
-    uses_ring = True
+    #: farthest a command lies from the predicted target, m (inf: no limit)
+    keep: float = float("inf")
+
+    name: ClassVar[str] = "tracker"
+    uses_ring: ClassVar[bool] = True
+
+    @classmethod
+    def from_scenario(cls, scn: Scenario) -> Tracker:
+        return cls(keep_distance(scn))
 
     def next_position(self, belief: Belief) -> np.ndarray:
         if belief.ring_s is None:
             return np.asarray(belief.pose[:2])
         x_pred = np.asarray(belief.fused.x_pred[:2], dtype=float)
-        return x_pred + np.asarray(belief.ring_s, dtype=float)
+        return x_pred + keep_within(belief.ring_s, self.keep)
+
+
+def keep_distance(scn: Scenario) -> float:
+    """The farthest a tracker's command lies from the predicted target, m: ``robots.keep_range``
+    times ``robots.sensing_range``, at least ``robots.rho``; inf when keep_range is 0."""
+    r = scn.robots
+    return max(r.keep_range * r.sensing_range, r.rho) if r.keep_range > 0 else float("inf")
 
 
 @dataclass(frozen=True, eq=False)
 class Multistep(Strategy):
-    """Role ``multistep``: the first position of the robot's K-step plan (Chapter 4)."""
+    """Role ``multistep``: the first position of the robot's K-step plan (Chapter 4), kept
+    within ``keep`` of the predicted target p_T(k+1|k) (:func:`keep_within`)."""
 
     Phi: np.ndarray  #: (4, 4) target transition
     Q: np.ndarray  #: (4, 4) target process noise
@@ -116,6 +150,7 @@ class Multistep(Strategy):
     sigma_d: float  #: distance noise std, m
     max_sweeps: int  #: sweeps of the plan's coordinate descent at most
     rtol: float  #: its stop rule
+    keep: float = float("inf")  #: farthest the first step lies from the predicted target, m
 
     name: ClassVar[str] = "multistep"
 
@@ -127,7 +162,7 @@ class Multistep(Strategy):
     def from_scenario(cls, scn: Scenario) -> Multistep:
         from activesense.roles.params import TargetModel
 
-        m = TargetModel.of(scn.target.model, scn.dt, scn.target.q)
+        m = TargetModel.of_scenario(scn)
         r = scn.robots
         return cls(
             m.Phi.copy(),
@@ -138,6 +173,7 @@ class Multistep(Strategy):
             r.sigma_d,
             scn.ring.max_sweeps,
             scn.ring.rtol,
+            keep_distance(scn),
         )
 
     def next_position(self, belief: Belief) -> np.ndarray:
@@ -157,7 +193,11 @@ class Multistep(Strategy):
             max_sweeps=self.max_sweeps,
             rtol=self.rtol,
         )
-        return np.asarray(traj[0], dtype=float)
+        first = np.asarray(traj[0], dtype=float)
+        if np.isinf(self.keep):
+            return first
+        x_pred = np.asarray(f.x_pred[:2], dtype=float)
+        return x_pred + keep_within(first - x_pred, self.keep)
 
     def warm_up(self, belief: Belief) -> None:
         if belief.fused.x_post.size:
