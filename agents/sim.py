@@ -93,6 +93,7 @@ def main(config: ProcessConfig) -> None:
         rng = np.random.default_rng(scn.seed)
         world = sim.init(sp, rng)
         latency, late = [], 0
+        watch = sim.RangeWatch()
         period = 1.0 / scn.rate_hz if scn.rate_hz > 0 else 0.0
         t_start = time.monotonic()
         for k in range(scn.steps):
@@ -101,6 +102,9 @@ def main(config: ProcessConfig) -> None:
                 time.sleep(max(0.0, t_start + k * period - time.monotonic()))
             t0 = time.perf_counter_ns()
             ctx.send(pr.k_truth(sid), pr.truth_msg(world), k)
+            watch, note = sim.watch_range(sp, world, watch)
+            if note is not None:
+                ctx.log.log(*note)
             for i, s in zip(scn.robot_ids, sim.sense(sp, world, rng), strict=True):
                 ctx.send(pr.k_odometry(sid, i), pr.odometry_msg(s), k)
                 ctx.send(pr.k_measurements(sid, i), pr.measurements_msg(s), k)

@@ -12,10 +12,12 @@ relative measurements).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from activesense.estimation import measurement as meas
 from activesense.estimation import planar
@@ -113,6 +115,67 @@ def sense(p: SimParams, world: World, rng: np.random.Generator) -> list[Sensing]
             )
         )
     return out
+
+
+def target_in_range(p: SimParams, world: World) -> bool | None:
+    """Whether some robot's target sensor reaches the target at step k (the rule of
+    :func:`sense`: range within ``p.target_range``); None without a target.
+
+    References
+    ----------
+    Chapter 3 (sensors of the target); docs/architecture.md "Processes of one session".
+    """
+    if not world.target.size:
+        return None
+    return in_range(world.poses, world.target, p.target_range)
+
+
+def in_range(poses: npt.ArrayLike, target: npt.ArrayLike, sensing_range: float) -> bool:
+    """Whether some robot of ``poses`` ((N, 3) or (N, 2), m) has the ``target`` (its first two
+    entries a position, m) within ``sensing_range`` m: the rule of :func:`sense` (a robot on
+    top of the target, closer than 1 nm, measures nothing)."""
+    P = np.asarray(poses, dtype=float)
+    P = P.reshape(P.shape[0], -1)
+    t = np.asarray(target, dtype=float)
+    d = np.hypot(P[:, 0] - t[0], P[:, 1] - t[1])
+    return bool(np.any((d > 1e-9) & (d <= sensing_range)))
+
+
+@dataclass(frozen=True)
+class RangeWatch:
+    """How long the target has been out of every robot's sensing range (the sim's record)."""
+
+    run: int = 0  #: consecutive steps out of range up to the last one watched
+    steps: int = 0  #: steps out of range in all
+    first_step: int | None = None  #: the first step out of range (None: none yet)
+    longest_run: int = 0  #: the longest run of consecutive steps out of range
+
+
+def watch_range(
+    p: SimParams, world: World, w: RangeWatch
+) -> tuple[RangeWatch, tuple[int, str] | None]:
+    """``w`` after step ``world.k``, and the log line to write then, if any: a WARNING when the
+    target leaves every robot's sensing range (the first step of a run), an INFO when it is
+    back. Pure: the caller logs (the sim process, ``activesense run --inprocess``)."""
+    inside = target_in_range(p, world)
+    k = world.k
+    if inside is None or inside:
+        if w.run:
+            note = f"step {k}: the target is back in sensing range after {w.run} steps out of it"
+            return RangeWatch(0, w.steps, w.first_step, w.longest_run), (logging.INFO, note)
+        return w, None
+    run = w.run + 1
+    w2 = RangeWatch(
+        run, w.steps + 1, k if w.first_step is None else w.first_step, max(w.longest_run, run)
+    )
+    if w.run:
+        return w2, None
+    d = float(np.min(np.hypot(*(world.poses[:, :2] - world.target[:2]).T)))
+    note = (
+        f"step {k}: target out of range: no robot within robots.sensing_range = "
+        f"{p.target_range:g} m of the target (nearest {d:.1f} m); no target measurement"
+    )
+    return w2, (logging.WARNING, note)
 
 
 def apply(

@@ -8,6 +8,7 @@ Per-step time counts the library calls only (not the encoding nor the log).
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -73,6 +74,8 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
         latency: list[int] = []
         sweeps: list[int] = []
         cpu_ns: list[int] = []
+        watch = sim.RangeWatch()
+        sim_log = logging.getLogger("activesense.sim.0")  # the sim process's logger
         for k in range(scn.steps):
             spent = cpu = 0
             t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
@@ -83,6 +86,10 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
             spent += time.perf_counter_ns() - t0
             cpu += time.thread_time_ns() - c0
             wire.send(SIM, pr.k_truth(sid), pr.truth_msg(world), k)
+            if replay is None:
+                watch, note = sim.watch_range(sp, world, watch)
+                if note is not None:
+                    sim_log.log(*note)
             for i, s in zip(scn.robot_ids, sensing, strict=True):
                 wire.send(SIM, pr.k_odometry(sid, i), pr.odometry_msg(s), k)
                 wire.send(SIM, pr.k_measurements(sid, i), pr.measurements_msg(s), k)

@@ -1,6 +1,7 @@
 """Reads a session.mcap back: the messages by type and step, and the session summary.
 
-Summary: target RMSE and final trace, per-robot CL RMSE, step latency median and p99,
+Summary: target RMSE and final trace, the steps the target spent out of every robot's sensing
+range (``target_out_of_range``), per-robot CL RMSE, step latency median and p99,
 messages sent and rejected per process (rejected in total and by reason,
 :data:`activesense.runtime.messages.REASONS`), Gauss-Seidel sweeps per step, and what the
 recording lost (``recording``: its segments, those cut short, the steps it lacks; see
@@ -131,6 +132,27 @@ def recording_losses(t: dict, segs, end: int | None) -> dict:
     }
 
 
+def out_of_range(truth: dict, sensing_range: float, end: int) -> dict:
+    """The steps 0..end-1 at which the target was beyond every robot's ``sensing_range`` (m),
+    from the recorded truth (step -> :class:`~activesense.runtime.messages.Truth`), by the
+    sim's rule (:func:`activesense.roles.sim.in_range`): ``{"steps": n, "first_step": k or
+    None, "longest_run": m}``, the number of such steps, the first, the longest run of
+    consecutive ones."""
+    from activesense.roles.sim import in_range
+
+    out = sorted(
+        k
+        for k, tr in truth.items()
+        if k < end and tr.target.size and not in_range(tr.poses, tr.target, sensing_range)
+    )
+    runs = _ranges(out)
+    return {
+        "steps": len(out),
+        "first_step": out[0] if out else None,
+        "longest_run": max((b - a + 1 for a, b in runs), default=0),
+    }
+
+
 def summarize(path: str | Path) -> dict:
     """The session summary of a recording (its first segment or its folder; every segment
     read)."""
@@ -156,6 +178,11 @@ def summarize(path: str | Path) -> dict:
         last = bel[max(bel)]
         out["target_rmse"] = rmse(err)
         out["target_final_trace"] = float(np.trace(last.P_post[:2, :2]))
+    scn_d = sf.scenario_dict(path) or {}
+    sensing = (scn_d.get("robots") or {}).get("sensing_range")
+    if isinstance(sensing, (int, float)) and any(v.target.size for v in truth.values()):
+        last_k = end if isinstance(end, int) else max(truth) + 1
+        out["target_out_of_range"] = out_of_range(truth, float(sensing), last_k)
     cl: dict[int, list[float]] = {}
     for k in steps:
         if k not in truth:
@@ -239,6 +266,12 @@ def table(summary: dict) -> tuple[list[str], list[list]]:
     if "target_rmse" in summary:
         rows.append(["target RMSE (m)", summary["target_rmse"]])
         rows.append(["target final trace (m^2)", summary["target_final_trace"]])
+    oor = summary.get("target_out_of_range")
+    if oor:
+        text = f"{oor['steps']}"
+        if oor["steps"]:
+            text += f" (first at step {oor['first_step']}, longest run {oor['longest_run']})"
+        rows.append(["steps with the target out of range", text])
     for i, v in summary.get("cl_rmse", {}).items():
         rows.append([f"robot {i} CL RMSE (m)", v])
     for i, v in summary.get("follower_rel_rmse", {}).items():
