@@ -140,13 +140,13 @@ def test_out_of_range_inprocess_is_logged_and_in_the_summary(tmp_path, caplog):
 
     opts = SessionOptions(
         steps=40, inprocess=True, quiet=True, out=tmp_path / "s",
-        overrides={"robots.sensing_range": 4.5, "robots.spawn_radius": 6.0},
+        overrides={"robots.sensing_range": 3.0, "robots.spawn_radius": 2.0},
     )  # fmt: skip
     with caplog.at_level(logging.INFO, logger="activesense.sim"):
         s = run_session("default", opts)
     assert s.exit == 0
     oor = json.loads((tmp_path / "s" / "summary.json").read_text())["target_out_of_range"]
-    ks = _truth_out(tmp_path / "s", 4.5, 40)
+    ks = _truth_out(tmp_path / "s", 3.0, 40)
     assert ks and oor == {"steps": len(ks), "first_step": ks[0], "longest_run": _runs(ks)}
     warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
     assert warnings and f"step {ks[0]}: target out of range" in warnings[0].getMessage()
@@ -170,7 +170,7 @@ def test_out_of_range_distributed_is_logged_by_the_sim(tmp_path):
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).parents[1] / "integration"))
     from sessiontools import run_cli
 
-    args = ("--steps", 30, "--seed", 5, "--set", "robots.sensing_range=4.5", "--quiet")
+    args = ("--steps", 30, "--seed", 5, "--set", "robots.sensing_range=3.0", "--quiet")
     r = run_cli("run", "default", *args, "--out", tmp_path / "d")
     assert r.returncode == 0, r.stderr[-3000:]
     r2 = run_cli("run", "default", *args, "--out", tmp_path / "i", "--inprocess")
