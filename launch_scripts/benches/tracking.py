@@ -202,8 +202,8 @@ def _plot(res: dict, path) -> None:
     for k in METHODS:
         col, mk = styles[k]
         ours = [(row["M"], row[f"{k}_cpu_s"]) for row in rows if row[f"{k}_cpu_s"] is not None]
-        theirs = [(m, TABLE_3_1[m][METHODS.index(k)]) for m in Ms if m in TABLE_3_1]
-        theirs = [(m, t) for m, t in theirs if t is not None]
+        table = [(m, TABLE_3_1[m][METHODS.index(k)]) for m in Ms if m in TABLE_3_1]
+        theirs = [(m, t) for m, t in table if t is not None]
         if ours:
             ax1.plot(*zip(*[(m, t * 1e3) for m, t in ours], strict=True), "-", color=col,
                      marker=mk, label=f"{k} (ours)")  # fmt: skip

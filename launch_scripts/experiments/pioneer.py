@@ -19,6 +19,7 @@ the spread of every quoted number; the variant ``speed_0.1`` (the text's "approx
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from pathlib import Path
 from typing import Any
@@ -228,10 +229,7 @@ def main(args: argparse.Namespace) -> int:
         cfg = pioneer_config(speed, trials=args.trials, steps=args.steps, seed=args.seed)
         cfgs[name] = cfg
         studies[name] = run_study(
-            cfg,
-            progress=lambda it, total, n=name: progress(
-                it, total, desc=f"pioneer {n}", quiet=args.quiet
-            ),
+            cfg, progress=functools.partial(progress, desc=f"pioneer {name}", quiet=args.quiet)
         )
     out = out_dir(args.out)
     data, cfg = studies["as_stated"], cfgs["as_stated"]
@@ -273,7 +271,7 @@ def main(args: argparse.Namespace) -> int:
     _fig_trace(plt, data, out / "fig3_17_trace.png")
     _fig_error(plt, data, out / "fig3_18_error.png")
     _fig_trajectories(plt, data, out / "fig3_19_trajectories.png")
-    summ = {
+    summ: dict[str, Any] = {
         "experiment": "pioneer",
         "section": "3.8",
         "config": {
