@@ -57,7 +57,7 @@ COUNT_LISTS = frozenset({"sizes", "ns"})
 POSITIVE_REALS = frozenset(
     {
         "dt", "duration", "sigma_v", "sigma_w", "sigma_range", "sigma_bearing", "q", "qs",
-        "tolerance", "realtime_rate",
+        "tolerance", "realtime_rate", "train_seconds", "horizon", "noise",
     }
 )  # fmt: skip
 #: reals >= 0

@@ -315,3 +315,40 @@ def _by_step(rows: np.ndarray, T: int) -> list[np.ndarray]:
     rows = rows[np.argsort(rows[:, 0], kind="stable")]
     cuts = np.searchsorted(rows[:, 0], np.arange(T + 1))
     return [rows[cuts[k] : cuts[k + 1], 1:] for k in range(T)]
+
+
+def sub_run(run: AlignedRun, k0: int, k1: int) -> AlignedRun:
+    """Grid steps ``k0..k1`` (inclusive) of a run as a run of its own.
+
+    Its step 0 is ``k0`` (where a filter starts, from the ground truth); the odometry and
+    measurements of step ``k0`` itself (over ``[t_{k0-1}, t_{k0}]``) are left out.
+
+    Parameters
+    ----------
+    run : AlignedRun
+    k0, k1 : int
+        ``0 <= k0 < k1 < len(run.times)``.
+
+    Returns
+    -------
+    AlignedRun
+    """
+    T = len(run.times)
+    if not (0 <= k0 < k1 < T):
+        raise ValueError(f"need 0 <= k0 < k1 < {T}, got k0={k0!r}, k1={k1!r}")
+    N = run.truth.shape[1]
+    return AlignedRun(
+        times=run.times[k0 : k1 + 1],
+        truth=run.truth[k0 : k1 + 1],
+        segments=[[np.zeros((0, 3)) for _ in range(N)]] + run.segments[k0 + 1 : k1 + 1],
+        rel=[np.zeros((0, 4))] + run.rel[k0 + 1 : k1 + 1],
+        lm=[np.zeros((0, 4))] + run.lm[k0 + 1 : k1 + 1],
+        landmarks=run.landmarks,
+    )
+
+
+def dataset_name(folder: str | Path) -> str:
+    """The name a dataset folder is labelled with: its own folder name (``Dataset6`` for
+    ``.../mrclam/Dataset6``), resolved, so that ``.`` is named too."""
+    p = Path(folder).expanduser().resolve()
+    return p.name or str(p)

@@ -36,8 +36,15 @@ from activesense.estimation.angles import wrap_angle
 
 if TYPE_CHECKING:
     from activesense.datasets.mrclam import AlignedRun
+    from activesense.datasets.mrclam_noise import NoiseFit
 
 CONFIGS = ("odometry", "cl-robots", "cl-landmarks")
+#: the noise fields of :class:`MrclamConfig`, in the order of ``--noise``
+NOISE_FIELDS = ("sigma_v", "sigma_w", "sigma_range", "sigma_bearing")
+#: default training interval: the first TRAIN_S seconds of a run (the rest is evaluated)
+TRAIN_S = 300.0
+#: default horizon of the noise fit (s): :mod:`activesense.datasets.mrclam_noise`
+HORIZON_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -46,14 +53,16 @@ class MrclamConfig:
 
     Attributes
     ----------
-    sigma_v : float
-        Std of the linear-velocity noise (m/s); the odometry is commanded, not measured.
-    sigma_w : float
-        Std of the rotational-velocity noise (rad/s).
-    sigma_range : float
-        Std of range measurements (m).
-    sigma_bearing : float
-        Std of bearing measurements (rad), including the time-alignment error.
+    sigma_v : float or tuple of float
+        Std of the linear-velocity noise (m/s); the odometry is commanded, not measured. A
+        tuple gives one value per robot (robot ``i`` is MR.CLAM's ``Robot{i+1}``).
+    sigma_w : float or tuple of float
+        Std of the rotational-velocity noise (rad/s), one or per robot.
+    sigma_range : float or tuple of float
+        Std of range measurements (m), one or per observing robot.
+    sigma_bearing : float or tuple of float
+        Std of bearing measurements (rad), including the time-alignment error, one or per
+        observing robot.
     init_sigma : tuple of float
         Std of the initial ``[x, y, phi]`` (the filters start from the ground truth).
     gate_prob : float or None
@@ -62,23 +71,36 @@ class MrclamConfig:
         Update method of :func:`activesense.cl.cl_update`.
     """
 
-    sigma_v: float = 0.08
-    sigma_w: float = 0.15
-    sigma_range: float = 0.12
-    sigma_bearing: float = 0.04
+    sigma_v: float | tuple[float, ...] = 0.08
+    sigma_w: float | tuple[float, ...] = 0.15
+    sigma_range: float | tuple[float, ...] = 0.12
+    sigma_bearing: float | tuple[float, ...] = 0.04
     init_sigma: tuple = (0.02, 0.02, 0.02)
     gate_prob: float | None = 0.999
     method: str = "qr-modified"
 
     def __post_init__(self) -> None:
-        for name in ("sigma_v", "sigma_w", "sigma_range", "sigma_bearing"):
+        for name in NOISE_FIELDS:
             v = getattr(self, name)
-            if not np.isfinite(v) or v <= 0.0:
-                raise ValueError(f"{name} must be > 0, got {v!r}")
+            vals = np.atleast_1d(np.asarray(v, dtype=float))
+            if vals.ndim != 1 or len(vals) == 0 or not np.all(np.isfinite(vals)) or vals.min() <= 0:
+                raise ValueError(f"{name} must be > 0 (one, or one per robot), got {v!r}")
         if len(self.init_sigma) != 3 or min(self.init_sigma) <= 0.0:
             raise ValueError(f"init_sigma must be 3 positive numbers, got {self.init_sigma!r}")
         if self.gate_prob is not None and not 0.0 < self.gate_prob < 1.0:
             raise ValueError(f"gate_prob must be in (0, 1) or None, got {self.gate_prob!r}")
+
+    def per_robot(self, name: str, n: int) -> np.ndarray:
+        """The noise field ``name`` as ``(n,)`` values, one per robot.
+
+        Raises ValueError when a per-robot tuple is not of length ``n``.
+        """
+        vals = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
+        if len(vals) == 1:
+            return np.full(n, vals[0])
+        if len(vals) != n:
+            raise ValueError(f"{name} has {len(vals)} values, expected 1 or {n} (one per robot)")
+        return vals
 
 
 def run_filter(run: AlignedRun, config: MrclamConfig, mode: str) -> dict[str, Any]:
@@ -104,8 +126,9 @@ def run_filter(run: AlignedRun, config: MrclamConfig, mode: str) -> dict[str, An
         raise ValueError("ground truth must cover the first grid time for every robot")
     P = np.kron(np.eye(N), np.diag(np.square(config.init_sigma)))
     poses = x0.copy()
-    odo_cov = np.diag([config.sigma_v**2, config.sigma_w**2])
-    Rm = np.diag([config.sigma_range**2, config.sigma_bearing**2])
+    sv, sw, sr, sb = (config.per_robot(f, N) for f in NOISE_FIELDS)
+    odo_covs = [np.diag([sv[i] ** 2, sw[i] ** 2]) for i in range(N)]
+    Rs = np.stack([np.diag([sr[i] ** 2, sb[i] ** 2]) for i in range(N)])  # by observer
     xs = np.zeros((T, N, 3))
     Ps = np.zeros((T, N, 3, 3))
     xs[0] = poses
@@ -118,14 +141,14 @@ def run_filter(run: AlignedRun, config: MrclamConfig, mode: str) -> dict[str, An
         for i in range(N):
             pose, cov, acc = poses[i], P[3 * i : 3 * i + 3, 3 * i : 3 * i + 3], eye3
             for v, w, d in run.segments[k][i]:
-                pose, cov, acc = propagate_robot(pose, cov, acc, v, w, d, odo_cov)
+                pose, cov, acc = propagate_robot(pose, cov, acc, v, w, d, odo_covs[i])
             poses[i], covs[i], Phis[i] = pose, cov, acc
         P = propagate_joint(P, Phis, covs)
         rel = lm = None
         if mode != "odometry" and len(run.rel[k]):
             r = run.rel[k]
             rel = RelativeObservations(
-                r[:, :2].astype(np.int64), r[:, 2:4], np.broadcast_to(Rm, (len(r), 2, 2))
+                r[:, :2].astype(np.int64), r[:, 2:4], Rs[r[:, 0].astype(np.int64)]
             )
         if mode == "cl-landmarks" and len(run.lm[k]):
             m = run.lm[k]
@@ -133,7 +156,7 @@ def run_filter(run: AlignedRun, config: MrclamConfig, mode: str) -> dict[str, An
                 m[:, 0].astype(np.int64),
                 m[:, 1].astype(np.int64),
                 m[:, 2:4],
-                np.broadcast_to(Rm, (len(m), 2, 2)),
+                Rs[m[:, 0].astype(np.int64)],
             )
         if rel is not None or lm is not None:
             res = cl_update(
@@ -166,7 +189,7 @@ def evaluate(run: AlignedRun, est: dict[str, Any]) -> dict[str, np.ndarray]:
     nees = np.full(truth.shape[:2], np.nan)
     idx = np.nonzero(valid)
     ev = e[idx]
-    nees[idx] = np.einsum("ki,ki->k", ev, np.linalg.solve(est["P"][idx], ev[:, :, None])[:, :, 0])
+    nees[idx] = pose_nees(ev, est["P"][idx])
     return {
         "rmse": rmse,
         "nees": np.nanmean(nees, axis=0),
@@ -190,3 +213,63 @@ def run_mrclam(
         est = run_filter(run, config, mode)
         out[mode] = {"est": est, "eval": evaluate(run, est)}
     return out
+
+
+def fitted_config(
+    run: AlignedRun,
+    train: tuple[float, float],
+    horizon_s: float = HORIZON_S,
+    pooled: bool = True,
+    base: MrclamConfig | None = None,
+) -> tuple[MrclamConfig, NoiseFit]:
+    """``base`` (default :class:`MrclamConfig`) with its noise fitted on a training interval
+    of ``run`` (:func:`activesense.datasets.mrclam_noise.fit_noise`, gated at the config's
+    gate probability, or 0.999 without one).
+
+    Returns
+    -------
+    config : MrclamConfig
+        Scalars when ``pooled``, per-robot tuples otherwise.
+    fit : NoiseFit
+    """
+    from dataclasses import replace
+
+    from activesense.datasets.mrclam_noise import fit_noise
+
+    base = base or MrclamConfig()
+    fit = fit_noise(run, train, horizon_s, pooled=pooled, gate_prob=base.gate_prob or 0.999)
+
+    def pick(vals: tuple[float, ...]) -> float | tuple[float, ...]:
+        return float(vals[0]) if pooled else tuple(float(v) for v in vals)
+
+    cfg = replace(
+        base,
+        sigma_v=pick(fit.sigma_v),
+        sigma_w=pick(fit.sigma_w),
+        sigma_range=pick(fit.sigma_range),
+        sigma_bearing=pick(fit.sigma_bearing),
+    )
+    return cfg, fit
+
+
+def pose_nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Normalized estimation error squared ``e^T P^{-1} e`` of each pose.
+
+    Parameters
+    ----------
+    err : (..., 3) ndarray
+        Pose errors (estimate minus truth, heading wrapped).
+    P : (..., 3, 3) ndarray
+        Their covariances.
+
+    Returns
+    -------
+    (...) ndarray
+        NEES; chi-square with 3 dof (mean 3) when the filter is consistent.
+
+    References
+    ----------
+    Dissertation, Chapter 5, Section 5.6 (the CL filters' evaluation); Bar-Shalom, Li and
+    Kirubarajan, Estimation with Applications to Tracking and Navigation, Sec. 5.4 (NEES).
+    """
+    return np.einsum("...i,...i->...", err, np.linalg.solve(P, err[..., None])[..., 0])

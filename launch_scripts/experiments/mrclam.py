@@ -1,11 +1,19 @@
-"""``activesense experiment mrclam``: CL on UTIAS MR.CLAM vs odometry only (RMSE, NEES, plots)."""
+"""``activesense experiment mrclam``: CL on UTIAS MR.CLAM vs odometry only (RMSE, NEES, plots).
+
+The noise model is fitted on the dataset itself (:mod:`activesense.datasets.mrclam_noise`):
+on its first ``--train-seconds`` (pooled over the robots, on the ``--horizon``), then the three
+filters are evaluated on the rest. Checks of the procedure's generality (unless
+``--no-checks``): the same split fitted per robot, and each half of the time range fitted and
+evaluated on the other half. ``--noise SV,SW,SR,SB`` skips the fit (fixed values).
+
+Robots are numbered 0..N-1 in every output (robot i is the dataset's ``Robot{i+1}``).
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -22,11 +30,48 @@ from activesense.launch_scripts.common import (
 DEFAULT_DATASET = "../shared/data/mrclam/Dataset6"
 
 
+def _noise_type(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected 4 numbers SIGMA_V,SIGMA_W,SIGMA_RANGE,SIGMA_BEARING"
+        ) from None
+    if len(vals) != 4:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected 4 numbers SIGMA_V,SIGMA_W,SIGMA_RANGE,SIGMA_BEARING, "
+            f"got {len(vals)}"
+        )
+    return vals
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from activesense.experiments.mrclam import HORIZON_S, TRAIN_S
+
     parser.add_argument("--dataset", default=DEFAULT_DATASET, help="an MR.CLAM dataset folder")
     parser.add_argument("--dt", type=float, default=0.05, help="fusion step (s)")
     parser.add_argument("--start", type=float, default=0.0, help="skip this many seconds")
     parser.add_argument("--duration", type=float, default=None, help="only this many seconds")
+    parser.add_argument(
+        "--train-seconds",
+        type=float,
+        default=TRAIN_S,
+        help=f"fit the noise on the first this many seconds, evaluate on the rest ({TRAIN_S:g})",
+    )
+    parser.add_argument(
+        "--horizon",
+        type=float,
+        default=HORIZON_S,
+        help=f"horizon (s) the noise is fitted on (default {HORIZON_S:g})",
+    )
+    parser.add_argument(
+        "--noise",
+        type=_noise_type,
+        default=None,
+        metavar="SV,SW,SR,SB",
+        help="fixed noise instead of the fit: sigma_v (m/s), sigma_w (rad/s), range (m), "
+        "bearing (rad)",
+    )
     parser.add_argument("--sigma-v", type=float, default=None, help="odometry v noise (m/s)")
     parser.add_argument("--sigma-w", type=float, default=None, help="odometry omega noise (rad/s)")
     parser.add_argument("--sigma-range", type=float, default=None, help="range noise (m)")
@@ -38,102 +83,201 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="qr-modified",
         help="cl_update method (activesense.cl.update.METHODS)",
     )
+    parser.add_argument(
+        "--no-checks",
+        action="store_true",
+        help="skip the generality checks (per-robot fit; halves fitted on each other)",
+    )
     add_output_arguments(parser, "results/mrclam")
 
 
-def _config(args):
-    from activesense.experiments.mrclam import MrclamConfig
-
-    over = {
+def _overrides(args) -> dict:
+    return {
         k: v
         for k, v in (
             ("sigma_v", args.sigma_v),
             ("sigma_w", args.sigma_w),
             ("sigma_range", args.sigma_range),
             ("sigma_bearing", args.sigma_bearing),
-            ("gate_prob", args.gate),
         )
         if v is not None
     }
-    return MrclamConfig(method=args.method, **over)
+
+
+def _base(args):
+    from activesense.experiments.mrclam import NOISE_FIELDS, MrclamConfig
+
+    kw = {"method": args.method}
+    if args.gate is not None:
+        kw["gate_prob"] = args.gate
+    if args.noise is not None:
+        kw.update(dict(zip(NOISE_FIELDS, args.noise, strict=True)))
+    return MrclamConfig(**kw)
+
+
+def _evaluate(run, cfg, modes, bar):
+    from activesense.experiments.mrclam import evaluate, run_filter
+
+    out = {}
+    for mode in modes:
+        est = run_filter(run, cfg, mode)
+        out[mode] = {"est": est, "eval": evaluate(run, est)}
+        bar()
+    return out
+
+
+def _row(label, mode, r, N):
+    ev = r["eval"]
+    return (
+        [label, mode, *np.round(ev["rmse"], 4), round(float(ev["rmse"].mean()), 4)]
+        + [*np.round(ev["nees"], 2), round(float(np.mean(ev["nees"])), 2)]
+        + [r["est"]["accepted"], r["est"]["rejected"]]
+    )
+
+
+def _fit_text(fit) -> str:
+    def f(vals):
+        return ",".join(f"{v:.4g}" for v in (vals[:1] if fit.pooled else vals))
+
+    return (
+        f"sigma_v {f(fit.sigma_v)} m/s, sigma_w {f(fit.sigma_w)} rad/s, "
+        f"sigma_range {f(fit.sigma_range)} m (white {f(fit.sigma_range_white)}), "
+        f"sigma_bearing {f(fit.sigma_bearing)} rad (white {f(fit.sigma_bearing_white)})"
+    )
 
 
 def main(args: argparse.Namespace) -> int:
-    from activesense.datasets import align, load_mrclam
-    from activesense.experiments.mrclam import CONFIGS, evaluate, run_filter
-    from activesense.launch_scripts.common import progress
+    from dataclasses import replace
+
+    from activesense.datasets import align, dataset_name, load_mrclam, sub_run
+    from activesense.experiments.mrclam import CONFIGS, fitted_config
+
+    def fail(msg: str) -> int:
+        print(f"activesense experiment mrclam: {msg}", file=sys.stderr)
+        return 2
 
     try:
-        config = _config(args)
+        base = _base(args)
+        replace(base, **_overrides(args))  # validated before any work
     except ValueError as exc:
-        print(f"activesense experiment mrclam: {exc}", file=sys.stderr)
-        return 2
+        return fail(str(exc))
     t0 = time.perf_counter()
+    name = dataset_name(args.dataset)
     try:  # a file cut short, a garbage line, a file with no data: its name and line
         data = load_mrclam(args.dataset)
     except (OSError, ValueError) as exc:
-        print(f"activesense experiment mrclam: --dataset {args.dataset!r}: {exc}", file=sys.stderr)
-        return 2
+        return fail(f"--dataset {args.dataset!r}: {exc}")
     try:
         run = align(data, args.dt, start=args.start, duration=args.duration)
     except ValueError as exc:
-        print(f"activesense experiment mrclam: {exc}", file=sys.stderr)
-        return 2
-    results = {}
-    for mode in progress(CONFIGS, desc="mrclam", quiet=args.quiet):
-        est = run_filter(run, config, mode)
-        results[mode] = {"est": est, "eval": evaluate(run, est)}
-    out = out_dir(args.out)
-    N = run.truth.shape[1]
-    header = ["mode"] + [f"rmse_r{i + 1}" for i in range(N)] + ["rmse_mean"]
-    header += [f"nees_r{i + 1}" for i in range(N)] + ["nees_mean", "accepted", "rejected"]
-    rows = []
-    for mode, r in results.items():
-        ev = r["eval"]
-        rows.append(
-            [mode, *np.round(ev["rmse"], 4), round(float(ev["rmse"].mean()), 4)]
-            + [*np.round(ev["nees"], 2), round(float(np.mean(ev["nees"])), 2)]
-            + [r["est"]["accepted"], r["est"]["rejected"]]
+        return fail(str(exc))
+    dt = float(args.dt)
+    T = len(run.times)
+    span = float(run.times[-1] - run.times[0])
+    k_train = int(round(args.train_seconds / dt))
+    if not 1 <= k_train <= T - 2:
+        return fail(
+            f"--train-seconds {args.train_seconds!r}: must leave a part of the {span:.1f} s "
+            "run to evaluate on"
         )
+    fitted = args.noise is None
+    checks = fitted and not args.no_checks
+    k_half = (T - 1) // 2
+    splits = [("first", (0.0, k_train * dt), k_train, T - 1, True)]
+    if checks:
+        splits += [
+            ("first-per-robot", (0.0, k_train * dt), k_train, T - 1, False),
+            ("half1->half2", (0.0, k_half * dt), k_half, T - 1, True),
+            ("half2->half1", (k_half * dt, (T - 1) * dt), 0, k_half, True),
+        ]
+    if not args.quiet:
+        print(f"MR.CLAM {name}: {span:.1f} s, dt {dt:g} s, robots 0..{data.n_robots - 1}")
+    total = len(splits) * len(CONFIGS)
+    done = [0]
+
+    def bar() -> None:
+        done[0] += 1
+        if not args.quiet:
+            print(f"  mrclam: {done[0]}/{total} filter runs, {time.perf_counter() - t0:.0f} s")
+
+    over = _overrides(args)
+    N = data.n_robots
+    rows, fits, results, evals = [], {}, None, {}
+    for label, train, k0, k1, pooled in splits:
+        if fitted:
+            try:
+                cfg, fit = fitted_config(run, train, args.horizon, pooled=pooled, base=base)
+            except ValueError as exc:
+                return fail(f"noise fit on {train}: {exc}")
+            fits[label] = fit.as_dict()
+            if not args.quiet:
+                print(f"  fit {label} on {train[0]:.0f}-{train[1]:.0f} s: {_fit_text(fit)}")
+        else:
+            cfg = base
+        cfg = replace(cfg, **over)
+        ev_run = sub_run(run, k0, k1)
+        if np.any(np.isnan(ev_run.truth[0])):
+            return fail(f"{label}: no ground truth of every robot at {k0 * dt:.1f} s")
+        res = _evaluate(ev_run, cfg, CONFIGS, bar)
+        evals[label] = {
+            "train_s": list(train) if fitted else None,
+            "eval_s": [k0 * dt, k1 * dt],
+            "config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__},
+            "results": {
+                m: {
+                    "rmse": r["eval"]["rmse"],
+                    "rmse_mean": float(r["eval"]["rmse"].mean()),
+                    "nees": r["eval"]["nees"],
+                    "nees_mean": float(np.mean(r["eval"]["nees"])),
+                    "accepted": r["est"]["accepted"],
+                    "rejected": r["est"]["rejected"],
+                }
+                for m, r in res.items()
+            },
+        }
+        rows += [_row(label, m, r, N) for m, r in res.items()]
+        if results is None:
+            results, main_run = res, ev_run
+    out = out_dir(args.out)
+    header = ["fit", "mode"] + [f"rmse_robot{i}" for i in range(N)] + ["rmse_mean"]
+    header += [f"nees_robot{i}" for i in range(N)] + ["nees_mean", "accepted", "rejected"]
     write_csv(out / "mrclam.csv", header, rows)
-    # Time series of position errors (one column per mode and robot).
-    ts_header = ["t"] + [f"{m}_r{i + 1}" for m in results for i in range(N)]
-    ts = np.column_stack([run.times - run.times[0]] + [results[m]["eval"]["err"] for m in results])
-    write_csv(out / "mrclam_errors.csv", ts_header, np.round(ts[:: max(1, int(1 / args.dt))], 4))
+    # Time series of position errors of the main split (one column per mode and robot).
+    ts_header = ["t"] + [f"{m}_robot{i}" for m in results for i in range(N)]
+    ts = np.column_stack(
+        [main_run.times - run.times[0]] + [results[m]["eval"]["err"] for m in results]
+    )
+    write_csv(out / "mrclam_errors.csv", ts_header, np.round(ts[:: max(1, int(1 / dt))], 4))
     summary = {
-        "dataset": str(Path(args.dataset)),
-        "dt": args.dt,
+        "dataset": name,
+        "dataset_folder": str(args.dataset),
+        "robots": {f"robot{i}": f"Robot{i + 1}" for i in range(N)},
+        "dt": dt,
         "start": args.start,
-        "duration_s": float(run.times[-1] - run.times[0]),
-        "config": {k: getattr(config, k) for k in config.__dataclass_fields__},
+        "duration_s": span,
+        "train_seconds": k_train * dt if fitted else None,
+        "horizon_s": args.horizon if fitted else None,
+        "noise": "fitted" if fitted else "fixed (--noise)",
+        "fits": fits,
         "dropped_unknown_barcodes": data.dropped,
-        "results": {
-            m: {
-                "rmse": r["eval"]["rmse"],
-                "rmse_mean": float(r["eval"]["rmse"].mean()),
-                "nees": r["eval"]["nees"],
-                "nees_mean": float(np.mean(r["eval"]["nees"])),
-                "accepted": r["est"]["accepted"],
-                "rejected": r["est"]["rejected"],
-            }
-            for m, r in results.items()
-        },
+        "runs": evals,
+        "results": evals["first"]["results"],
         "elapsed_s": time.perf_counter() - t0,
     }
     write_json(out / "mrclam.json", summary)
-    _plot(out, run, results)
+    how = "noise fitted" if fitted else "noise fixed"
+    _plot(out, main_run, results, name, evals["first"]["eval_s"], how)
     if args.json:
         print(dumps_json(summary))
     else:
-        print_table(
-            header[: 2 + N] + ["nees_mean", "accepted", "rejected"],
-            [r[: 2 + N] + r[-3:] for r in rows],
-        )
+        keep = [0, 1, *range(2, 3 + N), 3 + 2 * N, 4 + 2 * N, 5 + 2 * N]
+        short = [header[j] for j in keep]
+        print_table(short, [[r[j] for j in keep] for r in rows])
         print(f"wrote {out}/mrclam.csv, mrclam.json, mrclam_trajectories.png, mrclam_errors.png")
     return 0
 
 
-def _plot(out, run, results):
+def _plot(out, run, results, name, eval_s, how):
     plt = pyplot()
     N = run.truth.shape[1]
     fig, axes = plt.subplots(1, len(results), figsize=(6 * len(results), 5.5), squeeze=False)
@@ -148,10 +292,10 @@ def _plot(out, run, results):
                 "--",
                 color=c,
                 lw=0.8,
-                label=f"robot {i + 1}: {r['eval']['rmse'][i]:.2f} m",
+                label=f"robot {i}: {r['eval']['rmse'][i]:.2f} m",
             )
         ax.plot(run.landmarks[:, 0], run.landmarks[:, 1], "k*", ms=6, label="landmarks")
-        ax.set_title(f"{mode} (solid: ground truth, dashed: estimate)")
+        ax.set_title(f"MR.CLAM {name}, {mode}\n(solid: ground truth, dashed: estimate)")
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
@@ -160,11 +304,12 @@ def _plot(out, run, results):
     fig.savefig(out / "mrclam_trajectories.png", dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(9, 4))
-    t = run.times - run.times[0]
+    t = run.times - run.times[0] + eval_s[0]
     for mode, r in results.items():
         ax.semilogy(t, np.nanmean(r["eval"]["err"], axis=1), label=mode)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("mean position error (m)")
+    ax.set_title(f"MR.CLAM {name}: evaluated on {eval_s[0]:.0f}-{eval_s[1]:.0f} s ({how})")
     ax.legend()
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()

@@ -1,0 +1,472 @@
+"""Noise of an MR.CLAM run estimated from its ground truth, on the filter's own horizon.
+
+The CL filters of :mod:`activesense.experiments.mrclam` model the commanded velocities as
+``[v, omega] + w`` with ``w`` white of covariance ``diag(sigma_v^2, sigma_omega^2)`` on every
+odometry piece of duration ``d_j`` (Eq. 5.1: the pose noise of a piece is ``G C_w G^T`` with
+``G`` proportional to ``d_j``), and each range-bearing measurement as independent with
+``diag(sigma_r^2, sigma_b^2)``. On MR.CLAM neither error is white: commanded-velocity errors
+and the residuals of repeated measurements of one subject are correlated over seconds. A
+white model fitted sample by sample is then overconfident over any longer span. The
+procedure here fits the white model's parameters so that it predicts the right variance over
+a horizon ``H`` (seconds), the span over which the filter accumulates errors:
+
+* odometry: over consecutive windows of ``H`` inside the training interval, the along-track
+  distance error ``e_v = sum_k (Delta s_k^truth - sum_j v_j d_j)`` and the heading error
+  ``e_omega = sum_k (Delta phi_k^truth - sum_j omega_j d_j)``; the filter predicts for them
+  the variances ``sigma^2 S`` with ``S = sum_j d_j^2`` over the window's pieces, so
+  ``sigma^2`` is the (gated) maximum-likelihood scale of ``e / sqrt(S)``
+  (:func:`fit_scale`);
+* measurements: residuals ``range - |p_s - p_o|`` and ``bearing - (atan2(...) - phi_o)``
+  against the ground truth at the step where the filter processes them (so time-alignment
+  error is included), gated by a robust (MAD) scale against misidentified barcodes; then
+  grouped by (observer, subject, window of ``H``): ``n`` residuals whose errors are
+  correlated, taken by the filter as independent, are consistent when ``sigma^2 = n ebar^2``
+  on average, ``ebar`` the group mean (:func:`fit_correlated`). With uncorrelated
+  residuals this is the ordinary variance; with correlation ``rho`` it is
+  ``sigma^2 (1 + (n - 1) rho)``.
+
+Both are fitted per robot (observer) or pooled over the team.
+
+References
+----------
+Dissertation (shared/seed), Chapter 5, Section 5.3.1, Eq. (5.1) (odometry propagation) and
+Section 5.3.2, Eq. (5.2) (range-bearing measurements); Leung et al., IJRR 30(8), 2011 (the dataset).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+from scipy import stats
+
+from activesense.estimation.angles import wrap_angle
+
+if TYPE_CHECKING:
+    from activesense.datasets.mrclam import AlignedRun
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def _gate_factor(gate_prob: float) -> tuple[float, float]:
+    """Gate ``g`` (in sigmas, 1 dof) of probability ``gate_prob`` and ``c(g)``, the variance
+    of a standard normal truncated to ``|z| <= g``: ``1 - 2 g phi(g) / (2 Phi(g) - 1)``."""
+    g = math.sqrt(float(stats.chi2.ppf(gate_prob, 1)))
+    c = 1.0 - 2.0 * g * float(stats.norm.pdf(g)) / (2.0 * float(stats.norm.cdf(g)) - 1.0)
+    return g, c
+
+
+def _check_prob(gate_prob: float) -> float:
+    gate_prob = float(gate_prob)
+    if not 0.0 < gate_prob < 1.0:
+        raise ValueError(f"gate_prob must be in (0, 1), got {gate_prob!r}")
+    return gate_prob
+
+
+@dataclass(frozen=True)
+class ScaleFit:
+    """A fitted noise scale.
+
+    Attributes
+    ----------
+    sigma : float
+        The fitted standard deviation (units of ``e / sqrt(S)``).
+    n : int
+        Samples given.
+    inliers : int
+        Samples inside the final gate.
+    """
+
+    sigma: float
+    n: int
+    inliers: int
+
+
+def fit_scale(
+    e: npt.ArrayLike, S: npt.ArrayLike | None = None, gate_prob: float = 0.999, iters: int = 50
+) -> ScaleFit:
+    """Gated maximum-likelihood ``sigma`` of ``e_m ~ N(0, sigma^2 S_m)``.
+
+    Starts from the robust scale ``1.4826 median |z|`` of ``z = e / sqrt(S)``, then iterates:
+    keep ``|z| <= g sigma`` (``g`` the two-sided gate of probability ``gate_prob``), set
+    ``sigma^2 = mean(z^2 | kept) / c(g)`` with ``c(g)`` the variance of a standard normal
+    truncated at ``g`` (so that Gaussian data are not biased low by the gate).
+
+    Parameters
+    ----------
+    e : (m,) array_like
+        Errors.
+    S : (m,) array_like, optional
+        Their variance factors, > 0 (default 1).
+    gate_prob : float
+        Gate probability in (0, 1).
+    iters : int
+        At most this many iterations (it stops when the kept set no longer changes).
+
+    Returns
+    -------
+    ScaleFit
+
+    References
+    ----------
+    Dissertation, Chapter 5, Eq. (5.1) (the variance ``G C_w G^T`` the windows are scaled by).
+    """
+    e = np.asarray(e, dtype=float).ravel()
+    S = np.ones_like(e) if S is None else np.asarray(S, dtype=float).ravel()
+    if e.shape != S.shape:
+        raise ValueError(f"e and S must have one shape, got {e.shape} and {S.shape}")
+    if len(e) < 2:
+        raise ValueError(f"need at least 2 samples to fit a scale, got {len(e)}")
+    if not (np.all(np.isfinite(e)) and np.all(np.isfinite(S)) and np.all(S > 0)):
+        raise ValueError("e must be finite and S finite and > 0")
+    g, c = _gate_factor(_check_prob(gate_prob))
+    z = e / np.sqrt(S)
+    sigma = 1.4826 * float(np.median(np.abs(z)))
+    if sigma == 0.0:
+        sigma = float(np.sqrt(np.mean(z**2)))
+    keep = np.abs(z) <= g * sigma
+    for _ in range(iters):
+        if keep.sum() < 2:
+            break
+        sigma = math.sqrt(float(np.mean(z[keep] ** 2)) / c)
+        new = np.abs(z) <= g * sigma
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    return ScaleFit(sigma=sigma, n=len(e), inliers=int(keep.sum()))
+
+
+@dataclass(frozen=True)
+class CorrelatedFit:
+    """A measurement noise fitted for time-correlated residuals.
+
+    Attributes
+    ----------
+    sigma : float
+        Effective standard deviation: ``sqrt(mean over groups of n_g ebar_g^2)``.
+    sigma_white : float
+        Gated sample-by-sample standard deviation (:func:`fit_scale`).
+    n : int
+        Residuals given.
+    inliers : int
+        Residuals inside the gate of ``sigma_white``.
+    groups : int
+        Groups (observer, subject, window) of inliers.
+    """
+
+    sigma: float
+    sigma_white: float
+    n: int
+    inliers: int
+    groups: int
+
+
+def fit_correlated(
+    e: npt.ArrayLike, group: npt.ArrayLike, gate_prob: float = 0.999
+) -> CorrelatedFit:
+    """Effective ``sigma`` of residuals correlated within groups.
+
+    The residuals are gated by :func:`fit_scale` (outliers, e.g. misidentified barcodes, are
+    dropped); of the inliers, group ``g`` of ``n_g`` residuals has mean ``ebar_g``. A filter
+    that takes the group's residuals as independent of variance ``sigma^2`` gives their mean
+    the variance ``sigma^2 / n_g``; matching it to ``ebar_g^2`` on average gives
+    ``sigma^2 = mean_g(n_g ebar_g^2)``.
+
+    Parameters
+    ----------
+    e : (m,) array_like
+        Residuals.
+    group : (m,) array_like of int
+        Group label of each residual.
+    gate_prob : float
+        Gate probability of the outlier gate.
+
+    Returns
+    -------
+    CorrelatedFit
+
+    References
+    ----------
+    Dissertation, Chapter 5, Section 5.3.2, Eq. (5.2) (independent measurement noise).
+    """
+    e = np.asarray(e, dtype=float).ravel()
+    group = np.asarray(group).ravel()
+    if e.shape != group.shape:
+        raise ValueError(f"e and group must have one shape, got {e.shape} and {group.shape}")
+    white = fit_scale(e, None, gate_prob)
+    g, _ = _gate_factor(gate_prob)
+    keep = np.abs(e) <= g * white.sigma
+    labels, inv = np.unique(group[keep], return_inverse=True)
+    n_g = np.bincount(inv).astype(float)
+    ebar = np.bincount(inv, weights=e[keep]) / n_g
+    sigma = math.sqrt(float(np.mean(n_g * ebar**2)))
+    return CorrelatedFit(
+        sigma=sigma, sigma_white=white.sigma, n=len(e), inliers=int(keep.sum()), groups=len(labels)
+    )
+
+
+@dataclass(frozen=True)
+class OdometryWindows:
+    """Odometry errors of one robot over windows of the horizon.
+
+    Attributes
+    ----------
+    e_v : (m,) ndarray
+        Along-track distance error, truth minus commanded (m).
+    e_w : (m,) ndarray
+        Heading-change error, truth minus commanded (rad).
+    S : (m,) ndarray
+        ``sum_j d_j^2`` over the window's odometry pieces (s^2).
+    """
+
+    e_v: FloatArray
+    e_w: FloatArray
+    S: FloatArray
+
+
+def odometry_windows(run: AlignedRun, robot: int, steps: int, lo: int, hi: int) -> OdometryWindows:
+    """Commanded-vs-truth errors of one robot over consecutive windows of ``steps`` steps.
+
+    Parameters
+    ----------
+    run : AlignedRun
+    robot : int
+        0-based robot index.
+    steps : int
+        Window length in grid steps (the horizon ``H = steps dt``), >= 1.
+    lo, hi : int
+        Grid steps ``lo < k <= hi`` are used (step k covers ``[t_{k-1}, t_k]``); windows
+        with a step outside the ground-truth span are skipped.
+
+    Returns
+    -------
+    OdometryWindows
+
+    References
+    ----------
+    Dissertation, Chapter 5, Eq. (5.1).
+    """
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps!r}")
+    truth = run.truth[:, robot]
+    ks = np.arange(max(lo, 0) + 1, min(hi, len(run.times) - 1) + 1)
+    ds_c = np.array(
+        [float(np.sum(s[:, 0] * s[:, 2])) for s in (run.segments[k][robot] for k in ks)]
+    )
+    dth_c = np.array(
+        [float(np.sum(s[:, 1] * s[:, 2])) for s in (run.segments[k][robot] for k in ks)]
+    )
+    S_k = np.array([float(np.sum(s[:, 2] ** 2)) for s in (run.segments[k][robot] for k in ks)])
+    a, b = truth[ks - 1], truth[ks]
+    dth = wrap_angle(b[:, 2] - a[:, 2])
+    mid = a[:, 2] + 0.5 * dth
+    ds = (b[:, 0] - a[:, 0]) * np.cos(mid) + (b[:, 1] - a[:, 1]) * np.sin(mid)
+    ok = np.isfinite(ds) & np.isfinite(dth)
+    m = len(ks) // steps
+    shape = (m, steps)
+    okw = ok[: m * steps].reshape(shape).all(axis=1) if m else np.zeros(0, bool)
+
+    def wsum(x: FloatArray) -> FloatArray:
+        return np.nan_to_num(x[: m * steps]).reshape(shape).sum(axis=1)[okw]
+
+    return OdometryWindows(e_v=wsum(ds - ds_c), e_w=wsum(dth - dth_c), S=wsum(S_k))
+
+
+@dataclass(frozen=True)
+class Residuals:
+    """Range-bearing residuals against the ground truth.
+
+    Attributes
+    ----------
+    step, observer, subject : (m,) ndarray of int
+        Grid step processed at, 0-based observer, subject (robots ``0..N-1``, landmark ``j``
+        as ``N + j``).
+    e_r, e_b : (m,) ndarray
+        Range (m) and bearing (rad) residuals.
+    """
+
+    step: npt.NDArray[np.int64]
+    observer: npt.NDArray[np.int64]
+    subject: npt.NDArray[np.int64]
+    e_r: FloatArray
+    e_b: FloatArray
+
+
+def measurement_residuals(run: AlignedRun, lo: int, hi: int, landmarks: bool = True) -> Residuals:
+    """Residuals of the measurements processed at steps ``lo <= k <= hi``.
+
+    The prediction is the range-bearing of the subject from the observer at the ground truth
+    of step k (where the filter processes them); measurements without ground truth of both
+    ends are skipped.
+
+    References
+    ----------
+    Dissertation, Chapter 5, Section 5.3.2, Eq. (5.2) (range-bearing measurement model).
+    """
+    N = run.truth.shape[1]
+    rows = []
+    for k in range(max(lo, 0), min(hi, len(run.times) - 1) + 1):
+        sources = [(run.rel[k], False)] + ([(run.lm[k], True)] if landmarks else [])
+        for r, is_lm in sources:
+            if not len(r):
+                continue
+            o = r[:, 0].astype(np.int64)
+            s = r[:, 1].astype(np.int64)
+            p = run.truth[k, o]
+            q = run.landmarks[s] if is_lm else run.truth[k, s, :2]
+            dx, dy = q[:, 0] - p[:, 0], q[:, 1] - p[:, 1]
+            e_r = r[:, 2] - np.hypot(dx, dy)
+            e_b = wrap_angle(r[:, 3] - (np.arctan2(dy, dx) - p[:, 2]))
+            subj = s + N if is_lm else s
+            rows.append(np.c_[np.full(len(r), k), o, subj, e_r, e_b])
+    a = np.concatenate(rows) if rows else np.zeros((0, 5))
+    a = a[np.isfinite(a[:, 3]) & np.isfinite(a[:, 4])]
+    return Residuals(
+        step=a[:, 0].astype(np.int64),
+        observer=a[:, 1].astype(np.int64),
+        subject=a[:, 2].astype(np.int64),
+        e_r=a[:, 3],
+        e_b=a[:, 4],
+    )
+
+
+@dataclass(frozen=True)
+class NoiseFit:
+    """Noise parameters fitted on a training interval of a run.
+
+    Attributes
+    ----------
+    sigma_v, sigma_w, sigma_range, sigma_bearing : tuple of float
+        Per robot (``len == N``; all equal when pooled): m/s, rad/s, m, rad.
+    sigma_range_white, sigma_bearing_white : tuple of float
+        The sample-by-sample (uncorrelated) fits, for comparison.
+    pooled : bool
+        One value for the team (True) or one per robot (False).
+    horizon_s : float
+        The horizon ``H`` (s).
+    train : tuple of float
+        Training interval ``(t_lo, t_hi)``, seconds from the run's first grid time.
+    counts : dict
+        Windows and residuals used (``odometry_windows``, ``residuals``, ``inliers``).
+    """
+
+    sigma_v: tuple[float, ...]
+    sigma_w: tuple[float, ...]
+    sigma_range: tuple[float, ...]
+    sigma_bearing: tuple[float, ...]
+    sigma_range_white: tuple[float, ...]
+    sigma_bearing_white: tuple[float, ...]
+    pooled: bool
+    horizon_s: float
+    train: tuple[float, float]
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, object]:
+        """A JSON-ready view."""
+        return {
+            "sigma_v": list(self.sigma_v),
+            "sigma_w": list(self.sigma_w),
+            "sigma_range": list(self.sigma_range),
+            "sigma_bearing": list(self.sigma_bearing),
+            "sigma_range_white": list(self.sigma_range_white),
+            "sigma_bearing_white": list(self.sigma_bearing_white),
+            "pooled": self.pooled,
+            "horizon_s": self.horizon_s,
+            "train_s": list(self.train),
+            "counts": dict(self.counts),
+        }
+
+
+def fit_noise(
+    run: AlignedRun,
+    train: tuple[float, float],
+    horizon_s: float = 10.0,
+    pooled: bool = True,
+    gate_prob: float = 0.999,
+) -> NoiseFit:
+    """Odometry and measurement noise of a run, fitted on a training interval.
+
+    Parameters
+    ----------
+    run : AlignedRun
+    train : (float, float)
+        Training interval (s from ``run.times[0]``), ``t_lo < t_hi``.
+    horizon_s : float
+        The horizon ``H`` (s), > 0; rounded to whole grid steps (at least one).
+    pooled : bool
+        One fit for the team, or one per robot.
+    gate_prob : float
+        Outlier gate probability.
+
+    Returns
+    -------
+    NoiseFit
+
+    References
+    ----------
+    Dissertation, Chapter 5, Eqs. (5.1)-(5.2).
+    """
+    t_lo, t_hi = (float(t) for t in train)
+    if not (math.isfinite(t_lo) and math.isfinite(t_hi) and 0.0 <= t_lo < t_hi):
+        raise ValueError(f"train must be an interval 0 <= t_lo < t_hi, got {train!r}")
+    horizon_s = float(horizon_s)
+    if not math.isfinite(horizon_s) or horizon_s <= 0.0:
+        raise ValueError(f"horizon_s must be > 0, got {horizon_s!r}")
+    T = len(run.times)
+    # the grid step, from the whole span (Unix stamps: one difference has ~1e-7 s of round-off)
+    dt = float(run.times[-1] - run.times[0]) / (T - 1) if T > 1 else 1.0
+    steps = max(1, int(round(horizon_s / dt)))
+    lo, hi = int(round(t_lo / dt)), int(round(t_hi / dt))
+    N = run.truth.shape[1]
+    win = [odometry_windows(run, i, steps, lo, hi) for i in range(N)]
+    res = measurement_residuals(run, lo, hi)
+    # a group: one observer, one subject, one window of the horizon
+    wk = (res.step - lo) // steps
+    group = (res.observer * (res.subject.max(initial=0) + 1) + res.subject) * (
+        wk.max(initial=0) + 1
+    ) + wk
+    sets = [list(range(N))] if pooled else [[i] for i in range(N)]
+    out: dict[str, list[float]] = {k: [] for k in ("v", "w", "r", "b", "rw", "bw")}
+    n_win = n_res = n_in = 0
+    for members in sets:
+        e_v = np.concatenate([win[i].e_v for i in members])
+        e_w = np.concatenate([win[i].e_w for i in members])
+        S = np.concatenate([win[i].S for i in members])
+        use = S > 0  # windows in which the robot had odometry
+        if use.sum() < 2:
+            raise ValueError(
+                f"robots {[i for i in members]}: fewer than 2 odometry windows of {steps} "
+                f"steps in the training interval {train!r}"
+            )
+        fv = fit_scale(e_v[use], S[use], gate_prob)
+        fw = fit_scale(e_w[use], S[use], gate_prob)
+        m = np.isin(res.observer, members)
+        if m.sum() < 2:
+            raise ValueError(f"robots {members}: fewer than 2 measurements in {train!r}")
+        fr = fit_correlated(res.e_r[m], group[m], gate_prob)
+        fb = fit_correlated(res.e_b[m], group[m], gate_prob)
+        k = len(members)
+        out["v"] += [fv.sigma] * k
+        out["w"] += [fw.sigma] * k
+        out["r"] += [fr.sigma] * k
+        out["b"] += [fb.sigma] * k
+        out["rw"] += [fr.sigma_white] * k
+        out["bw"] += [fb.sigma_white] * k
+        n_win += int(use.sum())
+        n_res += fr.n
+        n_in += min(fr.inliers, fb.inliers)
+    return NoiseFit(
+        sigma_v=tuple(out["v"]),
+        sigma_w=tuple(out["w"]),
+        sigma_range=tuple(out["r"]),
+        sigma_bearing=tuple(out["b"]),
+        sigma_range_white=tuple(out["rw"]),
+        sigma_bearing_white=tuple(out["bw"]),
+        pooled=pooled,
+        horizon_s=round(steps * dt, 6),
+        train=(t_lo, t_hi),
+        counts={"odometry_windows": n_win, "residuals": n_res, "inliers": n_in},
+    )

@@ -1,0 +1,268 @@
+"""The MR.CLAM noise fit recovers known noise from synthetic runs; NEES against closed forms.
+
+Synthetic data, no dataset needed. Tolerances are sampling errors: the standard error of a
+fitted sigma from n Gaussian samples is about sigma / sqrt(2 n) (a little more under a gate);
+the checks allow 4 of them.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from activesense.datasets.mrclam import AlignedRun, sub_run
+from activesense.datasets.mrclam_noise import (
+    fit_correlated,
+    fit_noise,
+    fit_scale,
+    measurement_residuals,
+    odometry_windows,
+)
+from activesense.experiments.mrclam import MrclamConfig, pose_nees, run_filter
+
+
+def _tol(sigma: float, n: int, k: float = 4.0) -> float:
+    return k * sigma / math.sqrt(2 * n) * 1.1  # 1.1: efficiency lost to the 0.999 gate
+
+
+@pytest.mark.parametrize("sigma", [0.02, 0.5, 3.0])
+def test_fit_scale_recovers_sigma_with_variance_factors(sigma):
+    rng = np.random.default_rng(1)
+    n = 20000
+    S = rng.uniform(0.1, 4.0, n)
+    e = rng.normal(0.0, sigma * np.sqrt(S))
+    fit = fit_scale(e, S)
+    assert abs(fit.sigma - sigma) < _tol(sigma, n)
+    assert fit.n == n and fit.inliers > 0.99 * n
+
+
+def test_fit_scale_ignores_gross_outliers():
+    rng = np.random.default_rng(2)
+    n = 20000
+    e = rng.normal(0.0, 0.1, n)
+    bad = rng.choice(n, n // 50, replace=False)  # 2% misidentified: off by metres
+    e[bad] = rng.uniform(1.0, 5.0, len(bad)) * rng.choice([-1, 1], len(bad))
+    fit = fit_scale(e)
+    assert abs(fit.sigma - 0.1) < _tol(0.1, n)
+    assert fit.inliers < n - len(bad) + 30
+    assert np.std(e) > 3 * 0.1  # the plain std would be far off: the gate matters
+
+
+def test_fit_scale_rejects_bad_input():
+    with pytest.raises(ValueError, match="shape"):
+        fit_scale([1.0, 2.0], [1.0])
+    with pytest.raises(ValueError, match="S finite and > 0"):
+        fit_scale([1.0, 2.0], [1.0, 0.0])
+    with pytest.raises(ValueError, match="gate_prob"):
+        fit_scale([1.0, 2.0, 3.0], gate_prob=1.0)
+
+
+def test_fit_correlated_closed_form_of_group_offsets():
+    """Residuals e = u_g + w: a group offset u_g ~ N(0, su^2) shared by the m residuals of a
+    group, plus white w ~ N(0, sw^2). The group mean has variance su^2 + sw^2 / m, so the
+    effective sigma (n ebar^2 on average) is sqrt(sw^2 + m su^2)."""
+    rng = np.random.default_rng(3)
+    G, m, su, sw = 4000, 8, 0.05, 0.1
+    groups = np.repeat(np.arange(G), m)
+    e = rng.normal(0.0, su, G)[groups] + rng.normal(0.0, sw, G * m)
+    fit = fit_correlated(e, groups)
+    want = math.sqrt(sw**2 + m * su**2)
+    assert abs(fit.sigma - want) < _tol(want, G)
+    assert abs(fit.sigma_white - math.hypot(su, sw)) < _tol(math.hypot(su, sw), G * m)
+    assert fit.groups == G
+
+
+def test_fit_correlated_equals_white_without_correlation():
+    rng = np.random.default_rng(4)
+    G, m = 4000, 5
+    groups = np.repeat(np.arange(G), m)
+    e = rng.normal(0.0, 0.2, G * m)
+    fit = fit_correlated(e, groups)
+    assert abs(fit.sigma - 0.2) < _tol(0.2, G)
+
+
+def _synthetic_run(sv, sw, sr, sb, T=3001, N=3, dt=0.1, seed=5):
+    """Robots driven by commands over two pieces per step; the truth integrates command plus
+    white noise of std (sv, sw) per piece (the filter's model, Eq. 5.1); range-bearing
+    measurements of the others and of landmarks with white noise (sr, sb)."""
+    rng = np.random.default_rng(seed)
+    landmarks = rng.uniform(-5, 5, (6, 2))
+    truth = np.zeros((T, N, 3))
+    truth[0, :, :2] = rng.uniform(-2, 2, (N, 2))
+    segments = [[np.zeros((0, 3)) for _ in range(N)]]
+    for k in range(1, T):
+        row = []
+        for i in range(N):
+            d = np.array([0.03, dt - 0.03])
+            v = 0.2 + 0.1 * np.sin(0.01 * k + i) + np.zeros(2)
+            w = 0.3 * np.sin(0.005 * k + 2 * i) + np.array([0.0, 0.05])
+            x, y, th = truth[k - 1, i]
+            for j in range(2):
+                vt, wt = v[j] + rng.normal(0, sv), w[j] + rng.normal(0, sw)
+                x, y, th = x + vt * d[j] * np.cos(th), y + vt * d[j] * np.sin(th), th + wt * d[j]
+            truth[k, i] = x, y, th
+            row.append(np.c_[v, w, d])
+        segments.append(row)
+    truth[..., 2] = np.angle(np.exp(1j * truth[..., 2]))
+    rel, lm = [np.zeros((0, 4))], [np.zeros((0, 4))]
+    for k in range(1, T):
+        r, m_ = [], []
+        for o in range(N):
+            p = truth[k, o]
+            for s in range(N):
+                if s != o:
+                    q = truth[k, s, :2]
+                    r.append([o, s, *_rb(p, q, sr, sb, rng)])
+            for j in rng.choice(len(landmarks), 2, replace=False):
+                m_.append([o, j, *_rb(p, landmarks[j], sr, sb, rng)])
+        rel.append(np.array(r))
+        lm.append(np.array(m_))
+    return AlignedRun(
+        times=100.0 + dt * np.arange(T),
+        truth=truth,
+        segments=segments,
+        rel=rel,
+        lm=lm,
+        landmarks=landmarks,
+    )
+
+
+def _rb(p, q, sr, sb, rng):
+    dx, dy = q[0] - p[0], q[1] - p[1]
+    b = np.arctan2(dy, dx) - p[2] + rng.normal(0, sb)
+    return np.hypot(dx, dy) + rng.normal(0, sr), np.angle(np.exp(1j * b))
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    return _synthetic_run(0.05, 0.1, 0.15, 0.02)
+
+
+@pytest.mark.parametrize("horizon_s", [0.1, 1.0])
+def test_fit_noise_recovers_the_sigmas_of_a_synthetic_run(synthetic, horizon_s):
+    """White noise of the filter's model: the fit gives it back on any horizon (the horizon
+    changes the estimate only when the errors are correlated in time)."""
+    fit = fit_noise(synthetic, (0.0, 300.0), horizon_s=horizon_s)
+    steps = round(horizon_s / 0.1)
+    n_win = 3 * (3000 // steps)
+    assert fit.counts["odometry_windows"] == n_win
+    assert abs(fit.sigma_v[0] - 0.05) < _tol(0.05, n_win)
+    assert abs(fit.sigma_w[0] - 0.1) < _tol(0.1, n_win)
+    n_meas = fit.counts["residuals"]
+    assert n_meas == 3000 * 3 * 4  # 2 robots + 2 landmarks per observer and step
+    # groups (observer, subject, window): about n_meas / steps of them on the long horizon
+    n_grp = n_meas // max(1, steps)
+    assert abs(fit.sigma_range[0] - 0.15) < _tol(0.15, n_grp)
+    assert abs(fit.sigma_bearing[0] - 0.02) < _tol(0.02, n_grp)
+    assert abs(fit.sigma_range_white[0] - 0.15) < _tol(0.15, n_meas)
+
+
+def test_fit_noise_per_robot_recovers_each_robots_sigma():
+    runs = [
+        _synthetic_run(s, 0.1, 0.15, 0.02, T=1501, seed=10 + j) for j, s in enumerate((0.03, 0.09))
+    ]
+    # robot 0 of the first run, robot 1 of the second: two noise levels in one run
+    r0, r1 = runs
+    merged = AlignedRun(
+        times=r0.times,
+        truth=np.concatenate([r0.truth[:, :1], r1.truth[:, 1:2]], axis=1),
+        segments=[[a[0], b[1]] for a, b in zip(r0.segments, r1.segments, strict=True)],
+        rel=[np.zeros((0, 4))] * len(r0.times),
+        lm=[
+            np.r_[a[a[:, 0] == 0], b[b[:, 0] == 1]] if len(a) else a
+            for a, b in zip(r0.lm, r1.lm, strict=True)
+        ],
+        landmarks=r0.landmarks,
+    )
+    fit = fit_noise(merged, (0.0, 150.0), horizon_s=0.1, pooled=False)
+    n = 1500
+    assert abs(fit.sigma_v[0] - 0.03) < _tol(0.03, n)
+    assert abs(fit.sigma_v[1] - 0.09) < _tol(0.09, n)
+    pooled = fit_noise(merged, (0.0, 150.0), horizon_s=0.1, pooled=True)
+    assert fit.sigma_v[0] < pooled.sigma_v[0] < fit.sigma_v[1]
+    assert len(set(pooled.sigma_v)) == 1
+
+
+def test_odometry_windows_of_exact_commands_are_zero(synthetic):
+    """A run whose truth is its commands integrated (noise 0) has zero errors."""
+    run = _synthetic_run(0.0, 0.0, 0.1, 0.01, T=201)
+    w = odometry_windows(run, 1, 10, 0, 200)
+    assert len(w.e_v) == 20
+    np.testing.assert_allclose(w.S, 10 * (0.03**2 + 0.07**2))
+    assert np.max(np.abs(w.e_w)) < 1e-12
+    assert np.max(np.abs(w.e_v)) < 1e-4  # the mid-heading projection of a curved step
+
+
+def test_residuals_are_zero_without_noise():
+    run = _synthetic_run(0.01, 0.01, 0.0, 0.0, T=51)
+    res = measurement_residuals(run, 0, 50)
+    assert len(res.e_r) == 50 * 3 * 4
+    assert np.max(np.abs(res.e_r)) < 1e-12 and np.max(np.abs(res.e_b)) < 1e-12
+    assert set(res.subject[res.subject >= 3] - 3) <= set(range(6))  # landmarks after robots
+
+
+def test_fit_noise_validates():
+    run = _synthetic_run(0.05, 0.1, 0.15, 0.02, T=101)
+    with pytest.raises(ValueError, match="train"):
+        fit_noise(run, (5.0, 2.0))
+    with pytest.raises(ValueError, match="horizon_s"):
+        fit_noise(run, (0.0, 5.0), horizon_s=0.0)
+    with pytest.raises(ValueError, match="fewer than 2 odometry windows"):
+        fit_noise(run, (0.0, 5.0), horizon_s=6.0)
+
+
+def test_pose_nees_closed_forms():
+    # diagonal covariance: sum of squared errors over variances
+    e = np.array([0.3, -0.4, 0.05])
+    P = np.diag([0.09, 0.04, 0.01])
+    assert pose_nees(e, P) == pytest.approx(1.0 + 4.0 + 0.25, rel=1e-12)
+    # a rotated covariance: e along an eigenvector of eigenvalue lam gives |e|^2 / lam
+    c, s = math.cos(0.7), math.sin(0.7)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    P = R @ np.diag([4.0, 0.25, 1.0]) @ R.T
+    e = 0.5 * R[:, 1]
+    assert pose_nees(e, P) == pytest.approx(0.25 / 0.25, rel=1e-12)
+    # batched shapes
+    es = np.stack([e, 2 * e])
+    np.testing.assert_allclose(pose_nees(es, np.stack([P, P])), [1.0, 4.0], rtol=1e-12)
+
+
+def test_pose_nees_of_consistent_errors_averages_3():
+    rng = np.random.default_rng(6)
+    A = rng.normal(size=(3, 3))
+    P = A @ A.T + 0.1 * np.eye(3)
+    n = 40000
+    e = rng.multivariate_normal(np.zeros(3), P, n)
+    nees = pose_nees(e, np.broadcast_to(P, (n, 3, 3)))
+    assert abs(nees.mean() - 3.0) < 4 * math.sqrt(6.0 / n)  # chi2_3: variance 6
+
+
+def test_per_robot_config_equal_to_scalar_gives_the_same_filter():
+    run = _synthetic_run(0.05, 0.1, 0.15, 0.02, T=41)
+    a = run_filter(run, MrclamConfig(0.05, 0.1, 0.15, 0.02), "cl-landmarks")
+    per_robot = MrclamConfig((0.05,) * 3, (0.1,) * 3, (0.15,) * 3, (0.02,) * 3)
+    b = run_filter(run, per_robot, "cl-landmarks")
+    np.testing.assert_array_equal(a["x"], b["x"])
+    np.testing.assert_array_equal(a["P"], b["P"])
+    odo = run_filter(run, MrclamConfig(0.05, 0.1, 0.15, 0.02), "odometry")
+    c = run_filter(run, MrclamConfig((0.05, 0.05, 0.5), 0.1, 0.15, 0.02), "odometry")
+    np.testing.assert_array_equal(c["P"][:, :2], odo["P"][:, :2])  # robots 0, 1 unchanged
+    assert np.trace(c["P"][-1, 2, :2, :2]) > 10 * np.trace(odo["P"][-1, 2, :2, :2])
+
+
+def test_config_per_robot_validation():
+    with pytest.raises(ValueError, match="sigma_range"):
+        MrclamConfig(sigma_range=(0.1, -0.1))
+    with pytest.raises(ValueError, match="expected 1 or 3"):
+        MrclamConfig(sigma_v=(0.1, 0.2)).per_robot("sigma_v", 3)
+
+
+def test_sub_run_starts_at_its_first_step():
+    run = _synthetic_run(0.05, 0.1, 0.15, 0.02, T=31)
+    s = sub_run(run, 10, 20)
+    assert len(s.times) == 11 and s.times[0] == run.times[10]
+    np.testing.assert_array_equal(s.truth, run.truth[10:21])
+    assert s.segments[1] is run.segments[11] and len(s.segments[0][0]) == 0
+    assert len(s.rel[0]) == 0 and s.lm[5] is run.lm[15]
+    with pytest.raises(ValueError, match="k0"):
+        sub_run(run, 20, 10)
