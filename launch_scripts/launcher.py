@@ -455,18 +455,30 @@ def _dataset_dir(path: str) -> str:
 
 def with_recording(scn):
     """A replay scenario with what every process needs from its dataset: its folder made
-    absolute, the robots' initial poses (the ground truth at the first step, where the filters
-    start), the landmark map, and the noise model of ``activesense experiment mrclam``
-    (:class:`activesense.experiments.mrclam.MrclamConfig`), so that both give the same
-    estimates on the same data. Loaded once here, not in every process."""
-    from activesense.experiments.mrclam import MrclamConfig
+    absolute, its description naming the dataset (its folder name), the robots' initial poses
+    (the ground truth at the first step, where the filters start), the landmark map, and the
+    noise model of ``activesense experiment mrclam``: fitted on the dataset's first
+    ``TRAIN_S`` seconds at the scenario's step by the same procedure
+    (:func:`activesense.experiments.mrclam.fitted_config`, pooled), so that both give the
+    same estimates on the same data. Loaded once here, not in every process."""
+    from activesense.datasets import align, dataset_name, load_mrclam
+    from activesense.experiments.mrclam import TRAIN_S, fitted_config
     from activesense.roles import sim
     from activesense.runtime import scenario as scmod
 
-    cfg = MrclamConfig()
+    folder = _dataset_dir(scn.dataset)
+    try:
+        data = load_mrclam(folder, n_robots=scn.robots.count)
+        train = align(data, dt=scn.dt, duration=TRAIN_S)
+        span = float(train.times[-1] - train.times[0])
+        cfg, _ = fitted_config(train, (0.0, span))
+    except (FileNotFoundError, ValueError) as exc:
+        raise scmod.ScenarioError("dataset", str(exc)) from None
     scn = scn.with_overrides(
         {
-            "dataset": _dataset_dir(scn.dataset),
+            "dataset": folder,
+            "description": f"MR.CLAM {dataset_name(folder)} replayed, {scn.robots.count} "
+            "robots (robot i is the dataset's Robot{i+1}), distributed CL with landmarks",
             "robots.sigma_v": cfg.sigma_v,
             "robots.sigma_omega": cfg.sigma_w,
             "robots.pose_sigma0": cfg.init_sigma,
@@ -1071,6 +1083,10 @@ def run_session(scenario="default", options: SessionOptions | None = None) -> Su
     if (out / "session.mcap").exists():
         try:
             extra = {"mode": "distributed", "exit": rc, "started_ns": started_ns}
+            if scn.dataset:  # a replayed dataset: named by its folder
+                from activesense.datasets import dataset_name
+
+                extra["dataset"] = dataset_name(scn.dataset)
             data = report(out, options, extra)
         except Exception as exc:  # a killed recorder may leave a file without summary
             print(f"activesense run: no summary ({exc})", file=sys.stderr)

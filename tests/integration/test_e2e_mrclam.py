@@ -17,10 +17,17 @@ STEPS = 160
 
 @pytest.mark.skipif(not DATASET.is_dir(), reason="MR.CLAM Dataset 6 not available")
 def test_distributed_mrclam_equals_the_experiment(tmp_path):
-    from activesense.experiments.mrclam import MrclamConfig, run_filter
+    import json
+
+    from activesense.datasets import align, load_mrclam
+    from activesense.experiments.mrclam import TRAIN_S, MrclamConfig, fitted_config, run_filter
 
     out = tmp_path / "mrclam"
-    r = run_cli("run", "mrclam", "--dataset", DATASET, "--steps", STEPS, "--out", out, "--quiet")
+    # a hang guard, not a timing test: the launcher fits the noise first (300 s of data)
+    r = run_cli(
+        "run", "mrclam", "--dataset", DATASET, "--steps", STEPS, "--out", out, "--quiet",
+        timeout=600,
+    )  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
     scn = sc.load(out / "scenario.json")
     check_mcap(out / "session.mcap", scn)
@@ -37,7 +44,13 @@ def test_distributed_mrclam_equals_the_experiment(tmp_path):
         gate_prob=scn.cl.gate_prob,
         method=scn.cl.method,
     )
-    assert cfg == MrclamConfig()  # the launcher gave the scenario the experiment's noise
+    # the launcher gave the scenario the experiment's noise: fitted on the first TRAIN_S s
+    train = align(load_mrclam(DATASET), scn.dt, duration=TRAIN_S)
+    fitted, _ = fitted_config(train, (0.0, float(train.times[-1] - train.times[0])))
+    assert cfg == fitted
+    # labelled with its own dataset, robots numbered as everywhere
+    assert json.loads((out / "summary.json").read_text())["dataset"] == "Dataset6"
+    assert scn.description.startswith("MR.CLAM Dataset6 replayed, 5 robots")
     run = sim.recording_of(scn)
     ref = run_filter(run, cfg, "cl-landmarks")
     n_meas = sum(len(run.rel[k]) + len(run.lm[k]) for k in range(1, STEPS))
