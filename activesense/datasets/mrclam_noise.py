@@ -27,6 +27,20 @@ a horizon ``H`` (seconds), the span over which the filter accumulates errors:
 
 Both are fitted per robot (observer) or pooled over the team.
 
+Before the noise, each robot's odometry is calibrated on the same training windows
+(:func:`fit_calibration`): commanded velocities are systematically off (a speed scale of a few
+per cent on MR.CLAM), which no white noise can absorb. The calibrated commands are
+
+    v' = a v,    omega' = b omega + c m,
+
+with ``m = 1`` on a piece with a non-zero command and 0 on a stationary one (a robot commanded
+to stand still does not turn), ``(a, b, c)`` fitted per robot by least squares of the
+window's true along-track distance on ``sum_j v_j d_j`` and of its true heading change on
+``(sum_j omega_j d_j, sum_j m_j d_j)``, weighted by ``1 / S`` (the filter's own variance
+factor, Eq. 5.1) and gated against outliers (:func:`fit_linear`).
+:func:`calibrated` applies them to a run; the noise is then fitted on the calibrated
+residuals. No number of any dataset enters the procedure.
+
 References
 ----------
 Dissertation (shared/seed), Chapter 5, Section 5.3.1, Eq. (5.1) (odometry propagation) and
@@ -220,11 +234,21 @@ class OdometryWindows:
         Heading-change error, truth minus commanded (rad).
     S : (m,) ndarray
         ``sum_j d_j^2`` over the window's odometry pieces (s^2).
+    ds, dth : (m,) ndarray
+        True along-track distance (m) and heading change (rad) of the window.
+    v_d, w_d, moving : (m,) ndarray
+        ``sum_j v_j d_j`` (m), ``sum_j omega_j d_j`` (rad) and ``sum_j m_j d_j`` (s, the time
+        under a non-zero command) of the window's commanded pieces.
     """
 
     e_v: FloatArray
     e_w: FloatArray
     S: FloatArray
+    ds: FloatArray
+    dth: FloatArray
+    v_d: FloatArray
+    w_d: FloatArray
+    moving: FloatArray
 
 
 def odometry_windows(run: AlignedRun, robot: int, steps: int, lo: int, hi: int) -> OdometryWindows:
@@ -260,8 +284,9 @@ def odometry_windows(run: AlignedRun, robot: int, steps: int, lo: int, hi: int) 
         [float(np.sum(s[:, 1] * s[:, 2])) for s in (run.segments[k][robot] for k in ks)]
     )
     S_k = np.array([float(np.sum(s[:, 2] ** 2)) for s in (run.segments[k][robot] for k in ks)])
+    mv_k = np.array([float(np.sum(s[_moving(s), 2])) for s in (run.segments[k][robot] for k in ks)])
     a, b = truth[ks - 1], truth[ks]
-    dth = wrap_angle(b[:, 2] - a[:, 2])
+    dth = np.asarray(wrap_angle(b[:, 2] - a[:, 2]), dtype=float)
     mid = a[:, 2] + 0.5 * dth
     ds = (b[:, 0] - a[:, 0]) * np.cos(mid) + (b[:, 1] - a[:, 1]) * np.sin(mid)
     ok = np.isfinite(ds) & np.isfinite(dth)
@@ -272,7 +297,328 @@ def odometry_windows(run: AlignedRun, robot: int, steps: int, lo: int, hi: int) 
     def wsum(x: FloatArray) -> FloatArray:
         return np.nan_to_num(x[: m * steps]).reshape(shape).sum(axis=1)[okw]
 
-    return OdometryWindows(e_v=wsum(ds - ds_c), e_w=wsum(dth - dth_c), S=wsum(S_k))
+    return OdometryWindows(
+        e_v=wsum(ds - ds_c),
+        e_w=wsum(dth - dth_c),
+        S=wsum(S_k),
+        ds=wsum(ds),
+        dth=wsum(dth),
+        v_d=wsum(ds_c),
+        w_d=wsum(dth_c),
+        moving=wsum(mv_k),
+    )
+
+
+def _moving(seg: FloatArray) -> npt.NDArray[np.bool_]:
+    """Pieces ``[v, omega, d]`` with a non-zero command."""
+    return (seg[:, 0] != 0.0) | (seg[:, 1] != 0.0)
+
+
+@dataclass(frozen=True)
+class LinearFit:
+    """A gated weighted least-squares fit of ``y = X beta + e``, ``e_m ~ N(0, sigma^2 S_m)``.
+
+    Attributes
+    ----------
+    coef : (p,) ndarray
+        ``beta``.
+    se : (p,) ndarray
+        Its standard errors, ``sqrt(diag(sigma^2 (X^T W X)^{-1}))`` over the inliers,
+        ``W = diag(1 / S)``: valid for independent errors (correlated ones make them low).
+    sigma : float
+        Residual scale (units of ``e / sqrt(S)``).
+    n : int
+        Samples given.
+    inliers : int
+        Samples inside the final gate (all of them without a gate).
+    """
+
+    coef: FloatArray
+    se: FloatArray
+    sigma: float
+    n: int
+    inliers: int
+
+
+def fit_linear(
+    y: npt.ArrayLike,
+    X: npt.ArrayLike,
+    S: npt.ArrayLike | None = None,
+    gate_prob: float | None = 0.999,
+    iters: int = 50,
+) -> LinearFit:
+    """Weighted least squares ``min sum_m (y_m - x_m^T beta)^2 / S_m``, gated against outliers.
+
+    Without a gate (``gate_prob=None``) it is the closed form
+    ``beta = (X^T W X)^{-1} X^T W y``, ``sigma^2 = r^T W r / (n - p)``. With one, it starts
+    from that fit, keeps the samples with ``|r_m| / sqrt(S_m) <= g sigma`` (``sigma`` first
+    the robust ``1.4826 median``, then the kept samples' scale corrected by ``c(g)`` as in
+    :func:`fit_scale`) and refits on them until the kept set no longer changes.
+
+    Parameters
+    ----------
+    y : (n,) array_like
+        Observations.
+    X : (n, p) array_like
+        Regressors, full column rank.
+    S : (n,) array_like, optional
+        Variance factors, > 0 (default 1).
+    gate_prob : float or None
+        Gate probability in (0, 1); None: no gate.
+    iters : int
+        At most this many refits.
+
+    Returns
+    -------
+    LinearFit
+
+    References
+    ----------
+    Dissertation, Chapter 5, Eq. (5.1) (the variance factor ``S`` of a window).
+    """
+    y = np.asarray(y, dtype=float).ravel()
+    X = np.asarray(X, dtype=float)
+    if X.ndim == 1:
+        X = X[:, None]
+    n, p = X.shape if X.ndim == 2 else (0, 0)
+    if X.ndim != 2 or n != len(y):
+        raise ValueError(f"X must be (n, p) with n = len(y) = {len(y)}, got {X.shape}")
+    S = np.ones_like(y) if S is None else np.asarray(S, dtype=float).ravel()
+    if S.shape != y.shape:
+        raise ValueError(f"y and S must have one shape, got {y.shape} and {S.shape}")
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(X)) and np.all(np.isfinite(S))):
+        raise ValueError("y, X and S must be finite")
+    if np.any(S <= 0):
+        raise ValueError("S must be > 0")
+    if n < p + 2:
+        raise ValueError(f"need at least {p + 2} samples for {p} coefficients, got {n}")
+    sw = 1.0 / np.sqrt(S)
+    A, b = X * sw[:, None], y * sw
+    if np.linalg.matrix_rank(A) < p:
+        raise ValueError(f"the regressors are rank deficient (rank < {p}): nothing to fit")
+
+    def solve(keep: npt.NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
+        beta = np.linalg.lstsq(A[keep], b[keep], rcond=None)[0]
+        return beta, b - A @ beta
+
+    keep = np.ones(n, dtype=bool)
+    beta, z = solve(keep)
+    c = 1.0
+    if gate_prob is not None:
+        g, c = _gate_factor(_check_prob(gate_prob))
+        sigma = 1.4826 * float(np.median(np.abs(z)))
+        if sigma == 0.0:
+            sigma = math.sqrt(float(np.mean(z**2)))
+        keep = np.abs(z) <= g * sigma
+        for _ in range(iters):
+            if keep.sum() < p + 2 or np.linalg.matrix_rank(A[keep]) < p:
+                raise ValueError(f"the gate leaves too few samples ({int(keep.sum())}) to fit")
+            beta, z = solve(keep)
+            sigma = math.sqrt(float(np.sum(z[keep] ** 2)) / (keep.sum() - p) / c)
+            new = np.abs(z) <= g * sigma
+            if np.array_equal(new, keep):
+                break
+            keep = new
+    m = int(keep.sum())
+    sigma = math.sqrt(float(np.sum(z[keep] ** 2)) / (m - p) / c)
+    cov = sigma**2 * np.linalg.inv(A[keep].T @ A[keep])
+    return LinearFit(coef=beta, se=np.sqrt(np.diag(cov)), sigma=sigma, n=n, inliers=m)
+
+
+@dataclass(frozen=True)
+class OdometryCalibration:
+    """Per-robot calibration of commanded velocities: ``v' = a v``, ``omega' = b omega + c m``.
+
+    ``m`` is 1 on a piece with a non-zero command, 0 on a stationary one.
+
+    Attributes
+    ----------
+    scale_v, scale_w, bias_w : tuple of float
+        ``a`` (1), ``b`` (1), ``c`` (rad/s) of each robot (robot ``i``: MR.CLAM's
+        ``Robot{i+1}``); scales > 0.
+    se_scale_v, se_scale_w, se_bias_w : tuple of float
+        Their standard errors (:class:`LinearFit`; NaN when not fitted).
+    windows : tuple of int
+        Training windows each robot's fit used (inliers of the heading fit).
+    """
+
+    scale_v: tuple[float, ...]
+    scale_w: tuple[float, ...]
+    bias_w: tuple[float, ...]
+    se_scale_v: tuple[float, ...] = ()
+    se_scale_w: tuple[float, ...] = ()
+    se_bias_w: tuple[float, ...] = ()
+    windows: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        n = len(self.scale_v)
+        if n == 0 or len(self.scale_w) != n or len(self.bias_w) != n:
+            raise ValueError(
+                f"scale_v, scale_w, bias_w must have one length >= 1, got {len(self.scale_v)}, "
+                f"{len(self.scale_w)}, {len(self.bias_w)}"
+            )
+        for name in ("scale_v", "scale_w"):
+            vals = getattr(self, name)
+            if not all(math.isfinite(v) and v > 0.0 for v in vals):
+                raise ValueError(f"{name} must be finite and > 0, got {vals!r}")
+        if not all(math.isfinite(v) for v in self.bias_w):
+            raise ValueError(f"bias_w must be finite, got {self.bias_w!r}")
+        for name in ("se_scale_v", "se_scale_w", "se_bias_w", "windows"):
+            if len(getattr(self, name)) not in (0, n):
+                raise ValueError(f"{name} must be empty or of length {n}")
+
+    @classmethod
+    def from_rows(cls, rows: npt.ArrayLike) -> OdometryCalibration:
+        """From ``(N, 3)`` rows ``[scale_v, scale_w, bias_w]`` (a scenario's form)."""
+        a = np.asarray(rows, dtype=float)
+        if a.ndim != 2 or a.shape[1] != 3:
+            raise ValueError(f"expected rows [scale_v, scale_w, bias_w], got shape {a.shape}")
+        return cls(tuple(a[:, 0]), tuple(a[:, 1]), tuple(a[:, 2]))
+
+    def rows(self) -> list[list[float]]:
+        """``[[scale_v, scale_w, bias_w], ...]``, one per robot."""
+        return [
+            [float(a), float(b), float(c)]
+            for a, b, c in zip(self.scale_v, self.scale_w, self.bias_w, strict=True)
+        ]
+
+    def as_dict(self) -> dict[str, object]:
+        """A JSON-ready view."""
+        return {
+            k: [float(v) for v in getattr(self, k)]
+            for k in (
+                "scale_v",
+                "scale_w",
+                "bias_w",
+                "se_scale_v",
+                "se_scale_w",
+                "se_bias_w",
+                "windows",
+            )
+        }
+
+
+def _grid(run: AlignedRun, train: tuple[float, float], horizon_s: float) -> tuple[int, int, int]:
+    """``(lo, hi, steps)``: the training interval in grid steps and the horizon in steps."""
+    t_lo, t_hi = (float(t) for t in train)
+    if not (math.isfinite(t_lo) and math.isfinite(t_hi) and 0.0 <= t_lo < t_hi):
+        raise ValueError(f"train must be an interval 0 <= t_lo < t_hi, got {train!r}")
+    horizon_s = float(horizon_s)
+    if not math.isfinite(horizon_s) or horizon_s <= 0.0:
+        raise ValueError(f"horizon_s must be > 0, got {horizon_s!r}")
+    T = len(run.times)
+    # the grid step, from the whole span (Unix stamps: one difference has ~1e-7 s of round-off)
+    dt = float(run.times[-1] - run.times[0]) / (T - 1) if T > 1 else 1.0
+    steps = max(1, int(round(horizon_s / dt)))
+    return int(round(t_lo / dt)), int(round(t_hi / dt)), steps
+
+
+def fit_calibration(
+    run: AlignedRun,
+    train: tuple[float, float],
+    horizon_s: float = 10.0,
+    gate_prob: float | None = 0.999,
+) -> OdometryCalibration:
+    """Each robot's odometry calibration, fitted on the windows of a training interval.
+
+    Per robot, over consecutive windows of ``H`` (:func:`odometry_windows`) with odometry:
+    ``ds = a sum_j v_j d_j`` and ``dth = b sum_j omega_j d_j + c sum_j m_j d_j`` by
+    :func:`fit_linear` with the variance factors ``S = sum_j d_j^2`` of the filter's model.
+
+    Parameters
+    ----------
+    run : AlignedRun
+    train : (float, float)
+        Training interval (s from ``run.times[0]``).
+    horizon_s : float
+        Window length (s), rounded to whole grid steps.
+    gate_prob : float or None
+        Outlier gate of the fits.
+
+    Returns
+    -------
+    OdometryCalibration
+
+    References
+    ----------
+    Dissertation, Chapter 5, Eq. (5.1) (the commanded velocities the filter propagates).
+    """
+    lo, hi, steps = _grid(run, train, horizon_s)
+    out: dict[str, list[float]] = {k: [] for k in ("a", "b", "c", "sa", "sb", "sc", "n")}
+    for i in range(run.truth.shape[1]):
+        w = odometry_windows(run, i, steps, lo, hi)
+        use = w.S > 0
+        if use.sum() < 4:  # 2 coefficients of the heading fit, and 2 degrees of freedom
+            raise ValueError(
+                f"robot {i}: fewer than 4 odometry windows of {steps} steps in the training "
+                f"interval {train!r} to calibrate on, got {int(use.sum())}"
+            )
+        try:
+            fv = fit_linear(w.ds[use], w.v_d[use], w.S[use], gate_prob)
+            fw = fit_linear(w.dth[use], np.c_[w.w_d[use], w.moving[use]], w.S[use], gate_prob)
+        except ValueError as exc:
+            raise ValueError(
+                f"robot {i}: odometry calibration on {train!r} ({int(use.sum())} windows of "
+                f"{steps} steps): {exc}"
+            ) from None
+        if fv.coef[0] <= 0.0 or fw.coef[0] <= 0.0:
+            raise ValueError(
+                f"robot {i}: fitted odometry scales must be > 0, got v {fv.coef[0]!r}, "
+                f"omega {fw.coef[0]!r} (commands unrelated to the motion?)"
+            )
+        out["a"].append(float(fv.coef[0]))
+        out["sa"].append(float(fv.se[0]))
+        out["b"].append(float(fw.coef[0]))
+        out["c"].append(float(fw.coef[1]))
+        out["sb"].append(float(fw.se[0]))
+        out["sc"].append(float(fw.se[1]))
+        out["n"].append(fw.inliers)
+    return OdometryCalibration(
+        scale_v=tuple(out["a"]),
+        scale_w=tuple(out["b"]),
+        bias_w=tuple(out["c"]),
+        se_scale_v=tuple(out["sa"]),
+        se_scale_w=tuple(out["sb"]),
+        se_bias_w=tuple(out["sc"]),
+        windows=tuple(int(n) for n in out["n"]),
+    )
+
+
+def calibrated(run: AlignedRun, calibration: OdometryCalibration | None) -> AlignedRun:
+    """The run with every robot's commanded pieces calibrated (a new run; ``run`` untouched).
+
+    ``v' = a v`` and ``omega' = b omega + c m`` on every piece ``[v, omega, d]``
+    (``m = 1`` for a non-zero command): what the filter then propagates (Eq. 5.1). None: the
+    run itself.
+
+    Raises ValueError when the calibration is not of one row per robot.
+    """
+    from activesense.datasets.mrclam import AlignedRun as _Run
+
+    if calibration is None:
+        return run
+    N = run.truth.shape[1]
+    if len(calibration.scale_v) != N:
+        raise ValueError(f"the calibration has {len(calibration.scale_v)} robots, the run {N}")
+    a = np.asarray(calibration.scale_v)
+    b = np.asarray(calibration.scale_w)
+    c = np.asarray(calibration.bias_w)
+
+    def one(seg: FloatArray, i: int) -> FloatArray:
+        out = seg.copy()
+        if len(seg):
+            out[:, 0] = a[i] * seg[:, 0]
+            out[:, 1] = b[i] * seg[:, 1] + c[i] * _moving(seg)
+        return out
+
+    return _Run(
+        times=run.times,
+        truth=run.truth,
+        segments=[[one(s, i) for i, s in enumerate(step)] for step in run.segments],
+        rel=run.rel,
+        lm=run.lm,
+        landmarks=run.landmarks,
+    )
 
 
 @dataclass(frozen=True)
@@ -351,6 +697,9 @@ class NoiseFit:
         Training interval ``(t_lo, t_hi)``, seconds from the run's first grid time.
     counts : dict
         Windows and residuals used (``odometry_windows``, ``residuals``, ``inliers``).
+    calibration : OdometryCalibration or None
+        The odometry calibration fitted first (the sigmas are of the calibrated residuals);
+        None: fitted on the raw commands.
     """
 
     sigma_v: tuple[float, ...]
@@ -363,6 +712,7 @@ class NoiseFit:
     horizon_s: float
     train: tuple[float, float]
     counts: dict[str, int] = field(default_factory=dict)
+    calibration: OdometryCalibration | None = None
 
     def as_dict(self) -> dict[str, object]:
         """A JSON-ready view."""
@@ -377,6 +727,7 @@ class NoiseFit:
             "horizon_s": self.horizon_s,
             "train_s": list(self.train),
             "counts": dict(self.counts),
+            "calibration": None if self.calibration is None else self.calibration.as_dict(),
         }
 
 
@@ -386,8 +737,13 @@ def fit_noise(
     horizon_s: float = 10.0,
     pooled: bool = True,
     gate_prob: float = 0.999,
+    calibrate: bool = True,
 ) -> NoiseFit:
     """Odometry and measurement noise of a run, fitted on a training interval.
+
+    With ``calibrate`` the odometry is first calibrated on the same windows
+    (:func:`fit_calibration`) and the odometry sigmas are fitted on the calibrated run
+    (:func:`calibrated`); the filter must then propagate the calibrated commands.
 
     Parameters
     ----------
@@ -400,6 +756,8 @@ def fit_noise(
         One fit for the team, or one per robot.
     gate_prob : float
         Outlier gate probability.
+    calibrate : bool
+        Calibrate the odometry first (``NoiseFit.calibration``).
 
     Returns
     -------
@@ -409,19 +767,14 @@ def fit_noise(
     ----------
     Dissertation, Chapter 5, Eqs. (5.1)-(5.2).
     """
+    lo, hi, steps = _grid(run, train, horizon_s)
     t_lo, t_hi = (float(t) for t in train)
-    if not (math.isfinite(t_lo) and math.isfinite(t_hi) and 0.0 <= t_lo < t_hi):
-        raise ValueError(f"train must be an interval 0 <= t_lo < t_hi, got {train!r}")
-    horizon_s = float(horizon_s)
-    if not math.isfinite(horizon_s) or horizon_s <= 0.0:
-        raise ValueError(f"horizon_s must be > 0, got {horizon_s!r}")
     T = len(run.times)
-    # the grid step, from the whole span (Unix stamps: one difference has ~1e-7 s of round-off)
     dt = float(run.times[-1] - run.times[0]) / (T - 1) if T > 1 else 1.0
-    steps = max(1, int(round(horizon_s / dt)))
-    lo, hi = int(round(t_lo / dt)), int(round(t_hi / dt))
     N = run.truth.shape[1]
-    win = [odometry_windows(run, i, steps, lo, hi) for i in range(N)]
+    calibration = fit_calibration(run, train, horizon_s, gate_prob) if calibrate else None
+    odo_run = calibrated(run, calibration)
+    win = [odometry_windows(odo_run, i, steps, lo, hi) for i in range(N)]
     res = measurement_residuals(run, lo, hi)
     # a group: one observer, one subject, one window of the horizon
     wk = (res.step - lo) // steps
@@ -469,4 +822,5 @@ def fit_noise(
         horizon_s=round(steps * dt, 6),
         train=(t_lo, t_hi),
         counts={"odometry_windows": n_win, "residuals": n_res, "inliers": n_in},
+        calibration=calibration,
     )

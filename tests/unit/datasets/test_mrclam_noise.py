@@ -12,7 +12,11 @@ import pytest
 
 from activesense.datasets.mrclam import AlignedRun, sub_run
 from activesense.datasets.mrclam_noise import (
+    OdometryCalibration,
+    calibrated,
+    fit_calibration,
     fit_correlated,
+    fit_linear,
     fit_noise,
     fit_scale,
     measurement_residuals,
@@ -81,10 +85,17 @@ def test_fit_correlated_equals_white_without_correlation():
     assert abs(fit.sigma - 0.2) < _tol(0.2, G)
 
 
-def _synthetic_run(sv, sw, sr, sb, T=3001, N=3, dt=0.1, seed=5):
+def _synthetic_run(
+    sv, sw, sr, sb, T=3001, N=3, dt=0.1, seed=5, scale_v=1.0, scale_w=1.0, bias_w=0.0, stops=False
+):
     """Robots driven by commands over two pieces per step; the truth integrates command plus
     white noise of std (sv, sw) per piece (the filter's model, Eq. 5.1); range-bearing
-    measurements of the others and of landmarks with white noise (sr, sb)."""
+    measurements of the others and of landmarks with white noise (sr, sb).
+
+    With a miscalibrated odometry the truth integrates ``scale_v v`` and
+    ``scale_w omega + bias_w`` instead (scalars or one per robot); with ``stops`` every robot
+    is commanded (0, 0) and stands still (no noise) on 10 steps of every 50."""
+    scale_v, scale_w, bias_w = (np.broadcast_to(x, (N,)) for x in (scale_v, scale_w, bias_w))
     rng = np.random.default_rng(seed)
     landmarks = rng.uniform(-5, 5, (6, 2))
     truth = np.zeros((T, N, 3))
@@ -97,8 +108,13 @@ def _synthetic_run(sv, sw, sr, sb, T=3001, N=3, dt=0.1, seed=5):
             v = 0.2 + 0.1 * np.sin(0.01 * k + i) + np.zeros(2)
             w = 0.3 * np.sin(0.005 * k + 2 * i) + np.array([0.0, 0.05])
             x, y, th = truth[k - 1, i]
+            if stops and k % 50 < 10:
+                truth[k, i] = x, y, th
+                row.append(np.c_[np.zeros(2), np.zeros(2), d])
+                continue
             for j in range(2):
-                vt, wt = v[j] + rng.normal(0, sv), w[j] + rng.normal(0, sw)
+                vt = scale_v[i] * v[j] + rng.normal(0, sv)
+                wt = scale_w[i] * w[j] + bias_w[i] + rng.normal(0, sw)
                 x, y, th = x + vt * d[j] * np.cos(th), y + vt * d[j] * np.sin(th), th + wt * d[j]
             truth[k, i] = x, y, th
             row.append(np.c_[v, w, d])
@@ -208,6 +224,8 @@ def test_fit_noise_validates():
     with pytest.raises(ValueError, match="horizon_s"):
         fit_noise(run, (0.0, 5.0), horizon_s=0.0)
     with pytest.raises(ValueError, match="fewer than 2 odometry windows"):
+        fit_noise(run, (0.0, 5.0), horizon_s=6.0, calibrate=False)
+    with pytest.raises(ValueError, match="robot 0: fewer than 4 odometry windows"):
         fit_noise(run, (0.0, 5.0), horizon_s=6.0)
 
 
@@ -266,3 +284,144 @@ def test_sub_run_starts_at_its_first_step():
     assert len(s.rel[0]) == 0 and s.lm[5] is run.lm[15]
     with pytest.raises(ValueError, match="k0"):
         sub_run(run, 20, 10)
+
+
+# -- odometry calibration -------------------------------------------------------------------
+
+
+def test_fit_linear_without_gate_is_the_closed_form():
+    """Weighted least squares against the normal equations, solved independently:
+    beta = (X^T W X)^{-1} X^T W y, sigma^2 = r^T W r / (n - p), cov = sigma^2 (X^T W X)^{-1}."""
+    rng = np.random.default_rng(20)
+    n = 200
+    X = np.c_[rng.uniform(0.5, 2.0, n), rng.uniform(0.0, 1.0, n)]
+    S = rng.uniform(0.2, 3.0, n)
+    y = X @ [0.93, -0.02] + rng.normal(0.0, 0.05 * np.sqrt(S))
+    fit = fit_linear(y, X, S, gate_prob=None)
+    W = np.diag(1.0 / S)
+    M = X.T @ W @ X
+    beta = np.linalg.solve(M, X.T @ W @ y)
+    r = y - X @ beta
+    s2 = float(r @ W @ r) / (n - 2)
+    np.testing.assert_allclose(fit.coef, beta, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(fit.se, np.sqrt(np.diag(s2 * np.linalg.inv(M))), rtol=1e-10)
+    assert fit.sigma == pytest.approx(math.sqrt(s2), rel=1e-12)
+    assert fit.inliers == fit.n == n
+
+
+def test_fit_linear_gate_drops_gross_outliers():
+    rng = np.random.default_rng(21)
+    n = 2000
+    x = rng.uniform(0.5, 2.0, n)
+    y = 0.95 * x + rng.normal(0.0, 0.01, n)
+    bad = rng.choice(n, 40, replace=False)
+    y[bad] += rng.uniform(0.5, 2.0, 40)  # a ground-truth glitch: far off, one-sided
+    fit = fit_linear(y, x, gate_prob=0.999)
+    assert abs(fit.coef[0] - 0.95) < 4 * fit.se[0]
+    assert fit.inliers <= n - 40
+    plain = fit_linear(y, x, gate_prob=None)
+    assert abs(plain.coef[0] - 0.95) > 10 * fit.se[0]  # without the gate it is pulled off
+
+
+def test_fit_linear_rejects_bad_input():
+    with pytest.raises(ValueError, match="rank deficient"):
+        fit_linear([1.0, 2.0, 3.0, 4.0], np.c_[[1.0, 2, 3, 4], [2.0, 4, 6, 8]])
+    with pytest.raises(ValueError, match="at least 3 samples"):
+        fit_linear([1.0, 2.0], [1.0, 2.0])
+    with pytest.raises(ValueError, match="S must be > 0"):
+        fit_linear([1.0, 2.0, 3.0], [1.0, 2.0, 3.0], [1.0, 0.0, 1.0])
+
+
+SCALE_V, SCALE_W, BIAS_W = (0.93, 1.0, 1.06), (0.95, 1.04, 1.0), (0.02, -0.03, 0.0)
+
+
+@pytest.fixture(scope="module")
+def miscalibrated():
+    return _synthetic_run(
+        0.05, 0.1, 0.15, 0.02, T=3001, seed=30, scale_v=SCALE_V, scale_w=SCALE_W, bias_w=BIAS_W,
+        stops=True,
+    )  # fmt: skip
+
+
+def test_fit_calibration_recovers_known_scale_and_bias(miscalibrated):
+    """Per robot: the fitted (a, b, c) are within 4 standard errors of the truth's, and the
+    standard errors are those of the sampling (about the spread of independent runs)."""
+    cal = fit_calibration(miscalibrated, (0.0, 300.0), horizon_s=1.0)
+    for i in range(3):
+        assert abs(cal.scale_v[i] - SCALE_V[i]) < 4 * cal.se_scale_v[i], i
+        assert abs(cal.scale_w[i] - SCALE_W[i]) < 4 * cal.se_scale_w[i], i
+        assert abs(cal.bias_w[i] - BIAS_W[i]) < 4 * cal.se_bias_w[i], i
+        assert cal.windows[i] >= 290  # 300 windows, a gate of 0.999
+    # the standard errors are small enough to tell the scales apart (the test can fail)
+    assert max(cal.se_scale_v) < 0.01 and max(cal.se_bias_w) < 0.01
+    # and they are sampling errors: the fits of 8 independent runs scatter by about them
+    fits = [
+        fit_calibration(
+            _synthetic_run(
+                0.05, 0.1, 0.0, 0.0, T=601, N=1, seed=40 + j, scale_v=0.93, scale_w=0.95,
+                bias_w=0.02, stops=True,
+            ),
+            (0.0, 60.0),
+            horizon_s=1.0,
+        )
+        for j in range(8)
+    ]  # fmt: skip
+    a = np.array([f.scale_v[0] for f in fits])
+    se = np.mean([f.se_scale_v[0] for f in fits])
+    assert 0.4 * se < np.std(a, ddof=1) < 2.5 * se  # chi2(7) / 7 in (0.17, 2.3) at 99.9 %
+
+
+def test_calibrated_commands_of_an_exact_run_have_zero_error():
+    """The truth integrates the miscalibrated commands exactly (no noise): calibrating with
+    the true (a, b, c) removes the odometry error; stationary pieces stay stationary."""
+    run = _synthetic_run(
+        0.0, 0.0, 0.1, 0.01, T=201, seed=31, scale_v=SCALE_V, scale_w=SCALE_W, bias_w=BIAS_W,
+        stops=True,
+    )  # fmt: skip
+    raw = odometry_windows(run, 0, 10, 0, 200)
+    cal = calibrated(run, OdometryCalibration(SCALE_V, SCALE_W, BIAS_W))
+    for i in range(3):
+        w = odometry_windows(cal, i, 10, 0, 200)
+        assert np.max(np.abs(w.e_w)) < 1e-12
+        assert np.max(np.abs(w.e_v)) < 1e-4  # the mid-heading projection of a curved step
+    assert np.max(np.abs(raw.e_v)) > 1e-2  # uncalibrated, robot 0 drifts
+    # stationary pieces (k % 50 < 10) are left at (0, 0); the input run is untouched
+    assert np.all(cal.segments[50][0][:, :2] == 0.0)
+    assert np.all(cal.segments[60][0][:, 0] == SCALE_V[0] * run.segments[60][0][:, 0])
+    assert run.segments[60][1][0, 1] != cal.segments[60][1][0, 1]
+    fitted = fit_calibration(run, (0.0, 20.0), horizon_s=1.0, gate_prob=None)
+    np.testing.assert_allclose(fitted.scale_w, SCALE_W, atol=1e-9)
+    np.testing.assert_allclose(fitted.bias_w, BIAS_W, atol=1e-9)
+    np.testing.assert_allclose(fitted.scale_v, SCALE_V, atol=1e-4)
+
+
+def test_fit_noise_after_calibration_recovers_the_white_sigmas():
+    """A speed-scale error inflates the white fit; after the calibration it is gone. (No
+    stops here: a stationary piece has no noise in the synthetic truth, but the filter's
+    model, and so the fit, gives every piece its noise.)"""
+    run = _synthetic_run(
+        0.05, 0.1, 0.15, 0.02, T=3001, seed=32, scale_v=SCALE_V, scale_w=SCALE_W, bias_w=BIAS_W
+    )
+    fit = fit_noise(run, (0.0, 300.0), horizon_s=1.0)
+    raw = fit_noise(run, (0.0, 300.0), horizon_s=1.0, calibrate=False)
+    n = fit.counts["odometry_windows"]
+    assert abs(fit.sigma_v[0] - 0.05) < _tol(0.05, n)
+    assert abs(fit.sigma_w[0] - 0.1) < _tol(0.1, n)
+    assert raw.sigma_v[0] > 0.05 + 3 * _tol(0.05, n)
+    assert raw.calibration is None and fit.calibration is not None
+    assert fit.as_dict()["calibration"]["scale_v"] == list(fit.calibration.scale_v)
+
+
+def test_calibration_validation_and_rows():
+    c = OdometryCalibration((0.9, 1.1), (1.0, 0.95), (0.01, -0.02))
+    assert OdometryCalibration.from_rows(c.rows()) == c
+    with pytest.raises(ValueError, match="scale_v"):
+        OdometryCalibration((0.0,), (1.0,), (0.0,))
+    with pytest.raises(ValueError, match="one length"):
+        OdometryCalibration((1.0,), (1.0, 1.0), (0.0,))
+    with pytest.raises(ValueError, match="rows"):
+        OdometryCalibration.from_rows([[1.0, 1.0]])
+    run = _synthetic_run(0.01, 0.01, 0.1, 0.01, T=21)
+    with pytest.raises(ValueError, match="2 robots, the run 3"):
+        calibrated(run, c)
+    assert calibrated(run, None) is run
