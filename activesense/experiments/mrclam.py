@@ -221,10 +221,15 @@ def fitted_config(
     horizon_s: float = HORIZON_S,
     pooled: bool = True,
     base: MrclamConfig | None = None,
+    calibrate: bool = True,
 ) -> tuple[MrclamConfig, NoiseFit]:
     """``base`` (default :class:`MrclamConfig`) with its noise fitted on a training interval
     of ``run`` (:func:`activesense.datasets.mrclam_noise.fit_noise`, gated at the config's
     gate probability, or 0.999 without one).
+
+    With ``calibrate`` (the default) the odometry is calibrated first and the noise is that
+    of the calibrated commands: run the filters on
+    ``activesense.datasets.mrclam_noise.calibrated(run, fit.calibration)``.
 
     Returns
     -------
@@ -237,7 +242,14 @@ def fitted_config(
     from activesense.datasets.mrclam_noise import fit_noise
 
     base = base or MrclamConfig()
-    fit = fit_noise(run, train, horizon_s, pooled=pooled, gate_prob=base.gate_prob or 0.999)
+    fit = fit_noise(
+        run,
+        train,
+        horizon_s,
+        pooled=pooled,
+        gate_prob=base.gate_prob or 0.999,
+        calibrate=calibrate,
+    )
 
     def pick(vals: tuple[float, ...]) -> float | tuple[float, ...]:
         return float(vals[0]) if pooled else tuple(float(v) for v in vals)

@@ -1,10 +1,13 @@
 """``activesense experiment mrclam``: CL on UTIAS MR.CLAM vs odometry only (RMSE, NEES, plots).
 
 The noise model is fitted on the dataset itself (:mod:`activesense.datasets.mrclam_noise`):
-on its first ``--train-seconds`` (pooled over the robots, on the ``--horizon``), then the three
-filters are evaluated on the rest. Checks of the procedure's generality (unless
-``--no-checks``): the same split fitted per robot, and each half of the time range fitted and
-evaluated on the other half. ``--noise SV,SW,SR,SB`` skips the fit (fixed values).
+on its first ``--train-seconds``, each robot's odometry is calibrated (scale on v, scale and
+bias on omega, least squares against ground truth; ``--no-calibration`` skips it), then the
+noise is fitted on the calibrated residuals (pooled over the robots, on the ``--horizon``),
+and the three filters propagate the calibrated commands over the rest. Checks of the
+procedure's generality (unless ``--no-checks``): the same split fitted per robot, and each
+half of the time range fitted and evaluated on the other half. ``--noise SV,SW,SR,SB``
+skips the fit (fixed values).
 
 Robots are numbered 0..N-1 in every output (robot i is the dataset's ``Robot{i+1}``).
 """
@@ -84,6 +87,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="cl_update method (activesense.cl.update.METHODS)",
     )
     parser.add_argument(
+        "--no-calibration",
+        action="store_true",
+        help="propagate the raw commanded velocities (no odometry calibration before the fit)",
+    )
+    parser.add_argument(
         "--no-checks",
         action="store_true",
         help="skip the generality checks (per-robot fit; halves fitted on each other)",
@@ -146,10 +154,23 @@ def _fit_text(fit) -> str:
     )
 
 
+def _calib_text(c) -> str:
+    return "; ".join(
+        f"robot{i} a_v {a:.4f}+-{sa:.4f} a_w {b:.4f}+-{sb:.4f} c_w {cw:+.5f}+-{sc:.5f} rad/s"
+        for i, (a, sa, b, sb, cw, sc) in enumerate(
+            zip(
+                c.scale_v, c.se_scale_v, c.scale_w, c.se_scale_w, c.bias_w, c.se_bias_w,
+                strict=True,
+            )
+        )
+    )  # fmt: skip
+
+
 def main(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from activesense.datasets import align, dataset_name, load_mrclam, sub_run
+    from activesense.datasets.mrclam_noise import calibrated
     from activesense.experiments.mrclam import CONFIGS, fitted_config
 
     def fail(msg: str) -> int:
@@ -206,16 +227,26 @@ def main(args: argparse.Namespace) -> int:
     for label, train, k0, k1, pooled in splits:
         if fitted:
             try:
-                cfg, fit = fitted_config(run, train, args.horizon, pooled=pooled, base=base)
+                cfg, fit = fitted_config(
+                    run,
+                    train,
+                    args.horizon,
+                    pooled=pooled,
+                    base=base,
+                    calibrate=not args.no_calibration,
+                )
             except ValueError as exc:
                 return fail(f"noise fit on {train}: {exc}")
             fits[label] = fit.as_dict()
+            calib = fit.calibration
             if not args.quiet:
                 print(f"  fit {label} on {train[0]:.0f}-{train[1]:.0f} s: {_fit_text(fit)}")
+                if calib is not None:
+                    print(f"    calibration: {_calib_text(calib)}")
         else:
-            cfg = base
+            cfg, calib = base, None
         cfg = replace(cfg, **over)
-        ev_run = sub_run(run, k0, k1)
+        ev_run = sub_run(calibrated(run, calib), k0, k1)
         if np.any(np.isnan(ev_run.truth[0])):
             return fail(f"{label}: no ground truth of every robot at {k0 * dt:.1f} s")
         res = _evaluate(ev_run, cfg, CONFIGS, bar)
@@ -258,6 +289,7 @@ def main(args: argparse.Namespace) -> int:
         "train_seconds": k_train * dt if fitted else None,
         "horizon_s": args.horizon if fitted else None,
         "noise": "fitted" if fitted else "fixed (--noise)",
+        "calibration": fitted and not args.no_calibration,
         "fits": fits,
         "dropped_unknown_barcodes": data.dropped,
         "runs": evals,
@@ -266,6 +298,8 @@ def main(args: argparse.Namespace) -> int:
     }
     write_json(out / "mrclam.json", summary)
     how = "noise fitted" if fitted else "noise fixed"
+    if fitted and not args.no_calibration:
+        how += ", odometry calibrated"
     _plot(out, main_run, results, name, evals["first"]["eval_s"], how)
     if args.json:
         print(dumps_json(summary))

@@ -56,6 +56,11 @@ def test_command_writes_outputs(tmp_path):
     assert summary["runs"]["first"]["eval_s"] == [30.0, 60.0]
     assert summary["runs"]["first"]["config"]["sigma_v"] == first["sigma_v"][0]
     assert len(set(summary["fits"]["first-per-robot"]["sigma_v"])) == 5
+    # the odometry calibrated first, per robot, with standard errors; on by default
+    assert summary["calibration"] is True
+    cal = first["calibration"]
+    assert len(cal["scale_v"]) == len(cal["se_bias_w"]) == 5
+    assert all(0.5 < a < 1.5 for a in cal["scale_v"] + cal["scale_w"])
     # robots numbered 0..4 everywhere (robot i is the dataset's Robot{i+1})
     assert summary["robots"] == {f"robot{i}": f"Robot{i + 1}" for i in range(5)}
     header = (out / "mrclam.csv").read_text().splitlines()[0].split(",")
@@ -122,3 +127,24 @@ def test_fit_on_dataset_is_finite_and_gates_outliers():
     assert fit.sigma_range[0] >= fit.sigma_range_white[0]
     assert fit.sigma_bearing[0] >= fit.sigma_bearing_white[0]
     assert fit.counts["inliers"] < fit.counts["residuals"]
+
+
+def test_no_calibration_propagates_the_raw_commands(tmp_path):
+    """--no-calibration: no calibration fitted, and the odometry-only filter then runs on the
+    raw commands (other estimates than with the calibration)."""
+    import json
+
+    from activesense.launch_scripts.cli import main
+
+    base = ["experiment", "mrclam", "--dataset", str(DATA), "--dt", "0.1", "--start", "20"]
+    base += ["--duration", "40", "--train-seconds", "20", "--horizon", "2", "--no-checks"]
+    runs = {}
+    for label, extra in (("cal", []), ("raw", ["--no-calibration"])):
+        out = tmp_path / label
+        assert main(base + extra + ["--quiet", "--out", str(out)]) == 0
+        runs[label] = json.loads((out / "mrclam.json").read_text())
+    assert runs["raw"]["calibration"] is False
+    assert runs["raw"]["fits"]["first"]["calibration"] is None
+    assert runs["cal"]["fits"]["first"]["calibration"] is not None
+    rmse = {k: r["results"]["odometry"]["rmse"] for k, r in runs.items()}
+    assert rmse["cal"] != rmse["raw"]
