@@ -459,8 +459,10 @@ def with_recording(scn):
     (the ground truth at the first step, where the filters start), the landmark map, and the
     noise model of ``activesense experiment mrclam``: fitted on the dataset's first
     ``TRAIN_S`` seconds at the scenario's step by the same procedure
-    (:func:`activesense.experiments.mrclam.fitted_config`, pooled), so that both give the
-    same estimates on the same data. Loaded once here, not in every process."""
+    (:func:`activesense.experiments.mrclam.fitted_config`, pooled), with its odometry
+    calibration (``odometry_calibration``, applied by the player to the commands it plays),
+    so that both give the same estimates on the same data. Loaded once here, not in every
+    process."""
     from activesense.datasets import align, dataset_name, load_mrclam
     from activesense.experiments.mrclam import TRAIN_S, fitted_config
     from activesense.roles import sim
@@ -471,7 +473,7 @@ def with_recording(scn):
         data = load_mrclam(folder, n_robots=scn.robots.count)
         train = align(data, dt=scn.dt, duration=TRAIN_S)
         span = float(train.times[-1] - train.times[0])
-        cfg, _ = fitted_config(train, (0.0, span))
+        cfg, fit = fitted_config(train, (0.0, span))
     except (FileNotFoundError, ValueError) as exc:
         raise scmod.ScenarioError("dataset", str(exc)) from None
     scn = scn.with_overrides(
@@ -486,6 +488,7 @@ def with_recording(scn):
             "cl.sigma_bearing": cfg.sigma_bearing,
             "cl.gate_prob": cfg.gate_prob or 0.0,
             "cl.method": cfg.method,
+            "odometry_calibration": fit.calibration.rows() if fit.calibration else [],
         }
     )
     try:

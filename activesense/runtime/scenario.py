@@ -207,6 +207,18 @@ class Scenario:
         lambda v: None if all(len(p) == 3 for p in v) else "expected [x, y, theta] rows",
         "points",
     )
+    odometry_calibration: tuple = _f(
+        "per robot [scale_v, scale_omega, bias_omega] applied to the recorded commanded "
+        "velocities (robots role replay; empty: none): v' = a v, omega' = b omega + c on a "
+        "moving piece",
+        (),
+        lambda v: (
+            None
+            if all(len(p) == 3 and p[0] > 0 and p[1] > 0 for p in v)
+            else "expected [scale_v > 0, scale_omega > 0, bias_omega] rows"
+        ),
+        "points",
+    )
     landmarks: tuple = _f(
         "known landmark positions [[x, y], ...] (the map, for landmark measurements)",
         (),
@@ -319,6 +331,11 @@ def from_dict(d: dict) -> Scenario:
     if scn.initial_poses and len(scn.initial_poses) != scn.robots.count:
         raise ScenarioError(
             "initial_poses", f"{len(scn.initial_poses)} poses for {scn.robots.count} robots"
+        )
+    if scn.odometry_calibration and len(scn.odometry_calibration) != scn.robots.count:
+        raise ScenarioError(
+            "odometry_calibration",
+            f"{len(scn.odometry_calibration)} rows for {scn.robots.count} robots",
         )
     if scn.robots.role == "replay" and not scn.dataset:
         raise ScenarioError("dataset", "role replay plays a recorded dataset: give its folder")

@@ -1,5 +1,6 @@
 """`activesense run mrclam` (distributed CL on real data, the dataset played as the robots'
-hardware) gives the estimates of `activesense experiment mrclam` (the library's filter)."""
+hardware) gives the estimates of `activesense experiment mrclam` (the library's filter), with
+the odometry calibration of the experiment applied to the commands both propagate."""
 
 from pathlib import Path
 
@@ -20,6 +21,7 @@ def test_distributed_mrclam_equals_the_experiment(tmp_path):
     import json
 
     from activesense.datasets import align, load_mrclam
+    from activesense.datasets.mrclam_noise import calibrated
     from activesense.experiments.mrclam import TRAIN_S, MrclamConfig, fitted_config, run_filter
 
     out = tmp_path / "mrclam"
@@ -46,13 +48,17 @@ def test_distributed_mrclam_equals_the_experiment(tmp_path):
     )
     # the launcher gave the scenario the experiment's noise: fitted on the first TRAIN_S s
     train = align(load_mrclam(DATASET), scn.dt, duration=TRAIN_S)
-    fitted, _ = fitted_config(train, (0.0, float(train.times[-1] - train.times[0])))
+    fitted, fit = fitted_config(train, (0.0, float(train.times[-1] - train.times[0])))
     assert cfg == fitted
+    # and its odometry calibration, which the player applied to the commands it played
+    assert fit.calibration is not None
+    np.testing.assert_array_equal(scn.odometry_calibration, fit.calibration.rows())
+    assert any(abs(a - 1.0) > 1e-3 for a, _, _ in scn.odometry_calibration)  # not the identity
     # labelled with its own dataset, robots numbered as everywhere
     assert json.loads((out / "summary.json").read_text())["dataset"] == "Dataset6"
     assert scn.description.startswith("MR.CLAM Dataset6 replayed, 5 robots")
     run = sim.recording_of(scn)
-    ref = run_filter(run, cfg, "cl-landmarks")
+    ref = run_filter(calibrated(run, fit.calibration), cfg, "cl-landmarks")
     n_meas = sum(len(run.rel[k]) + len(run.lm[k]) for k in range(1, STEPS))
     assert n_meas > 20  # the compared span does have updates
     assert sorted(post) == list(range(STEPS))

@@ -144,6 +144,7 @@ OUT_OF_RANGE = {
     "startup_timeout": [0.0, -5.0],
     "initial_poses": [[[1.0, 2.0]], [[0.0, 0.0, 0.0, 1.0]]],
     "landmarks": [[[1.0, 2.0, 3.0]], [[1.0]]],
+    "odometry_calibration": [[[1.0, 1.0]], [[0.0, 1.0, 0.0]], [[1.0, -1.0, 0.0]]],
     "target.model": ["ca", ""],
     "target.q": [-0.01],
     "target.x0": [[1.0, 2.0], [0.0] * 5],
@@ -245,6 +246,7 @@ def test_a_bad_key_inside_a_good_table_is_named():
     [
         ({"robots": {"role": "formation", "count": 1}}, "robots.count"),
         ({"initial_poses": [[0, 0, 0]], "robots": {"count": 2}}, "initial_poses"),
+        ({"odometry_calibration": [[1, 1, 0]], "robots": {"count": 2}}, "odometry_calibration"),
         ({"robots": {"role": "replay"}}, "dataset"),
         ({"robots": {"role": "formation"}, "cl": {"enabled": False}}, "cl.enabled"),
         ({"robots": {"role": "multistep"}}, "robots.modalities"),
