@@ -353,7 +353,9 @@ def fit_linear(
     ``beta = (X^T W X)^{-1} X^T W y``, ``sigma^2 = r^T W r / (n - p)``. With one, it starts
     from that fit, keeps the samples with ``|r_m| / sqrt(S_m) <= g sigma`` (``sigma`` first
     the robust ``1.4826 median``, then the kept samples' scale corrected by ``c(g)`` as in
-    :func:`fit_scale`) and refits on them until the kept set no longer changes.
+    :func:`fit_scale`) and refits on them until the kept set no longer changes. A gate that
+    would leave fewer than ``p + 2`` samples (or a rank-deficient set) is not applied: the
+    last set is kept (all samples at first), as ``inliers`` reports.
 
     Parameters
     ----------
@@ -409,16 +411,18 @@ def fit_linear(
         sigma = 1.4826 * float(np.median(np.abs(z)))
         if sigma == 0.0:
             sigma = math.sqrt(float(np.mean(z**2)))
-        keep = np.abs(z) <= g * sigma
+        new = np.abs(z) <= g * sigma
         for _ in range(iters):
-            if keep.sum() < p + 2 or np.linalg.matrix_rank(A[keep]) < p:
-                raise ValueError(f"the gate leaves too few samples ({int(keep.sum())}) to fit")
+            if new.sum() < p + 2 or np.linalg.matrix_rank(A[new]) < p:
+                if keep.all():  # never gated: the plain fit's scale
+                    c = 1.0
+                break  # too few samples left to fit on: keep the last set (inliers says so)
+            keep = new
             beta, z = solve(keep)
             sigma = math.sqrt(float(np.sum(z[keep] ** 2)) / (keep.sum() - p) / c)
             new = np.abs(z) <= g * sigma
             if np.array_equal(new, keep):
                 break
-            keep = new
     m = int(keep.sum())
     sigma = math.sqrt(float(np.sum(z[keep] ** 2)) / (m - p) / c)
     cov = sigma**2 * np.linalg.inv(A[keep].T @ A[keep])

@@ -45,6 +45,8 @@ NOISE_FIELDS = ("sigma_v", "sigma_w", "sigma_range", "sigma_bearing")
 TRAIN_S = 300.0
 #: default horizon of the noise fit (s): :mod:`activesense.datasets.mrclam_noise`
 HORIZON_S = 10.0
+#: candidate horizons (s) of :func:`choose_horizon` (``--horizon auto``)
+HORIZONS = (10.0, 30.0, 60.0)
 
 
 @dataclass(frozen=True)
@@ -262,6 +264,54 @@ def fitted_config(
         sigma_bearing=pick(fit.sigma_bearing),
     )
     return cfg, fit
+
+
+def choose_horizon(
+    run: AlignedRun,
+    train: tuple[float, float],
+    candidates: Iterable[float] = HORIZONS,
+    pooled: bool = True,
+    base: MrclamConfig | None = None,
+    calibrate: bool = True,
+) -> tuple[float, dict[float, dict[str, float]]]:
+    """The horizon chosen on the training part alone.
+
+    For each candidate ``H`` the noise is fitted on ``train`` (:func:`fitted_config`) and the
+    three filters run over the training part itself (from its first step, on the calibrated
+    commands); the chosen ``H`` is the one whose worst mode is closest to consistency:
+    ``min_H max_mode |log(NEES_mode / 3)|`` (mean pose NEES, 3 dof). No evaluation data enter.
+    A candidate that cannot be fitted (too few windows in ``train``) is left out.
+
+    Returns
+    -------
+    horizon_s : float
+    nees : dict
+        ``H -> {mode: training-part mean NEES}`` of the candidates fitted.
+    """
+    from activesense.datasets.mrclam import sub_run
+    from activesense.datasets.mrclam_noise import calibrated
+
+    cands = [float(h) for h in candidates]
+    if not cands or not all(np.isfinite(h) and h > 0 for h in cands):
+        raise ValueError(f"candidates must be horizons > 0, got {cands!r}")
+    T = len(run.times)
+    dt = float(run.times[-1] - run.times[0]) / (T - 1)
+    k0 = int(round(float(train[0]) / dt))
+    k1 = min(int(round(float(train[1]) / dt)), T - 1)
+    table: dict[float, dict[str, float]] = {}
+    for h in cands:
+        try:
+            cfg, fit = fitted_config(run, train, h, pooled=pooled, base=base, calibrate=calibrate)
+        except ValueError:  # too few windows of this horizon in the training part: not a choice
+            continue
+        part = sub_run(calibrated(run, fit.calibration), k0, k1)
+        table[h] = {
+            m: float(np.mean(evaluate(part, run_filter(part, cfg, m))["nees"])) for m in CONFIGS
+        }
+    if not table:
+        raise ValueError(f"no candidate horizon {cands} can be fitted on {train!r}")
+    best = min(table, key=lambda h: max(abs(np.log(v / 3.0)) for v in table[h].values()))
+    return best, table
 
 
 def pose_nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:

@@ -49,7 +49,7 @@ def _noise_type(text: str) -> tuple[float, ...]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from activesense.experiments.mrclam import HORIZON_S, TRAIN_S
+    from activesense.experiments.mrclam import HORIZON_S, HORIZONS, TRAIN_S
 
     parser.add_argument("--dataset", default=DEFAULT_DATASET, help="an MR.CLAM dataset folder")
     parser.add_argument("--dt", type=float, default=0.05, help="fusion step (s)")
@@ -66,6 +66,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=HORIZON_S,
         help=f"horizon (s) the noise is fitted on (default {HORIZON_S:g})",
+    )
+    parser.add_argument(
+        "--choose-horizon",
+        action="store_true",
+        help=f"instead of --horizon: the one of {', '.join(f'{h:g}' for h in HORIZONS)} s whose "
+        "training-part NEES is closest to 3 in its worst mode, chosen per split on its own "
+        "training part",
     )
     parser.add_argument(
         "--noise",
@@ -171,7 +178,7 @@ def main(args: argparse.Namespace) -> int:
 
     from activesense.datasets import align, dataset_name, load_mrclam, sub_run
     from activesense.datasets.mrclam_noise import calibrated
-    from activesense.experiments.mrclam import CONFIGS, fitted_config
+    from activesense.experiments.mrclam import CONFIGS, choose_horizon, fitted_config
 
     def fail(msg: str) -> int:
         print(f"activesense experiment mrclam: {msg}", file=sys.stderr)
@@ -224,13 +231,22 @@ def main(args: argparse.Namespace) -> int:
     over = _overrides(args)
     N = data.n_robots
     rows, fits, results, evals = [], {}, None, {}
+    chosen: dict[str, dict] = {}
     for label, train, k0, k1, pooled in splits:
         if fitted:
+            horizon = args.horizon
             try:
+                if args.choose_horizon:
+                    horizon, table = choose_horizon(
+                        run, train, pooled=pooled, base=base, calibrate=not args.no_calibration
+                    )
+                    chosen[label] = {"horizon_s": horizon, "training_nees": table}
+                    if not args.quiet:
+                        print(f"  {label}: horizon {horizon:g} s chosen on {train}: {table}")
                 cfg, fit = fitted_config(
                     run,
                     train,
-                    args.horizon,
+                    horizon,
                     pooled=pooled,
                     base=base,
                     calibrate=not args.no_calibration,
@@ -287,7 +303,8 @@ def main(args: argparse.Namespace) -> int:
         "start": args.start,
         "duration_s": span,
         "train_seconds": k_train * dt if fitted else None,
-        "horizon_s": args.horizon if fitted else None,
+        "horizon_s": (None if args.choose_horizon else args.horizon) if fitted else None,
+        "horizon_chosen": chosen,
         "noise": "fitted" if fitted else "fixed (--noise)",
         "calibration": fitted and not args.no_calibration,
         "fits": fits,

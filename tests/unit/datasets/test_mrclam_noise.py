@@ -323,6 +323,16 @@ def test_fit_linear_gate_drops_gross_outliers():
     assert abs(plain.coef[0] - 0.95) > 10 * fit.se[0]  # without the gate it is pulled off
 
 
+def test_fit_linear_gate_that_would_leave_too_few_is_not_applied():
+    """3 samples, 1 coefficient: a gate dropping any leaves fewer than p + 2 = 3; the fit is
+    then the ungated one, and says so (all inliers)."""
+    gated = fit_linear([0.0, 0.1, 1.0], [1.0, 1.0, 1.0], gate_prob=0.5)
+    plain = fit_linear([0.0, 0.1, 1.0], [1.0, 1.0, 1.0], gate_prob=None)
+    assert gated.inliers == 3
+    np.testing.assert_allclose([gated.coef[0], gated.se[0]], [plain.coef[0], plain.se[0]])
+    assert plain.coef[0] == pytest.approx(1.1 / 3)
+
+
 def test_fit_linear_rejects_bad_input():
     with pytest.raises(ValueError, match="rank deficient"):
         fit_linear([1.0, 2.0, 3.0, 4.0], np.c_[[1.0, 2, 3, 4], [2.0, 4, 6, 8]])
@@ -425,3 +435,22 @@ def test_calibration_validation_and_rows():
     with pytest.raises(ValueError, match="2 robots, the run 3"):
         calibrated(run, c)
     assert calibrated(run, None) is run
+
+
+def test_choose_horizon_picks_the_worst_mode_closest_to_3():
+    """The rule recomputed from its own table; a horizon too long for the training part is
+    left out; the evaluation part is not looked at (a run cut at the training part's end
+    gives the same choice)."""
+    from activesense.datasets.mrclam import sub_run
+    from activesense.experiments.mrclam import choose_horizon
+
+    run = _synthetic_run(0.05, 0.1, 0.15, 0.02, T=801, seed=33, scale_v=0.95)
+    best, table = choose_horizon(run, (0.0, 40.0), candidates=(0.5, 2.0, 500.0))
+    assert set(table) == {0.5, 2.0}
+    assert all(set(t) == {"odometry", "cl-robots", "cl-landmarks"} for t in table.values())
+    worst = {h: max(abs(math.log(v / 3.0)) for v in t.values()) for h, t in table.items()}
+    assert best == min(worst, key=worst.__getitem__)
+    again, table2 = choose_horizon(sub_run(run, 0, 400), (0.0, 40.0), candidates=(0.5, 2.0))
+    assert again == best and table2 == table
+    with pytest.raises(ValueError, match="no candidate horizon"):
+        choose_horizon(run, (0.0, 40.0), candidates=(500.0,))
