@@ -58,7 +58,8 @@ COUNT_LISTS = frozenset({"sizes", "ns"})
 POSITIVE_REALS = frozenset(
     {
         "dt", "duration", "sigma_v", "sigma_w", "sigma_range", "sigma_bearing", "q", "qs",
-        "tolerance", "realtime_rate", "distance", "cell_budget",
+        "tolerance", "realtime_rate", "distance", "cell_budget", "train_seconds", "horizon",
+        "noise",
     }
 )  # fmt: skip
 #: reals >= 0
