@@ -285,6 +285,8 @@ def main(args: argparse.Namespace) -> int:
         rows += [_row(label, m, r, N) for m, r in res.items()]
         if results is None:
             results, main_run = res, ev_run
+    if results is None or main_run is None:  # the splits list always holds the main split
+        raise RuntimeError("experiment mrclam: no evaluation run")
     out = out_dir(args.out)
     header = ["fit", "mode"] + [f"rmse_robot{i}" for i in range(N)] + ["rmse_mean"]
     header += [f"nees_robot{i}" for i in range(N)] + ["nees_mean", "accepted", "rejected"]
