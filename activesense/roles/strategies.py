@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from activesense.estimation import planar
+from activesense.estimation.angles import wrap_scalar
 
 if TYPE_CHECKING:
     from activesense.formation.follower import FollowerNoise
@@ -234,16 +235,104 @@ class FollowerFilter:
     P: np.ndarray
 
 
+def relative_prior(
+    leader: npt.ArrayLike, follower: npt.ArrayLike, pose_sigma0: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """A follower's relative pose to the leader at k = 0 and its covariance, from both robots'
+    nominal initial poses, each uncertain by ``pose_sigma0`` (independent, Gaussian).
+
+    x = [C(phi_L)^T (p_F - p_L), phi_F - phi_L] (Eqs. 2.2 and 2.4), linearized at the nominal
+    poses: P = A_F S A_F^T + A_L S A_L^T, S = diag(pose_sigma0^2). The leader's heading error
+    turns the whole offset p_F - p_L (dx/dphi_L = [y, -x, -1]): at a 3 m slot its 0.02 rad
+    of the shipped scenarios is a 0.06 m error across the line of sight, as large as the
+    position errors themselves.
+
+    Parameters
+    ----------
+    leader, follower : (3,) array_like
+        Nominal initial poses [x (m), y (m), heading (rad)] in the global frame.
+    pose_sigma0 : (3,) array_like
+        Std of each robot's initial pose [x, y, heading], m and rad.
+
+    Returns
+    -------
+    x0 : (3,) ndarray
+        [x, y, phi] of the follower in the leader's frame.
+    P0 : (3, 3) ndarray
+
+    References
+    ----------
+    Dissertation (shared/seed/), Chapter 2, Section 2.3.1, Eqs. (2.2) and (2.4).
+    """
+    L = np.asarray(leader, dtype=float)
+    F = np.asarray(follower, dtype=float)
+    S = np.diag(np.square(np.asarray(pose_sigma0, dtype=float)))
+    c, s = np.cos(L[2]), np.sin(L[2])
+    Rt = np.array([[c, s], [-s, c]])  # C(phi_L)^T
+    p = Rt @ (F[:2] - L[:2])
+    x0 = np.array([p[0], p[1], wrap_scalar(float(F[2] - L[2]))])
+    A_F = np.zeros((3, 3))
+    A_F[:2, :2] = Rt
+    A_F[2, 2] = 1.0
+    A_L = np.zeros((3, 3))
+    A_L[:2, :2] = -Rt
+    A_L[:, 2] = [p[1], -p[0], -1.0]
+    P0 = A_F @ S @ A_F.T + A_L @ S @ A_L.T
+    return x0, 0.5 * (P0 + P0.T)
+
+
+def leader_noise_jacobian(x: npt.ArrayLike, dt: float) -> npt.NDArray[np.float64]:
+    """G_L = d x_{k+1} / d [w_vL, w_omegaL]: how noise on the leader's velocities enters the
+    follower's relative pose over one Euler step of ``dt`` s (Eq. 2.7 with its -v_L and the
+    frame turn -omega_L J p of a turning leader).
+
+    Eq. (2.9) has no such term: the dissertation's leader drives its (v_L, omega_L) exactly.
+    The simulated one does not (robots.motion_noise on each velocity, per odometry tick), and
+    a filter that leaves the leader's noise out is overconfident.
+
+    Parameters
+    ----------
+    x : (3,) array_like
+        [x, y, phi] at k (the linearization point).
+    dt : float
+        Step length, s.
+
+    Returns
+    -------
+    (3, 2) ndarray
+        [[-dt, y dt], [0, -x dt], [0, -dt]].
+
+    References
+    ----------
+    Dissertation (shared/seed/), Chapter 2, Eqs. (2.5)-(2.9).
+    """
+    px, py = float(np.asarray(x)[0]), float(np.asarray(x)[1])
+    return np.array([[-dt, py * dt], [0.0, -px * dt], [0.0, -dt]])
+
+
 @dataclass(frozen=True, eq=False)
 class Formation(Strategy):
     """Role ``formation`` (Chapter 2): robot 0 leads on its plan, the others follow.
 
-    A follower keeps its relative-pose EKF (:class:`FollowerFilter`): propagated over the
-    odometry ticks with the leader's input (Eqs. 2.8-2.10), updated with the bearing to the
-    leader (robot 0) when measured (Eqs. 2.11-2.12; noise ``cl.sigma_bearing``). It picks its
-    next relative position by RAM (Eq. 2.13, over ||p - p0|| <= r) on the prior it would have
-    at its slot (Section 2.3.4), and commands the matching absolute position, placed through
-    the team's fused estimate of the leader (CL posterior, advanced by its plan).
+    The leader drives its plan: the straight line (an arc when ``u_leader`` turns) from its
+    nominal spawn pose at (v_L, omega_L), commanding the plan's pose of the next step (as the
+    ``cl`` role commands its circle's waypoints). A command is a global position the robot
+    reaches from its true pose, so a leader that advanced its *estimate* by the plan instead
+    moved by the plan plus that estimate's whole error, every step: with bearing-only CL
+    (no absolute reference) that error is as large as the step, and the leader wandered off
+    the line the followers' filters assume (issue 16: follower 1's relative RMSE 29 m in
+    2,000 steps).
+
+    A follower keeps its relative-pose EKF (:class:`FollowerFilter`, started by
+    :func:`relative_prior`): propagated over the odometry ticks with the leader's input
+    (Eqs. 2.8-2.10) and the leader's own motion noise (:func:`leader_noise_jacobian`,
+    ``sigma_leader``), updated with the bearing to the leader (robot 0) when measured
+    (Eqs. 2.11-2.12; noise ``cl.sigma_bearing``). It picks its next relative position by RAM
+    (Eq. 2.13, over ||p - p0|| <= r) on the prior it would have at its slot (Section 2.3.4),
+    and commands it placed in the leader's planned pose of the next step: the team's fused
+    (CL) estimate of the leader, the anchor before, drifts from the truth with no bound
+    (bearings fix no global position nor heading: 26 m off after 1,000 s) and took the
+    formation with it.
     """
 
     u_leader: tuple  #: (v_L, omega_L) of the leader, m/s and rad/s (the team's plan)
@@ -253,12 +342,26 @@ class Formation(Strategy):
     sigma_v: float  #: odometry speed noise std, m/s
     sigma_omega: float  #: odometry turn-rate noise std, rad/s
     sigma_bearing: float  #: bearing-to-leader noise std, rad
-    P0: np.ndarray  #: (3, 3) a follower's initial relative-pose covariance
+    spawn: np.ndarray  #: (N, 3) nominal initial poses; the leader's plan starts at spawn[0]
+    pose_sigma0: tuple  #: std of each robot's initial pose [x, y, heading], m and rad
+    #: std of the leader's true velocities about its plan (robots.motion_noise), m/s and rad/s
+    sigma_leader: float = 0.0
 
     name: ClassVar[str] = "formation"
 
+    def __post_init__(self) -> None:
+        for f in ("sigma_v", "sigma_omega", "sigma_leader"):
+            v = getattr(self, f)
+            if not (np.isfinite(v) and v >= 0.0):
+                raise ValueError(f"Formation.{f} must be finite and >= 0, got {v!r}")
+        spawn = np.asarray(self.spawn)
+        if spawn.ndim != 2 or spawn.shape[1] != 3 or not np.all(np.isfinite(spawn)):
+            raise ValueError(f"Formation.spawn must be finite (N, 3) poses, got {self.spawn!r}")
+
     @classmethod
     def from_scenario(cls, scn: Scenario) -> Formation:
+        from activesense.roles.params import spawn_poses
+
         f, r = scn.formation, scn.robots
         return cls(
             (f.leader_speed, f.leader_turn),
@@ -268,7 +371,9 @@ class Formation(Strategy):
             r.sigma_v,
             r.sigma_omega,
             scn.cl.sigma_bearing,
-            2.0 * np.diag(np.square(r.pose_sigma0)),
+            spawn_poses(scn).copy(),
+            tuple(r.pose_sigma0),
+            r.motion_noise,
         )
 
     def _noise(self) -> FollowerNoise:
@@ -276,11 +381,27 @@ class Formation(Strategy):
 
         return FollowerNoise(sigma_v=self.sigma_v, sigma_w=self.sigma_omega)
 
+    def leader_plan(self, k: int) -> np.ndarray:
+        """The leader's planned pose at step k, (3,): spawn[0] driven at ``u_leader`` for
+        k dt s (exact unicycle motion)."""
+        vL, wL = self.u_leader
+        return planar.unicycle(np.asarray(self.spawn[0], dtype=float), vL, wL, k * self.dt)
+
+    def _predict(
+        self, x: np.ndarray, P: np.ndarray, u_follower: tuple[float, float], dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Eqs. (2.8)-(2.10) over ``dt`` s, plus the leader's noise G_L Q_L G_L^T."""
+        from activesense.formation import follower as fo
+
+        GL = leader_noise_jacobian(x, dt)
+        x, P = fo.predict(x, P, np.array(self.u_leader), u_follower, dt, self._noise())
+        return x, P + self.sigma_leader**2 * (GL @ GL.T)
+
     def init_local(self, i: int) -> FollowerFilter | None:
         if i == 0:
             return None
-        p0 = planar.formation_slot(i, self.distance)
-        return FollowerFilter(np.array([p0[0], p0[1], 0.0]), self.P0.copy())
+        x0, P0 = relative_prior(self.spawn[0], self.spawn[i], self.pose_sigma0)
+        return FollowerFilter(x0, P0)
 
     def step_local(
         self,
@@ -294,11 +415,9 @@ class Formation(Strategy):
 
         if local is None:
             return None
-        noise = self._noise()
-        uL = np.array(self.u_leader)
         x, P = local.x, local.P
         for vj, wj, dj in zip(v, omega, dt, strict=True):
-            x, P = fo.predict(x, P, uL, (float(vj), float(wj)), float(dj), noise)
+            x, P = self._predict(x, P, (float(vj), float(wj)), float(dj))
         for row in rel:
             if int(row[0]) == 0 and (x[0] != 0.0 or x[1] != 0.0):
                 x, P = fo.update(x, P, float(row[2]), self.sigma_bearing)
@@ -308,17 +427,19 @@ class Formation(Strategy):
         from activesense.formation import follower as fo
         from activesense.formation.solvers import ram
 
-        uL = np.array(self.u_leader)
-        xL = np.asarray(belief.fused.x[0], dtype=float)
-        lead_next = planar.unicycle(xL, uL[0], uL[1], self.dt)
+        lead_next = self.leader_plan(belief.step + 1)
         if belief.robot == 0:
             return lead_next[:2]
         f = belief.local
         p0 = planar.formation_slot(belief.robot, self.distance)
         r = self.radius_frac * float(np.hypot(*p0))
-        cmd = fo.rotate_then_translate(f.x, p0, uL, self.dt)
-        _, P_slot = fo.apply_command(f.x, f.P, cmd, uL, self._noise())
-        p_next = ram(P_slot, p0, r, self.sigma_bearing)
+        # the prior at the slot: both halves of the rotate-then-translate command that takes
+        # the follower there (fo.apply_command, with the leader's noise)
+        cmd = fo.rotate_then_translate(f.x, p0, np.array(self.u_leader), self.dt)
+        x, P = f.x, f.P
+        for u in cmd.phases():
+            x, P = self._predict(x, P, u, 0.5 * cmd.dt)
+        p_next = ram(P, p0, r, self.sigma_bearing)
         return planar.to_global(lead_next, p_next)
 
 
