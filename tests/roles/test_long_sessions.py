@@ -16,6 +16,9 @@ import time
 import numpy as np
 import pytest
 
+from activesense.estimation import planar
+from activesense.estimation.angles import wrap_angle
+from activesense.estimation.metrics import to_local
 from activesense.roles import sim
 from activesense.roles.params import SimParams, TargetModel
 from activesense.roles.strategies import keep_distance, keep_within, strategy_for
@@ -226,10 +229,86 @@ def _figures(scn, err, sq, summ, wall) -> str:
     )
 
 
+# -- a 2,000-step formation -------------------------------------------------------------------
+
+
+def _long_formation(tmp_path, seed=None):
+    """Per follower over the last TAIL steps: its relative-position error (the estimate of its
+    relative_pose message against the truth in the leader's frame), its NEES, its true
+    distance to its slot; computed here from the log."""
+    scn = sc.load("formation").with_overrides(steps=LONG, seed=seed)
+    t0 = time.perf_counter()
+    inprocess.run(scn, tmp_path)
+    wall = time.perf_counter() - t0
+    t = by_type(
+        read(tmp_path / "session.mcap", types=("truth", "relative_pose"), viz=False)["wire"]
+    )
+    truth = {k: es[0].msg.poses for (_, k), es in t["truth"].items()}
+    out = {}
+    for i in range(1, scn.robots.count):
+        p0 = planar.formation_slot(i, scn.formation.distance)
+        err, nees, slot = [], [], []
+        for k in range(LONG - TAIL, LONG):
+            f = t["relative_pose"][(f"robot/{i}", k)][0].msg
+            L, F = truth[k][0], truth[k][i]
+            p = to_local(L, F[:2])
+            e = np.r_[p - f.x[:2], wrap_angle(F[2] - L[2] - f.x[2])]
+            err.append(np.hypot(*e[:2]))
+            nees.append(float(e @ np.linalg.solve(f.P, e)))
+            slot.append(np.hypot(*(p - p0)))
+        out[i] = (np.array(err), np.array(nees), np.array(slot))
+    return scn, out, wall
+
+
+def _formation_bounds(scn, i):
+    """Follower i's (relative-position error bound, slot-distance bound), m: sqrt(2) d^2
+    sigma_beta / (2 r) and 2 r, d = ||p0|| its slot distance, r its deviation radius."""
+    d = float(np.hypot(*planar.formation_slot(i, scn.formation.distance)))
+    r = scn.formation.radius_frac * d
+    return np.sqrt(2.0) * d**2 * scn.cl.sigma_bearing / (2.0 * r), 2.0 * r
+
+
+@pytest.mark.slow
+def test_a_2000_step_formation_keeps_its_slots_and_its_estimates(tmp_path):
+    """2,000 steps (1,000 s, the leader 500 m down its line): over the last 500 each follower's
+    relative-position estimate stays within the error of a single bearing fix the deviation
+    disk allows, sqrt(2) d^2 sigma_beta / (2 r) (two bearings of noise sigma_beta from the two
+    ends of the disk's diameter 2 r, across the line of sight at the slot distance d =
+    ||p0||: 1.06 m for the shipped 3 m, 0.05 rad, r = 0.3 m): a filter fusing a bearing each
+    step while RAM moves it about that disk does no worse, one lost does far worse (29 m
+    RMSE in issue 16). Its mean NEES stays below chi2_3's 99% point (11.34; 3 if consistent),
+    and the follower stays within 2 r of its slot: it commands a point of its disk in the
+    leader's planned frame; the leader's deviation from its plan and a step's motion noise are
+    centimetres, so 2 r (out of its disk by no more than the disk's radius) bounds it."""
+    scn, out, wall = _long_formation(tmp_path)
+    print("\n" + _formation_figures(scn, out, wall))
+    assert set(out) == {1, 2}
+    for i, (err, nees, slot) in out.items():
+        e_max, slot_max = _formation_bounds(scn, i)
+        assert err.max() < e_max
+        assert nees.mean() < 11.34  # scipy.stats.chi2.ppf(0.99, 3)
+        assert slot.max() < slot_max
+
+
+def _formation_figures(scn, out, wall) -> str:
+    rows = [f"formation seed {scn.seed}: last {TAIL} of {LONG} steps; {wall:.1f} s"]
+    for i, (err, nees, slot) in out.items():
+        e_max, slot_max = _formation_bounds(scn, i)
+        rows.append(
+            f"  follower {i}: relative-position error mean {err.mean():.3f} m, max "
+            f"{err.max():.3f} m (bound {e_max:.2f}); mean NEES {nees.mean():.2f}; distance "
+            f"to slot mean {slot.mean():.3f} m, max {slot.max():.3f} m (bound {slot_max:.2f})"
+        )
+    return "\n".join(rows)
+
+
 if __name__ == "__main__":  # other seeds by hand: python -P THIS_FILE NAME SEED [SEED ...]
     import tempfile
     from pathlib import Path
 
     for seed in sys.argv[2:]:
         with tempfile.TemporaryDirectory() as d:
+            if sys.argv[1] == "formation":
+                print(_formation_figures(*_long_formation(Path(d), int(seed))), flush=True)
+                continue
             print(_figures(*_long_session(sys.argv[1], Path(d), int(seed))), flush=True)
