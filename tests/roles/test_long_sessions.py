@@ -3,7 +3,7 @@ to it, and what a session says when the target leaves every robot's sensing rang
 
 The long sessions run ``activesense run --inprocess``'s loop (:func:`activesense.runtime.
 inprocess.run`, the twin every distributed session equals to 1e-9) for 2,000 steps of each
-shipped tracking scenario and read back what it recorded.
+shipped tracking scenario, and of the formation, and read back what it recorded.
 """
 
 from __future__ import annotations
