@@ -192,16 +192,17 @@ def main(config: ProcessConfig) -> None:
                 ctx.send(key, msg, k)
             post = None
             try:
-                bel = ring_s = None
+                bel = ring_s = out_bel = None
                 if scn.target.enabled:
                     # The belief comes first and carries all the ring needs: the ring runs
                     # while the joint posterior is still on its way.
                     bel = rb.one(m.TargetBelief, rb.fusion)
+                    out_bel = pr.output_of(None, bel)
                     if strategy.uses_ring and bel.order.size:
-                        ring_s = rb.ring(pr.output_of(None, bel))
-                if ring_s is not None:
+                        ring_s = rb.ring(out_bel)
+                if ring_s is not None and out_bel is not None:
                     # the command needs the belief only: it goes before the posterior is read
-                    belief = Belief(i, k, filt.pose, pr.output_of(None, bel), ring_s, local)
+                    belief = Belief(i, k, filt.pose, out_bel, ring_s, local)
                 else:  # from the fused estimate (a tracker out of the ring: hold)
                     post = rb.one(m.Posterior, rb.fusion)
                     fused = robot.reset(filt, post.x, post.P, i)

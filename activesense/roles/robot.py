@@ -33,10 +33,38 @@ def init(p: RobotParams, i: int) -> OwnFilter:
 def propagate(
     p: RobotParams, filt: OwnFilter, v: npt.ArrayLike, omega: npt.ArrayLike, dt: npt.ArrayLike
 ) -> OwnFilter:
-    """One EKF propagation per odometry tick (the odometry's own rate), Chapter 5."""
-    from activesense.cl.motion import propagate_robot_ticks
+    """One EKF propagation per odometry tick (the odometry's own rate), Chapter 5.
 
-    return OwnFilter(*propagate_robot_ticks(filt.pose, filt.cov, filt.phi, v, omega, dt, p.odo_cov))
+    The ticks of a decoded :class:`~activesense.runtime.messages.Odometry` (finite float64
+    arrays of one length, ``dt >= 0``: the decoder checked them) and this filter's own arrays
+    go to the compiled loop as they are; anything else goes through
+    :func:`activesense.cl.motion.propagate_robot_ticks`, which checks its inputs."""
+    from activesense.cl import motion
+
+    if _kernel_ready(v, omega, dt):
+        from activesense.cl import _kernel
+
+        run = _kernel.propagate_ticks
+    else:
+        run = motion.propagate_robot_ticks
+    return OwnFilter(*run(filt.pose, filt.cov, filt.phi, v, omega, dt, p.odo_cov))
+
+
+def _kernel_ready(*ticks: object) -> bool:
+    """Are ``ticks`` 1-D contiguous float64 arrays of one length (what the compiled loop takes
+    without a check or a copy)? Their values were checked where they came from."""
+    n = None
+    for a in ticks:
+        if type(a) is not np.ndarray or a.dtype != _F64 or a.ndim != 1 or not a.flags.c_contiguous:
+            return False
+        if n is None:
+            n = a.shape[0]
+        elif a.shape[0] != n:
+            return False
+    return True
+
+
+_F64 = np.dtype(np.float64)
 
 
 def reset(filt: OwnFilter, post_x: np.ndarray, post_P: np.ndarray, j: int) -> OwnFilter:

@@ -1048,11 +1048,13 @@ _PIVOT_MARGIN = 1e-9
 
 
 def _small_pd(P: np.ndarray) -> bool:
-    """True when a small ``P`` (up to SMALL_COV_MAX = 3 rows) is exactly symmetric
+    """True when a small ``P`` (up to SMALL_COV_MAX = 4 rows) is exactly symmetric
     and clearly positive definite (every Cholesky pivot above _PIVOT_MARGIN of its largest
     variance); False: undecided (LAPACK decides)."""
     n = P.shape[0]
     a = P.tolist()
+    if n == 4:
+        return _pd4(a)
     if n == 1:
         return a[0][0] > 0.0
     if n == 2:
@@ -1073,8 +1075,30 @@ def _small_pd(P: np.ndarray) -> bool:
     return a33 - l31 * a13 - l32 * l32 * d2 > tol
 
 
-#: covariances up to this size are checked in closed form first (:func:`_small_pd`)
-SMALL_COV_MAX = 3
+def _pd4(a: list[list[float]]) -> bool:
+    """:func:`_small_pd` of a 4x4 (a target's covariance), its Cholesky written out."""
+    (a11, a12, a13, a14), (a21, a22, a23, a24), (a31, a32, a33, a34), (a41, a42, a43, a44) = a
+    if a12 != a21 or a13 != a31 or a14 != a41 or a23 != a32 or a24 != a42 or a34 != a43:
+        return False
+    if not a11 > 0.0:
+        return False
+    tol = _PIVOT_MARGIN * max(a11, abs(a22), abs(a33), abs(a44))
+    l21, l31, l41 = a12 / a11, a13 / a11, a14 / a11
+    d2 = a22 - l21 * a12
+    if not (a11 > tol and d2 > tol):
+        return False
+    l32, l42 = (a23 - l31 * a12) / d2, (a24 - l41 * a12) / d2
+    d3 = a33 - l31 * a13 - l32 * l32 * d2
+    if not d3 > tol:
+        return False
+    l43 = (a34 - l41 * a13 - l42 * l32 * d2) / d3
+    return a44 - l41 * a14 - l42 * l42 * d2 - l43 * l43 * d3 > tol
+
+
+#: covariances up to this size are checked in closed form first (:func:`_small_pd`): 1x1 to
+#: 4x4 (a robot's pose, a target's state); a numpy and LAPACK call costs 10x as much right
+#: after a process is woken (docs/cpu.md)
+SMALL_COV_MAX = 4
 
 
 def _check_cov(name: str, P: np.ndarray) -> None:

@@ -10,6 +10,7 @@ lives in :mod:`activesense.runtime.mailbox`, re-exported here).
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Iterable
 from typing import TYPE_CHECKING
@@ -185,14 +186,22 @@ def belief_msg(scn: Scenario, out: _fusion.FusionOutput) -> m.TargetBelief:
     )
 
 
+@functools.cache
+def _no_posterior() -> m.Posterior:
+    """The posterior of no robot (the ring needs the belief only), built once."""
+    e2 = np.zeros((0, 0))
+    e2.flags.writeable = False
+    ids, x = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    ids.flags.writeable = x.flags.writeable = False
+    return m.Posterior(ids=ids, x=x, P=e2, accepted=0, rejected=0)
+
+
 def output_of(post: m.Posterior | None, bel: m.TargetBelief | None) -> _fusion.FusionOutput:
     """The fusion output a robot needs, rebuilt from the two messages (either may be None:
     the ring needs the belief only)."""
     e1, e2 = np.zeros(0), np.zeros((0, 0))
     if post is None:
-        post = m.Posterior(
-            ids=np.zeros(0, dtype=np.int64), x=np.zeros((0, 3)), P=e2, accepted=0, rejected=0
-        )
+        post = _no_posterior()
     if bel is None:
         return _fusion.FusionOutput(
             post.x,

@@ -96,3 +96,28 @@ def test_inprocess_is_deterministic():
     scn = sc.load("default").with_overrides(steps=3)
     a, b = inprocess.run(scn), inprocess.run(scn)
     assert a["sweeps"] == b["sweeps"] and len(a["latency_ns"]) == 3
+
+
+def test_robot_propagate_compiled_path_equals_the_checked_one():
+    """Decoded odometry (contiguous float64 arrays) goes straight to the compiled loop; any
+    other input through the checked library call, with the same result, and bad input still
+    raises there."""
+    rp = RobotParams.from_scenario(sc.load("default"))
+    f = robot.init(rp, 0)
+    rng = np.random.default_rng(3)
+    v, w = rng.uniform(0, 1, 4), rng.uniform(-0.5, 0.5, 4)
+    dt = np.full(4, 0.025)
+    assert robot._kernel_ready(v, w, dt)
+    fast = robot.propagate(rp, f, v, w, dt)
+    checked = robot.propagate(rp, f, list(v), list(w), list(dt))  # lists: the checked path
+    assert not robot._kernel_ready(list(v), w, dt)
+    for name in ("pose", "cov", "phi"):
+        np.testing.assert_allclose(getattr(fast, name), getattr(checked, name), atol=1e-12)
+    strided = np.repeat(v, 2)[::2]  # not contiguous: the checked path
+    assert not robot._kernel_ready(strided, w, dt)
+    np.testing.assert_allclose(robot.propagate(rp, f, strided, w, dt).pose, fast.pose, atol=1e-12)
+    assert not robot._kernel_ready(v, w, dt[:3])  # lengths differ: the checked path raises
+    with pytest.raises(ValueError, match="shapes"):
+        robot.propagate(rp, f, v, w, dt[:3])
+    with pytest.raises(ValueError, match="dt >= 0"):
+        robot.propagate(rp, f, [0.1], [0.0], [-1.0])

@@ -81,7 +81,7 @@ def _cholesky_ok(P) -> bool:
     return lapack.dpotrf(np.array(P, dtype=float), lower=1, clean=0)[1] == 0
 
 
-@pytest.mark.parametrize("n", [1, 2, 3])
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
 def test_small_closed_form_pd_implies_lapack_cholesky(n):
     rng = np.random.default_rng(n)
     decided = 0
@@ -108,7 +108,7 @@ def test_small_closed_form_pd_implies_lapack_cholesky(n):
             assert _cholesky_ok(P), (P, np.linalg.eigvalsh(P))
         elif kind == 0:
             pytest.fail(f"a well-conditioned covariance left to LAPACK: {P}")
-    assert decided > 1000
+    assert decided > 900  # every well-conditioned one (800) and more
     # an asymmetric one is never decided here (the reference's tolerance applies to it)
     P = np.eye(n) * 2.0
     if n > 1:
