@@ -65,10 +65,12 @@ def _kernel_ready(*ticks: object) -> bool:
 
 
 _F64 = np.dtype(np.float64)
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
 
 
 def reset(filt: OwnFilter, post_x: np.ndarray, post_P: np.ndarray, j: int) -> OwnFilter:
     """Take the fusion center's posterior of this robot (state index j); restart Phi."""
     return OwnFilter(
-        post_x[j].copy(), post_P[3 * j : 3 * j + 3, 3 * j : 3 * j + 3].copy(), np.eye(3)
+        post_x[j].copy(), post_P[3 * j : 3 * j + 3, 3 * j : 3 * j + 3].copy(), _EYE3.copy()
     )

@@ -17,6 +17,7 @@ Chapter 4 (multi-step planning).
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -102,7 +103,7 @@ def keep_within(s: npt.ArrayLike, radius: float) -> np.ndarray:
     rule a distance sensor drifts out of its sensing range in a long session.
     """
     s = np.asarray(s, dtype=float)
-    d = float(np.hypot(s[0], s[1]))
+    d = math.hypot(float(s[0]), float(s[1]))
     if d <= radius:
         return s
     return s * (radius / d)

@@ -269,10 +269,8 @@ class Inbox:
 
     def get(self, deadline: float) -> Any:
         """Next item, or None when ``deadline`` (time.monotonic()) passes first."""
-        try:
+        if self._q.qsize():  # (no queue.Empty raised and caught on every wait)
             return self._q.get_nowait()
-        except queue.Empty:
-            pass
         timeout = deadline - time.monotonic()
         if timeout <= 0:
             return None

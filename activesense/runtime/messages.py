@@ -1150,7 +1150,7 @@ def _nonneg(name: str, v: float) -> None:
 
 
 def _check_odometry(msg: Odometry, pol: Policy) -> None:
-    if msg.dt.size and not (msg.dt >= 0.0).all():
+    if msg.dt.size and not min(msg.dt.tolist()) >= 0.0:  # (finite: checked before)
         raise MessageError("range", "field 'dt': negative tick duration")
 
 
