@@ -178,6 +178,27 @@ def run_main(main, description: str) -> None:
                 "main(cfg)", globals(), {"main": main, "cfg": cfg}, str(Path(prof_dir) / name)
             )
         else:
-            main(cfg)
+            _timed(main, cfg)
     except KeyboardInterrupt:
         sys.exit(130)
+
+
+#: the role of a process by the stem of its module (``bench profile --timers``)
+_ROLE_OF_MODULE = {"center": "fusion", "mrclam": "sim", "replay": "sim"}
+
+
+def _timed(main, cfg: ProcessConfig) -> None:
+    """``main(cfg)``; with ``ACTIVESENSE_TIMERS`` set, its functions timed
+    (:mod:`activesense.runtime.timers`)."""
+    if not os.environ.get("ACTIVESENSE_TIMERS"):
+        main(cfg)
+        return
+    from activesense.runtime import timers
+
+    stem = Path(sys.argv[0]).stem
+    role = _ROLE_OF_MODULE.get(stem, stem)
+    t = timers.install(role)
+    try:
+        main(cfg)
+    finally:
+        timers.dump(t, role, cfg.ident, scmod.load(cfg.scenario).steps)

@@ -10,6 +10,14 @@ thread CPU (from ``/proc``) that the samples stand for. py-spy is not a dependen
 package: ``pip install py-spy``.
 
     activesense bench profile [--robots 10] [--seconds 8] [--out results/bench/profile]
+
+``--timers`` measures instead of sampling: it runs a whole session of ``--steps`` steps with
+:mod:`activesense.runtime.timers` on in every process (``ACTIVESENSE_TIMERS``) and prints, per
+process kind, its main thread's CPU per step and, per timed function (each message type's
+decode, encode, publish, the mailbox's take-in, the role's numerics), its CPU per step and per
+call, measured where it runs (in the woken process, caches cold). No py-spy needed.
+
+    activesense bench profile --timers [--robots 10] [--steps 300]
 """
 
 from __future__ import annotations
@@ -42,6 +50,53 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=int, default=8, help="sampling time, s")
     parser.add_argument("--rate", type=int, default=250, help="py-spy samples per second")
     parser.add_argument("--top", type=int, default=18, help="functions shown per kind")
+    parser.add_argument(
+        "--timers",
+        action="store_true",
+        help="time functions inside every process of a whole session instead of sampling",
+    )
+    parser.add_argument("--steps", type=int, default=300, help="steps of the --timers session")
+
+
+def run_timers(args: argparse.Namespace) -> int:
+    """``--timers``: a session of ``--steps`` with every process timing its functions."""
+    import os
+    import shutil as _shutil
+
+    from activesense.runtime import timers
+
+    if args.robots < 1 or args.steps < 1:
+        print("bench profile: --robots and --steps must be positive", file=sys.stderr)
+        return 2
+    out = common.out_dir(args.out)
+    folder = out / "timers"
+    _shutil.rmtree(folder, ignore_errors=True)
+    env = dict(os.environ, **{timers.ENV: str(folder)})
+    cmd = [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", "default",
+           "--robots", str(args.robots), "--steps", str(args.steps), "--out",
+           str(out / "session"), "--quiet"]  # fmt: skip
+    done = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    if done.returncode != 0:
+        print(f"bench profile: the session failed: {done.stderr.decode()[-500:]}", file=sys.stderr)
+        return 1
+    res = timers.summarize(folder)
+    if not args.quiet and not args.json:
+        for kind, r in res.items():
+            main_us = r["main_us_per_step"]
+            print(f"\n{kind} x{r['processes']}: main thread {main_us:.0f} us of CPU per step "
+                  "and process (from its liveliness token to its end)")  # fmt: skip
+            common.print_table(
+                ["function", "us per step", "calls per step", "us per call"],
+                [[x["function"], x["us_per_step"], x["calls_per_step"], x["us_per_call"]]
+                 for x in r["rows"][: args.top]],
+            )  # fmt: skip
+    common.write_json(out / "timers.json", {"robots": args.robots, "steps": args.steps,
+                                            "kinds": res})  # fmt: skip
+    if args.json:
+        print(common.dumps_json(res))
+    else:
+        print(f"\nwrote {out / 'timers.json'}")
+    return 0
 
 
 def _pids(session: str) -> dict[str, int]:
@@ -104,6 +159,8 @@ def summarize_folded(path: Path, top: int) -> tuple[int, list[tuple[str, float]]
 
 
 def main(args: argparse.Namespace) -> int:
+    if getattr(args, "timers", False):
+        return run_timers(args)
     if args.robots < 1 or not args.seconds > 0 or args.rate < 1:
         print("bench profile: --robots, --seconds and --rate must be positive", file=sys.stderr)
         return 2
