@@ -227,11 +227,16 @@ INBOX_LIMIT = 20_000
 class Inbox:
     """Samples of one subscription, handed to the process's thread; waits have deadlines.
 
-    A :class:`queue.SimpleQueue` (put and get in C: a sample costs Zenoh's callback thread
-    and the waiting thread no Python-level lock or condition). Bounded: when ``limit``
-    samples are waiting, a new one is dropped (never blocking Zenoh's thread), counted in
-    ``dropped`` and logged (the first, then every tenfold); with several Zenoh threads
-    putting at once the bound may be passed by one sample per thread."""
+    A :class:`queue.SimpleQueue` whose ``put`` (a C function) is the Zenoh callback itself,
+    called on Zenoh's receiving thread (``indirect=False``): a sample costs that thread the GIL
+    for one C call and no Python frame, and no Python thread of Zenoh's own is woken in between
+    (a Python frame there cost about 13 us a delivery, a callback thread more: ``docs/cpu.md``).
+    The sample is turned into ``(key, payload)`` when this process takes it (:meth:`get`).
+    Bounded when the process takes from it: with more than ``limit`` samples waiting, the
+    oldest beyond the bound are dropped, counted in ``dropped`` and logged (the first, then
+    every tenfold); between two takes it grows with what comes (Zenoh's thread runs no check).
+    :meth:`put` (items put by this process, e.g. the liveliness changes) drops the new item
+    when ``limit`` are waiting."""
 
     def __init__(self, limit: int = INBOX_LIMIT):
         self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
@@ -244,19 +249,10 @@ class Inbox:
             return
         self._drop()
 
-    def sample_sink(self) -> Callable[[zenoh.Sample], None]:
-        """A Zenoh callback that puts ``(key, payload)`` of each sample here: one Python frame
-        on Zenoh's thread (what :meth:`put` does, inlined)."""
-        q, limit = self._q, self.limit
-        qsize, qput, drop = q.qsize, q.put, self._drop
-
-        def sink(sample: zenoh.Sample) -> None:
-            if qsize() < limit:
-                qput((str(sample.key_expr), sample.payload.to_bytes()))
-            else:
-                drop()
-
-        return sink
+    def sample_sink(self) -> zenoh.handlers.Callback[zenoh.Sample]:
+        """The Zenoh handler that puts each sample here, on Zenoh's receiving thread (the
+        queue's C ``put``, no Python frame: see the class)."""
+        return zenoh.handlers.Callback(self._q.put, indirect=False)
 
     def _drop(self) -> None:
         self.dropped += 1
@@ -268,16 +264,27 @@ class Inbox:
             )
 
     def get(self, deadline: float) -> Any:
-        """Next item, or None when ``deadline`` (time.monotonic()) passes first."""
-        if self._q.qsize():  # (no queue.Empty raised and caught on every wait)
-            return self._q.get_nowait()
-        timeout = deadline - time.monotonic()
-        if timeout <= 0:
-            return None
-        try:
-            return self._q.get(timeout=timeout)
-        except queue.Empty:
-            return None
+        """Next item (a sample as ``(key, payload)``), or None when ``deadline``
+        (time.monotonic()) passes first."""
+        q = self._q
+        n = q.qsize()
+        if n > self.limit:  # a flood, or a process far behind: keep the newest ``limit``
+            for _ in range(n - self.limit):
+                q.get_nowait()
+                self._drop()
+        if n:  # (no queue.Empty raised and caught on every wait)
+            item = q.get_nowait()
+        else:
+            timeout = deadline - time.monotonic()
+            if timeout <= 0:
+                return None
+            try:
+                item = q.get(timeout=timeout)
+            except queue.Empty:
+                return None
+        if type(item) is zenoh.Sample:
+            return (str(item.key_expr), item.payload.to_bytes())
+        return item
 
 
 class Bus:

@@ -33,6 +33,8 @@ import sys
 import time
 from pathlib import Path
 
+from activesense.runtime import bus as busmod
+
 #: the streams of the protocol (see :func:`stream_of`)
 STREAMS = (
     "truth", "odometry", "hw_measurements", "state", "robot_measurements", "belief",
@@ -86,17 +88,18 @@ def _step_of(payload: bytes) -> int:
 
 class _Node:
     """One skeleton process: the bus of its :class:`~activesense.runtime.process.Context` (a
-    Zenoh peer, as a session's processes are), a SimpleQueue inbox and the bus's publishers."""
+    Zenoh peer, as a session's processes are), the session's inbox (:class:`~activesense.
+    runtime.bus.Inbox`, the same hand-over from Zenoh's thread) and the bus's publishers."""
 
     def __init__(self, spec: dict, name: str, keys: list[str], ctx):
         self.ctx = ctx
         self.bus = ctx.bus
         self.session = ctx.bus.session
         self.prefix = f"activesense-floor/{spec['session']}"
-        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.inbox = busmod.Inbox()
         self.kept: list[tuple[str, int]] = []
         for k in keys:
-            self.bus.subscribe(f"{self.prefix}/{k}", lambda key, p: self.inbox.put((key, p)))
+            self.bus.inbox(f"{self.prefix}/{k}", self.inbox)
         self.received = 0  # samples taken from the inbox (deliveries to this process)
         ctx.announce()  # the garbage collector's generations frozen, as a session's process
         self.bus.token(f"{self.prefix}/alive/{name}")
@@ -111,7 +114,10 @@ class _Node:
                 del self.kept[j]
                 return k
         while True:
-            k, p = self.inbox.get(timeout=30.0)
+            item = self.inbox.get(time.monotonic() + 30.0)
+            if item is None:
+                raise queue.Empty(f"floor: no message of step {step} in 30 s")
+            k, p = item
             self.received += 1
             s = _step_of(p)
             if s == step and match(k):

@@ -95,3 +95,24 @@ def test_an_inbox_is_bounded_and_counts_what_it_drops():
     assert box.dropped == 2
     got = [box.get(time.monotonic() + 0.1) for _ in range(4)]
     assert got == [0, 1, 2, None]
+
+
+def test_an_inbox_fed_by_zenoh_keeps_the_newest_when_it_is_taken_from():
+    """Zenoh's thread puts samples with the queue's own C put (no check there): past the bound,
+    the oldest are dropped when the process next takes one, and counted."""
+    box = bus.Inbox(limit=3)
+    for i in range(7):
+        box._q.put(("k", bytes([i])))  # what the Zenoh callback (the queue's put) does
+    got = [box.get(time.monotonic() + 0.05) for _ in range(4)]
+    assert box.dropped == 4
+    assert got == [("k", bytes([4])), ("k", bytes([5])), ("k", bytes([6])), None]
+
+
+def test_an_inbox_hands_over_real_samples_as_key_and_payload(router):
+    with bus.Bus(bus.client_config([router])) as a, bus.Bus(bus.client_config([router])) as b:
+        box = b.inbox("s5/x/**")
+        deadline, got = time.monotonic() + 10.0, None
+        while got is None and time.monotonic() < deadline:  # until the subscription is routed
+            a.publish("s5/x/y", b"\x01\x02")
+            got = box.get(time.monotonic() + 0.1)
+        assert got == ("s5/x/y", b"\x01\x02")
