@@ -61,14 +61,52 @@ def thread_times(pid: int) -> tuple[int, int, int, int] | None:
     return main, other, wait, slices
 
 
-def snapshot(pids: dict[str, int]) -> dict[str, tuple[int, ...]]:
-    """``name -> (pid, main ns, other ns, wait ns, slices)`` of every process still there."""
-    out: dict[str, tuple[int, ...]] = {}
-    for name, pid in pids.items():
-        t = thread_times(pid)
-        if t is not None:
-            out[name] = (int(pid), *t)
+def threads(pid: int) -> dict[int, tuple[int, int, int]] | None:
+    """``tid -> (ns on a CPU, ns runnable but waiting, times scheduled)`` of every thread of
+    process ``pid`` now; None if it is gone."""
+    base = Path(f"/proc/{int(pid)}/task")
+    try:
+        tids = os.listdir(base)
+    except OSError:
+        return None
+    out = {}
+    for tid in tids:
+        st = _thread_stat(base / tid)
+        if st is not None:
+            out[int(tid)] = st
     return out
+
+
+def snapshot(pids: dict[str, int]) -> dict[str, tuple]:
+    """``name -> (pid, main ns, other ns, wait ns, slices, {tid: (run, wait, slices)})`` of
+    every process still there."""
+    out: dict[str, tuple] = {}
+    for name, pid in pids.items():
+        per = threads(pid)
+        if per is None:
+            continue
+        main = per.get(int(pid), (0, 0, 0))[0]
+        other = sum(t[0] for tid, t in per.items() if tid != int(pid))
+        wait = sum(t[1] for t in per.values())
+        slices = sum(t[2] for t in per.values())
+        out[name] = (int(pid), main, other, wait, slices, per)
+    return out
+
+
+def _deltas(pid: int, t0: dict, t1: dict) -> tuple[int, int, int, int]:
+    """(main, other, wait, slices) between two per-thread readings, thread by thread: a thread
+    that started in between counts from zero, one that ended in between is left out (its time
+    is lost to the second reading; summed totals would go negative then)."""
+    main = other = wait = slices = 0
+    for tid, (r1, w1, s1) in t1.items():
+        r0, w0, s0 = t0.get(tid, (0, 0, 0))
+        if tid == pid:
+            main += r1 - r0
+        else:
+            other += r1 - r0
+        wait += w1 - w0
+        slices += s1 - s0
+    return main, other, wait, slices
 
 
 def per_step(first: dict, last: dict, steps: int) -> dict[str, dict]:
@@ -78,18 +116,22 @@ def per_step(first: dict, last: dict, steps: int) -> dict[str, dict]:
     (wake-ups). A process whose pid changed between them (respawned) or that is missing from
     either is left out."""
     res = {}
-    for name, (pid, m0, o0, w0, s0) in first.items():
+    for name, (pid, m0, o0, w0, s0, *per0) in first.items():
         got = last.get(name)
         if got is None or got[0] != pid or steps < 1:
             continue
-        _, m1, o1, w1, s1 = got
-        main, other = (m1 - m0) / 1e6 / steps, (o1 - o0) / 1e6 / steps
+        _, m1, o1, w1, s1, *per1 = got
+        if per0 and per1:  # thread by thread (threads that ended in between left out)
+            dm, do, dw, ds = _deltas(pid, per0[0], per1[0])
+        else:
+            dm, do, dw, ds = m1 - m0, o1 - o0, w1 - w0, s1 - s0
+        main, other = dm / 1e6 / steps, do / 1e6 / steps
         res[name] = {
             "main_ms": main,
             "other_ms": other,
             "total_ms": main + other,
-            "runqueue_ms": (w1 - w0) / 1e6 / steps,
-            "wakeups": (s1 - s0) / steps,
+            "runqueue_ms": dw / 1e6 / steps,
+            "wakeups": ds / steps,
         }
     return res
 

@@ -51,3 +51,25 @@ def test_per_step_and_summary_from_two_snapshots():
     assert out["kinds"]["robot"]["count"] == 1 and out["total_ms"] == 1.5 + 1.0
     assert out["us_per_delivery"] == pytest.approx(250.0)
     assert out["wall_ms_per_step"] == pytest.approx(5.0)
+
+
+def test_a_thread_that_ended_between_snapshots_never_makes_cpu_negative():
+    """Thread by thread: one that ended in between is left out, a new one counts from zero
+    (summed totals went negative when a busy thread ended: the launcher's, at M = 20)."""
+    first = {"launcher": (5, 1_000, 9_000_000, 100, 3, {5: (1_000, 100, 1), 6: (1_000_000, 0, 1),
+                                                        7: (8_000_000, 0, 1)})}  # fmt: skip
+    last = {"launcher": (5, 3_000, 1_500_000, 300, 6, {5: (3_000, 200, 2), 6: (1_400_000, 50, 2),
+                                                       8: (100_000, 50, 2)})}  # fmt: skip
+    r = cpu.per_step(first, last, steps=1)["launcher"]
+    assert r["other_ms"] == (400_000 + 100_000) / 1e6 > 0  # thread 7 ended: left out
+    assert r["main_ms"] == 2_000 / 1e6
+    assert r["runqueue_ms"] == (100 + 50 + 50) / 1e6 and r["wakeups"] == 1 + 1 + 2
+
+
+def test_snapshot_of_this_process_has_every_thread():
+    import os
+
+    snap = cpu.snapshot({"me": os.getpid()})["me"]
+    pid, main, other, wait, slices, per = snap
+    assert pid == os.getpid() and pid in per and main == per[pid][0]
+    assert other == sum(t[0] for tid, t in per.items() if tid != pid)
