@@ -11,6 +11,7 @@ import argparse
 
 import numpy as np
 
+from activesense.estimation.metrics import ellipse_xy
 from activesense.experiments.formation import STRATEGIES, FormationConfig, collect, summary, trials
 from activesense.launch_scripts.common import (
     add_output_arguments,
@@ -41,13 +42,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=",".join(STRATEGIES),
         help="comma-separated subset of RAM,GBS,MME,CRM,MTF",
     )
-
-
-def _ellipse(mean, cov, n=40, k=3.0):
-    w, V = np.linalg.eigh(0.5 * (cov + cov.T))
-    a = np.linspace(0, 2 * np.pi, n)
-    circ = np.stack([np.cos(a), np.sin(a)])
-    return (mean[:, None] + V @ (k * np.sqrt(np.maximum(w, 0))[:, None] * circ)).T
 
 
 def main(args: argparse.Namespace) -> int:
@@ -114,8 +108,8 @@ def main(args: argparse.Namespace) -> int:
         ax.plot(g[:, 0] + e[:, 0], g[:, 1] + e[:, 1], "b-", lw=0.8, label="follower (estimate)")
         ax.plot(g[:, 0] + cfg.p0[0], g[:, 1] + cfg.p0[1], "g--", lw=0.6, label="slot p0")
         for i in range(0, len(g), every):
-            el = _ellipse(g[i] + e[i, :2], res.cov[s][i])
-            ax.plot(el[:, 0], el[:, 1], "r-", lw=0.5)
+            ex, ey = ellipse_xy(g[i] + e[i, :2], res.cov[s][i], 3.0, 40)
+            ax.plot(ex, ey, "r-", lw=0.5)
         ax.set_aspect("equal")
         for i in (0, n_show - 1):
             a = np.linspace(0, 2 * np.pi, 60)

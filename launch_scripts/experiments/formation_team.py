@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from activesense.estimation.metrics import ellipse_xy
 from activesense.experiments.formation import STRATEGIES, FormationConfig
 from activesense.experiments.formation_team import (
     LAYOUTS,
@@ -38,7 +39,6 @@ from activesense.launch_scripts.common import (
     write_csv,
     write_json,
 )
-from activesense.launch_scripts.experiments.formation import _ellipse
 from activesense.launch_scripts.validate import names_type
 
 
@@ -167,8 +167,8 @@ def _plot_trajectories(res: TeamResult, out, traj_steps: int) -> None:
             if zoom:
                 for i in range(0, n, every):
                     C = _rotate(float(L[i, 2]), fr.cov[s][i])
-                    el = _ellipse(est[i], C)
-                    ax.plot(el[:, 0], el[:, 1], "r-", lw=0.4)
+                    ex, ey = ellipse_xy(est[i], C, 3.0, 40)
+                    ax.plot(ex, ey, "r-", lw=0.4)
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")

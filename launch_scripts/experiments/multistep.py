@@ -14,7 +14,6 @@ start circle (the figure's axes against our trajectories' ranges). Writes CSV, P
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -296,10 +295,10 @@ def figure_4_9_check(res: dict, args, centre: tuple[float, float]) -> dict:
 
 
 def _ellipse(ax, mean, cov, nsig=3.0, **kw) -> None:
-    w, V = np.linalg.eigh(cov)
-    t = np.linspace(0, 2 * math.pi, 60)
-    pts = mean[:, None] + V @ (nsig * np.sqrt(np.maximum(w, 0.0))[:, None] * [np.cos(t), np.sin(t)])
-    ax.plot(pts[0], pts[1], **kw)
+    from activesense.estimation.metrics import ellipse_xy
+
+    x, y = ellipse_xy(mean, cov, nsigma=nsig, n=60)
+    ax.plot(np.append(x, x[0]), np.append(y, y[0]), **kw)
 
 
 def _plot_fig_4_9(plt, res, args, out) -> None:
