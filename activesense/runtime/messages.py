@@ -35,7 +35,16 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar, Protocol, TypeVar, dataclass_transform
+from typing import (
+    TYPE_CHECKING,
+    Annotated,
+    Any,
+    ClassVar,
+    Literal,
+    Protocol,
+    TypeVar,
+    dataclass_transform,
+)
 
 import msgpack
 import msgspec
@@ -682,12 +691,6 @@ def unpack(payload: bytes, policy: Policy | None = None) -> Envelope:
 # --------------------------------------------------------------------------------------------
 
 
-class _WireArray(msgspec.Struct, forbid_unknown_fields=True):
-    dtype: str
-    shape: list[int]
-    data: bytes
-
-
 class _WireEnvelope(msgspec.Struct, forbid_unknown_fields=True):
     v: int
     type: str
@@ -711,10 +714,30 @@ def _fast_plan(
     fields, _, check = _plan(cls)
     struct = msgspec.defstruct(
         f"_Wire_{cls.TYPE}",
-        [(n, _WireArray if kind == _ARRAY else _SCALAR_TYPES[kind]) for n, kind, *_ in fields],
+        [
+            (n, _wire_array_type(cls.TYPE, n, shape, want_str) if kind == _ARRAY else
+             _SCALAR_TYPES[kind])
+            for n, kind, shape, _, want_str, *_ in fields
+        ],
+        forbid_unknown_fields=True,
+    )  # fmt: skip
+    return msgspec.msgpack.Decoder(struct), fields, check
+
+
+def _wire_array_type(typ: str, name: str, shape_spec: tuple[int | str, ...], want_str: str) -> Any:
+    """The msgspec struct of one array field: its dtype string, its rank and its fixed
+    dimensions checked in C (a symbolic dimension: any int >= 0; the builder checks the shared
+    ones and the byte count)."""
+    dims = tuple(
+        Literal[exp] if type(exp) is int else Annotated[int, msgspec.Meta(ge=0)]
+        for exp in shape_spec
+    )
+    shape_t = tuple[dims] if dims else tuple[()]  # type: ignore[valid-type]
+    return msgspec.defstruct(
+        f"_WireArray_{typ}_{name}",
+        [("dtype", Literal[want_str]), ("shape", shape_t), ("data", bytes)],
         forbid_unknown_fields=True,
     )
-    return msgspec.msgpack.Decoder(struct), fields, check
 
 
 #: float arrays up to this many values are checked finite by math.fsum (no numpy call)
@@ -765,31 +788,25 @@ def _fast_builder(cls: type[WireMessage]) -> Callable[[Any], dict[str, Any]]:
         "_isfinite": math.isfinite,
     }
     bound: set[int | str] = set()  # the symbolic dimensions met so far
-    for j, (name, kind, shape_spec, want, want_str, itemsize, is_float) in enumerate(fields):
+    for j, (name, kind, shape_spec, want, _, itemsize, is_float) in enumerate(fields):
         if kind == _ARRAY:
             if not want.isnative:  # a byte swap is the reference path's
                 lines.append("    raise F")
                 break
             env[f"dt{j}"] = want
-            lines += [
-                f"    v = body.{name}",
-                f"    if v.dtype != {want_str!r}:",
-                "        raise F",
-                "    s = v.shape",
-                f"    if len(s) != {len(shape_spec)}:",
-                "        raise F",
-            ]
+            # dtype, rank, fixed dimensions and dimensions >= 0: checked by msgspec
+            # (_wire_array_type); here the shared dimensions and the byte count
+            lines += [f"    v = body.{name}", "    s = v.shape"]
             count = []
             for r, exp in enumerate(shape_spec):
                 if type(exp) is int:
-                    lines += [f"    if s[{r}] != {exp}:", "        raise F"]
                     count.append(str(exp))
                 elif exp in bound:
                     lines += [f"    if s[{r}] != d_{exp}:", "        raise F"]
                     count.append(f"d_{exp}")
                 else:
                     bound.add(exp)
-                    lines += [f"    d_{exp} = s[{r}]", f"    if d_{exp} < 0:", "        raise F"]
+                    lines.append(f"    d_{exp} = s[{r}]")
                     count.append(f"d_{exp}")
             lines += [
                 f"    n = {' * '.join(count) or '1'}",
