@@ -42,22 +42,20 @@ def thread_times(pid: int) -> tuple[int, int, int, int] | None:
     all threads) of process ``pid`` so far; None if it is gone.
 
     Threads that already ended are not counted (their time is lost to the snapshot)."""
-    base = Path(f"/proc/{int(pid)}/task")
-    try:
-        tids = os.listdir(base)
-    except OSError:
-        return None
+    per = threads(pid)
+    return None if per is None else _totals(int(pid), per)
+
+
+def _totals(pid: int, per: dict[int, tuple[int, int, int]]) -> tuple[int, int, int, int]:
+    """(main, other, wait, slices) summed over one reading of :func:`threads`."""
     main = other = wait = slices = 0
-    for tid in tids:
-        st = _thread_stat(base / tid)
-        if st is None:
-            continue
-        if int(tid) == int(pid):
-            main += st[0]
+    for tid, (run, w, n) in per.items():
+        if tid == pid:
+            main += run
         else:
-            other += st[0]
-        wait += st[1]
-        slices += st[2]
+            other += run
+        wait += w
+        slices += n
     return main, other, wait, slices
 
 
@@ -83,13 +81,8 @@ def snapshot(pids: dict[str, int]) -> dict[str, tuple]:
     out: dict[str, tuple] = {}
     for name, pid in pids.items():
         per = threads(pid)
-        if per is None:
-            continue
-        main = per.get(int(pid), (0, 0, 0))[0]
-        other = sum(t[0] for tid, t in per.items() if tid != int(pid))
-        wait = sum(t[1] for t in per.values())
-        slices = sum(t[2] for t in per.values())
-        out[name] = (int(pid), main, other, wait, slices, per)
+        if per is not None:
+            out[name] = (int(pid), *_totals(int(pid), per), per)
     return out
 
 
@@ -97,16 +90,11 @@ def _deltas(pid: int, t0: dict, t1: dict) -> tuple[int, int, int, int]:
     """(main, other, wait, slices) between two per-thread readings, thread by thread: a thread
     that started in between counts from zero, one that ended in between is left out (its time
     is lost to the second reading; summed totals would go negative then)."""
-    main = other = wait = slices = 0
+    diff = {}
     for tid, (r1, w1, s1) in t1.items():
         r0, w0, s0 = t0.get(tid, (0, 0, 0))
-        if tid == pid:
-            main += r1 - r0
-        else:
-            other += r1 - r0
-        wait += w1 - w0
-        slices += s1 - s0
-    return main, other, wait, slices
+        diff[tid] = (r1 - r0, w1 - w0, s1 - s0)
+    return _totals(pid, diff)
 
 
 def per_step(first: dict, last: dict, steps: int) -> dict[str, dict]:

@@ -61,7 +61,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run_timers(args: argparse.Namespace) -> int:
     """``--timers``: a session of ``--steps`` with every process timing its functions."""
     import os
-    import shutil as _shutil
 
     from activesense.runtime import timers
 
@@ -70,7 +69,7 @@ def run_timers(args: argparse.Namespace) -> int:
         return 2
     out = common.out_dir(args.out)
     folder = out / "timers"
-    _shutil.rmtree(folder, ignore_errors=True)
+    shutil.rmtree(folder, ignore_errors=True)
     env = dict(os.environ, **{timers.ENV: str(folder)})
     cmd = [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", "default",
            "--robots", str(args.robots), "--steps", str(args.steps), "--out",

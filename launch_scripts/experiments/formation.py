@@ -28,6 +28,12 @@ from activesense.launch_scripts.validate import names_type
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_output_arguments(parser, "results/formation")
+    add_formation_arguments(parser, "steps shown in Fig. 2.5 (40)")
+
+
+def add_formation_arguments(parser: argparse.ArgumentParser, traj_help: str) -> None:
+    """The flags of a :class:`FormationConfig` (trials, steps, seed, GBS cells, strategies)
+    and ``--traj-steps``; shared with ``experiment formation-team``."""
     d = FormationConfig()
     parser.add_argument(
         "--trials", type=int, default=d.trials, help=f"Monte Carlo trials ({d.trials})"
@@ -35,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=d.steps, help=f"steps per trial ({d.steps})")
     parser.add_argument("--seed", type=int, default=d.seed, help="seed")
     parser.add_argument("--gbs-cells", type=int, default=d.gbs_cells, help="GBS cells per diameter")
-    parser.add_argument("--traj-steps", type=int, default=40, help="steps shown in Fig. 2.5 (40)")
+    parser.add_argument("--traj-steps", type=int, default=40, help=traj_help)
     parser.add_argument(
         "--strategies",
         type=names_type(STRATEGIES),
@@ -44,14 +50,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def main(args: argparse.Namespace) -> int:
-    cfg = FormationConfig(
+def formation_config(args: argparse.Namespace, **more) -> FormationConfig:
+    """The :class:`FormationConfig` of :func:`add_formation_arguments`' flags (``more``: other
+    fields)."""
+    return FormationConfig(
         trials=args.trials,
         steps=args.steps,
         seed=args.seed,
         gbs_cells=args.gbs_cells,
         strategies=tuple(s.strip().upper() for s in args.strategies.split(",") if s.strip()),
+        **more,
     )
+
+
+def main(args: argparse.Namespace) -> int:
+    cfg = formation_config(args)
     out = out_dir(args.out)
     res = collect(cfg, progress(trials(cfg), total=cfg.trials, desc="formation", quiet=args.quiet))
     mean = res.mean_trace()

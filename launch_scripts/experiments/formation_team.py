@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from activesense.estimation.metrics import ellipse_xy
-from activesense.experiments.formation import STRATEGIES, FormationConfig
+from activesense.experiments.formation import FormationConfig
 from activesense.experiments.formation_team import (
     LAYOUTS,
     TeamConfig,
@@ -39,7 +39,10 @@ from activesense.launch_scripts.common import (
     write_csv,
     write_json,
 )
-from activesense.launch_scripts.validate import names_type
+from activesense.launch_scripts.experiments.formation import (
+    add_formation_arguments,
+    formation_config,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,30 +66,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=d.omega_leader,
         help="leader turn rate, rad/s (0: Section 2.5's straight line)",
     )
-    parser.add_argument(
-        "--trials", type=int, default=d.trials, help=f"Monte Carlo trials ({d.trials})"
-    )
-    parser.add_argument("--steps", type=int, default=d.steps, help=f"steps per trial ({d.steps})")
-    parser.add_argument("--seed", type=int, default=d.seed, help="seed")
-    parser.add_argument("--gbs-cells", type=int, default=d.gbs_cells, help="GBS cells per diameter")
-    parser.add_argument("--traj-steps", type=int, default=40, help="steps in the zoomed panels")
-    parser.add_argument(
-        "--strategies",
-        type=names_type(STRATEGIES),
-        default=",".join(STRATEGIES),
-        help="comma-separated subset of RAM,GBS,MME,CRM,MTF",
-    )
+    add_formation_arguments(parser, "steps in the zoomed panels")
 
 
 def config_from(args: argparse.Namespace) -> TeamConfig:
-    base = FormationConfig(
-        trials=args.trials,
-        steps=args.steps,
-        seed=args.seed,
-        gbs_cells=args.gbs_cells,
-        omega_leader=args.leader_turn,
-        strategies=tuple(s.strip().upper() for s in args.strategies.split(",") if s.strip()),
-    )
+    base = formation_config(args, omega_leader=args.leader_turn)
     return TeamConfig(
         base=base, followers=args.followers, layout=args.layout, distance=args.distance
     )
