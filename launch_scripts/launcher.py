@@ -459,7 +459,8 @@ def with_recording(scn):
     (the ground truth at the first step, where the filters start), the landmark map, and the
     noise model of ``activesense experiment mrclam``: fitted on the dataset's first
     ``TRAIN_S`` seconds at the scenario's step by the same procedure
-    (:func:`activesense.experiments.mrclam.fitted_config`, pooled), with its odometry
+    (:func:`activesense.experiments.mrclam.fitted_config`, pooled; the landmark noise its own,
+    both kinds scaled to a consistent filter on those seconds), with its odometry
     calibration (``odometry_calibration``, applied by the player to the commands it plays),
     so that both give the same estimates on the same data. Loaded once here, not in every
     process."""
@@ -469,6 +470,9 @@ def with_recording(scn):
     from activesense.runtime import scenario as scmod
 
     folder = _dataset_dir(scn.dataset)
+    print(f"activesense run: fitting the noise of {dataset_name(folder)} on its first "
+          f"{TRAIN_S:g} s (filter runs on that part: under a minute)", file=sys.stderr,
+          flush=True)  # fmt: skip
     try:
         data = load_mrclam(folder, n_robots=scn.robots.count)
         train = align(data, dt=scn.dt, duration=TRAIN_S)
@@ -486,6 +490,8 @@ def with_recording(scn):
             "robots.pose_sigma0": cfg.init_sigma,
             "cl.sigma_range": cfg.sigma_range,
             "cl.sigma_bearing": cfg.sigma_bearing,
+            "cl.landmark_sigma_range": cfg.sigma_range_landmark or 0.0,
+            "cl.landmark_sigma_bearing": cfg.sigma_bearing_landmark or 0.0,
             "cl.gate_prob": cfg.gate_prob or 0.0,
             "cl.method": cfg.method,
             "odometry_calibration": fit.calibration.rows() if fit.calibration else [],

@@ -690,9 +690,15 @@ class NoiseFit:
     Attributes
     ----------
     sigma_v, sigma_w, sigma_range, sigma_bearing : tuple of float
-        Per robot (``len == N``; all equal when pooled): m/s, rad/s, m, rad.
+        Per robot (``len == N``; all equal when pooled): m/s, rad/s, m, rad. The range and
+        bearing sigmas are of the robot-to-robot measurements.
     sigma_range_white, sigma_bearing_white : tuple of float
         The sample-by-sample (uncorrelated) fits, for comparison.
+    sigma_range_landmark, sigma_bearing_landmark : tuple of float
+        The same of the landmark measurements, fitted on their own residuals (a kind with
+        fewer than 2 residuals in the training part takes the fit of all measurements).
+    sigma_range_landmark_white, sigma_bearing_landmark_white : tuple of float
+        Their sample-by-sample fits.
     pooled : bool
         One value for the team (True) or one per robot (False).
     horizon_s : float
@@ -704,6 +710,9 @@ class NoiseFit:
     calibration : OdometryCalibration or None
         The odometry calibration fitted first (the sigmas are of the calibrated residuals);
         None: fitted on the raw commands.
+    consistency : dict or None
+        The scales applied to the measurement sigmas afterwards, with the training-part NEES
+        (:func:`activesense.experiments.mrclam.consistency_scales`); None: not applied.
     """
 
     sigma_v: tuple[float, ...]
@@ -712,11 +721,16 @@ class NoiseFit:
     sigma_bearing: tuple[float, ...]
     sigma_range_white: tuple[float, ...]
     sigma_bearing_white: tuple[float, ...]
+    sigma_range_landmark: tuple[float, ...]
+    sigma_bearing_landmark: tuple[float, ...]
+    sigma_range_landmark_white: tuple[float, ...]
+    sigma_bearing_landmark_white: tuple[float, ...]
     pooled: bool
     horizon_s: float
     train: tuple[float, float]
     counts: dict[str, int] = field(default_factory=dict)
     calibration: OdometryCalibration | None = None
+    consistency: dict[str, dict[str, float]] | None = None
 
     def as_dict(self) -> dict[str, object]:
         """A JSON-ready view."""
@@ -727,11 +741,16 @@ class NoiseFit:
             "sigma_bearing": list(self.sigma_bearing),
             "sigma_range_white": list(self.sigma_range_white),
             "sigma_bearing_white": list(self.sigma_bearing_white),
+            "sigma_range_landmark": list(self.sigma_range_landmark),
+            "sigma_bearing_landmark": list(self.sigma_bearing_landmark),
+            "sigma_range_landmark_white": list(self.sigma_range_landmark_white),
+            "sigma_bearing_landmark_white": list(self.sigma_bearing_landmark_white),
             "pooled": self.pooled,
             "horizon_s": self.horizon_s,
             "train_s": list(self.train),
             "counts": dict(self.counts),
             "calibration": None if self.calibration is None else self.calibration.as_dict(),
+            "consistency": self.consistency,
         }
 
 
@@ -786,7 +805,9 @@ def fit_noise(
         wk.max(initial=0) + 1
     ) + wk
     sets = [list(range(N))] if pooled else [[i] for i in range(N)]
-    out: dict[str, list[float]] = {k: [] for k in ("v", "w", "r", "b", "rw", "bw")}
+    out: dict[str, list[float]] = {
+        k: [] for k in ("v", "w", "r", "b", "rw", "bw", "lr", "lb", "lrw", "lbw")
+    }
     n_win = n_res = n_in = 0
     for members in sets:
         e_v = np.concatenate([win[i].e_v for i in members])
@@ -803,18 +824,24 @@ def fit_noise(
         m = np.isin(res.observer, members)
         if m.sum() < 2:
             raise ValueError(f"robots {members}: fewer than 2 measurements in {train!r}")
-        fr = fit_correlated(res.e_r[m], group[m], gate_prob)
-        fb = fit_correlated(res.e_b[m], group[m], gate_prob)
         k = len(members)
+        # each kind of measurement (of a robot, of a landmark) fitted on its own residuals;
+        # a kind with fewer than 2 in the training part takes the fit of all of them
+        for kind, sel in (("", res.subject < N), ("l", res.subject >= N)):
+            own = m & sel
+            use_k = own if own.sum() >= 2 else m
+            fr = fit_correlated(res.e_r[use_k], group[use_k], gate_prob)
+            fb = fit_correlated(res.e_b[use_k], group[use_k], gate_prob)
+            out[f"{kind}r"] += [fr.sigma] * k
+            out[f"{kind}b"] += [fb.sigma] * k
+            out[f"{kind}rw"] += [fr.sigma_white] * k
+            out[f"{kind}bw"] += [fb.sigma_white] * k
+            if own.sum() >= 2:
+                n_in += min(fr.inliers, fb.inliers)
         out["v"] += [fv.sigma] * k
         out["w"] += [fw.sigma] * k
-        out["r"] += [fr.sigma] * k
-        out["b"] += [fb.sigma] * k
-        out["rw"] += [fr.sigma_white] * k
-        out["bw"] += [fb.sigma_white] * k
         n_win += int(use.sum())
-        n_res += fr.n
-        n_in += min(fr.inliers, fb.inliers)
+        n_res += int(m.sum())
     return NoiseFit(
         sigma_v=tuple(out["v"]),
         sigma_w=tuple(out["w"]),
@@ -822,6 +849,10 @@ def fit_noise(
         sigma_bearing=tuple(out["b"]),
         sigma_range_white=tuple(out["rw"]),
         sigma_bearing_white=tuple(out["bw"]),
+        sigma_range_landmark=tuple(out["lr"]),
+        sigma_bearing_landmark=tuple(out["lb"]),
+        sigma_range_landmark_white=tuple(out["lrw"]),
+        sigma_bearing_landmark_white=tuple(out["lbw"]),
         pooled=pooled,
         horizon_s=round(steps * dt, 6),
         train=(t_lo, t_hi),

@@ -19,6 +19,7 @@ Dissertation (shared/seed), Chapter 5, Sections 5.3-5.5; Leung et al., IJRR 30(8
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -41,6 +42,8 @@ if TYPE_CHECKING:
 CONFIGS = ("odometry", "cl-robots", "cl-landmarks")
 #: the noise fields of :class:`MrclamConfig`, in the order of ``--noise``
 NOISE_FIELDS = ("sigma_v", "sigma_w", "sigma_range", "sigma_bearing")
+#: the landmark measurements' noise fields of :class:`MrclamConfig` (None: the robots')
+LANDMARK_FIELDS = ("sigma_range_landmark", "sigma_bearing_landmark")
 #: default training interval: the first TRAIN_S seconds of a run (the rest is evaluated)
 TRAIN_S = 300.0
 #: default horizon of the noise fit (s): :mod:`activesense.datasets.mrclam_noise`
@@ -65,6 +68,9 @@ class MrclamConfig:
     sigma_bearing : float or tuple of float
         Std of bearing measurements (rad), including the time-alignment error, one or per
         observing robot.
+    sigma_range_landmark, sigma_bearing_landmark : float or tuple of float or None
+        The same of the landmark measurements (None: ``sigma_range`` / ``sigma_bearing``, one
+        noise for both kinds).
     init_sigma : tuple of float
         Std of the initial ``[x, y, phi]`` (the filters start from the ground truth).
     gate_prob : float or None
@@ -77,13 +83,17 @@ class MrclamConfig:
     sigma_w: float | tuple[float, ...] = 0.15
     sigma_range: float | tuple[float, ...] = 0.12
     sigma_bearing: float | tuple[float, ...] = 0.04
+    sigma_range_landmark: float | tuple[float, ...] | None = None
+    sigma_bearing_landmark: float | tuple[float, ...] | None = None
     init_sigma: tuple = (0.02, 0.02, 0.02)
     gate_prob: float | None = 0.999
     method: str = "qr-modified"
 
     def __post_init__(self) -> None:
-        for name in NOISE_FIELDS:
+        for name in NOISE_FIELDS + LANDMARK_FIELDS:
             v = getattr(self, name)
+            if v is None and name in LANDMARK_FIELDS:
+                continue
             vals = np.atleast_1d(np.asarray(v, dtype=float))
             if vals.ndim != 1 or len(vals) == 0 or not np.all(np.isfinite(vals)) or vals.min() <= 0:
                 raise ValueError(f"{name} must be > 0 (one, or one per robot), got {v!r}")
@@ -95,8 +105,13 @@ class MrclamConfig:
     def per_robot(self, name: str, n: int) -> np.ndarray:
         """The noise field ``name`` as ``(n,)`` values, one per robot.
 
+        A landmark field that is None gives its robot-to-robot field
+        (``sigma_range_landmark`` -> ``sigma_range``).
+
         Raises ValueError when a per-robot tuple is not of length ``n``.
         """
+        if name in LANDMARK_FIELDS and getattr(self, name) is None:
+            name = name.removesuffix("_landmark")
         vals = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
         if len(vals) == 1:
             return np.full(n, vals[0])
@@ -131,6 +146,8 @@ def run_filter(run: AlignedRun, config: MrclamConfig, mode: str) -> dict[str, An
     sv, sw, sr, sb = (config.per_robot(f, N) for f in NOISE_FIELDS)
     odo_covs = [np.diag([sv[i] ** 2, sw[i] ** 2]) for i in range(N)]
     Rs = np.stack([np.diag([sr[i] ** 2, sb[i] ** 2]) for i in range(N)])  # by observer
+    lr, lb = (config.per_robot(f, N) for f in LANDMARK_FIELDS)
+    Rl = np.stack([np.diag([lr[i] ** 2, lb[i] ** 2]) for i in range(N)])  # landmarks, by observer
     xs = np.zeros((T, N, 3))
     Ps = np.zeros((T, N, 3, 3))
     xs[0] = poses
@@ -158,7 +175,7 @@ def run_filter(run: AlignedRun, config: MrclamConfig, mode: str) -> dict[str, An
                 m[:, 0].astype(np.int64),
                 m[:, 1].astype(np.int64),
                 m[:, 2:4],
-                Rs[m[:, 0].astype(np.int64)],
+                Rl[m[:, 0].astype(np.int64)],
             )
         if rel is not None or lm is not None:
             res = cl_update(
@@ -224,14 +241,20 @@ def fitted_config(
     pooled: bool = True,
     base: MrclamConfig | None = None,
     calibrate: bool = True,
+    consistent: bool = True,
 ) -> tuple[MrclamConfig, NoiseFit]:
     """``base`` (default :class:`MrclamConfig`) with its noise fitted on a training interval
     of ``run`` (:func:`activesense.datasets.mrclam_noise.fit_noise`, gated at the config's
-    gate probability, or 0.999 without one).
+    gate probability, or 0.999 without one): odometry, robot-to-robot and landmark
+    measurements each their own.
 
     With ``calibrate`` (the default) the odometry is calibrated first and the noise is that
     of the calibrated commands: run the filters on
     ``activesense.datasets.mrclam_noise.calibrated(run, fit.calibration)``.
+
+    With ``consistent`` (the default) the measurement noise is then scaled until the CL
+    filters are consistent on the training part itself (:func:`consistency_scales`); the
+    scales are in ``fit.consistency``.
 
     Returns
     -------
@@ -241,7 +264,8 @@ def fitted_config(
     """
     from dataclasses import replace
 
-    from activesense.datasets.mrclam_noise import fit_noise
+    from activesense.datasets.mrclam import sub_run
+    from activesense.datasets.mrclam_noise import calibrated, fit_noise
 
     base = base or MrclamConfig()
     fit = fit_noise(
@@ -262,8 +286,120 @@ def fitted_config(
         sigma_w=pick(fit.sigma_w),
         sigma_range=pick(fit.sigma_range),
         sigma_bearing=pick(fit.sigma_bearing),
+        sigma_range_landmark=pick(fit.sigma_range_landmark),
+        sigma_bearing_landmark=pick(fit.sigma_bearing_landmark),
     )
+    if consistent:
+        k0, k1 = _steps_of(run, train)
+        cfg, scales = consistency_scales(sub_run(calibrated(run, fit.calibration), k0, k1), cfg)
+        fit = replace(fit, consistency=scales)
     return cfg, fit
+
+
+def _steps_of(run: AlignedRun, span: tuple[float, float]) -> tuple[int, int]:
+    """The grid steps ``(k0, k1)`` of a time span (s from the run's first grid time)."""
+    T = len(run.times)
+    dt = float(run.times[-1] - run.times[0]) / (T - 1)
+    k0 = int(round(float(span[0]) / dt))
+    return k0, min(int(round(float(span[1]) / dt)), T - 1)
+
+
+#: consistency scaling: the target mean pose NEES (3 dof), the tolerance on |log(NEES / 3)|,
+#: the filter runs allowed per kind of measurement and the largest scale
+NEES_TARGET = 3.0
+NEES_TOL = 0.03
+SCALE_RUNS = 6
+SCALE_MAX = 10.0
+
+
+def consistency_scales(
+    part: AlignedRun, cfg: MrclamConfig
+) -> tuple[MrclamConfig, dict[str, dict[str, float]]]:
+    """The measurement noise scaled until the CL filters are consistent on a training part.
+
+    The residual fit of the range-bearing noise (:mod:`activesense.datasets.mrclam_noise`)
+    counts the time correlation of the errors only on average over its windows; the filter,
+    which takes the measurements as independent, can still be overconfident. So, on the
+    training part alone (``part``: from its first step, calibrated commands), each kind of
+    measurement's sigmas (range and bearing together) are multiplied by the factor ``f >= 1``
+    at which its filter's mean pose NEES is ``NEES_TARGET`` (3: a consistent filter): first
+    the robot-to-robot noise with the ``cl-robots`` filter, then the landmark noise with the
+    ``cl-landmarks`` filter. ``f`` is found by a secant search on ``log NEES`` against
+    ``log f`` (at most ``SCALE_RUNS`` filter runs per kind, to within ``NEES_TOL``); a filter
+    already at or below the target keeps ``f = 1`` (the noise is never made smaller than the
+    residuals say). No data outside ``part`` enter.
+
+    Returns
+    -------
+    config : MrclamConfig
+        ``cfg`` with its scaled sigmas (the landmark fields set).
+    scales : dict
+        ``{"robot": {...}, "landmark": {...}}``, each ``{"scale", "nees_before", "nees",
+        "runs"}`` (training-part NEES before and after).
+
+    References
+    ----------
+    Bar-Shalom, Li and Kirubarajan, Estimation with Applications to Tracking and Navigation,
+    Sec. 5.4 (NEES); Chen et al., "Weak in the NEES?: Auto-tuning Kalman filters with
+    Bayesian optimization", FUSION 2018 (noise tuned on NEES against ground truth).
+    """
+    from dataclasses import replace
+
+    N = part.truth.shape[1]
+    cfg = replace(
+        cfg,
+        sigma_range_landmark=_as_field(cfg.per_robot("sigma_range_landmark", N), cfg.sigma_range),
+        sigma_bearing_landmark=_as_field(
+            cfg.per_robot("sigma_bearing_landmark", N), cfg.sigma_bearing
+        ),
+    )
+    out: dict[str, dict[str, float]] = {}
+    for kind, mode, fields in (
+        ("robot", "cl-robots", ("sigma_range", "sigma_bearing")),
+        ("landmark", "cl-landmarks", LANDMARK_FIELDS),
+    ):
+        base = cfg
+
+        def scaled(f: float, base: MrclamConfig = base, fields: tuple = fields) -> MrclamConfig:
+            new: dict[str, Any] = {n: _scale(getattr(base, n), f) for n in fields}
+            return replace(base, **new)
+
+        def nees(f: float, mode: str = mode, scaled: Any = scaled) -> float:
+            return float(np.mean(evaluate(part, run_filter(part, scaled(f), mode))["nees"]))
+
+        f, n0 = 1.0, nees(1.0)
+        tried = [(1.0, n0)]
+        if n0 > NEES_TARGET:
+            f_prev, n_prev = 1.0, n0
+            f = min(SCALE_MAX, math.sqrt(n0 / NEES_TARGET))  # NEES ~ 1 / f^2 to start
+            for _ in range(SCALE_RUNS - 1):
+                n = nees(f)
+                tried.append((f, n))
+                if abs(math.log(n / NEES_TARGET)) < NEES_TOL or f >= SCALE_MAX:
+                    break
+                slope = (math.log(n) - math.log(n_prev)) / (math.log(f) - math.log(f_prev))
+                slope = min(slope, -0.1)  # NEES falls as the noise grows; guard a flat step
+                step = (math.log(NEES_TARGET) - math.log(n)) / slope
+                f_prev, n_prev = f, n
+                f = min(SCALE_MAX, max(1.0, math.exp(math.log(f) + max(-1.0, min(1.0, step)))))
+            f, _ = min(tried, key=lambda t: abs(math.log(t[1] / NEES_TARGET)))
+        cfg = scaled(f)
+        out[kind] = {
+            "scale": float(f),
+            "nees_before": float(n0),
+            "nees": float(dict(tried)[f]),
+            "runs": len(tried),
+        }
+    return cfg, out
+
+
+def _scale(v: float | tuple[float, ...], f: float) -> float | tuple[float, ...]:
+    return tuple(float(x) * f for x in v) if isinstance(v, tuple) else float(v) * f
+
+
+def _as_field(vals: np.ndarray, like: float | tuple[float, ...]) -> float | tuple[float, ...]:
+    """Per-robot values in the form of ``like`` (a scalar when it is one)."""
+    return float(vals[0]) if not isinstance(like, tuple) else tuple(float(x) for x in vals)
 
 
 def choose_horizon(
@@ -273,6 +409,7 @@ def choose_horizon(
     pooled: bool = True,
     base: MrclamConfig | None = None,
     calibrate: bool = True,
+    consistent: bool = True,
 ) -> tuple[float, dict[float, dict[str, float]]]:
     """The horizon chosen on the training part alone.
 
@@ -294,14 +431,13 @@ def choose_horizon(
     cands = [float(h) for h in candidates]
     if not cands or not all(np.isfinite(h) and h > 0 for h in cands):
         raise ValueError(f"candidates must be horizons > 0, got {cands!r}")
-    T = len(run.times)
-    dt = float(run.times[-1] - run.times[0]) / (T - 1)
-    k0 = int(round(float(train[0]) / dt))
-    k1 = min(int(round(float(train[1]) / dt)), T - 1)
+    k0, k1 = _steps_of(run, train)
     table: dict[float, dict[str, float]] = {}
     for h in cands:
         try:
-            cfg, fit = fitted_config(run, train, h, pooled=pooled, base=base, calibrate=calibrate)
+            cfg, fit = fitted_config(
+                run, train, h, pooled=pooled, base=base, calibrate=calibrate, consistent=consistent
+            )
         except ValueError:  # too few windows of this horizon in the training part: not a choice
             continue
         part = sub_run(calibrated(run, fit.calibration), k0, k1)

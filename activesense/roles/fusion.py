@@ -119,7 +119,7 @@ def step(
         rel, rejected = relative_observations(rels, p.sigma_range, p.sigma_bearing, x)
         if len(p.landmarks):
             lms = [np.zeros((0, 3)) if m is None else m.landmarks for m in measurements]
-            lm = landmark_observations(lms, p.sigma_range, p.sigma_bearing)
+            lm = landmark_observations(lms, p.landmark_sigma_range, p.landmark_sigma_bearing)
     # rejected so far: left out by the short-range rule; then by the gate
     if rel is not None or lm is not None:
         res = cl_update(

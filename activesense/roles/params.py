@@ -226,8 +226,10 @@ class FusionParams:
     spawn: np.ndarray  #: (N, 3) the robots' prior means at k = 0
     pose_sigma0: np.ndarray  #: (3,) their prior std
     cl_enabled: bool  #: the CL update runs
-    sigma_range: float  #: robot-to-robot and landmark range noise std, m
+    sigma_range: float  #: robot-to-robot range noise std, m
     sigma_bearing: float  #: their bearing noise std, rad
+    landmark_sigma_range: float  #: landmark range noise std, m
+    landmark_sigma_bearing: float  #: their bearing noise std, rad
     landmarks: np.ndarray  #: (L, 2) the landmark map (empty: none)
     method: str  #: the CL update's method (:data:`activesense.cl.METHODS`)
     gate_prob: float | None  #: chi-square gate probability (None: no gate)
@@ -255,6 +257,8 @@ class FusionParams:
             cl_enabled=scn.cl.enabled,
             sigma_range=scn.cl.sigma_range,
             sigma_bearing=scn.cl.sigma_bearing,
+            landmark_sigma_range=scn.cl.landmark_sigma_range or scn.cl.sigma_range,
+            landmark_sigma_bearing=scn.cl.landmark_sigma_bearing or scn.cl.sigma_bearing,
             landmarks=_frozen(np.asarray(scn.landmarks, dtype=float).reshape(-1, 2)),
             method=scn.cl.method,
             gate_prob=scn.cl.gate_prob or None,

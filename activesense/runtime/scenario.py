@@ -84,6 +84,12 @@ class CLSpec:
     enabled: bool = _f("cooperative localization (robot-to-robot measurements)", True)
     sigma_range: float = _f("robot-to-robot range noise, m", 0.05, _pos)
     sigma_bearing: float = _f("robot-to-robot bearing noise, rad", 0.02, _pos)
+    landmark_sigma_range: float = _f(
+        "landmark range noise, m (0: the robot-to-robot one)", 0.0, _nonneg
+    )
+    landmark_sigma_bearing: float = _f(
+        "landmark bearing noise, rad (0: the robot-to-robot one)", 0.0, _nonneg
+    )
     sensing_range: float = _f("robot-to-robot sensing range, m", 50.0, _pos)
     method: str = _f(
         f"CL update method: one of {', '.join(CL_METHODS)}",

@@ -84,8 +84,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--sigma-v", type=float, default=None, help="odometry v noise (m/s)")
     parser.add_argument("--sigma-w", type=float, default=None, help="odometry omega noise (rad/s)")
-    parser.add_argument("--sigma-range", type=float, default=None, help="range noise (m)")
-    parser.add_argument("--sigma-bearing", type=float, default=None, help="bearing noise (rad)")
+    parser.add_argument(
+        "--sigma-range", type=float, default=None, help="range noise of both kinds (m)"
+    )
+    parser.add_argument(
+        "--sigma-bearing", type=float, default=None, help="bearing noise of both kinds (rad)"
+    )
     parser.add_argument("--gate", type=float, default=None, help="chi2 gate probability")
     parser.add_argument(
         "--method",
@@ -97,6 +101,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-calibration",
         action="store_true",
         help="propagate the raw commanded velocities (no odometry calibration before the fit)",
+    )
+    parser.add_argument(
+        "--no-consistency",
+        action="store_true",
+        help="keep the measurement noise of the residual fit (no scaling to a consistent "
+        "filter on the training part)",
     )
     parser.add_argument(
         "--no-checks",
@@ -114,6 +124,8 @@ def _overrides(args) -> dict:
             ("sigma_w", args.sigma_w),
             ("sigma_range", args.sigma_range),
             ("sigma_bearing", args.sigma_bearing),
+            ("sigma_range_landmark", args.sigma_range),
+            ("sigma_bearing_landmark", args.sigma_bearing),
         )
         if v is not None
     }
@@ -154,11 +166,20 @@ def _fit_text(fit) -> str:
     def f(vals):
         return ",".join(f"{v:.4g}" for v in (vals[:1] if fit.pooled else vals))
 
-    return (
-        f"sigma_v {f(fit.sigma_v)} m/s, sigma_w {f(fit.sigma_w)} rad/s, "
+    text = (
+        f"sigma_v {f(fit.sigma_v)} m/s, sigma_w {f(fit.sigma_w)} rad/s; robots: "
         f"sigma_range {f(fit.sigma_range)} m (white {f(fit.sigma_range_white)}), "
-        f"sigma_bearing {f(fit.sigma_bearing)} rad (white {f(fit.sigma_bearing_white)})"
+        f"sigma_bearing {f(fit.sigma_bearing)} rad (white {f(fit.sigma_bearing_white)}); "
+        f"landmarks: sigma_range {f(fit.sigma_range_landmark)} m "
+        f"(white {f(fit.sigma_range_landmark_white)}), sigma_bearing "
+        f"{f(fit.sigma_bearing_landmark)} rad (white {f(fit.sigma_bearing_landmark_white)})"
     )
+    if fit.consistency:
+        text += "; scaled to a consistent filter on the training part: " + ", ".join(
+            f"{kind} x{c['scale']:.3g} (NEES {c['nees_before']:.2f} -> {c['nees']:.2f})"
+            for kind, c in fit.consistency.items()
+        )
+    return text
 
 
 def _calib_text(c) -> str:
@@ -238,7 +259,12 @@ def main(args: argparse.Namespace) -> int:
             try:
                 if args.choose_horizon:
                     horizon, table = choose_horizon(
-                        run, train, pooled=pooled, base=base, calibrate=not args.no_calibration
+                        run,
+                        train,
+                        pooled=pooled,
+                        base=base,
+                        calibrate=not args.no_calibration,
+                        consistent=not args.no_consistency,
                     )
                     chosen[label] = {"horizon_s": horizon, "training_nees": table}
                     if not args.quiet:
@@ -250,6 +276,7 @@ def main(args: argparse.Namespace) -> int:
                     pooled=pooled,
                     base=base,
                     calibrate=not args.no_calibration,
+                    consistent=not args.no_consistency,
                 )
             except ValueError as exc:
                 return fail(f"noise fit on {train}: {exc}")

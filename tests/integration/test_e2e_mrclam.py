@@ -42,6 +42,8 @@ def test_distributed_mrclam_equals_the_experiment(tmp_path):
         sigma_w=scn.robots.sigma_omega,
         sigma_range=scn.cl.sigma_range,
         sigma_bearing=scn.cl.sigma_bearing,
+        sigma_range_landmark=scn.cl.landmark_sigma_range,
+        sigma_bearing_landmark=scn.cl.landmark_sigma_bearing,
         init_sigma=scn.robots.pose_sigma0,
         gate_prob=scn.cl.gate_prob,
         method=scn.cl.method,

@@ -86,15 +86,17 @@ def test_fit_correlated_equals_white_without_correlation():
 
 
 def _synthetic_run(
-    sv, sw, sr, sb, T=3001, N=3, dt=0.1, seed=5, scale_v=1.0, scale_w=1.0, bias_w=0.0, stops=False
-):
+    sv, sw, sr, sb, T=3001, N=3, dt=0.1, seed=5, scale_v=1.0, scale_w=1.0, bias_w=0.0, stops=False,
+    lm_scale=1.0,
+):  # fmt: skip
     """Robots driven by commands over two pieces per step; the truth integrates command plus
     white noise of std (sv, sw) per piece (the filter's model, Eq. 5.1); range-bearing
     measurements of the others and of landmarks with white noise (sr, sb).
 
     With a miscalibrated odometry the truth integrates ``scale_v v`` and
     ``scale_w omega + bias_w`` instead (scalars or one per robot); with ``stops`` every robot
-    is commanded (0, 0) and stands still (no noise) on 10 steps of every 50."""
+    is commanded (0, 0) and stands still (no noise) on 10 steps of every 50; the landmark
+    measurements' noise is ``lm_scale`` times the robot-to-robot one."""
     scale_v, scale_w, bias_w = (np.broadcast_to(x, (N,)) for x in (scale_v, scale_w, bias_w))
     rng = np.random.default_rng(seed)
     landmarks = rng.uniform(-5, 5, (6, 2))
@@ -130,7 +132,7 @@ def _synthetic_run(
                     q = truth[k, s, :2]
                     r.append([o, s, *_rb(p, q, sr, sb, rng)])
             for j in rng.choice(len(landmarks), 2, replace=False):
-                m_.append([o, j, *_rb(p, landmarks[j], sr, sb, rng)])
+                m_.append([o, j, *_rb(p, landmarks[j], lm_scale * sr, lm_scale * sb, rng)])
         rel.append(np.array(r))
         lm.append(np.array(m_))
     return AlignedRun(
@@ -166,11 +168,14 @@ def test_fit_noise_recovers_the_sigmas_of_a_synthetic_run(synthetic, horizon_s):
     assert abs(fit.sigma_w[0] - 0.1) < _tol(0.1, n_win)
     n_meas = fit.counts["residuals"]
     assert n_meas == 3000 * 3 * 4  # 2 robots + 2 landmarks per observer and step
-    # groups (observer, subject, window): about n_meas / steps of them on the long horizon
-    n_grp = n_meas // max(1, steps)
-    assert abs(fit.sigma_range[0] - 0.15) < _tol(0.15, n_grp)
-    assert abs(fit.sigma_bearing[0] - 0.02) < _tol(0.02, n_grp)
-    assert abs(fit.sigma_range_white[0] - 0.15) < _tol(0.15, n_meas)
+    # groups (observer, subject, window): about n / steps of them on the long horizon, for
+    # each kind (robots, landmarks: half of the measurements each)
+    n_grp = n_meas // 2 // max(1, steps)
+    for r, b in ((fit.sigma_range, fit.sigma_bearing),
+                 (fit.sigma_range_landmark, fit.sigma_bearing_landmark)):  # fmt: skip
+        assert abs(r[0] - 0.15) < _tol(0.15, n_grp)
+        assert abs(b[0] - 0.02) < _tol(0.02, n_grp)
+    assert abs(fit.sigma_range_white[0] - 0.15) < _tol(0.15, n_meas // 2)
 
 
 def test_fit_noise_per_robot_recovers_each_robots_sigma():
@@ -454,3 +459,72 @@ def test_choose_horizon_picks_the_worst_mode_closest_to_3():
     assert again == best and table2 == table
     with pytest.raises(ValueError, match="no candidate horizon"):
         choose_horizon(run, (0.0, 40.0), candidates=(500.0,))
+
+
+def test_fit_noise_fits_landmark_and_robot_measurements_each_on_their_own():
+    """Landmark measurements 2.5 times noisier than the robot-to-robot ones: each kind's
+    sigmas come back from its own residuals (a pooled fit would give neither)."""
+    run = _synthetic_run(0.05, 0.1, 0.1, 0.01, T=1501, lm_scale=2.5)
+    fit = fit_noise(run, (0.0, 150.0), horizon_s=0.1)
+    n = fit.counts["residuals"] // 2
+    assert abs(fit.sigma_range[0] - 0.1) < _tol(0.1, n)
+    assert abs(fit.sigma_bearing[0] - 0.01) < _tol(0.01, n)
+    assert abs(fit.sigma_range_landmark[0] - 0.25) < _tol(0.25, n)
+    assert abs(fit.sigma_bearing_landmark[0] - 0.025) < _tol(0.025, n)
+    assert fit.as_dict()["sigma_range_landmark"] == list(fit.sigma_range_landmark)
+
+
+def test_fit_noise_without_landmark_measurements_gives_them_the_fit_of_all():
+    run = _synthetic_run(0.05, 0.1, 0.1, 0.01, T=301)
+    no_lm = AlignedRun(run.times, run.truth, run.segments, run.rel,
+                       [np.zeros((0, 4))] * len(run.times), run.landmarks)  # fmt: skip
+    fit = fit_noise(no_lm, (0.0, 30.0), horizon_s=0.1)
+    assert fit.sigma_range_landmark == fit.sigma_range
+    assert fit.sigma_bearing_landmark == fit.sigma_bearing
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    return _synthetic_run(0.05, 0.1, 0.1, 0.01, T=601, seed=21)
+
+
+def _nees(run, cfg, mode):
+    from activesense.experiments.mrclam import evaluate
+
+    return float(np.mean(evaluate(run, run_filter(run, cfg, mode))["nees"]))
+
+
+def test_consistency_scales_make_an_overconfident_filter_consistent(short_run):
+    """The filter told the landmark measurements 3 times less noisy than they are is
+    overconfident; the landmark scale found makes its NEES 3 on the same data (checked by
+    running the filter again with the returned config). The robot-to-robot noise it was told
+    right keeps its scale of 1, and the landmark scale lies between 1 and the true 3 (the
+    robot measurements and the odometry carry part of the information)."""
+    from activesense.experiments.mrclam import NEES_TOL, consistency_scales
+
+    told = MrclamConfig(sigma_v=0.05, sigma_w=0.1, sigma_range=0.1, sigma_bearing=0.01,
+                        sigma_range_landmark=0.1 / 3, sigma_bearing_landmark=0.01 / 3,
+                        gate_prob=None)  # fmt: skip
+    cfg, scales = consistency_scales(short_run, told)
+    assert scales["robot"]["scale"] == 1.0
+    c = scales["landmark"]
+    assert c["nees_before"] > 10
+    assert 1.3 < c["scale"] < 3.5
+    assert abs(math.log(c["nees"] / 3.0)) < 3 * NEES_TOL
+    assert c["runs"] <= 6
+    again = _nees(short_run, cfg, "cl-landmarks")  # the config as returned, run once more
+    assert again == pytest.approx(c["nees"], rel=1e-9)
+    assert cfg.sigma_range == 0.1
+    assert cfg.sigma_range_landmark == pytest.approx(0.1 / 3 * c["scale"])
+    assert cfg.sigma_bearing_landmark == pytest.approx(0.01 / 3 * c["scale"])
+
+
+def test_consistency_scales_never_make_the_noise_smaller(short_run):
+    from activesense.experiments.mrclam import consistency_scales
+
+    wide = MrclamConfig(sigma_v=0.05, sigma_w=0.1, sigma_range=0.5, sigma_bearing=0.05,
+                        gate_prob=None)  # fmt: skip
+    cfg, scales = consistency_scales(short_run, wide)
+    assert all(c["scale"] == 1.0 and c["runs"] == 1 for c in scales.values())
+    assert scales["robot"]["nees_before"] < 3.0
+    assert cfg.sigma_range == 0.5 and cfg.sigma_range_landmark == 0.5
