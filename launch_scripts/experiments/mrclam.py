@@ -256,28 +256,15 @@ def main(args: argparse.Namespace) -> int:
     for label, train, k0, k1, pooled in splits:
         if fitted:
             horizon = args.horizon
+            fit_kw = {"pooled": pooled, "base": base, "calibrate": not args.no_calibration,
+                   "consistent": not args.no_consistency}  # fmt: skip
             try:
                 if args.choose_horizon:
-                    horizon, table = choose_horizon(
-                        run,
-                        train,
-                        pooled=pooled,
-                        base=base,
-                        calibrate=not args.no_calibration,
-                        consistent=not args.no_consistency,
-                    )
+                    horizon, table = choose_horizon(run, train, **fit_kw)
                     chosen[label] = {"horizon_s": horizon, "training_nees": table}
                     if not args.quiet:
                         print(f"  {label}: horizon {horizon:g} s chosen on {train}: {table}")
-                cfg, fit = fitted_config(
-                    run,
-                    train,
-                    horizon,
-                    pooled=pooled,
-                    base=base,
-                    calibrate=not args.no_calibration,
-                    consistent=not args.no_consistency,
-                )
+                cfg, fit = fitted_config(run, train, horizon, **fit_kw)
             except ValueError as exc:
                 return fail(f"noise fit on {train}: {exc}")
             fits[label] = fit.as_dict()
