@@ -327,7 +327,8 @@ def consistency_scales(
     ``cl-landmarks`` filter. ``f`` is found by a secant search on ``log NEES`` against
     ``log f`` (at most ``SCALE_RUNS`` filter runs per kind, to within ``NEES_TOL``); a filter
     already at or below the target keeps ``f = 1`` (the noise is never made smaller than the
-    residuals say). No data outside ``part`` enter.
+    residuals say). The NEES is the mean over the robots with ground truth in ``part``; with
+    none, nothing is scaled. No data outside ``part`` enter.
 
     Returns
     -------
@@ -365,15 +366,20 @@ def consistency_scales(
             return replace(base, **new)
 
         def nees(f: float, mode: str = mode, scaled: Any = scaled) -> float:
-            return float(np.mean(evaluate(part, run_filter(part, scaled(f), mode))["nees"]))
+            per_robot = evaluate(part, run_filter(part, scaled(f), mode))["nees"]
+            if not np.any(np.isfinite(per_robot)):  # no ground truth to judge by
+                return math.nan
+            return float(np.nanmean(per_robot))  # robots with ground truth in the part
 
         f, n0 = 1.0, nees(1.0)
         tried = [(1.0, n0)]
-        if n0 > NEES_TARGET:
+        if n0 > NEES_TARGET:  # (NaN: not, and f stays 1)
             f_prev, n_prev = 1.0, n0
             f = min(SCALE_MAX, math.sqrt(n0 / NEES_TARGET))  # NEES ~ 1 / f^2 to start
             for _ in range(SCALE_RUNS - 1):
                 n = nees(f)
+                if not math.isfinite(n) or n <= 0.0:
+                    break
                 tried.append((f, n))
                 if abs(math.log(n / NEES_TARGET)) < NEES_TOL or f >= SCALE_MAX:
                     break
@@ -382,6 +388,8 @@ def consistency_scales(
                 step = (math.log(NEES_TARGET) - math.log(n)) / slope
                 f_prev, n_prev = f, n
                 f = min(SCALE_MAX, max(1.0, math.exp(math.log(f) + max(-1.0, min(1.0, step)))))
+                if f == f_prev:  # held at a bound
+                    break
             f, _ = min(tried, key=lambda t: abs(math.log(t[1] / NEES_TARGET)))
         cfg = scaled(f)
         out[kind] = {

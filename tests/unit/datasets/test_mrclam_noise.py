@@ -528,3 +528,28 @@ def test_consistency_scales_never_make_the_noise_smaller(short_run):
     assert all(c["scale"] == 1.0 and c["runs"] == 1 for c in scales.values())
     assert scales["robot"]["nees_before"] < 3.0
     assert cfg.sigma_range == 0.5 and cfg.sigma_range_landmark == 0.5
+
+
+def test_consistency_scales_judge_by_the_robots_with_ground_truth(short_run):
+    """A robot without ground truth after the first step is left out of the NEES (not a NaN
+    that stops the search); a part with ground truth at its first step only (where every
+    filter starts at the truth) scales nothing."""
+    from activesense.experiments.mrclam import consistency_scales
+
+    told = MrclamConfig(sigma_v=0.05, sigma_w=0.1, sigma_range=0.1, sigma_bearing=0.01,
+                        sigma_range_landmark=0.1 / 3, sigma_bearing_landmark=0.01 / 3,
+                        gate_prob=None)  # fmt: skip
+    truth = short_run.truth.copy()
+    truth[1:, 2] = np.nan
+    part = AlignedRun(short_run.times, truth, short_run.segments, short_run.rel, short_run.lm,
+                      short_run.landmarks)  # fmt: skip
+    _, scales = consistency_scales(part, told)
+    c = scales["landmark"]
+    assert math.isfinite(c["nees"]) and c["scale"] > 1.3
+    assert abs(math.log(c["nees"] / 3.0)) < 0.1
+    blind = AlignedRun(short_run.times, np.where(np.arange(len(truth))[:, None, None] > 0,
+                       np.nan, short_run.truth), short_run.segments, short_run.rel, short_run.lm,
+                       short_run.landmarks)  # fmt: skip
+    cfg, none = consistency_scales(blind, told)
+    assert all(v["scale"] == 1.0 for v in none.values())
+    assert cfg.sigma_range_landmark == told.sigma_range_landmark
