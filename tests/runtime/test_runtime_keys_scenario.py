@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import math
 
 import pytest
 
@@ -152,6 +153,8 @@ OUT_OF_RANGE = {
     "target.prior_sigma": [[1.0, 1.0, 0.3, 0.0], [1.0, 1.0, -0.3, 0.3], [1.0]],
     "cl.sigma_range": [0.0, -0.05],
     "cl.sigma_bearing": [0.0, -1.0],
+    "cl.landmark_sigma_range": [-0.05, math.inf],
+    "cl.landmark_sigma_bearing": [-1.0, math.nan],
     "cl.sensing_range": [0.0, -50.0],
     "cl.method": ["qr", "", "QR-MODIFIED"],
     "cl.gate_prob": [1.0, -0.1, 1.5],
