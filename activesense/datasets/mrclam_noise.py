@@ -829,14 +829,15 @@ def fit_noise(
         # a kind with fewer than 2 in the training part takes the fit of all of them
         for kind, sel in (("", res.subject < N), ("l", res.subject >= N)):
             own = m & sel
-            use_k = own if own.sum() >= 2 else m
+            alone = own.sum() >= 2
+            use_k = own if alone else m
             fr = fit_correlated(res.e_r[use_k], group[use_k], gate_prob)
             fb = fit_correlated(res.e_b[use_k], group[use_k], gate_prob)
             out[f"{kind}r"] += [fr.sigma] * k
             out[f"{kind}b"] += [fb.sigma] * k
             out[f"{kind}rw"] += [fr.sigma_white] * k
             out[f"{kind}bw"] += [fb.sigma_white] * k
-            if own.sum() >= 2:
+            if alone:
                 n_in += min(fr.inliers, fb.inliers)
         out["v"] += [fv.sigma] * k
         out["w"] += [fw.sigma] * k

@@ -291,7 +291,7 @@ def fitted_config(
     )
     if consistent:
         k0, k1 = _steps_of(run, train)
-        cfg, scales = consistency_scales(sub_run(calibrated(run, fit.calibration), k0, k1), cfg)
+        cfg, scales = consistency_scales(calibrated(sub_run(run, k0, k1), fit.calibration), cfg)
         fit = replace(fit, consistency=scales)
     return cfg, fit
 
@@ -346,14 +346,12 @@ def consistency_scales(
     """
     from dataclasses import replace
 
-    N = part.truth.shape[1]
-    cfg = replace(
-        cfg,
-        sigma_range_landmark=_as_field(cfg.per_robot("sigma_range_landmark", N), cfg.sigma_range),
-        sigma_bearing_landmark=_as_field(
-            cfg.per_robot("sigma_bearing_landmark", N), cfg.sigma_bearing
-        ),
-    )
+    if cfg.sigma_range_landmark is None or cfg.sigma_bearing_landmark is None:  # the robots'
+        cfg = replace(
+            cfg,
+            sigma_range_landmark=cfg.sigma_range_landmark or cfg.sigma_range,
+            sigma_bearing_landmark=cfg.sigma_bearing_landmark or cfg.sigma_bearing,
+        )
     out: dict[str, dict[str, float]] = {}
     for kind, mode, fields in (
         ("robot", "cl-robots", ("sigma_range", "sigma_bearing")),
@@ -405,12 +403,14 @@ def _scale(v: float | tuple[float, ...], f: float) -> float | tuple[float, ...]:
     return tuple(float(x) * f for x in v) if isinstance(v, tuple) else float(v) * f
 
 
-def _as_field(vals: np.ndarray, like: float | tuple[float, ...]) -> float | tuple[float, ...]:
-    """Per-robot values in the form of ``like`` (a scalar when it is one)."""
-    return float(vals[0]) if not isinstance(like, tuple) else tuple(float(x) for x in vals)
+def choose_horizon(*args: Any, **kwargs: Any) -> tuple[float, dict[float, dict[str, float]]]:
+    """The horizon chosen on the training part alone and the candidates' NEES: the first two
+    of :func:`choose_fitted_config` (same parameters)."""
+    best, table, _, _ = choose_fitted_config(*args, **kwargs)
+    return best, table
 
 
-def choose_horizon(
+def choose_fitted_config(
     run: AlignedRun,
     train: tuple[float, float],
     candidates: Iterable[float] = HORIZONS,
@@ -418,8 +418,8 @@ def choose_horizon(
     base: MrclamConfig | None = None,
     calibrate: bool = True,
     consistent: bool = True,
-) -> tuple[float, dict[float, dict[str, float]]]:
-    """The horizon chosen on the training part alone.
+) -> tuple[float, dict[float, dict[str, float]], MrclamConfig, NoiseFit]:
+    """The horizon chosen on the training part alone, with its fitted config.
 
     For each candidate ``H`` the noise is fitted on ``train`` (:func:`fitted_config`) and the
     three filters run over the training part itself (from its first step, on the calibrated
@@ -432,6 +432,8 @@ def choose_horizon(
     horizon_s : float
     nees : dict
         ``H -> {mode: training-part mean NEES}`` of the candidates fitted.
+    config, fit : MrclamConfig, NoiseFit
+        :func:`fitted_config` of the chosen horizon (not to be fitted again).
     """
     from activesense.datasets.mrclam import sub_run
     from activesense.datasets.mrclam_noise import calibrated
@@ -441,6 +443,7 @@ def choose_horizon(
         raise ValueError(f"candidates must be horizons > 0, got {cands!r}")
     k0, k1 = _steps_of(run, train)
     table: dict[float, dict[str, float]] = {}
+    fits: dict[float, tuple[MrclamConfig, NoiseFit]] = {}
     for h in cands:
         try:
             cfg, fit = fitted_config(
@@ -448,14 +451,15 @@ def choose_horizon(
             )
         except ValueError:  # too few windows of this horizon in the training part: not a choice
             continue
-        part = sub_run(calibrated(run, fit.calibration), k0, k1)
+        fits[h] = cfg, fit
+        part = calibrated(sub_run(run, k0, k1), fit.calibration)
         table[h] = {
             m: float(np.mean(evaluate(part, run_filter(part, cfg, m))["nees"])) for m in CONFIGS
         }
     if not table:
         raise ValueError(f"no candidate horizon {cands} can be fitted on {train!r}")
     best = min(table, key=lambda h: max(abs(np.log(v / 3.0)) for v in table[h].values()))
-    return best, table
+    return best, table, *fits[best]
 
 
 def pose_nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from activesense.runtime import bus as busmod
-from activesense.runtime import keys
+from activesense.runtime import keys, timers
 from activesense.runtime import messages as m
 from activesense.runtime import scenario as scmod
 
@@ -190,14 +190,12 @@ _ROLE_OF_MODULE = {"center": "fusion", "mrclam": "sim", "replay": "sim"}
 def _timed(main, cfg: ProcessConfig) -> None:
     """``main(cfg)``; with ``ACTIVESENSE_TIMERS`` set, its functions timed
     (:mod:`activesense.runtime.timers`)."""
-    if not os.environ.get("ACTIVESENSE_TIMERS"):
-        main(cfg)
-        return
-    from activesense.runtime import timers
-
     stem = Path(sys.argv[0]).stem
     role = _ROLE_OF_MODULE.get(stem, stem)
-    t = timers.install(role)
+    t = timers.install(role)  # None when they are off
+    if t is None:
+        main(cfg)
+        return
     try:
         main(cfg)
     finally:

@@ -199,7 +199,7 @@ def main(args: argparse.Namespace) -> int:
 
     from activesense.datasets import align, dataset_name, load_mrclam, sub_run
     from activesense.datasets.mrclam_noise import calibrated
-    from activesense.experiments.mrclam import CONFIGS, choose_horizon, fitted_config
+    from activesense.experiments.mrclam import CONFIGS, choose_fitted_config, fitted_config
 
     def fail(msg: str) -> int:
         print(f"activesense experiment mrclam: {msg}", file=sys.stderr)
@@ -259,12 +259,13 @@ def main(args: argparse.Namespace) -> int:
             fit_kw = {"pooled": pooled, "base": base, "calibrate": not args.no_calibration,
                    "consistent": not args.no_consistency}  # fmt: skip
             try:
-                if args.choose_horizon:
-                    horizon, table = choose_horizon(run, train, **fit_kw)
+                if args.choose_horizon:  # the chosen horizon's fit comes with it
+                    horizon, table, cfg, fit = choose_fitted_config(run, train, **fit_kw)
                     chosen[label] = {"horizon_s": horizon, "training_nees": table}
                     if not args.quiet:
                         print(f"  {label}: horizon {horizon:g} s chosen on {train}: {table}")
-                cfg, fit = fitted_config(run, train, horizon, **fit_kw)
+                else:
+                    cfg, fit = fitted_config(run, train, horizon, **fit_kw)
             except ValueError as exc:
                 return fail(f"noise fit on {train}: {exc}")
             fits[label] = fit.as_dict()
