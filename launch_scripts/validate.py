@@ -7,7 +7,8 @@ made or any process starts. The rules go by the flag's name, so that a flag mean
 every command (``--steps``, ``--seed``, ``--out``, ...), the benchmarks' included:
 
 - counts (``--steps``, ``--trials``, ``--repeats``, ``--lease-ms``, ...) are integers >= 1,
-  ``--seed`` an integer >= 0, comma-separated counts (``--sizes``, ``--ns``) likewise;
+  ``--seed`` an integer >= 0, comma-separated counts (``--sizes``, ``--ns``) likewise,
+  ``--bootstrap`` 0 or an integer >= 100;
 - every real-valued flag is finite (no NaN, no inf), rates and noise levels > 0 (``--rate``
   >= 0: 0 is "as fast as the processes go"), ``--tol`` and ``--start`` >= 0, ``--gate`` in
   (0, 1);
@@ -59,7 +60,7 @@ POSITIVE_REALS = frozenset(
     {
         "dt", "duration", "sigma_v", "sigma_w", "sigma_range", "sigma_bearing", "q", "qs",
         "tolerance", "realtime_rate", "distance", "cell_budget", "train_seconds", "horizon",
-        "noise",
+        "noise", "p0",
     }
 )  # fmt: skip
 #: reals >= 0
@@ -335,6 +336,10 @@ def _check_value(command: str, action: argparse.Action, flag: str, v, args) -> N
         check_real(flag, v, lo=0.0)
     elif dest in PROBABILITIES:
         check_real(flag, v, lo=0.0, strict=True, hi=1.0)
+    elif dest == "bootstrap":  # resamples: none, or enough for a 95 % percentile interval
+        check_count(flag, v, lo=0)
+        if 0 < v < 100:
+            raise FlagError(flag, v, "expected 0 (no intervals) or an integer >= 100")
     elif dest == "connect":
         check_endpoint(flag, v)
     elif dest == "live":

@@ -433,6 +433,86 @@ def nees_summary(nees: ArrayLike, dof: int = 2, level: float = 0.95) -> dict[str
     }
 
 
+def bootstrap_rms(
+    errors: dict[str, ArrayLike],
+    n_boot: int = 2000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Monte Carlo uncertainty of one row of Tables 4.1-4.2: percentile bootstrap over trials.
+
+    The trials of a row are shared by its strategies (common random numbers), so every
+    resample draws the same trial indices for every strategy: the intervals of the
+    differences are paired, and far narrower than the cells' own when the strategies'
+    errors are correlated.
+
+    Parameters
+    ----------
+    errors : dict
+        Strategy -> ``(n_trials, m_steps)`` errors, the same ``n_trials`` for all (trial j of
+        each is the same draw).
+    n_boot : int
+        Resamples (>= 100).
+    level : float
+        Two-sided coverage of the intervals, in (0, 1).
+    seed : int
+        Seed of the resampling.
+
+    Returns
+    -------
+    dict
+        ``ci``: strategy -> (lo, hi) of its :func:`rms_error`; ``diff``: (a, b) -> (lo, hi) of
+        ``rms_error(a) - rms_error(b)`` for every ordered pair a before b in ``errors``'
+        order; ``resolved``: (a, b) -> whether that interval excludes 0 (the row's order of
+        a and b is determined by its trials).
+
+    References
+    ----------
+    Efron and Tibshirani, An Introduction to the Bootstrap (1993), Ch. 13 (percentile
+    intervals); the RMS of Section 4.5.4.
+    """
+    names = list(errors)
+    E = {m: np.asarray(errors[m], dtype=float) for m in names}
+    if not names:
+        raise ValueError("errors must hold at least one strategy")
+    n = None
+    for m, e in E.items():
+        if e.ndim != 2 or e.size == 0:
+            raise ValueError(f"errors[{m!r}] must be a non-empty (n_trials, m_steps) array")
+        if n is not None and e.shape[0] != n:
+            raise ValueError(f"errors[{m!r}] has {e.shape[0]} trials, the others {n}")
+        n = e.shape[0]
+    if isinstance(n_boot, bool) or int(n_boot) != n_boot or n_boot < 100:
+        raise ValueError(f"n_boot must be an integer >= 100, got {n_boot!r}")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level!r}")
+    assert n is not None
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n, size=(int(n_boot), n))
+    # per strategy: the squared errors' per-step means of every resample, (n_boot, m_steps)
+    boot = {}
+    for m, e in E.items():
+        sq = e * e
+        boot[m] = np.array([np.mean(np.sqrt(sq[i].mean(axis=0))) for i in idx])
+    a = 0.5 * (1.0 - level)
+    ci = {m: (float(np.quantile(b, a)), float(np.quantile(b, 1.0 - a))) for m, b in boot.items()}
+    diff: dict[tuple[str, str], tuple[float, float]] = {}
+    for i, x in enumerate(names):
+        for y in names[i + 1 :]:
+            d = boot[x] - boot[y]
+            diff[(x, y)] = (float(np.quantile(d, a)), float(np.quantile(d, 1.0 - a)))
+    resolved = {k: bool(lo > 0.0 or hi < 0.0) for k, (lo, hi) in diff.items()}
+    return {"ci": ci, "diff": diff, "resolved": resolved}
+
+
+def row_order(values: dict[str, float | None]) -> list[str]:
+    """The strategies of a row from the smallest RMS error to the largest (None left out)."""
+    return [
+        m
+        for m, _ in sorted(((m, v) for m, v in values.items() if v is not None), key=lambda t: t[1])
+    ]
+
+
 #: The dissertation's Tables 4.1 (q = 1) and 4.2 (q = 1e-6): K -> (GBES, GSR, OSA) [m].
 DISSERTATION_TABLES = {
     1.0: {

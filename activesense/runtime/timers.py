@@ -164,18 +164,15 @@ def summarize(folder: str | Path) -> dict[str, dict[str, Any]]:
                 acc = labels.setdefault(lab, [0.0, 0.0])
                 acc[0] += s
                 acc[1] += r["calls"][lab]
-        rows = sorted(
-            (
-                {
-                    "function": lab,
-                    "us_per_step": s * 1e6 / n,
-                    "calls_per_step": c / n,
-                    "us_per_call": s * 1e6 / c if c else 0.0,
-                }
-                for lab, (s, c) in labels.items()
-            ),
-            key=lambda row: -row["us_per_step"],
-        )
+        rows = [
+            {
+                "function": lab,
+                "us_per_step": s * 1e6 / n,
+                "calls_per_step": c / n,
+                "us_per_call": s * 1e6 / c if c else 0.0,
+            }
+            for lab, (s, c) in sorted(labels.items(), key=lambda kv: -kv[1][0])
+        ]
         mains = [r["main_s"] for r in reps if r["main_s"] is not None]
         out[role] = {
             "processes": len(reps),

@@ -14,6 +14,7 @@ start circle (the figure's axes against our trajectories' ranges). Writes CSV, P
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -85,6 +86,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="centre of the start circle (default: 20 m ahead of the target, (-16, 12))",
     )
+    parser.add_argument(
+        "--p0",
+        type=float,
+        nargs=4,
+        default=None,
+        metavar=("PX", "PY", "VX", "VY"),
+        help="diagonal of P(0|0), which the text does not give (default 4 4 100 100)",
+    )
+    parser.add_argument(
+        "--bootstrap",
+        type=int,
+        default=2000,
+        help="bootstrap resamples of each row's trials for its 95%% intervals (0: none)",
+    )
 
 
 def _box(*trajs: np.ndarray) -> list[float]:
@@ -101,7 +116,7 @@ def _work(task):
     """One trial in a worker process: key, trial, per-step series, diagnostics, trajectory."""
     from activesense.experiments import multistep as ex
 
-    (q, K, method, inflate, trial, steps, seed, center, starts, warm, rho_sigmas) = task
+    (q, K, method, inflate, trial, steps, seed, center, starts, warm, rho_sigmas, p0) = task
     setup = ex.MultistepSetup(
         q=q,
         steps=steps,
@@ -109,6 +124,7 @@ def _work(task):
         gsr_starts=starts,
         warm_start=warm,
         rho_sigmas=rho_sigmas,
+        **({} if p0 is None else {"P0_diag": p0}),
     )
     rng = np.random.default_rng(ex.trial_seed(seed, q, K, trial))
     t0 = time.perf_counter()
@@ -122,6 +138,8 @@ def _work(task):
         "max_error": float(res.errors.max()),
         "mean_nees": float(res.nees.mean()),
         "min_true_distance": float(res.true_distance.min()),
+        "median_true_distance": float(np.median(res.true_distance)),
+        "final_true_distance": float(res.true_distance[-1]),
         "steps_within_0.3m": int(np.sum(res.true_distance < CLOSE)),
         "box_first_50": _box(res.sensor, res.truth),
         "sensor_start": [float(v) for v in res.sensor[0]],
@@ -170,6 +188,7 @@ def _tasks(args) -> list[tuple]:
             args.gsr_starts,
             not args.no_warm_start,
             args.rho_sigmas,
+            None if args.p0 is None else tuple(args.p0),
         )
         for (q, K, m, inf) in _keys(args)
         for j in range(args.trials)
@@ -219,6 +238,7 @@ def run(args: argparse.Namespace) -> dict:
                 row[m] = rms.get(key)
                 row[f"{m}_nees"] = nees[key]["mean"] if key in nees else None
             row.update(diss_GBES=diss[0], diss_GSR=diss[1], diss_OSA=diss[2])
+            row.update(_row_statistics(row, q, K, E, args.bootstrap, args.seed))
             rows.append(row)
         tables[q] = rows
     return {
@@ -232,6 +252,60 @@ def run(args: argparse.Namespace) -> dict:
         "trajs": trajs,
         "cpu": cpu,
     }
+
+
+#: the methods of the dissertation's tables, whose order within a row is compared
+DISS_METHODS = ("GBES", "GSR", "OSA")
+#: a cell "matches" within this relative distance of the dissertation's
+CELL_TOLERANCE = 0.25
+
+
+def _row_statistics(row: dict, q: float, K: int, E: dict, n_boot: int, seed: int) -> dict:
+    """A row's comparison with the dissertation: cells within 25 %, the orders of the methods
+    (ours, theirs), and with ``n_boot`` resamples the cells' 95 % bootstrap intervals and
+    whether the trials decide each adjacent pair of our order (paired intervals of the
+    difference that exclude 0) and of theirs (the dissertation's gap, relative to its row's
+    mean, against our paired interval's half-width relative to ours)."""
+    from activesense.experiments import multistep as ex
+
+    out: dict = {}
+    ours = {m: row[m] for m in DISS_METHODS if row.get(m) is not None}
+    diss = {m: row[f"diss_{m}"] for m in ours if row.get(f"diss_{m}") is not None}
+    for m in ours:
+        d = diss.get(m)
+        out[f"{m}_within_25"] = None if d is None else abs(ours[m] / d - 1.0) <= CELL_TOLERANCE
+    order, dorder = ex.row_order(ours), ex.row_order(diss)
+    out["order"] = " < ".join(order)
+    out["diss_order"] = " < ".join(dorder)
+    out["order_matches"] = order == dorder if len(ours) > 1 and set(diss) == set(ours) else None
+    if n_boot and len(ours) >= 1:
+        errs = {m: E[(q, K, m, m != "OSA")] for m in ours}
+        b = ex.bootstrap_rms(errs, n_boot=n_boot, seed=seed + K)
+        for m, (lo, hi) in b["ci"].items():
+            out[f"{m}_lo"], out[f"{m}_hi"] = lo, hi
+
+        def interval(x: str, y: str) -> tuple[float, float]:  # of rms(x) - rms(y)
+            if (x, y) in b["diff"]:
+                return b["diff"][(x, y)]
+            lo, hi = b["diff"][(y, x)]
+            return -hi, -lo
+
+        def decided(pairs: list[tuple[str, str]]) -> bool:
+            return all(interval(x, y)[1] < 0.0 for x, y in pairs)
+
+        pairs = list(zip(order, order[1:], strict=False))
+        out["order_decided"] = decided(pairs) if pairs else None
+        # the dissertation's adjacent gaps, against what 50 trials like ours can tell apart
+        mean_ours = float(np.mean(list(ours.values())))
+        mean_diss = float(np.mean(list(diss.values()))) if diss else math.nan
+        gaps = []
+        for x, y in zip(dorder, dorder[1:], strict=False):
+            lo, hi = interval(x, y)
+            gaps.append(((diss[y] - diss[x]) / mean_diss, 0.5 * (hi - lo) / mean_ours))
+        out["diss_gaps_rel"] = [g for g, _ in gaps]
+        out["our_halfwidths_rel"] = [w for _, w in gaps]
+        out["diss_order_resolvable"] = all(g > w for g, w in gaps) if gaps else None
+    return out
 
 
 def _fmt(v):
@@ -352,6 +426,8 @@ def main(args: argparse.Namespace) -> int:
         + ("c_bar_0 every step" if args.no_warm_start else "the previous plan shifted"),
         "gsr_multistart_starts": args.gsr_starts,
         "rho_sigmas": args.rho_sigmas,
+        "P0_diag": list(args.p0) if args.p0 is not None else list(ex.MultistepSetup().P0_diag),
+        "bootstrap": args.bootstrap,
         "methods": args.methods,
         "wall_s": wall,
         "tables": {},
@@ -361,11 +437,27 @@ def main(args: argparse.Namespace) -> int:
         "per_trial": {_key_name(k): v for k, v in res["D"].items()},
     }
     cols = [m for m in TABLE_METHODS if m in args.methods]
+    dcols = [m for m in DISS_METHODS if m in args.methods]
     header = ["K", *cols, *[f"{m}_nees" for m in cols], "diss_GBES", "diss_GSR", "diss_OSA"]
+    header += [f"{m}_within_25" for m in dcols] + ["order", "diss_order", "order_matches"]
+    if args.bootstrap:
+        header += [f"{m}_{b}" for m in dcols for b in ("lo", "hi")]
+        header += ["order_decided", "diss_order_resolvable"]
+    tally = {"cells": 0, "cells_within_25": 0, "rows": 0, "orders_match": 0,
+             "orders_decided": 0, "diss_orders_resolvable": 0}  # fmt: skip
     for q, rows in res["tables"].items():
         name = {1.0: "table_4_1", 1e-6: "table_4_2"}.get(q, f"table_q{q:g}")
-        write_csv(out / f"{name}.csv", header, [[r[h] for h in header] for r in rows])
+        write_csv(out / f"{name}.csv", header, [[r.get(h) for h in header] for r in rows])
         summary["tables"][f"q={q:g}"] = rows
+        for r in rows:
+            within = [r[f"{m}_within_25"] for m in dcols if r.get(f"{m}_within_25") is not None]
+            tally["cells"] += len(within)
+            tally["cells_within_25"] += sum(within)
+            if r.get("order_matches") is not None:
+                tally["rows"] += 1
+                tally["orders_match"] += bool(r["order_matches"])
+                tally["orders_decided"] += bool(r.get("order_decided"))
+                tally["diss_orders_resolvable"] += bool(r.get("diss_order_resolvable"))
         if not args.json:
             print(f"\n{name} (q = {q:g}): RMS target position error (m), ours | dissertation;")
             print("  mean position NEES (2 if consistent)")
@@ -387,6 +479,59 @@ def main(args: argparse.Namespace) -> int:
                     for r in rows
                 ],
             )
+    summary["comparison"] = tally
+    if not args.json and args.bootstrap:
+        print(
+            f"\nagainst the dissertation (95% bootstrap intervals over the {args.trials} trials, "
+            f"{args.bootstrap} resamples; 'decided': every adjacent pair of our order differs "
+            "beyond its paired interval; 'resolvable': every gap of the dissertation's order, "
+            "relative to its row, exceeds our paired interval's relative half-width)"
+        )
+        for q, rows in res["tables"].items():
+            print_table(
+                [
+                    "q",
+                    "K",
+                    *[f"{m} [95%]" for m in dcols],
+                    "ours",
+                    "dissertation",
+                    "same",
+                    "decided",
+                    "resolvable",
+                ],  # fmt: skip
+                [
+                    [
+                        f"{q:g}",
+                        r["K"],
+                        *[
+                            "N/A"
+                            if r.get(m) is None
+                            else f"{r[m]:.3f} [{r[f'{m}_lo']:.3f}, {r[f'{m}_hi']:.3f}]"
+                            + ("" if r.get(f"{m}_within_25") in (True, None) else " x")
+                            for m in dcols
+                        ],
+                        r["order"],
+                        r["diss_order"],
+                        r["order_matches"],
+                        r.get("order_decided"),
+                        r.get("diss_order_resolvable"),
+                    ]
+                    for r in rows
+                ],
+            )
+    if not args.json:
+        t = tally
+        print(
+            f"\ncells within 25% of the dissertation: {t['cells_within_25']} of {t['cells']}; "
+            f"rows in its order: {t['orders_match']} of {t['rows']}"
+            + (
+                f"; our order decided by the trials: {t['orders_decided']} of {t['rows']}; "
+                f"its order resolvable by as many trials: {t['diss_orders_resolvable']} of "
+                f"{t['rows']}"
+                if args.bootstrap
+                else ""
+            )
+        )
     # per-trial diagnostics: which trials came close to the TRUE target, and diverged
     diag_rows = []
     for k, ds in sorted(res["D"].items(), key=lambda kv: _key_name(kv[0])):
@@ -404,6 +549,8 @@ def main(args: argparse.Namespace) -> int:
                     d["mean_nees"],
                     d["min_true_distance"],
                     d["steps_within_0.3m"],
+                    d["median_true_distance"],
+                    d["final_true_distance"],
                 ]
             )
     write_csv(
@@ -420,6 +567,8 @@ def main(args: argparse.Namespace) -> int:
             "mean_nees",
             "min_true_distance",
             "steps_within_0.3m",
+            "median_true_distance",
+            "final_true_distance",
         ],
         diag_rows,
     )

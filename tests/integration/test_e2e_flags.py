@@ -96,6 +96,8 @@ CASES = [
     ("multistep-workers", "experiment multistep --workers 0", "--workers"),
     ("multistep-methods", "experiment multistep --methods NOPE", "--methods"),
     ("multistep-rho-sigmas", "experiment multistep --rho-sigmas -1", "--rho-sigmas"),
+    ("multistep-p0", "experiment multistep --p0 4 4 0 100", "--p0"),
+    ("multistep-bootstrap", "experiment multistep --bootstrap 50", "--bootstrap"),
     ("cl-qr-methods", "experiment cl-qr --methods modified,NOPE", "--methods"),
     ("cl-qr-ns", "experiment cl-qr --ns 3,-4", "--ns"),
     ("cl-qr-cell-budget", "experiment cl-qr --cell-budget 0", "--cell-budget"),

@@ -124,6 +124,13 @@ def test_command_writes_tables_figures_and_json(tmp_path, capsys):
     with open(tmp_path / "table_4_2.csv") as f:
         rows = list(csv.DictReader(f))
     assert [r["K"] for r in rows] == ["2", "3", "5"]
+    for r in rows:  # the comparison with the dissertation, from the cells themselves
+        cells = {m: float(r[m]) for m in ("GBES", "GSR", "OSA") if r[m]}
+        assert r["order"] == " < ".join(sorted(cells, key=cells.get))
+        assert r["diss_order"].split(" < ")[0] in cells
+        for m, v in cells.items():
+            assert float(r[f"{m}_lo"]) <= v <= float(r[f"{m}_hi"])
+            assert r[f"{m}_within_25"] == str(abs(v / float(r[f"diss_{m}"]) - 1) <= 0.25)
     assert all(float(r["GSR"]) > 0 and float(r["OSA"]) > 0 for r in rows)
     assert float(rows[0]["GBES"]) > 0 and rows[2]["GBES"] == ""  # GBES for K <= 3 only
     assert all(float(r["GSR_nees"]) > 0 for r in rows)
@@ -132,6 +139,8 @@ def test_command_writes_tables_figures_and_json(tmp_path, capsys):
         assert (tmp_path / f"fig_{n}.png").stat().st_size > 1000
     summary = json.loads((tmp_path / "multistep.json").read_text())
     assert summary["trials"] == 2 and "q=1e-06" in summary["tables"]
+    assert summary["P0_diag"] == [4.0, 4.0, 100.0, 100.0] and summary["bootstrap"] == 2000
+    assert summary["comparison"]["cells"] == 8 and summary["comparison"]["rows"] == 3
     assert summary["sensor_center"] == [-16.0, 12.0] and summary["rho_sigmas"] == 3.0
     assert set(summary["nees"]["q=1e-06 K=5 GSR inflate=True"]) >= {"mean", "in_band"}
     check = summary["figure_4_9_check"]
@@ -143,3 +152,62 @@ def test_command_writes_tables_figures_and_json(tmp_path, capsys):
     assert all(float(t["min_true_distance"]) >= 0 for t in trials)
     out = capsys.readouterr().out
     assert "table_4_2" in out and "Figure 4.9 check" in out and "NEES" in out
+
+
+def _population(rng, n, steps=5, scale=1.0):
+    """Errors of ``n`` trials: the norms of 2-D Gaussian errors whose size grows over steps."""
+    s = scale * np.linspace(0.5, 2.0, steps)
+    return np.hypot(rng.standard_normal((n, steps)), rng.standard_normal((n, steps))) * s
+
+
+def test_bootstrap_intervals_cover_the_population_value():
+    # Draws of 50 trials from a large population: the 95 % interval of each draw's RMS holds
+    # the population's RMS in about 95 % of the draws (a binomial band for 200 draws).
+    rng = np.random.default_rng(3)
+    pop = _population(rng, 200_000)
+    truth = ex.rms_error(pop)
+    hits = 0
+    for i in range(200):
+        sample = pop[rng.integers(0, len(pop), 50)]
+        lo, hi = ex.bootstrap_rms({"GSR": sample}, n_boot=400, seed=i)["ci"]["GSR"]
+        assert lo <= ex.rms_error(sample) <= hi
+        hits += lo <= truth <= hi
+    assert 176 <= hits <= 198  # 95 % of 200 is 190; the band is about +-3 sigma
+
+
+def test_bootstrap_differences_are_paired_over_the_shared_trials():
+    rng = np.random.default_rng(4)
+    a = _population(rng, 50)
+    b = 1.03 * a  # 3 % worse on every trial: the cells' intervals overlap, the pair is decided
+    out = ex.bootstrap_rms({"GSR": a, "OSA": b, "GBES": a.copy()}, n_boot=500)
+    (_, ahi), (blo, bhi) = out["ci"]["GSR"], out["ci"]["OSA"]
+    assert blo < ahi  # unpaired, the two would look the same
+    lo, hi = out["diff"][("GSR", "OSA")]
+    assert hi < 0 and out["resolved"][("GSR", "OSA")]
+    assert lo == pytest.approx(-0.03 * bhi / 1.03, rel=0.2)
+    assert out["diff"][("GSR", "GBES")] == (0.0, 0.0) and not out["resolved"][("GSR", "GBES")]
+    # an independent, equally good strategy: the interval of the difference holds 0
+    c = _population(np.random.default_rng(5), 50)
+    out = ex.bootstrap_rms({"GSR": a, "OSA": c}, n_boot=500)
+    lo, hi = out["diff"][("GSR", "OSA")]
+    assert lo < 0 < hi and not out["resolved"][("GSR", "OSA")]
+
+
+@pytest.mark.parametrize(
+    "errors, kwargs, match",
+    [
+        ({}, {}, "at least one"),
+        ({"GSR": np.ones((3, 2)), "OSA": np.ones((4, 2))}, {}, "trials"),
+        ({"GSR": np.ones(3)}, {}, "n_trials, m_steps"),
+        ({"GSR": np.ones((3, 2))}, {"n_boot": 10}, "n_boot"),
+        ({"GSR": np.ones((3, 2))}, {"level": 1.0}, "level"),
+    ],
+)
+def test_bootstrap_validates(errors, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ex.bootstrap_rms(errors, **kwargs)
+
+
+def test_row_order_sorts_and_skips_missing_cells():
+    assert ex.row_order({"GBES": None, "GSR": 0.5, "OSA": 0.4}) == ["OSA", "GSR"]
+    assert ex.row_order({"GBES": 1.72, "GSR": 1.71, "OSA": 1.70}) == ["OSA", "GSR", "GBES"]
