@@ -334,8 +334,7 @@ class Bus:
         pub = self._pubs.get(key)
         if pub is None:
             pub = self._open().declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK,
-                express=__import__("os").environ.get("AS_EXPRESS", "1") == "1",
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
             )
             self._pubs[key] = pub
         pub.put(payload)
