@@ -489,7 +489,7 @@ def bootstrap_rms(
     assert n is not None
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, n, size=(int(n_boot), n))
-    # per strategy: the squared errors' per-step means of every resample, (n_boot, m_steps)
+    # per strategy: the RMS error (Section 4.5.4) of every resample, (n_boot,)
     boot = {}
     for m, e in E.items():
         sq = e * e

@@ -5,10 +5,13 @@ solver) and GBES (K <= 3) for K = 2..8 at q = 1 (Table 4.1) and q = 1e-6 (Table 
 x 150 steps by default, on both cores (one process per core, deterministic per-trial seeds: the
 numbers do not depend on --workers), plus the K = 3, q = 1e-6 runs without the variance
 inflation of Eq. (4.12) (Figures 4.3-4.4). ``--methods ... GSR-multistart`` adds the 8-start
-variant. Prints and records, per method, the RMS error, the average position NEES and per-trial
-diagnostics (closest approach to the true target, final error), and the Figure 4.9 check of the
-start circle (the figure's axes against our trajectories' ranges). Writes CSV, PNG and JSON into
---out (results/multistep/).
+variant. Prints and records, per method, the RMS error with its 95 % bootstrap interval over the
+trials, the average position NEES and per-trial diagnostics (closest approach to the true
+target, final error, sensor-target distance), each row against the dissertation's (cells within
+25 %, the methods' order, whether the trials decide it: :func:`~activesense.experiments.
+multistep.bootstrap_rms`), and the Figure 4.9 check of the start circle (the figure's axes
+against our trajectories' ranges). ``--p0`` sets P(0|0), which the text does not give. Writes
+CSV, PNG and JSON into --out (results/multistep/).
 """
 
 from __future__ import annotations
