@@ -462,8 +462,8 @@ def bootstrap_rms(
     -------
     dict
         ``ci``: strategy -> (lo, hi) of its :func:`rms_error`; ``diff``: (a, b) -> (lo, hi) of
-        ``rms_error(a) - rms_error(b)`` for every ordered pair a before b in ``errors``'
-        order; ``resolved``: (a, b) -> whether that interval excludes 0 (the row's order of
+        ``rms_error(a) - rms_error(b)`` for every ordered pair of two strategies (both ways
+        round); ``resolved``: (a, b) -> whether that interval excludes 0 (the row's order of
         a and b is determined by its trials).
 
     References
@@ -490,17 +490,15 @@ def bootstrap_rms(
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, n, size=(int(n_boot), n))
     # per strategy: the RMS error (Section 4.5.4) of every resample, (n_boot,)
-    boot = {}
-    for m, e in E.items():
-        sq = e * e
-        boot[m] = np.array([np.mean(np.sqrt(sq[i].mean(axis=0))) for i in idx])
+    boot = {m: np.array([rms_error(e[i]) for i in idx]) for m, e in E.items()}
     a = 0.5 * (1.0 - level)
     ci = {m: (float(np.quantile(b, a)), float(np.quantile(b, 1.0 - a))) for m, b in boot.items()}
     diff: dict[tuple[str, str], tuple[float, float]] = {}
-    for i, x in enumerate(names):
-        for y in names[i + 1 :]:
-            d = boot[x] - boot[y]
-            diff[(x, y)] = (float(np.quantile(d, a)), float(np.quantile(d, 1.0 - a)))
+    for x in names:
+        for y in names:
+            if x != y:
+                d = boot[x] - boot[y]
+                diff[(x, y)] = (float(np.quantile(d, a)), float(np.quantile(d, 1.0 - a)))
     resolved = {k: bool(lo > 0.0 or hi < 0.0) for k, (lo, hi) in diff.items()}
     return {"ci": ci, "diff": diff, "resolved": resolved}
 

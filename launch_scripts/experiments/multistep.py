@@ -17,7 +17,6 @@ CSV, PNG and JSON into --out (results/multistep/).
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -281,30 +280,19 @@ def _row_statistics(row: dict, q: float, K: int, E: dict, n_boot: int, seed: int
     out["order"] = " < ".join(order)
     out["diss_order"] = " < ".join(dorder)
     out["order_matches"] = order == dorder if len(ours) > 1 and set(diss) == set(ours) else None
-    if n_boot and len(ours) >= 1:
+    if n_boot and ours:
         errs = {m: E[(q, K, m, m != "OSA")] for m in ours}
         b = ex.bootstrap_rms(errs, n_boot=n_boot, seed=seed + K)
         for m, (lo, hi) in b["ci"].items():
             out[f"{m}_lo"], out[f"{m}_hi"] = lo, hi
-
-        def interval(x: str, y: str) -> tuple[float, float]:  # of rms(x) - rms(y)
-            if (x, y) in b["diff"]:
-                return b["diff"][(x, y)]
-            lo, hi = b["diff"][(y, x)]
-            return -hi, -lo
-
-        def decided(pairs: list[tuple[str, str]]) -> bool:
-            return all(interval(x, y)[1] < 0.0 for x, y in pairs)
-
         pairs = list(zip(order, order[1:], strict=False))
-        out["order_decided"] = decided(pairs) if pairs else None
+        out["order_decided"] = all(b["resolved"][p] for p in pairs) if pairs else None
         # the dissertation's adjacent gaps, against what 50 trials like ours can tell apart
-        mean_ours = float(np.mean(list(ours.values())))
-        mean_diss = float(np.mean(list(diss.values()))) if diss else math.nan
         gaps = []
         for x, y in zip(dorder, dorder[1:], strict=False):
-            lo, hi = interval(x, y)
-            gaps.append(((diss[y] - diss[x]) / mean_diss, 0.5 * (hi - lo) / mean_ours))
+            lo, hi = b["diff"][(x, y)]
+            gap = (diss[y] - diss[x]) / np.mean(list(diss.values()))
+            gaps.append((float(gap), 0.5 * (hi - lo) / float(np.mean(list(ours.values())))))
         out["diss_gaps_rel"] = [g for g, _ in gaps]
         out["our_halfwidths_rel"] = [w for _, w in gaps]
         out["diss_order_resolvable"] = all(g > w for g, w in gaps) if gaps else None
