@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -249,14 +250,23 @@ def _cpu_rows(M: int, sess: dict | None, flo: dict | None, inproc_ms: float) -> 
     return rows
 
 
-#: samples of the wake-up measurement
+#: samples of the wake-up measurement (per pause)
 WAKE_SAMPLES = 200
+
+#: the pauses before a timed call (s): slept, and the longest also spent spinning
+WAKE_SLEEPS = (0.0001, 0.0005, 0.002, 0.01)
+WAKE_SPIN = 0.01
 
 
 def _wake_cost() -> dict:
     """Median time (us) of one message encode and decode (a robot's state, through its codec)
-    in a hot loop and right after a 10 ms sleep: what the same code costs a process that has
-    just been woken, as every process of a session is at each message."""
+    in a hot loop, right after sleeps of WAKE_SLEEPS, and right after WAKE_SPIN s of spinning
+    on a clock (this thread never leaves the core, which never idles, and touches almost
+    nothing meanwhile): what the same code costs a process that has just been woken, as every
+    process of a session is at each message. How the cost grows with the pause, and how much
+    of it stays when the core never idles, says whether it is this session's own processes
+    (they do not run during the spin), the virtual CPU's halt (it does not halt while
+    spinning) or the host's other work on the same physical core that evicts the caches."""
     import numpy as np
 
     from activesense.roles import robot
@@ -272,18 +282,37 @@ def _wake_cost() -> dict:
     def work():
         codec.decode(codec.encode(msg, 1))
 
-    def timed(pause: float) -> float:
+    def spin(pause: float) -> None:
+        until = time.perf_counter() + pause
+        while time.perf_counter() < until:
+            pass
+
+    def timed(pause: float, spinning: bool = False) -> float:
         ts = []
         for _ in range(WAKE_SAMPLES):
             if pause:
-                time.sleep(pause)
+                spin(pause) if spinning else time.sleep(pause)
             t0 = time.perf_counter()
             work()
             ts.append(time.perf_counter() - t0)
         return float(np.median(ts)) * 1e6
 
-    hot, woken = timed(0.0), timed(0.01)
-    return {"hot_us": hot, "after_sleep_us": woken, "ratio": woken / hot}
+    # on one core throughout: a wake-up on the other core (cold caches) is not what is asked
+    cpus = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(cpus)})
+    try:
+        hot = timed(0.0)
+        slept = [timed(pause) for pause in WAKE_SLEEPS]
+        spun = timed(WAKE_SPIN, spinning=True)
+    finally:
+        os.sched_setaffinity(0, cpus)
+    curve = [
+        {"pause_ms": pause * 1e3, "mode": "sleep", "us": us, "ratio": us / hot}
+        for pause, us in zip(WAKE_SLEEPS, slept, strict=True)
+    ]
+    curve.append({"pause_ms": WAKE_SPIN * 1e3, "mode": "spin", "us": spun, "ratio": spun / hot})
+    woken = slept[WAKE_SLEEPS.index(0.01)]
+    return {"hot_us": hot, "after_sleep_us": woken, "ratio": woken / hot, "curve": curve}
 
 
 def _floor(session_dir: Path, robots: int, steps: int, rate=None):
@@ -463,6 +492,18 @@ def main(args: argparse.Namespace) -> int:
         f"\none message encoded and decoded (a robot state): {w['hot_us']:.1f} us in a hot "
         f"loop, {w['after_sleep_us']:.1f} us right after a 10 ms sleep (x{w['ratio']:.1f})"
     )
+    sleeps = [c for c in w.get("curve", []) if c["mode"] == "sleep"]
+    spins = [c for c in w.get("curve", []) if c["mode"] == "spin"]
+    if sleeps and spins:
+        print(
+            "  right after a sleep of "
+            + " / ".join(f"{c['pause_ms']:g}" for c in sleeps)
+            + " ms: "
+            + " / ".join(f"{c['us']:.1f}" for c in sleeps)
+            + f" us; after {spins[0]['pause_ms']:g} ms of spinning (the core never idle, "
+            f"no process of the session on it): {spins[0]['us']:.1f} us "
+            f"(x{spins[0]['ratio']:.1f}; one core throughout)"
+        )
     rt = results["realtime"]
     if rt:
         print(

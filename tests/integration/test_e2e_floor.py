@@ -97,3 +97,12 @@ def test_bench_runtime_prints_the_cpu_table_of_session_and_floor(tmp_path):
     assert abs(row["goals"]["cpu"] - want) < 1e-9
     left = row["cpu_left"]
     assert abs(left["excess_ms"] + left["budget_ms"] - row["cpu_session"]["total_ms"]) < 1e-9
+    # the cost of a woken call: hot, after each pause slept, after the spin; printed and kept
+    wake = res["wake"]
+    curve = wake["curve"]
+    assert [c["mode"] for c in curve] == ["sleep"] * 4 + ["spin"]
+    assert [c["pause_ms"] for c in curve] == [0.1, 0.5, 2.0, 10.0, 10.0]
+    for c in curve:
+        assert c["us"] > 0 and abs(c["ratio"] - c["us"] / wake["hot_us"]) < 1e-9
+    assert wake["after_sleep_us"] == curve[3]["us"]
+    assert "ms of spinning" in r.stdout
