@@ -18,6 +18,15 @@ decode, encode, publish, the mailbox's take-in, the role's numerics), its CPU pe
 call, measured where it runs (in the woken process, caches cold). No py-spy needed.
 
     activesense bench profile --timers [--robots 10] [--steps 300]
+
+``--perf`` samples the whole machine instead, with Linux ``perf record -a`` (the CPU clock:
+this VM has no hardware counters) for ``--seconds`` at ``--rate`` Hz, while the same session
+runs, and splits every process kind's CPU (all its processes: every robot, the launcher with
+its router) by where the samples fall: the kernel, the Python interpreter, Zenoh's library,
+numpy, LAPACK, msgspec, numba's compiled code, libc and the rest; for the Python thread and
+for the others. ``perf`` is not a dependency either: ``apt install linux-perf``.
+
+    activesense bench profile --perf [--robots 10] [--seconds 8] [--rate 250]
 """
 
 from __future__ import annotations
@@ -56,6 +65,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="time functions inside every process of a whole session instead of sampling",
     )
     parser.add_argument("--steps", type=int, default=300, help="steps of the --timers session")
+    parser.add_argument(
+        "--perf",
+        action="store_true",
+        help="sample the whole machine with Linux perf, by process kind and library",
+    )
 
 
 def run_timers(args: argparse.Namespace) -> int:
@@ -73,7 +87,7 @@ def run_timers(args: argparse.Namespace) -> int:
     env = dict(os.environ, **{timers.ENV: str(folder)})
     cmd = [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", "default",
            "--robots", str(args.robots), "--steps", str(args.steps), "--out",
-           str(out / "session"), "--quiet"]  # fmt: skip
+           str(out / "session"), "--overwrite", "--quiet"]  # fmt: skip
     done = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     if done.returncode != 0:
         print(f"bench profile: the session failed: {done.stderr.decode()[-500:]}", file=sys.stderr)
@@ -100,6 +114,11 @@ def run_timers(args: argparse.Namespace) -> int:
 
 def _pids(session: str) -> dict[str, int]:
     """One pid per kind among the processes of ``session`` (robot: the lowest id)."""
+    return {k: min(v)[1] for k, v in _all_pids(session).items()}
+
+
+def _all_pids(session: str) -> dict[str, list[tuple[int, int]]]:
+    """Every process of ``session`` by kind, as (id, pid)."""
     found: dict[str, list[tuple[int, int]]] = {}
     for proc in Path("/proc").iterdir():
         if not proc.name.isdigit():
@@ -115,7 +134,7 @@ def _pids(session: str) -> dict[str, int]:
             if module in args:
                 ident = int(args[args.index("--id") + 1]) if "--id" in args else 0
                 found.setdefault(kind, []).append((ident, int(proc.name)))
-    return {k: min(v)[1] for k, v in found.items()}
+    return found
 
 
 def _wait_running(mcap: Path, run: subprocess.Popen, deadline: float) -> None:
@@ -157,9 +176,174 @@ def summarize_folded(path: Path, top: int) -> tuple[int, list[tuple[str, float]]
     return total, [(f, c / total) for f, c in incl.most_common(top)] if total else []
 
 
+#: where a perf sample falls, by its shared object (first match; else "other")
+LIBRARIES = (
+    ("kernel", ("[kernel.kallsyms]", "[vdso]", "[vsyscall]")),
+    ("python", ("libpython", "/bin/python")),
+    ("zenoh", ("zenoh",)),
+    ("numpy", ("/numpy/", "numpy.libs")),
+    ("lapack", ("openblas", "lapack", "/scipy/", "scipy.libs")),
+    ("msgspec", ("msgspec",)),
+    ("numba", ("numba", "[unknown]", "/perf-", "//anon")),
+    ("libc", ("libc.so", "libc-", "ld-linux", "libm.so", "libpthread", "libstdc++", "libgcc")),
+    ("compression", ("lz4", "zstd", "libz.")),
+)
+
+
+def library_of(dso: str) -> str:
+    """The :data:`LIBRARIES` class of a perf sample's shared object (a path or a [name])."""
+    for name, marks in LIBRARIES:
+        if any(mark in dso for mark in marks):
+            return name
+    return "other"
+
+
+def summarize_perf(lines, kinds_of: dict[int, str], seconds: float, rate: int) -> dict:
+    """Per process kind (``kinds_of``: pid -> kind; other pids count as ``other``, pid 0 as
+    ``idle``), from ``perf script -F pid,tid,ip,dso -G`` lines: its CPU (ms per s of the
+    sampling, from the sample count) and, for its Python thread (``main``: tid = pid) and its
+    other threads, the share of that thread's samples in each library (:func:`library_of`)."""
+    counts: dict[str, dict[str, collections.Counter]] = {}
+    total = 0
+    for line in lines:
+        parts = line.split()
+        if len(parts) < 3 or "/" not in parts[0]:
+            continue
+        pid_s, _, tid_s = parts[0].partition("/")
+        try:
+            pid, tid = int(pid_s), int(tid_s)
+        except ValueError:
+            continue
+        dso = line.rsplit("(", 1)[-1].rstrip(")\n ") if "(" in line else "[unknown]"
+        kind = "idle" if pid == 0 else kinds_of.get(pid, "other")
+        thread = "main" if tid == pid else "other"
+        counts.setdefault(kind, {"main": collections.Counter(), "other": collections.Counter()})
+        counts[kind][thread][library_of(dso)] += 1
+        total += 1
+    ms_per_sample = 1e3 / rate / seconds  # ms of CPU per s of sampling that one sample stands for
+    out: dict = {"samples": total, "kinds": {}}
+    for kind, threads in counts.items():
+        n = sum(sum(c.values()) for c in threads.values())
+        out["kinds"][kind] = {
+            "samples": n,
+            "cpu_ms_per_s": n * ms_per_sample,
+            **{
+                thread: {
+                    "cpu_ms_per_s": sum(c.values()) * ms_per_sample,
+                    "share": {lib: k / sum(c.values()) for lib, k in c.most_common()},
+                }
+                for thread, c in threads.items()
+            },
+        }
+    return out
+
+
+def _start(args: argparse.Namespace, out: Path, session: str) -> subprocess.Popen:
+    steps = 100_000  # long enough; stopped once sampled
+    return subprocess.Popen(
+        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", "default", "--robots",
+         str(args.robots), "--steps", str(steps), "--session", session, "--out",
+         str(out / "session"), "--overwrite", "--quiet"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )  # fmt: skip
+
+
+def _stderr_tail(run: subprocess.Popen) -> str:
+    """The end of an ended session's stderr (what it said before it stopped)."""
+    return "" if run.stderr is None else run.stderr.read().decode(errors="replace")[-400:]
+
+
+def _stop(run: subprocess.Popen) -> None:
+    run.send_signal(2)
+    try:
+        run.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        run.kill()
+
+
+def run_perf(args: argparse.Namespace) -> int:
+    """``--perf``: the whole machine sampled with ``perf record -a`` while a session runs."""
+    if args.robots < 1 or not args.seconds > 0 or args.rate < 1:
+        print("bench profile: --robots, --seconds and --rate must be positive", file=sys.stderr)
+        return 2
+    perf = shutil.which("perf")
+    if perf is None:
+        print("bench profile: --perf needs Linux perf (apt install linux-perf)", file=sys.stderr)
+        return 2
+    out = common.out_dir(args.out)
+    session = f"profile{int(time.time())}"
+    data = out / "perf.data"
+    run = _start(args, out, session)
+    try:
+        deadline = time.monotonic() + 180
+        found: dict[str, list[tuple[int, int]]] = {}
+        while time.monotonic() < deadline and run.poll() is None:
+            found = _all_pids(session)
+            if len(found) == len(KINDS) and len(found["robot"]) == args.robots:
+                break
+            time.sleep(0.5)
+        else:
+            why = "" if run.poll() is None else f"; the session ended: {_stderr_tail(run)}"
+            print(f"bench profile: processes not found ({sorted(found)}){why}", file=sys.stderr)
+            return 1
+        _wait_running(out / "session" / "session.mcap", run, deadline)
+        rec = subprocess.run(
+            [perf, "record", "-F", str(args.rate), "-a", "-q", "-o", str(data), "--", "sleep",
+             str(args.seconds)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        )  # fmt: skip
+    finally:
+        _stop(run)
+    if rec.returncode != 0 or not data.exists():
+        print(f"bench profile: perf record failed: {rec.stderr.decode(errors='replace')[-400:]}",
+              file=sys.stderr)  # fmt: skip
+        return 1
+    script = subprocess.run(
+        [perf, "script", "-i", str(data), "-F", "pid,tid,ip,dso", "-G"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    if script.returncode != 0:
+        print(f"bench profile: perf script failed: {script.stderr[-400:]}", file=sys.stderr)
+        return 1
+    kinds_of = {pid: kind for kind, procs in found.items() for _, pid in procs}
+    kinds_of[run.pid] = "launcher"  # the launcher, with the session's embedded router
+    res = summarize_perf(script.stdout.splitlines(), kinds_of, args.seconds, args.rate)
+    res.update(robots=args.robots, seconds=args.seconds, rate=args.rate)
+    if not args.quiet and not args.json:
+        libs = [name for name, _ in LIBRARIES] + ["other"]
+        print(
+            f"perf record -a at {args.rate} Hz for {args.seconds:g} s ({res['samples']} "
+            "samples, both cores): CPU by process kind (ms per s) and where it fell, % of "
+            "the thread's samples (main: the Python thread; other: Zenoh's and the rest)"
+        )
+        rows = []
+        order = [*KINDS, "launcher", "other", "idle"]
+        for kind in sorted(res["kinds"], key=lambda k: order.index(k) if k in order else 99):
+            r = res["kinds"][kind]
+            for thread in ("main", "other"):
+                if thread not in r or not r[thread]["cpu_ms_per_s"]:
+                    continue
+                share = r[thread]["share"]
+                rows.append([kind, thread, r[thread]["cpu_ms_per_s"],
+                             *[100 * share.get(lib, 0.0) for lib in libs]])  # fmt: skip
+        common.print_table(["kind", "thread", "ms/s", *libs], rows)
+    common.write_json(out / "perf.json", res)
+    if args.json:
+        print(common.dumps_json(res))
+    else:
+        print(f"\nwrote {out / 'perf.json'} (samples: {data})")
+    return 0
+
+
 def main(args: argparse.Namespace) -> int:
+    if getattr(args, "timers", False) and getattr(args, "perf", False):
+        print("bench profile: --timers and --perf are two different runs; give one",
+              file=sys.stderr)  # fmt: skip
+        return 2
     if getattr(args, "timers", False):
         return run_timers(args)
+    if getattr(args, "perf", False):
+        return run_perf(args)
     if args.robots < 1 or not args.seconds > 0 or args.rate < 1:
         print("bench profile: --robots, --seconds and --rate must be positive", file=sys.stderr)
         return 2
@@ -169,13 +353,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     out = common.out_dir(args.out)
     session = f"profile{int(time.time())}"
-    steps = 100_000  # long enough; stopped once sampled
-    run = subprocess.Popen(
-        [sys.executable, "-P", "-m", "activesense.launch_scripts.cli", "run", "default", "--robots",
-         str(args.robots), "--steps", str(steps), "--session", session, "--out",
-         str(out / "session"), "--quiet"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-    )  # fmt: skip
+    run = _start(args, out, session)
     try:
         deadline = time.monotonic() + 180
         pids: dict[str, int] = {}
@@ -183,7 +361,8 @@ def main(args: argparse.Namespace) -> int:
             time.sleep(0.5)
             pids = _pids(session)
         if len(pids) < len(KINDS):
-            print(f"bench profile: processes not found ({sorted(pids)})", file=sys.stderr)
+            why = "" if run.poll() is None else f"; the session ended: {_stderr_tail(run)}"
+            print(f"bench profile: processes not found ({sorted(pids)}){why}", file=sys.stderr)
             return 1
         _wait_running(out / "session" / "session.mcap", run, deadline)
         cpu0 = {k: _main_cpu_ns(p) for k, p in pids.items()}
@@ -217,11 +396,7 @@ def main(args: argparse.Namespace) -> int:
                       file=sys.stderr)  # fmt: skip
         cpu1 = {k: _main_cpu_ns(p) for k, p in pids.items()}
     finally:
-        run.send_signal(2)
-        try:
-            run.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            run.kill()
+        _stop(run)
     res = {}
     for kind in KINDS:
         path = out / f"{kind}.folded"

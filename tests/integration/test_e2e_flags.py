@@ -120,6 +120,7 @@ CASES = [
     ("bench-runtime-rate", "bench runtime --realtime-rate nan", "--realtime-rate"),
     ("bench-runtime-scenario", "bench runtime --scenario {missing}.toml", "--scenario"),
     ("bench-profile-seconds", "bench profile --seconds 0", "--seconds"),
+    ("bench-profile-perf-timers", "bench profile --perf --timers", "--timers and --perf"),
     ("bench-soak-steps", "bench soak --steps 5", "--steps"),
     # report
     ("report-missing", "report {missing}.mcap", "no file there"),
