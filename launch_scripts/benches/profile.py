@@ -112,11 +112,6 @@ def run_timers(args: argparse.Namespace) -> int:
     return 0
 
 
-def _pids(session: str) -> dict[str, int]:
-    """One pid per kind among the processes of ``session`` (robot: the lowest id)."""
-    return {k: min(v)[1] for k, v in _all_pids(session).items()}
-
-
 def _all_pids(session: str) -> dict[str, list[tuple[int, int]]]:
     """Every process of ``session`` by kind, as (id, pid)."""
     found: dict[str, list[tuple[int, int]]] = {}
@@ -261,32 +256,57 @@ def _stop(run: subprocess.Popen) -> None:
         run.kill()
 
 
-def run_perf(args: argparse.Namespace) -> int:
-    """``--perf``: the whole machine sampled with ``perf record -a`` while a session runs."""
+def _tool(args: argparse.Namespace, name: str, hint: str) -> str | None:
+    """The sampler ``name``'s path, once the flags are checked (None: said why; exit 2)."""
     if args.robots < 1 or not args.seconds > 0 or args.rate < 1:
         print("bench profile: --robots, --seconds and --rate must be positive", file=sys.stderr)
-        return 2
-    perf = shutil.which("perf")
-    if perf is None:
-        print("bench profile: --perf needs Linux perf (apt install linux-perf)", file=sys.stderr)
-        return 2
-    out = common.out_dir(args.out)
+        return None
+    path = shutil.which(name)
+    if path is None:
+        print(f"bench profile: needs {hint}", file=sys.stderr)
+    return path
+
+
+def _processes(run: subprocess.Popen, session: str, robots: int, deadline: float):
+    """Every process of the session by kind, once all are up (None: said why)."""
+    found: dict[str, list[tuple[int, int]]] = {}
+    while time.monotonic() < deadline and run.poll() is None:
+        found = _all_pids(session)
+        if len(found) == len(KINDS) and len(found["robot"]) == robots:
+            return found
+        time.sleep(0.5)
+    why = "" if run.poll() is None else f"; the session ended: {_stderr_tail(run)}"
+    print(f"bench profile: processes not found ({sorted(found)}){why}", file=sys.stderr)
+    return None
+
+
+def _running(args: argparse.Namespace, out: Path):
+    """(the session's launcher, its processes by kind or None when they were not all found)
+    once its steps run; the caller stops it (:func:`_stop`)."""
     session = f"profile{int(time.time())}"
-    data = out / "perf.data"
     run = _start(args, out, session)
     try:
         deadline = time.monotonic() + 180
-        found: dict[str, list[tuple[int, int]]] = {}
-        while time.monotonic() < deadline and run.poll() is None:
-            found = _all_pids(session)
-            if len(found) == len(KINDS) and len(found["robot"]) == args.robots:
-                break
-            time.sleep(0.5)
-        else:
-            why = "" if run.poll() is None else f"; the session ended: {_stderr_tail(run)}"
-            print(f"bench profile: processes not found ({sorted(found)}){why}", file=sys.stderr)
+        found = _processes(run, session, args.robots, deadline)
+        if found is not None:
+            _wait_running(out / "session" / "session.mcap", run, deadline)
+    except BaseException:
+        _stop(run)
+        raise
+    return run, found
+
+
+def run_perf(args: argparse.Namespace) -> int:
+    """``--perf``: the whole machine sampled with ``perf record -a`` while a session runs."""
+    perf = _tool(args, "perf", "Linux perf for --perf (apt install linux-perf)")
+    if perf is None:
+        return 2
+    out = common.out_dir(args.out)
+    data = out / "perf.data"
+    run, found = _running(args, out)
+    try:
+        if found is None:
             return 1
-        _wait_running(out / "session" / "session.mcap", run, deadline)
         rec = subprocess.run(
             [perf, "record", "-F", str(args.rate), "-a", "-q", "-o", str(data), "--", "sleep",
              str(args.seconds)],
@@ -344,27 +364,15 @@ def main(args: argparse.Namespace) -> int:
         return run_timers(args)
     if getattr(args, "perf", False):
         return run_perf(args)
-    if args.robots < 1 or not args.seconds > 0 or args.rate < 1:
-        print("bench profile: --robots, --seconds and --rate must be positive", file=sys.stderr)
-        return 2
-    spy = shutil.which("py-spy")
+    spy = _tool(args, "py-spy", "py-spy (pip install py-spy)")
     if spy is None:
-        print("bench profile: needs py-spy (pip install py-spy)", file=sys.stderr)
         return 2
     out = common.out_dir(args.out)
-    session = f"profile{int(time.time())}"
-    run = _start(args, out, session)
+    run, found = _running(args, out)
     try:
-        deadline = time.monotonic() + 180
-        pids: dict[str, int] = {}
-        while len(pids) < len(KINDS) and time.monotonic() < deadline and run.poll() is None:
-            time.sleep(0.5)
-            pids = _pids(session)
-        if len(pids) < len(KINDS):
-            why = "" if run.poll() is None else f"; the session ended: {_stderr_tail(run)}"
-            print(f"bench profile: processes not found ({sorted(pids)}){why}", file=sys.stderr)
+        if found is None:
             return 1
-        _wait_running(out / "session" / "session.mcap", run, deadline)
+        pids = {k: min(v)[1] for k, v in found.items()}  # one of each kind (robot: lowest id)
         cpu0 = {k: _main_cpu_ns(p) for k, p in pids.items()}
         spies = {
             k: subprocess.Popen(
