@@ -218,18 +218,15 @@ def summarize_perf(lines, kinds_of: dict[int, str], seconds: float, rate: int) -
     ms_per_sample = 1e3 / rate / seconds  # ms of CPU per s of sampling that one sample stands for
     out: dict = {"samples": total, "kinds": {}}
     for kind, threads in counts.items():
+        entry: dict = {}
+        for thread, c in threads.items():
+            n = sum(c.values())
+            entry[thread] = {
+                "cpu_ms_per_s": n * ms_per_sample,
+                "share": {lib: k / n for lib, k in c.most_common()},
+            }
         n = sum(sum(c.values()) for c in threads.values())
-        out["kinds"][kind] = {
-            "samples": n,
-            "cpu_ms_per_s": n * ms_per_sample,
-            **{
-                thread: {
-                    "cpu_ms_per_s": sum(c.values()) * ms_per_sample,
-                    "share": {lib: k / sum(c.values()) for lib, k in c.most_common()},
-                }
-                for thread, c in threads.items()
-            },
-        }
+        out["kinds"][kind] = {"samples": n, "cpu_ms_per_s": n * ms_per_sample, **entry}
     return out
 
 
@@ -341,7 +338,7 @@ def run_perf(args: argparse.Namespace) -> int:
         for kind in sorted(res["kinds"], key=lambda k: order.index(k) if k in order else 99):
             r = res["kinds"][kind]
             for thread in ("main", "other"):
-                if thread not in r or not r[thread]["cpu_ms_per_s"]:
+                if not r[thread]["cpu_ms_per_s"]:  # (both threads are always there)
                     continue
                 share = r[thread]["share"]
                 rows.append([kind, thread, r[thread]["cpu_ms_per_s"],

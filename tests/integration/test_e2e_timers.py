@@ -73,7 +73,7 @@ def test_bench_profile_perf_splits_every_process_kind_by_library(tmp_path):
     for kind in ("recorder", "fusion", "sim", "robot"):
         r = kinds[kind]
         assert r["samples"] > 0 and r["cpu_ms_per_s"] > 0
-        assert "main" in r, kind  # the Python thread ran
+        assert r["main"]["cpu_ms_per_s"] > 0, kind  # the Python thread ran
         for t in ("main", "other"):  # a thread's shares add up to all of its samples
             if r[t]["cpu_ms_per_s"]:
                 assert abs(sum(r[t]["share"].values()) - 1.0) < 1e-9, (kind, t)
