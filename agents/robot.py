@@ -8,7 +8,7 @@ localization only), ``formation`` (leader or follower), ``replay`` (holds).
 Faults: every wait has the step's deadline and is cut short when a process it waits on leaves
 (Zenoh liveliness): the robot then holds its position for the step. A robot that fell behind
 (its link was down) jumps to the newest step it hears of; a restarted robot (the launcher sets
-``ACTIVESENSE_RESTARTS``) starts from the fusion center's latest posterior of it; when the
+``ACTIVESENSE_RESTARTS``) starts from the fusion center's latest pose posterior of it; when the
 fusion center comes back (a new instance), the robot sends it the current step's report again.
 
     python -m activesense.agents.robot --scenario S.json --session ID --id I \
@@ -108,6 +108,15 @@ class Robot:
             self._check(needed)
             self.behind()
 
+    def reset(self, filt: OwnFilter, poses: m.RobotPoses) -> OwnFilter:
+        """The own filter from the fusion center's posterior of this robot (unchanged, and
+        logged, when ``poses`` has none of it)."""
+        own = pr.own_pose(poses, self.i)
+        if own is None:
+            self.ctx.log.error("step %d: the fusion center sent no pose of this robot", self.k)
+            return filt
+        return robot.reset_own(filt, *own)
+
     # -- the ring ---------------------------------------------------------------------------
 
     def ring(self, out: FusionOutput) -> np.ndarray | None:
@@ -152,7 +161,7 @@ def main(config: ProcessConfig) -> None:
         mail = rb.mail
         mail.attach(ctx.bus, pr.k_odometry(sid, i))
         mail.attach(ctx.bus, pr.k_measurements(sid, i))
-        mail.attach(ctx.bus, pr.k_posterior(sid))
+        mail.attach(ctx.bus, pr.k_poses(sid))  # its own block: not the joint posterior
         if scn.target.enabled:
             mail.attach(ctx.bus, pr.k_target(sid))
         members = RingParams.from_scenario(scn).members
@@ -195,18 +204,18 @@ def main(config: ProcessConfig) -> None:
                 bel = ring_s = out_bel = None
                 if scn.target.enabled:
                     # The belief comes first and carries all the ring needs: the ring runs
-                    # while the joint posterior is still on its way.
+                    # while the pose posteriors are still on their way.
                     bel = rb.one(m.TargetBelief, rb.fusion)
                     out_bel = pr.output_of(None, bel)
                     if strategy.uses_ring and bel.order.size:
                         ring_s = rb.ring(out_bel)
                 if ring_s is not None and out_bel is not None:
-                    # the command needs the belief only: it goes before the posterior is read
+                    # the command needs the belief only: it goes before the poses are read
                     belief = Belief(i, k, filt.pose, out_bel, ring_s, local)
                 else:  # from the fused estimate (a tracker out of the ring: hold)
-                    post = rb.one(m.Posterior, rb.fusion)
-                    fused = robot.reset(filt, post.x, post.P, i)
-                    belief = Belief(i, k, fused.pose, pr.output_of(post, bel), None, local)
+                    post = rb.one(m.RobotPoses, rb.fusion)
+                    fused = rb.reset(filt, post)
+                    belief = Belief(i, k, fused.pose, pr.output_of(None, bel), None, local)
                 cmd = strategy.next_position(belief)
             except pr.Timeout as exc:
                 ctx.timeouts += 1
@@ -215,11 +224,11 @@ def main(config: ProcessConfig) -> None:
             ctx.send(pr.k_command(sid, i), pr.command_msg(cmd), k)
             if post is None:
                 try:
-                    post = rb.one(m.Posterior, rb.fusion, ahead=1)
+                    post = rb.one(m.RobotPoses, rb.fusion, ahead=1)
                 except pr.Timeout as exc:  # no posterior: Phi keeps accumulating
                     ctx.log.error("step %d: %s; own filter not reset", k, exc)
             if post is not None:
-                filt = robot.reset(filt, post.x, post.P, i)
+                filt = rb.reset(filt, post)
             rb.k = k + 1
             mail.advance(rb.k)
         stats = ctx.codec.stats(timeouts=ctx.timeouts)
@@ -246,8 +255,8 @@ def catch_up(rb: Robot, exc: Exception) -> bool:
 
 
 def rejoin(rb: Robot, filt: OwnFilter) -> OwnFilter:
-    """A restarted robot: its filter from the fusion center's next posterior; it takes part
-    from the step after."""
+    """A restarted robot: its filter from the fusion center's next pose posterior of it; it
+    takes part from the step after."""
     deadline = time.monotonic() + rb.scn.startup_timeout + rb.scn.step_timeout
     rb.alive.wait_for([pr.SIM], rb.scn.step_timeout)
     while time.monotonic() < deadline:
@@ -256,13 +265,13 @@ def rejoin(rb: Robot, filt: OwnFilter) -> OwnFilter:
             rb.ctx.log.warning("restarted after the end of the session: nothing to rejoin")
             rb.k = rb.scn.steps
             return filt
-        env = rb.mail.newest(m.Posterior)
+        env = rb.mail.newest(m.RobotPoses)
         if env is not None:
             step = env.step
             rb.k = step + 1
             rb.mail.advance(rb.k)
             rb.ctx.log.warning("rejoined from the posterior of step %d", step)
-            return robot.reset(filt, env.msg.x, env.msg.P, rb.i)
+            return rb.reset(filt, env.msg)
         time.sleep(POLL)
     raise RuntimeError("restarted, but no posterior of the fusion center came in time")
 

@@ -5,7 +5,8 @@ Per step k it waits for the propagated state and the measurements of every robot
 is waited for from the next step), calls :func:`activesense.roles.fusion.step`,
 restricts the ring to the robots it heard from, publishes the target belief (posterior at k,
 prior for k+1, ring order and c_i; the ring starts on it), writes its checkpoint, publishes
-the joint posterior, then follows the ring to its end to count the sweeps.
+every robot's own pose posterior (what the robots take) and the joint posterior (for the
+log), then follows the ring to its end to count the sweeps.
 
 The checkpoint (DIR/checkpoint/fusion.ckpt, two slots written in place, one each step;
 :mod:`activesense.runtime.checkpoint`) holds the belief and
@@ -185,6 +186,7 @@ def main(config: ProcessConfig) -> None:
         if restarted and k > 0:  # for robots still waiting on the checkpointed step
             if scn.target.enabled:
                 ctx.send(pr.k_target(sid), pr.belief_msg(scn, out), k - 1)
+            ctx.send(pr.k_poses(sid), pr.poses_msg(out), k - 1)
             ctx.send(pr.k_posterior(sid), pr.posterior_msg(out), k - 1)
         missing = fu.alive.wait_for([("robot", i) for i in scn.robot_ids], scn.startup_timeout)
         if missing and not restarted:
@@ -218,7 +220,8 @@ def main(config: ProcessConfig) -> None:
                 ctx.send(pr.k_target(sid), pr.belief_msg(scn, out), k)
             if saver is not None:
                 saver.write(k, checkpoint_doc(k, fs, out))
-            ctx.send(pr.k_posterior(sid), pr.posterior_msg(out), k)
+            ctx.send(pr.k_poses(sid), pr.poses_msg(out), k)  # the robots': their own blocks
+            ctx.send(pr.k_posterior(sid), pr.posterior_msg(out), k)  # the joint one, the log's
             if out.order.size:
                 try:
                     sweeps.append(fu.ring_end(k, out, deadline))

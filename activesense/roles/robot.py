@@ -70,7 +70,11 @@ _EYE3.flags.writeable = False
 
 
 def reset(filt: OwnFilter, post_x: np.ndarray, post_P: np.ndarray, j: int) -> OwnFilter:
-    """Take the fusion center's posterior of this robot (state index j); restart Phi."""
-    return OwnFilter(
-        post_x[j].copy(), post_P[3 * j : 3 * j + 3, 3 * j : 3 * j + 3].copy(), _EYE3.copy()
-    )
+    """Take the fusion center's joint posterior of this robot (state index j); restart Phi."""
+    return reset_own(filt, post_x[j], post_P[3 * j : 3 * j + 3, 3 * j : 3 * j + 3])
+
+
+def reset_own(filt: OwnFilter, x: np.ndarray, P: np.ndarray) -> OwnFilter:
+    """Take the fusion center's posterior of this robot: its pose ``x`` (3,) and its marginal
+    covariance ``P`` (3, 3), the joint posterior's block of it; restart Phi."""
+    return OwnFilter(np.array(x, dtype=float), np.array(P, dtype=float), _EYE3.copy())

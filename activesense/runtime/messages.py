@@ -223,6 +223,22 @@ class Posterior:
     rejected: int = integer(doc="relative measurements rejected by the gate")
 
 
+@message("robot_poses")
+class RobotPoses:
+    """Every robot's pose posterior at k: its mean and its own 3x3 block of the joint
+    covariance (fusion -> robots).
+
+    A robot resets its own filter from its block only, so this is what the robots take; the
+    joint posterior (:class:`Posterior`, n^2 blocks) goes to the log. Per robot it is O(n)
+    bytes and checks instead of O(n^2): the joint one to every robot was O(n^3) a step.
+    """
+
+    TYPE: ClassVar[str]  # "robot_poses", set by @message
+    ids: np.ndarray = arr("n", dtype="i8", doc="robot ids, in state order")
+    x: np.ndarray = arr("n", 3, doc="posterior poses")
+    P: np.ndarray = arr("n", 3, 3, doc="each robot's marginal covariance (its block of P)")
+
+
 @message("target_belief")
 class TargetBelief:
     """Target posterior at k, prior for k+1 and the Gauss-Seidel ring set-up (fusion -> robots).
@@ -344,6 +360,7 @@ SENDER_ROLES: dict[str, tuple[str, ...]] = {
     "robot_state": ("robot",),
     "robot_measurements": ("robot",),
     "posterior": ("fusion",),
+    "robot_poses": ("fusion",),
     "target_belief": ("fusion",),
     "proposal": ("robot",),
     "command": ("robot",),
@@ -1134,6 +1151,23 @@ def _check_cov(name: str, P: np.ndarray) -> None:
         raise MessageError("covariance", f"field {name!r}: not positive definite")
 
 
+def _check_covs(name: str, Ps: np.ndarray) -> None:
+    """A stack of covariances (n, d, d), each checked as by :func:`_check_cov`: when every one
+    is exactly symmetric and their Cholesky factorizations all succeed, in three numpy calls;
+    else block by block (which one, and why)."""
+    if not Ps.size:
+        return
+    if (Ps == Ps.transpose(0, 2, 1)).all():
+        try:
+            np.linalg.cholesky(Ps)
+        except np.linalg.LinAlgError:
+            pass
+        else:
+            return
+    for j in range(len(Ps)):
+        _check_cov(f"{name}[{j}]", Ps[j])
+
+
 def _check_ids(
     name: str, ids: list[float], robots: frozenset[int] | None, unique: bool = True
 ) -> None:
@@ -1198,6 +1232,11 @@ def _check_posterior(msg: Posterior, pol: Policy) -> None:
     _nonneg("rejected", msg.rejected)
 
 
+def _check_poses(msg: RobotPoses, pol: Policy) -> None:
+    _check_ids("ids", msg.ids.tolist(), pol.robots)
+    _check_covs("P", msg.P)
+
+
 def _check_belief(msg: TargetBelief, pol: Policy) -> None:
     t = msg.x_post.size
     if t not in (0, 4):
@@ -1248,6 +1287,7 @@ _CHECKS: dict[str, _Check] = {
     "truth": _check_truth,
     "robot_state": _check_state,
     "posterior": _check_posterior,
+    "robot_poses": _check_poses,
     "target_belief": _check_belief,
     "proposal": _check_proposal,
     "relative_pose": _check_relpose,

@@ -112,6 +112,12 @@ def k_posterior(sid: str) -> str:
     return keys.data(sid, "fusion", 0, "posterior")
 
 
+def k_poses(sid: str) -> str:
+    """Every robot's own pose posterior (:class:`~activesense.runtime.messages.RobotPoses`):
+    what the robots take from the fusion center besides the belief."""
+    return keys.data(sid, "fusion", 0, "poses")
+
+
 def k_target(sid: str) -> str:
     return keys.data(sid, "fusion", 0, "target")
 
@@ -170,6 +176,21 @@ def posterior_msg(out: _fusion.FusionOutput) -> m.Posterior:
         accepted=out.accepted,
         rejected=out.rejected,
     )
+
+
+def poses_msg(out: _fusion.FusionOutput) -> m.RobotPoses:
+    """Each robot's mean and its 3x3 block of the joint posterior ``out.P``."""
+    n = len(out.x)
+    idx = np.arange(n)
+    blocks = out.P.reshape(n, 3, n, 3)[idx, :, idx, :]  # (n, 3, 3): block (i, i) of each
+    return m.RobotPoses(ids=idx.astype(np.int64), x=out.x, P=blocks)
+
+
+def own_pose(msg: m.RobotPoses, i: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Robot ``i``'s pose and marginal covariance in ``msg`` (None: it has none of robot i)."""
+    ids = msg.ids.tolist()
+    j = i if i < len(ids) and ids[i] == i else (ids.index(i) if i in ids else -1)
+    return None if j < 0 else (msg.x[j], msg.P[j])
 
 
 def belief_msg(scn: Scenario, out: _fusion.FusionOutput) -> m.TargetBelief:

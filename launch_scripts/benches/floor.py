@@ -4,8 +4,9 @@
 sim, a fusion center, one per robot, a niced recorder that takes in everything), the same
 Zenoh configuration (peers of an embedded router on 127.0.0.1, :mod:`activesense.runtime.bus`),
 the same messages in the same order (odometry and measurements per robot, two reports each,
-the target belief and the joint posterior, one ring turn per robot per sweep addressed to the
-next, the final turn to all, one command each), with each stream's payload as large as the
+the target belief, every robot's pose posterior (to the robots) and the joint posterior (to the
+recorder), one ring turn per robot per sweep addressed to the next, the final turn to all, one
+command each), with each stream's payload as large as the
 session's own (median bytes, from its MCAP) and each step as many sweeps as the session's ring
 made at that step, but no numerics, no validation and no logging: a process only waits for its
 messages and publishes bytes. Its per-step latency, measured like the session's (sim step start
@@ -38,7 +39,7 @@ from activesense.runtime import bus as busmod
 #: the streams of the protocol (see :func:`stream_of`)
 STREAMS = (
     "truth", "odometry", "hw_measurements", "state", "robot_measurements", "belief",
-    "posterior", "turn", "final", "command",
+    "poses", "posterior", "turn", "final", "command",
 )  # fmt: skip
 #: steps at the start left out of the statistics (links and caches warming up)
 WARMUP_STEPS = 5
@@ -175,6 +176,7 @@ def _fusion(spec: dict, ctx) -> None:
         for _ in range(2 * M):
             node.wait(k, lambda key: key.endswith("/state") or key.endswith("/measurements"))
         node.put("fusion/0/target", k, sz["belief"])
+        node.put("fusion/0/poses", k, sz["poses"])
         node.put("fusion/0/posterior", k, sz["posterior"])
         if spec["sweeps"][k]:
             node.wait(k, lambda key: key.endswith("/proposal"))
@@ -183,7 +185,7 @@ def _fusion(spec: dict, ctx) -> None:
 
 def _robot(spec: dict, i: int, ctx) -> None:
     M, sz = spec["robots"], spec["sizes"]
-    keys = [f"hw/{i}/odometry", f"hw/{i}/measurements", "fusion/0/target", "fusion/0/posterior"]
+    keys = [f"hw/{i}/odometry", f"hw/{i}/measurements", "fusion/0/target", "fusion/0/poses"]
     keys += [f"robot/*/turn-{i}", "robot/*/proposal"]
     node = _Node(spec, f"robot-{i}", keys, ctx)
     node.wait_up(M + 3)
@@ -206,7 +208,7 @@ def _robot(spec: dict, i: int, ctx) -> None:
         if sweeps and i != M - 1:  # the final turn (the ring's end), unless it was this robot's
             node.wait(k, lambda key: key.endswith("/proposal"))
         node.put(f"robot/{i}/command", k, sz["command"])
-        node.wait(k, lambda key: key.endswith("fusion/0/posterior"))
+        node.wait(k, lambda key: key.endswith("fusion/0/poses"))
     node.close(spec, f"robot-{i}")
 
 
@@ -225,6 +227,7 @@ def stream_of(key: str) -> str | None:
         ("robot", "state"): "state",
         ("robot", "measurements"): "robot_measurements",
         ("fusion", "target"): "belief",
+        ("fusion", "poses"): "poses",
         ("fusion", "posterior"): "posterior",
         ("robot", "proposal"): "final",
         ("robot", "command"): "command",

@@ -79,7 +79,7 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
     topics = rec["channels"]
     wire = {t.split("/", 2)[2]: enc for t, enc in topics.items() if t.startswith("activesense/")}
     ids = scn.robot_ids
-    want = {"sim/0/truth", "fusion/0/posterior", "sim/0/stats", "fusion/0/stats"}
+    want = {"sim/0/truth", "fusion/0/poses", "fusion/0/posterior", "sim/0/stats", "fusion/0/stats"}
     if recorder:
         want.add("recorder/0/stats")
     for i in ids:
@@ -144,7 +144,7 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
             ):
                 n = count.get((stream, k), 0)
                 assert n == 1, f"{stream} at step {k}: {n} messages"
-    for typ in ["posterior"] + (["target_belief"] if scn.target.enabled else []):
+    for typ in ["robot_poses", "posterior"] + (["target_belief"] if scn.target.enabled else []):
         for k in range(K):
             assert len(t[typ][("fusion/0", k)]) == 1, (typ, k)
     assert len(t["truth"]) == K + 1

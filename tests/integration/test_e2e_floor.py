@@ -33,7 +33,7 @@ def _stream(topic: str) -> str | None:
     if stream == "measurements":
         return "hw_measurements" if role == "hw" else "robot_measurements"
     names = {"truth": "truth", "odometry": "odometry", "state": "state", "target": "belief"}
-    names.update(posterior="posterior", command="command")
+    names.update(poses="poses", posterior="posterior", command="command")
     return names.get(stream)
 
 
@@ -62,7 +62,7 @@ def test_the_floor_sends_the_sessions_messages_with_their_sizes(tmp_path):
     assert len(prof["sweeps"]) == STEPS
     hist = json.loads((out / "summary.json").read_text())["sweeps"]["histogram"]
     assert Counter(str(s) for s in prof["sweeps"]) == Counter(hist)
-    for stream in ("posterior", "turn", "state", "command"):
+    for stream in ("poses", "posterior", "turn", "state", "command"):
         assert prof["sizes"][stream] == int(np.median(sizes[stream]))
 
     lat = floor.run(3, STEPS, prof, tmp_path / "floor")

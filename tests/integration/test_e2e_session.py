@@ -13,6 +13,7 @@ STEPS = 12
 COMPARED = {
     "relative_pose": ("x", "P"),
     "posterior": ("x", "P"),
+    "robot_poses": ("x", "P"),
     "target_belief": ("x_post", "P_post", "x_pred", "P_pred", "cs"),
     "proposal": ("s", "ss", "objective", "prev_objective", "sweep", "turn", "done"),
     "command": ("position",),

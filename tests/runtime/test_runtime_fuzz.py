@@ -40,6 +40,7 @@ SENDER = {
     "robot_state": "robot/1",
     "robot_measurements": "robot/2",
     "posterior": "fusion/0",
+    "robot_poses": "fusion/0",
     "target_belief": "fusion/0",
     "proposal": "robot/3",
     "command": "robot/0",
@@ -51,6 +52,7 @@ SENDER = {
 COVS = {
     "robot_state": ("cov",),
     "posterior": ("P",),
+    "robot_poses": ("P",),
     "target_belief": ("P_post", "P_pred"),
     "relative_pose": ("P",),
 }
@@ -235,6 +237,12 @@ def covariance(draw, cls, msg, step, payload):
         return None
     name = draw(st.sampled_from(names))
     P = getattr(msg, name)
+    stack = P.ndim == 3  # one covariance per robot: one of them spoiled
+    if stack:
+        if not len(P):
+            return None
+        b = draw(st.integers(0, len(P) - 1))
+        whole, P = P, P[b]
     d = P.shape[0]
     if d == 0:
         return None
@@ -259,6 +267,9 @@ def covariance(draw, cls, msg, step, payload):
             return None
         Q = P.copy()
         Q[0, d - 1] += draw(st.floats(0.01, 10.0)) * (1.0 + abs(P[0, d - 1]))
+    if stack:
+        Q, whole = whole.copy(), Q
+        Q[b] = whole
     return _enc(_replace(msg, **{name: Q}), step, SENDER[cls.TYPE]), {"covariance"}, {}
 
 
@@ -310,7 +321,7 @@ def robot_ids(draw, cls, msg, step, payload):
             st.sampled_from([float(stranger), 0.5, 2.25])
         )
         bad = _replace(msg, rel=rel)
-    elif t in ("truth", "posterior", "target_belief"):
+    elif t in ("truth", "posterior", "robot_poses", "target_belief"):
         name = "order" if t == "target_belief" else "ids"
         ids = getattr(msg, name).copy()
         if not ids.size:
@@ -482,7 +493,8 @@ def test_fuzz_every_decoder_rejects_every_kind_by_its_reason():
             assert counts[(t, kind)] >= 20, (t, kind, counts[(t, kind)])
     for t in COVS:
         assert counts[(t, "covariance")] >= 20
-    for t in ("measurements", "robot_measurements", "truth", "posterior", "target_belief"):
+    for t in ("measurements", "robot_measurements", "truth", "posterior", "robot_poses",
+              "target_belief"):  # fmt: skip
         assert counts[(t, "robot ids")] >= 20
     want = set(m.REASONS) - {
         "duplicate",

@@ -54,6 +54,10 @@ def valid_example(cls, rng, n=3):
             accepted=int(rng.integers(0, 9)),
             rejected=int(rng.integers(0, 9)),
         )
+    if cls is m.RobotPoses:
+        return m.RobotPoses(
+            ids=ids, x=f((ids.size, 3)), P=np.array([_pd(rng, 3) for _ in ids]).reshape(-1, 3, 3)
+        )
     if cls is m.TargetBelief:
         order = rng.permutation(ids).astype(np.int64)
         return m.TargetBelief(
