@@ -1085,8 +1085,12 @@ def _small_pd(P: np.ndarray) -> bool:
     """True when a small ``P`` (up to SMALL_COV_MAX = 4 rows) is exactly symmetric
     and clearly positive definite (every Cholesky pivot above _PIVOT_MARGIN of its largest
     variance); False: undecided (LAPACK decides)."""
-    n = P.shape[0]
-    a = P.tolist()
+    return _small_pd_rows(P.tolist())
+
+
+def _small_pd_rows(a: list[list[float]]) -> bool:
+    """:func:`_small_pd` of a matrix given as its rows (lists of floats)."""
+    n = len(a)
     if n == 4:
         return _pd4(a)
     if n == 1:
@@ -1152,18 +1156,17 @@ def _check_cov(name: str, P: np.ndarray) -> None:
 
 
 def _check_covs(name: str, Ps: np.ndarray) -> None:
-    """A stack of covariances (n, d, d), each checked as by :func:`_check_cov`: when every one
-    is exactly symmetric and their Cholesky factorizations all succeed, in three numpy calls;
-    else block by block (which one, and why)."""
+    """A stack of covariances (n, d, d), each checked as by :func:`_check_cov` (which one, and
+    why). Small ones in closed form from one ``tolist``: the loop runs the same few lines n
+    times, where a numpy or LAPACK call per block (or ``np.linalg`` on the stack, with its
+    Python wrappers) would cost tens of microseconds right after the process is woken."""
     if not Ps.size:
         return
-    if (Ps == Ps.transpose(0, 2, 1)).all():
-        try:
-            np.linalg.cholesky(Ps)
-        except np.linalg.LinAlgError:
-            pass
-        else:
-            return
+    if Ps.shape[1] <= SMALL_COV_MAX:
+        for j, rows in enumerate(Ps.tolist()):
+            if not _small_pd_rows(rows):  # undecided: the single check decides
+                _check_cov(f"{name}[{j}]", Ps[j])
+        return
     for j in range(len(Ps)):
         _check_cov(f"{name}[{j}]", Ps[j])
 
