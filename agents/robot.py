@@ -28,6 +28,7 @@ from activesense.roles.robot import OwnFilter
 from activesense.roles.strategies import Belief, strategy_for
 from activesense.roles.warmup import warm_up
 from activesense.runtime import bus as busmod
+from activesense.runtime import keys
 from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
 from activesense.runtime.mailbox import restarts
@@ -55,12 +56,13 @@ class Robot:
         self.fusion_instances: set[str] = set()
         self.report: list[tuple[str, object]] = []  # this step's messages to the fusion center
         self.k = 0
+        self._plan: tuple | None = None  # (ring order, Robot._ring_plan of it)
 
     # -- waits ----------------------------------------------------------------------------
 
-    def _check(self, needed: set[tuple[str, str]]) -> None:
+    def _check(self, needed) -> None:
         self.alive.poll()
-        gone = needed - self.alive.up()
+        gone = set(needed) - self.alive.up()
         if gone:
             raise Left(f"{sorted('/'.join(g) for g in gone)} left the session")
         fus = self.alive.members.get(pr.FUSION, set())
@@ -77,7 +79,6 @@ class Robot:
         of a step beyond this one + ``ahead`` came: the session went on without this robot,
         e.g. while its link was down)."""
         deadline = self.ctx.deadline(self.k) if deadline is None else deadline
-        needed = set(needed)
         while True:  # who left and where the session is: looked at only while nothing comes
             now = time.monotonic()
             try:
@@ -122,23 +123,20 @@ class Robot:
     def ring(self, out: FusionOutput) -> np.ndarray | None:
         """This robot's part of the ring at this step; its final proposal s_i (None: it is not
         in the ring this step)."""
-        order = [int(j) for j in out.order]
-        i, sid, k = self.i, self.sid, self.k
-        if i not in order:
+        plan = self._ring_plan(tuple(out.order.tolist()))
+        if plan is None:
             return None
-        mm, me = len(order), order.index(i)
+        me, mm, pred_id, pred, members, needed, keys_ = plan
+        k = self.k
         if mm == 1:
             for turn in ring.run(self.ring_params, out):
-                self.ctx.send(pr.k_turn(sid, order, turn), pr.proposal_msg(turn), k)
+                self.ctx.send(keys_[1] if turn.done else keys_[0], pr.proposal_msg(turn), k)
             return turn.s
         if me == 0:
             turn = ring.step(self.ring_params, out, None)
-            self.ctx.send(pr.k_turn(sid, order, turn), pr.proposal_msg(turn), k)
+            self.ctx.send(keys_[1] if turn.done else keys_[0], pr.proposal_msg(turn), k)
             if turn.done:
                 return turn.s
-        pred = pr.sender("robot", order[me - 1])
-        members = {pr.sender("robot", j) for j in order if j != i}
-        needed = {("robot", str(j)) for j in order if j != i}
         deadline = self.ctx.deadline(k)
         while True:
             env = self.next_turn(members, needed, deadline)
@@ -146,10 +144,35 @@ class Robot:
             if p.done:
                 return p.ss[me]
             if env.sender == pred and p.turn == (me - 1) % mm:
-                turn = ring.step(self.ring_params, out, pr.turn_of(order[me - 1], p))
-                self.ctx.send(pr.k_turn(sid, order, turn), pr.proposal_msg(turn), k)
+                turn = ring.step(self.ring_params, out, pr.turn_of(pred_id, p))
+                self.ctx.send(keys_[1] if turn.done else keys_[0], pr.proposal_msg(turn), k)
                 if turn.done:
                     return turn.s
+
+    def _ring_plan(self, order: tuple[int, ...]):
+        """This robot's place in a ring ``order`` (None: not in it): its index, the ring's size,
+        its predecessor (id and name), the others (names, and (role, id) for the liveliness
+        checks) and the keys of its turns (by ``done``: addressed to its successor, or final).
+        The order is mostly the same step after step: kept for the last one."""
+        if self._plan is not None and self._plan[0] == order:
+            return self._plan[1]
+        plan = None
+        i = self.i
+        if i in order:
+            mm, me = len(order), order.index(i)
+            succ = order[(me + 1) % mm]
+            turn_key = keys.data(self.sid, "robot", i, f"turn-{succ}")
+            plan = (
+                me,
+                mm,
+                order[me - 1],
+                pr.sender("robot", order[me - 1]),
+                {pr.sender("robot", j) for j in order if j != i},
+                frozenset(("robot", str(j)) for j in order if j != i),
+                (turn_key, pr.k_proposal(self.sid, i)),
+            )
+        self._plan = (order, plan)
+        return plan
 
 
 def main(config: ProcessConfig) -> None:

@@ -242,10 +242,29 @@ class Mailbox:
                 raise Timeout(f"no {cls.TYPE} of step {step} from {sorted(senders)} in time")
 
     def wait_one(self, cls, step: int, sender_name: str, deadline: float) -> m.Envelope:
-        got = self.wait(cls, step, {sender_name}, deadline)
-        if sender_name not in got:
-            raise Timeout(f"no {cls.TYPE} of step {step} from {sender_name} by the deadline")
-        return got[sender_name]
+        """:meth:`wait` for one sender (the same rejections), raising :class:`Timeout` at the
+        deadline; written out: it is every process's most frequent wait."""
+        key = (cls.TYPE, step)
+        got = None
+        while True:
+            envs = self._kept.pop(key, None)
+            if envs:
+                self._n_kept -= len(envs)
+                for env in envs:
+                    if env.sender != sender_name:
+                        self.codec.revoke(
+                            "unexpected-sender", f"{cls.TYPE} from {env.sender!r} at step {step}"
+                        )
+                    elif got is not None:
+                        self.codec.revoke(
+                            "duplicate", f"a second {cls.TYPE} from {env.sender} at step {step}"
+                        )
+                    else:
+                        got = env
+            if got is not None:
+                return got
+            if not self._take_in(deadline) and time.monotonic() >= deadline:
+                raise Timeout(f"no {cls.TYPE} of step {step} from {sender_name} by the deadline")
 
     def newest(self, cls) -> m.Envelope | None:
         """The newest kept ``cls`` message (of the newest step), after taking in every sample

@@ -318,3 +318,33 @@ def test_wait_up_drops_who_leaves_and_gives_suspects_a_grace_only():
     assert set(got) == {"robot/0", "robot/1", "robot/3"}  # robot/3 (suspect) had sent
     assert 0.2 <= took < 1.0  # robot/2 stopped being waited for; robot/4 got the grace only
     assert codec.rejected == 0
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    senders=st.lists(st.sampled_from(["robot/0", "robot/1", "robot/2"]), min_size=0, max_size=6),
+    stamps=st.lists(st.integers(0, 2), min_size=6, max_size=6),
+    want=st.sampled_from(["robot/0", "robot/1"]),
+)
+def test_wait_one_is_wait_for_one_sender(senders, stamps, want):
+    """wait_one returns what wait({sender}) returns, and rejects the same (strangers,
+    duplicates) with the same counts, over random arrivals of one type and step."""
+    rng = np.random.default_rng(len(senders))
+    boxes = [Mailbox(m.Codec(SESSION, "fusion/0", quiet)) for _ in range(2)]
+    for j, who in enumerate(senders):
+        msg = m.Command(position=rng.standard_normal(2))
+        payload = m.encode(msg, session=SESSION, step=3, sender=who, stamp=stamps[j])
+        for box in boxes:
+            box.put(None, payload)
+    deadline = time.monotonic()  # nothing more comes: what is kept decides
+    got = boxes[0].wait(m.Command, 3, {want}, deadline).get(want)
+    try:
+        one = boxes[1].wait_one(m.Command, 3, want, deadline)
+    except Timeout:
+        one = None
+    assert (got is None) == (one is None)
+    if got is not None:
+        assert one is not None and got.stamp == one.stamp
+        np.testing.assert_array_equal(got.msg.position, one.msg.position)
+    assert boxes[0].codec.reasons == boxes[1].codec.reasons
+    assert boxes[0]._n_kept == boxes[1]._n_kept == 0
