@@ -18,17 +18,19 @@ fusion center comes back (a new instance), the robot sends it the current step's
 from __future__ import annotations
 
 import time
+from collections.abc import Set
+from typing import NamedTuple
 
 import numpy as np
 
 from activesense.roles import ring, robot
 from activesense.roles.fusion import FusionOutput
 from activesense.roles.params import RingParams, RobotParams
+from activesense.roles.ring import Turn
 from activesense.roles.robot import OwnFilter
 from activesense.roles.strategies import Belief, strategy_for
 from activesense.roles.warmup import warm_up
 from activesense.runtime import bus as busmod
-from activesense.runtime import keys
 from activesense.runtime import messages as m
 from activesense.runtime import protocol as pr
 from activesense.runtime.mailbox import restarts
@@ -56,7 +58,7 @@ class Robot:
         self.fusion_instances: set[str] = set()
         self.report: list[tuple[str, object]] = []  # this step's messages to the fusion center
         self.k = 0
-        self._plan: tuple | None = None  # (ring order, Robot._ring_plan of it)
+        self._plan: tuple[tuple[int, ...], RingPlan | None] | None = None  # order, its plan
 
     # -- waits ----------------------------------------------------------------------------
 
@@ -97,7 +99,7 @@ class Robot:
         if newest is not None and newest > self.k + ahead:
             raise Behind(f"the session is at step {newest}, this robot at {self.k}")
 
-    def next_turn(self, senders: set[str], needed, deadline: float) -> m.Envelope:
+    def next_turn(self, senders: Set[str], needed, deadline: float) -> m.Envelope:
         while True:
             try:
                 return self.mail.next(
@@ -126,53 +128,66 @@ class Robot:
         plan = self._ring_plan(tuple(out.order.tolist()))
         if plan is None:
             return None
-        me, mm, pred_id, pred, members, needed, keys_ = plan
-        k = self.k
-        if mm == 1:
+        if plan.size == 1:
             for turn in ring.run(self.ring_params, out):
-                self.ctx.send(keys_[1] if turn.done else keys_[0], pr.proposal_msg(turn), k)
+                self._send_turn(plan, turn)
             return turn.s
-        if me == 0:
+        if plan.me == 0:
             turn = ring.step(self.ring_params, out, None)
-            self.ctx.send(keys_[1] if turn.done else keys_[0], pr.proposal_msg(turn), k)
+            self._send_turn(plan, turn)
             if turn.done:
                 return turn.s
-        deadline = self.ctx.deadline(k)
+        deadline = self.ctx.deadline(self.k)
         while True:
-            env = self.next_turn(members, needed, deadline)
+            env = self.next_turn(plan.members, plan.needed, deadline)
             p = env.msg
             if p.done:
-                return p.ss[me]
-            if env.sender == pred and p.turn == (me - 1) % mm:
-                turn = ring.step(self.ring_params, out, pr.turn_of(pred_id, p))
-                self.ctx.send(keys_[1] if turn.done else keys_[0], pr.proposal_msg(turn), k)
+                return p.ss[plan.me]
+            if env.sender == plan.pred and p.turn == (plan.me - 1) % plan.size:
+                turn = ring.step(self.ring_params, out, pr.turn_of(plan.pred_id, p))
+                self._send_turn(plan, turn)
                 if turn.done:
                     return turn.s
 
-    def _ring_plan(self, order: tuple[int, ...]):
-        """This robot's place in a ring ``order`` (None: not in it): its index, the ring's size,
-        its predecessor (id and name), the others (names, and (role, id) for the liveliness
-        checks) and the keys of its turns (by ``done``: addressed to its successor, or final).
-        The order is mostly the same step after step: kept for the last one."""
+    def _send_turn(self, plan: RingPlan, turn: Turn) -> None:
+        """To the successor while the ring goes on; the final turn to all (pr.k_turn)."""
+        key = plan.final_key if turn.done else plan.turn_key
+        self.ctx.send(key, pr.proposal_msg(turn), self.k)
+
+    def _ring_plan(self, order: tuple[int, ...]) -> RingPlan | None:
+        """This robot's place in a ring ``order`` (None: not in it). The order is mostly the
+        same step after step: the plan of the last one is kept."""
         if self._plan is not None and self._plan[0] == order:
             return self._plan[1]
         plan = None
         i = self.i
         if i in order:
             mm, me = len(order), order.index(i)
-            succ = order[(me + 1) % mm]
-            turn_key = keys.data(self.sid, "robot", i, f"turn-{succ}")
-            plan = (
-                me,
-                mm,
-                order[me - 1],
-                pr.sender("robot", order[me - 1]),
-                {pr.sender("robot", j) for j in order if j != i},
-                frozenset(("robot", str(j)) for j in order if j != i),
-                (turn_key, pr.k_proposal(self.sid, i)),
+            plan = RingPlan(
+                me=me,
+                size=mm,
+                pred_id=order[me - 1],
+                pred=pr.sender("robot", order[me - 1]),
+                members=frozenset(pr.sender("robot", j) for j in order if j != i),
+                needed=frozenset(("robot", str(j)) for j in order if j != i),
+                turn_key=pr.k_turn_to(self.sid, i, order[(me + 1) % mm]),
+                final_key=pr.k_proposal(self.sid, i),
             )
         self._plan = (order, plan)
         return plan
+
+
+class RingPlan(NamedTuple):
+    """A robot's place in the ring's order, with what its turns need (:meth:`Robot.ring`)."""
+
+    me: int  #: its index in the order
+    size: int  #: robots in the ring
+    pred_id: int  #: its predecessor's id
+    pred: str  #: and name
+    members: frozenset[str]  #: the others' names
+    needed: frozenset[tuple[str, str]]  #: the others as (role, id), for liveliness
+    turn_key: str  #: its turns, addressed to its successor
+    final_key: str  #: its final turn, to all
 
 
 def main(config: ProcessConfig) -> None:

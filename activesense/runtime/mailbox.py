@@ -28,6 +28,7 @@ from __future__ import annotations
 import functools
 import os
 import time
+from collections.abc import Set
 
 from activesense.runtime import messages as m
 
@@ -173,10 +174,24 @@ class Mailbox:
                     self.codec.revoke("stale-step", f"{env.type} of step {old}: newer kept")
             self._seen.pop(old, None)
 
-    def _pop(self, cls, step: int) -> list:
-        envs = self._kept.pop((cls.TYPE, step), [])
+    def _claim(self, cls, step: int, want, got: dict[str, m.Envelope]) -> None:
+        """Take the kept ``cls`` messages of ``step`` into ``got`` (by sender): the first of
+        each sender of ``want`` not in it yet; a stranger or a second one is rejected."""
+        envs = self._kept.pop((cls.TYPE, step), None)
+        if not envs:
+            return
         self._n_kept -= len(envs)
-        return envs
+        for env in envs:
+            if env.sender not in want:
+                self.codec.revoke(
+                    "unexpected-sender", f"{cls.TYPE} from {env.sender!r} at step {step}"
+                )
+            elif env.sender in got:
+                self.codec.revoke(
+                    "duplicate", f"a second {cls.TYPE} from {env.sender} at step {step}"
+                )
+            else:
+                got[env.sender] = env
 
     def wait(self, cls, step: int, senders: set[str], deadline: float) -> dict[str, m.Envelope]:
         """One message of type ``cls`` at ``step`` from every one of ``senders``; returns what
@@ -184,18 +199,8 @@ class Mailbox:
         got: dict[str, m.Envelope] = {}
         want = set(senders)
         while True:
-            for env in self._pop(cls, step):
-                if env.sender not in want:
-                    self.codec.revoke(
-                        "unexpected-sender", f"{cls.TYPE} from {env.sender!r} at step {step}"
-                    )
-                elif env.sender in got:
-                    self.codec.revoke(
-                        "duplicate", f"a second {cls.TYPE} from {env.sender} at step {step}"
-                    )
-                else:
-                    got[env.sender] = env
-            if want <= set(got):
+            self._claim(cls, step, want, got)
+            if len(got) == len(want):  # (got holds senders of want only)
                 return got
             if not self._take_in(deadline) and time.monotonic() >= deadline:
                 return got
@@ -224,7 +229,7 @@ class Mailbox:
             if time.monotonic() >= deadline:
                 return got
 
-    def next(self, cls, step: int, senders: set[str], deadline: float) -> m.Envelope:
+    def next(self, cls, step: int, senders: Set[str], deadline: float) -> m.Envelope:
         """The next message (arrival order) of type ``cls`` at ``step`` from any of ``senders``.
 
         Raises :class:`Timeout` at the deadline."""
@@ -242,27 +247,14 @@ class Mailbox:
                 raise Timeout(f"no {cls.TYPE} of step {step} from {sorted(senders)} in time")
 
     def wait_one(self, cls, step: int, sender_name: str, deadline: float) -> m.Envelope:
-        """:meth:`wait` for one sender (the same rejections), raising :class:`Timeout` at the
-        deadline; written out: it is every process's most frequent wait."""
-        key = (cls.TYPE, step)
-        got = None
+        """:meth:`wait` for one sender, raising :class:`Timeout` at the deadline (every
+        process's most frequent wait: no set built for it)."""
+        got: dict[str, m.Envelope] = {}
+        want = (sender_name,)
         while True:
-            envs = self._kept.pop(key, None)
-            if envs:
-                self._n_kept -= len(envs)
-                for env in envs:
-                    if env.sender != sender_name:
-                        self.codec.revoke(
-                            "unexpected-sender", f"{cls.TYPE} from {env.sender!r} at step {step}"
-                        )
-                    elif got is not None:
-                        self.codec.revoke(
-                            "duplicate", f"a second {cls.TYPE} from {env.sender} at step {step}"
-                        )
-                    else:
-                        got = env
-            if got is not None:
-                return got
+            self._claim(cls, step, want, got)
+            if got:
+                return got[sender_name]
             if not self._take_in(deadline) and time.monotonic() >= deadline:
                 raise Timeout(f"no {cls.TYPE} of step {step} from {sender_name} by the deadline")
 

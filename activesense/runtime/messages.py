@@ -1162,12 +1162,10 @@ def _check_covs(name: str, Ps: np.ndarray) -> None:
     Python wrappers) would cost tens of microseconds right after the process is woken."""
     if not Ps.size:
         return
+    undecided: Iterable[int] = range(len(Ps))
     if Ps.shape[1] <= SMALL_COV_MAX:
-        for j, rows in enumerate(Ps.tolist()):
-            if not _small_pd_rows(rows):  # undecided: the single check decides
-                _check_cov(f"{name}[{j}]", Ps[j])
-        return
-    for j in range(len(Ps)):
+        undecided = [j for j, rows in enumerate(Ps.tolist()) if not _small_pd_rows(rows)]
+    for j in undecided:  # the single check decides (and names the block it rejects)
         _check_cov(f"{name}[{j}]", Ps[j])
 
 

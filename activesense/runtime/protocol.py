@@ -83,7 +83,12 @@ def k_turn(sid: str, order: Iterable[int], t: _ring.Turn) -> str:
     if t.done:
         return k_proposal(sid, t.robot)
     ring = [int(j) for j in order]
-    return keys.data(sid, "robot", t.robot, f"turn-{ring[(t.turn + 1) % len(ring)]}")
+    return k_turn_to(sid, t.robot, ring[(t.turn + 1) % len(ring)])
+
+
+def k_turn_to(sid: str, i: int, j: int) -> str:
+    """The key of robot i's ring turns addressed to robot j (its successor in the order)."""
+    return keys.data(sid, "robot", i, f"turn-{int(j)}")
 
 
 def k_turns_to(sid: str, j: int) -> str:
@@ -189,8 +194,13 @@ def poses_msg(out: _fusion.FusionOutput) -> m.RobotPoses:
 def own_pose(msg: m.RobotPoses, i: int) -> tuple[np.ndarray, np.ndarray] | None:
     """Robot ``i``'s pose and marginal covariance in ``msg`` (None: it has none of robot i)."""
     ids = msg.ids.tolist()
-    j = i if i < len(ids) and ids[i] == i else (ids.index(i) if i in ids else -1)
-    return None if j < 0 else (msg.x[j], msg.P[j])
+    if i < len(ids) and ids[i] == i:  # state order, as the fusion center sends them
+        j = i
+    elif i in ids:
+        j = ids.index(i)
+    else:
+        return None
+    return msg.x[j], msg.P[j]
 
 
 def belief_msg(scn: Scenario, out: _fusion.FusionOutput) -> m.TargetBelief:

@@ -6,10 +6,10 @@ Zenoh configuration (peers of an embedded router on 127.0.0.1, :mod:`activesense
 the same messages in the same order (odometry and measurements per robot, two reports each,
 the target belief, every robot's pose posterior (to the robots) and the joint posterior (to the
 recorder), one ring turn per robot per sweep addressed to the next, the final turn to all, one
-command each), with each stream's payload as large as the
-session's own (median bytes, from its MCAP) and each step as many sweeps as the session's ring
-made at that step, but no numerics, no validation and no logging: a process only waits for its
-messages and publishes bytes. Its per-step latency, measured like the session's (sim step start
+command each), with each stream's payload as large as the session's own (median bytes, from
+its MCAP) and each step as many sweeps as the session's ring made at that step, but no
+numerics, no validation and no logging: a process only waits for its messages and publishes
+bytes. Its per-step latency, measured like the session's (sim step start
 to every command in), is what the transport and the processes' wake-ups cost by themselves on
 the machine: the part of a step the runtime's own code cannot remove.
 
