@@ -36,6 +36,7 @@ a live view, as the messages come): see its ``defer_viz``.
 from __future__ import annotations
 
 import functools
+import itertools
 import json
 import math
 import struct
@@ -46,6 +47,8 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, cast
 
 import numpy as np
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, IndexType, Writer
 from numpy.typing import ArrayLike
 
@@ -92,6 +95,82 @@ class _WriteThrough:
         pass
 
 
+#: an MCAP Message record's head: opcode, record length, channel id, sequence, log time,
+#: publish time (the data follows)
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_OPCODE = 0x05
+
+
+class _MessageIndex(MessageIndex):
+    """mcap's MessageIndex record, written with one pack of all its entries (mcap's writes
+    each time and offset with a call of its own: two calls per message when a chunk closes)."""
+
+    def write(self, stream: Any) -> None:
+        recs = self.records
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write(struct.pack(f"<HI{2 * len(recs)}Q", self.channel_id, 16 * len(recs),
+                                 *itertools.chain.from_iterable(recs)))  # fmt: skip
+        stream.finish_record()
+
+
+class _FastMessages:
+    """mcap's ``Writer.add_message`` written out: the same bytes, the same chunk, index and
+    statistics entries, in a few lines instead of about forty Python calls (a message record,
+    five struct packs and three seeks into the chunk's buffer, a dataclass, properties), which
+    the recorder paid for each of the session's messages (docs/cpu.md).
+
+    It uses the writer's own state (mcap 1.6's, name-mangled), so :meth:`of` returns None when
+    the installed mcap is not laid out so, and the writer's ``add_message`` is called instead.
+    ``tests/runtime/test_runtime_mcaplog.py`` holds the two to the same file, byte for byte."""
+
+    def __init__(self, writer: Writer):
+        w: Any = writer
+        self._chunk = w._Writer__chunk_builder
+        self._stats = w._Writer__statistics
+        self._size = int(w._Writer__chunk_size)
+        self._finalize = w._Writer__finalize_chunk
+        self._rec = self._chunk.record_writer
+        for name in ("message_indices", "num_messages", "message_start_time", "message_end_time"):
+            getattr(self._chunk, name)
+        self._rec._buffer.tell()
+        for name in ("message_count", "message_start_time", "message_end_time"):
+            getattr(self._stats, name)
+        if not hasattr(self._stats.channel_message_counts, "__missing__"):
+            raise AttributeError("channel_message_counts: not a defaultdict")
+
+    @classmethod
+    def of(cls, writer: Writer) -> _FastMessages | None:
+        try:
+            return cls(writer)
+        except AttributeError:
+            return None
+
+    def add(self, cid: int, log_time: int, data: bytes, publish_time: int, seq: int) -> None:
+        st, cb = self._stats, self._chunk
+        if st.message_count == 0 or log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[cid] += 1
+        st.message_count += 1
+        if cb.num_messages == 0 or log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        if log_time > cb.message_end_time:
+            cb.message_end_time = log_time
+        buf = self._rec._buffer  # a new one after every chunk (RecordBuilder.end)
+        index = cb.message_indices.get(cid)
+        if index is None:
+            index = cb.message_indices[cid] = _MessageIndex(channel_id=cid, records=[])
+        index.records.append((log_time, buf.tell()))
+        cb.num_messages += 1
+        buf.write(
+            _MESSAGE_HEAD.pack(_MESSAGE_OPCODE, 22 + len(data), cid, seq, log_time, publish_time)
+        )
+        buf.write(data)
+        if buf.tell() > self._size:
+            self._finalize()
+
+
 class McapLog:
     """An MCAP writer: channels registered on first use, one message type per topic, chunks
     closed by size or age.
@@ -131,6 +210,7 @@ class McapLog:
             index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
         )
         self._w.start(profile="", library="activesense")
+        self._fast = _FastMessages.of(self._w)
         self.flush_after = float(flush_after)
         self._clock = clock
         self._open_since: float | None = None
@@ -183,9 +263,13 @@ class McapLog:
             raise ValueError(f"{self.path}: write after finish()")
         seq = self._seq.get(cid, 0)
         self._seq[cid] = seq + 1
-        self._w.add_message(
-            channel_id=cid, log_time=log_time, data=data, publish_time=publish_time, sequence=seq
-        )
+        if self._fast is None:
+            self._w.add_message(
+                channel_id=cid, log_time=log_time, data=data, publish_time=publish_time,
+                sequence=seq,
+            )  # fmt: skip
+        else:
+            self._fast.add(cid, log_time, data, publish_time, seq)
         self.written += 1
         if self._open_since is None:
             self._open_since = self._clock()

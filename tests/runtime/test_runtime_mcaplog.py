@@ -102,6 +102,55 @@ def test_a_chunk_is_written_out_once_its_first_message_is_flush_after_old(tmp_pa
     assert len(got) == 7 and not truncated
 
 
+def _wire_log(path, fast: bool, messages, chunk_size: int):
+    clock = _Clock()
+    log = McapLog(path, chunk_size=chunk_size, flush_after=1e9, clock=clock)
+    assert log._fast is not None  # the installed mcap is laid out as the fast path expects
+    if not fast:
+        log._fast = None  # mcap's own Writer.add_message for every message
+    for i, (topic, env, payload, log_time) in enumerate(messages):
+        log.write_wire(topic, env, payload, log_time)
+        if i == len(messages) // 2:
+            log.flush()  # a chunk closed by age in the middle
+    log.finish()
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("chunk_size", [300, 4096, 1 << 20])
+def test_the_fast_message_path_writes_the_file_mcaps_writer_writes(tmp_path, chunk_size):
+    """The same bytes as mcap's Writer.add_message (chunks, message indexes, statistics, the
+    summary), over several channels, out-of-order log times and chunks closed by size and by
+    age."""
+    rng = np.random.default_rng(3)
+    messages = []
+    for k in range(400):
+        j = int(rng.integers(0, 5))
+        if j < 3:
+            msg = m.Command(position=rng.normal(size=2))
+            topic = f"activesense/s/robot/{j}/command"
+            sender = f"robot/{j}"
+        else:
+            n = int(rng.integers(1, 6))
+            msg = m.Odometry(v=rng.normal(size=n), omega=rng.normal(size=n), dt=np.ones(n))
+            topic = f"activesense/s/sim/0/odometry/{j}"
+            sender = "sim/0"
+        env, payload = _env(msg, step=k, sender=sender, stamp=int(rng.integers(0, 1 << 40)))
+        log_time = 10_000 + k * 100 + int(rng.integers(-250, 250))  # not monotonic
+        messages.append((topic, env, payload, log_time))
+    fast = _wire_log(tmp_path / "fast.mcap", True, messages, chunk_size)
+    ref = _wire_log(tmp_path / "ref.mcap", False, messages, chunk_size)
+    assert fast == ref
+    with open(tmp_path / "fast.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        got = [(c.topic, msg.log_time, msg.data) for _, c, msg in reader.iter_messages()]
+    assert summary.statistics.message_count == len(messages)
+    assert (chunk_size > 1 << 19) == (summary.statistics.chunk_count == 2)
+    assert sorted(got, key=lambda r: r[1]) == sorted(
+        ((t, lt, p) for t, _, p, lt in messages), key=lambda r: r[1]
+    )
+
+
 def test_unfinished_file_is_readable_by_a_streaming_reader(tmp_path):
     path = tmp_path / "killed.mcap"
     log = SessionLog(path, chunk_size=4096, flush_after=3600.0)
