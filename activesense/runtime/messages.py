@@ -509,6 +509,18 @@ def encode(
     cls = type(msg)
     if getattr(cls, "TYPE", None) not in MESSAGE_TYPES:
         raise TypeError(f"{cls.__name__} is not a registered message type")
+    stamp = time.time_ns() if stamp is None else int(stamp)
+    out = _fast_encoder(cls)(msg, session, int(step), stamp, sender)
+    if out is not None:
+        return out
+    return _encode_reference(msg, session=session, step=step, sender=sender, stamp=stamp)
+
+
+def _encode_reference(
+    msg: WireMessage, *, session: str, step: int, sender: str, stamp: int | None = None
+) -> bytes:
+    """:func:`encode` by the general plan (:func:`to_body`): any array-like field."""
+    cls = type(msg)
     env = {
         "v": SCHEMA_VERSION,
         "type": cls.TYPE,
@@ -519,6 +531,45 @@ def encode(
         "body": to_body(msg),
     }
     return _ENCODER.encode(env)
+
+
+@functools.cache
+def _fast_encoder(cls: type[WireMessage]) -> Callable[..., bytes | None]:
+    """``enc(msg, session, step, stamp, sender)``: the bytes of :func:`_encode_reference` for
+    a message of ``cls`` whose arrays are already contiguous arrays of their wire dtype (what
+    the runtime's own messages hold), the envelope and body written out as one literal of the
+    type's fields instead of a loop over its plan; None for anything else (the reference then
+    converts it). ``tests/runtime/test_runtime_fastdecode.py`` holds the two to the same bytes."""
+    env: dict[str, Any] = {
+        "_nd": np.ndarray,
+        "_E": _ENCODER.encode,
+        "_V": SCHEMA_VERSION,
+        "_T": cls.TYPE,
+    }
+    lines = ["def enc(msg, session, step, stamp, sender):"]
+    items = []
+    casts = {_FLOAT: "float", _INT: "int", _BOOL: "bool", _STR: "str"}
+    for j, (name, kind, want, want_str, _) in enumerate(_enc_plan(cls)):
+        lines.append(f"    f{j} = msg.{name}")
+        if kind == _ARRAY:
+            env[f"dt{j}"] = want
+            lines += [
+                f"    if type(f{j}) is not _nd or f{j}.dtype != dt{j} or not "
+                f"f{j}.flags.c_contiguous:",
+                "        return None",
+            ]
+            items.append(
+                f"{name!r}: {{'dtype': {want_str!r}, 'shape': list(f{j}.shape), "
+                f"'data': f{j}.tobytes()}}"
+            )
+        else:
+            items.append(f"{name!r}: {casts[kind]}(f{j})")
+    lines.append(
+        "    return _E({'v': _V, 'type': _T, 'session': session, 'step': step, 'stamp': stamp,"
+        f" 'sender': sender, 'body': {{{', '.join(items)}}}}})"
+    )
+    exec(compile("\n".join(lines), f"<fast encoder of {cls.TYPE}>", "exec"), env)
+    return env["enc"]
 
 
 @functools.cache

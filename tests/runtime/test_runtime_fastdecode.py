@@ -154,3 +154,33 @@ def test_encoding_is_msgpacks_own_bytes(typ):
                 got = m.encode(alt, session=env["session"], step=env["step"],
                                sender=env["sender"], stamp=st)  # fmt: skip
                 assert got == payload, (typ, name)
+
+
+@pytest.mark.parametrize("typ", TYPES)
+def test_the_generated_encoder_writes_the_reference_bytes_or_declines(typ):
+    """The per-type encoder (one literal of the type's fields) takes every message the runtime
+    builds, with the bytes of the general plan; an array that needs converting (another
+    dtype, Fortran order, a list) is declined and left to the general plan."""
+    cls = m.MESSAGE_TYPES[typ]
+    fast = m._fast_encoder(cls)
+    for seed in range(30):
+        msg, payload = valid_payload(cls, seed, 1 + seed % 4, 1 + seed % 30)
+        env = m.unpack_header(payload)
+        args = (env.session, env.step, env.stamp, env.sender)
+        ref = m._encode_reference(
+            msg, session=env.session, step=env.step, sender=env.sender, stamp=env.stamp
+        )
+        assert ref == payload
+        assert fast(msg, *args) == ref, (typ, seed)
+        for name, spec in m.specs(cls).items():
+            if spec.kind != "array":
+                continue
+            v = getattr(msg, name)
+            for alt_v in (v.tolist(), v.astype(np.float32 if v.dtype.kind == "i" else np.int64)):
+                alt = object.__new__(cls)
+                alt.__dict__.update(dict(msg.__dict__, **{name: alt_v}))
+                assert fast(alt, *args) is None, (typ, name)
+            if v.ndim == 2 and min(v.shape) > 1:
+                alt = object.__new__(cls)
+                alt.__dict__.update(dict(msg.__dict__, **{name: np.asfortranarray(v)}))
+                assert fast(alt, *args) is None, (typ, name)
