@@ -21,6 +21,7 @@ import numpy as np
 
 from activesense.roles.params import RingParams
 from activesense.tracking import conditional as cond
+from activesense.tracking import gsr_converged
 
 if TYPE_CHECKING:  # roles.fusion imports this module
     from activesense.roles.fusion import FusionOutput
@@ -40,10 +41,20 @@ class Turn:
     done: bool
 
 
+def _ids(p: RingParams, order: Iterable[int] | None) -> list[int]:
+    """The ring's robots ``order`` as a list of ints (None: every member); an array by one
+    ``tolist`` (iterating it would make a numpy scalar of each id)."""
+    if order is None:
+        return list(p.members)
+    if type(order) is np.ndarray and order.dtype.kind == "i":
+        return order.tolist()
+    return [int(j) for j in order]
+
+
 def _weights(p: RingParams, order: Sequence[int]) -> tuple[list[float], list[float]] | None:
     """(a, b) of the robots ``order`` (None: an id outside the ring's robots)."""
     a_id, b_id = p.info_d, p.info_theta
-    if not all(0 <= j < len(a_id) for j in order):
+    if order and not (min(order) >= 0 and max(order) < len(a_id)):
         return None
     return [a_id[j] for j in order], [b_id[j] for j in order]
 
@@ -53,7 +64,7 @@ def objective(
 ) -> float:
     """Trace of the posterior position covariance with relative positions ``ss`` of the ring's
     robots ``order`` (robot ids; default every member), Eq. (3.26)."""
-    order = list(p.members) if order is None else [int(j) for j in order]
+    order = _ids(p, order)
     w = _weights(p, order)
     fast = None if w is None else cond.objective_scalar(P_pred, ss, *w)
     if fast is not None:
@@ -98,7 +109,7 @@ def turn(
     obj : float or None
         The objective with the new proposals (None unless ``evaluate``).
     """
-    order = list(p.members) if order is None else [int(j) for j in order]
+    order = _ids(p, order)
     w = _weights(p, order)
     ok_c = cs.ndim == 2 and cs.shape[1] == 2 and 0 <= t < len(cs)
     s = None
@@ -121,8 +132,6 @@ def turn(
 def done(p: RingParams, sweep: int, t: int, m: int, prev_obj: float, obj: float) -> bool:
     """Does the ring stop after turn t of ``sweep``? Only at a sweep's end: max sweeps or a
     relative change under rtol (the library's own stop rule, shared with ``tracking.gsr``)."""
-    from activesense.tracking import gsr_converged
-
     if t != m - 1:
         return False
     if sweep + 1 >= p.max_sweeps:

@@ -9,6 +9,7 @@ Dissertation (shared/seed/), Chapter 5 (distributed propagation).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -39,15 +40,25 @@ def propagate(
     arrays of one length, ``dt >= 0``: the decoder checked them) and this filter's own arrays
     go to the compiled loop as they are; anything else goes through
     :func:`activesense.cl.motion.propagate_robot_ticks`, which checks its inputs."""
-    from activesense.cl import motion
-
     if _kernel_ready(v, omega, dt):
-        from activesense.cl import _kernel
-
-        run = _kernel.propagate_ticks
+        run = _TICKS[0] if _TICKS else _compiled_ticks()
     else:
+        from activesense.cl import motion
+
         run = motion.propagate_robot_ticks
     return OwnFilter(*run(filt.pose, filt.cov, filt.phi, v, omega, dt, p.odo_cov))
+
+
+#: the compiled loop, once imported (numba: on first use; an import statement per call costs a
+#: Python frame of importlib's every step, docs/cpu.md)
+_TICKS: list[Any] = []
+
+
+def _compiled_ticks() -> Any:
+    from activesense.cl import _kernel
+
+    _TICKS.append(_kernel.propagate_ticks)
+    return _TICKS[0]
 
 
 def _kernel_ready(*ticks: object) -> bool:

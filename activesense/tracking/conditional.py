@@ -21,6 +21,8 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from activesense.tracking.single import solve_single
+
 
 def conditional_prior_adj(
     prior_cov: npt.ArrayLike,
@@ -134,8 +136,6 @@ def best_response_scalar(
     c1, c2 = float(c[0]), float(c[1])
     if adj is None or not (math.isfinite(c1) and math.isfinite(c2)):
         return None
-    from activesense.tracking.single import solve_single
-
     q11, q12, q22, det = adj
     x, y, _, _, _ = solve_single(
         q11 / det, q12 / det, q22 / det, c1, c2, float(r), float(rho), info_d[t], info_theta[t]
