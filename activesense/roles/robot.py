@@ -8,6 +8,7 @@ Dissertation (shared/seed/), Chapter 5 (distributed propagation).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,7 +42,7 @@ def propagate(
     go to the compiled loop as they are; anything else goes through
     :func:`activesense.cl.motion.propagate_robot_ticks`, which checks its inputs."""
     if _kernel_ready(v, omega, dt):
-        run = _TICKS[0] if _TICKS else _compiled_ticks()
+        run = _compiled_ticks()
     else:
         from activesense.cl import motion
 
@@ -49,16 +50,13 @@ def propagate(
     return OwnFilter(*run(filt.pose, filt.cov, filt.phi, v, omega, dt, p.odo_cov))
 
 
-#: the compiled loop, once imported (numba: on first use; an import statement per call costs a
-#: Python frame of importlib's every step, docs/cpu.md)
-_TICKS: list[Any] = []
-
-
+@functools.cache
 def _compiled_ticks() -> Any:
+    """The compiled loop, imported on first use (numba) and kept: an import statement per call
+    costs a Python frame of importlib's every step (docs/cpu.md)."""
     from activesense.cl import _kernel
 
-    _TICKS.append(_kernel.propagate_ticks)
-    return _TICKS[0]
+    return _kernel.propagate_ticks
 
 
 def _kernel_ready(*ticks: object) -> bool:

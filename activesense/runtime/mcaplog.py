@@ -98,7 +98,6 @@ class _WriteThrough:
 #: an MCAP Message record's head: opcode, record length, channel id, sequence, log time,
 #: publish time (the data follows)
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
-_MESSAGE_OPCODE = 0x05
 
 
 class _MessageIndex(MessageIndex):
@@ -164,7 +163,7 @@ class _FastMessages:
         index.records.append((log_time, buf.tell()))
         cb.num_messages += 1
         buf.write(
-            _MESSAGE_HEAD.pack(_MESSAGE_OPCODE, 22 + len(data), cid, seq, log_time, publish_time)
+            _MESSAGE_HEAD.pack(Opcode.MESSAGE, 22 + len(data), cid, seq, log_time, publish_time)
         )
         buf.write(data)
         if buf.tell() > self._size:

@@ -21,6 +21,7 @@ backend, and ``return_info`` reports ``backend="numpy"``.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -199,15 +200,13 @@ def _eig_info(p11: float, p12: float, p22: float) -> tuple[float, float, float, 
     return 1.0 / lam1, 1.0 / lam2, math.cos(phi0), math.sin(phi0), rad <= 1e-12 * tr
 
 
-#: the compiled kernels' module, once imported (numba: on first use; an import statement per
-#: call costs a Python frame of importlib's every turn of the ring, docs/cpu.md)
-_KERNEL: list[Any] = []
-
-
+@functools.cache
 def _kernel_module() -> Any:
+    """The compiled kernels' module, imported on first use (numba) and kept: an import
+    statement per call costs a Python frame of importlib's every turn of the ring
+    (docs/cpu.md)."""
     from activesense.tracking import _kernel
 
-    _KERNEL.append(_kernel)
     return _kernel
 
 
@@ -233,7 +232,7 @@ def solve_single(
     """
     if check_backend(backend) == "numpy" or obstacles:
         return _solve_single_numpy(p11, p12, p22, c1, c2, r, rho, a, b, obstacles)
-    _kernel = _KERNEL[0] if _KERNEL else _kernel_module()
+    _kernel = _kernel_module()
     # floats: another argument type would compile (and cache) another specialization
     c1 = float(c1)
     c2 = float(c2)
