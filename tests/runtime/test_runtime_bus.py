@@ -29,6 +29,12 @@ def test_clients_relay_through_the_router_and_see_liveliness(router):
         mail.attach(a, keys.data("s1", "robot", 7, "command"))
         b.token(keys.alive("s1", "robot", 7))
         assert alive.wait_for([("robot", "7")], timeout=10) == set()
+        # a's subscription reaches b through the router on its own time (its token may come
+        # first): b publishes once the router has told it of a matching subscriber
+        probe = b.session.declare_publisher(keys.data("s1", "robot", 7, "command"))
+        until = time.monotonic() + 10
+        while not probe.matching_status.matching and time.monotonic() < until:
+            time.sleep(0.005)
         codec = m.Codec("s1", "robot/7")
         for k in range(3):
             b.publish(
