@@ -31,6 +31,29 @@ def _noise(sigma_range: float, sigma_bearing: float, n: int) -> np.ndarray:
     return np.broadcast_to(R, (n, 2, 2))
 
 
+def _stack(
+    per_robot: Sequence[npt.NDArray[np.float64]], name: str
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None:
+    """Robot i's rows ``[index, range, bearing]`` for every i, stacked in robot order, with
+    the robot each row is of; None when there are none. One concatenation, not a Python loop
+    over the rows (at 20 robots that see each other, 380 rows a step)."""
+    blocks = []
+    for i, b in enumerate(per_robot):
+        a = np.asarray(b, dtype=float)
+        if a.size == 0:
+            a = a.reshape(0, 3)
+        elif a.ndim != 2 or a.shape[1] != 3:
+            raise ValueError(f"{name}[{i}]: rows [index, range, bearing] expected, got {a.shape}")
+        elif not np.isfinite(a[:, 0]).all():
+            raise ValueError(f"{name}[{i}]: an index is not finite: {a[:, 0].tolist()}")
+        blocks.append(a)
+    counts = [len(b) for b in blocks]
+    if not sum(counts):
+        return None
+    owner = np.repeat(np.arange(len(blocks), dtype=np.int64), counts)
+    return owner, np.concatenate(blocks)
+
+
 def relative_observations(
     rels: Sequence[npt.NDArray[np.float64]],
     sigma_range: float,
@@ -62,16 +85,12 @@ def relative_observations(
     skipped : int
         Measurements left out by the short-range rule.
     """
-    pair_rows: list[list[int]] = []
-    z_rows: list[list[float]] = []
-    for i, rel in enumerate(rels):
-        for row in rel:
-            pair_rows.append([i, int(row[0])])
-            z_rows.append([row[1], row[2]])
-    if not pair_rows:
+    stacked = _stack(rels, "rels")
+    if stacked is None:
         return None, 0
-    pairs = np.array(pair_rows, dtype=np.int64)
-    z = np.array(z_rows, dtype=float)
+    owner, rows = stacked
+    pairs = np.column_stack([owner, rows[:, 0].astype(np.int64)])
+    z = np.ascontiguousarray(rows[:, 1:])
     skipped = 0
     if x is not None:
         delta = x[pairs[:, 1], :2] - x[pairs[:, 0], :2]
@@ -100,19 +119,14 @@ def landmark_observations(
     LandmarkObservations or None
         None when there is no measurement.
     """
-    robots: list[int] = []
-    idx: list[int] = []
-    z: list[list[float]] = []
-    for i, lm in enumerate(lms):
-        for row in lm:
-            robots.append(i)
-            idx.append(int(row[0]))
-            z.append([row[1], row[2]])
-    if not robots:
+    stacked = _stack(lms, "lms")
+    if stacked is None:
         return None
+    owner, rows = stacked
+    z = np.ascontiguousarray(rows[:, 1:])
     return LandmarkObservations(
-        np.array(robots, dtype=np.int64),
-        np.array(idx, dtype=np.int64),
-        np.array(z, dtype=float),
+        owner,
+        rows[:, 0].astype(np.int64),
+        z,
         _noise(sigma_range, sigma_bearing, len(z)),
     )

@@ -61,12 +61,17 @@ METHODS = ("qr-modified", "qr-standard", "batch", "sequential", "information")
 
 def _check_noise(R: npt.ArrayLike, m: int, name: str) -> npt.NDArray[np.float64]:
     R = np.asarray(R, dtype=float)
-    if R.shape != (m, 2, 2) or not np.all(np.isfinite(R)):
+    if R.shape != (m, 2, 2):
         raise ValueError(f"{name} must be a finite ({m}, 2, 2) array, got shape {R.shape}")
-    if m and not np.allclose(R, np.swapaxes(R, 1, 2), rtol=1e-10, atol=1e-14):
+    # one covariance for every measurement (np.broadcast_to, as the fusion center passes it,
+    # 380 of them a step at 20 robots): checking one is checking all
+    Rc = R[:1] if m and R.strides[0] == 0 else R
+    if not np.all(np.isfinite(Rc)):
+        raise ValueError(f"{name} must be a finite ({m}, 2, 2) array, got shape {R.shape}")
+    if m and not np.allclose(Rc, np.swapaxes(Rc, 1, 2), rtol=1e-10, atol=1e-14):
         raise ValueError(f"{name} must hold symmetric 2 x 2 covariances")
-    if m and np.any(np.linalg.eigvalsh(R)[:, 0] <= 0.0):
-        k = int(np.argmin(np.linalg.eigvalsh(R)[:, 0]))
+    if m and np.any(np.linalg.eigvalsh(Rc)[:, 0] <= 0.0):
+        k = int(np.argmin(np.linalg.eigvalsh(Rc)[:, 0]))
         raise ValueError(f"{name}[{k}] must be positive definite, got {R[k].tolist()}")
     return R
 

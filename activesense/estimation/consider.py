@@ -32,12 +32,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from activesense.estimation import ekf
 from activesense.estimation import measurement as meas
+from activesense.estimation.angles import wrap_angle
 
 
 def second_order_noise(
@@ -80,17 +82,27 @@ def second_order_noise(
     r2 = dx * dx + dy * dy
     if not (r2 > 0.0 and math.isfinite(r2)):
         raise ValueError(f"delta must be finite and nonzero, got {delta!r}")
-    xy, dd = dx * dy, dy * dy - dx * dx
-    r3, r4 = r2 * math.sqrt(r2), r2 * r2
-    hess = {  # of ||delta|| and of atan2(dy, dx), as (h11, h12, h22)
-        "range": (dy * dy / r3, -xy / r3, dx * dx / r3),
-        "bearing": (2.0 * xy / r4, dd / r4, -2.0 * xy / r4),
-    }
-    HP = []  # H'' P_delta, row-major 2 x 2; plain floats (called per robot per step)
     for name in rows:
-        if name not in hess:
+        if name not in ("range", "bearing"):
             raise ValueError(f"rows must name 'range' or 'bearing', got {name!r}")
-        h11, h12, h22 = hess[name]
+    rr, rb, bb = _second_order_terms(dx, dy, r2 * math.sqrt(r2), (p11, p12, p21, p22))
+    terms = {("range", "range"): rr, ("range", "bearing"): rb, ("bearing", "range"): rb}
+    terms[("bearing", "bearing")] = bb
+    return np.array([[terms[(a, b)] for b in rows] for a in rows], dtype=float)
+
+
+def _second_order_terms(dx: Any, dy: Any, r3: Any, P: tuple[Any, ...]) -> tuple[Any, Any, Any]:
+    """R2's range-range, range-bearing and bearing-bearing entries of a relative position
+    (dx, dy), ``r3`` = ||delta||^3, with covariance ``P`` given row-major (p11, p12, p21, p22):
+    1/2 tr(H''_a P H''_b P). Floats or arrays alike (elementwise: every robot at once)."""
+    p11, p12, p21, p22 = P
+    r4 = (dx * dx + dy * dy) ** 2
+    xy, dd = dx * dy, dy * dy - dx * dx
+    HP = []  # H'' P of the range and of the bearing, row-major
+    for h11, h12, h22 in (  # the Hessians of ||delta|| and of atan2(dy, dx)
+        (dy * dy / r3, -xy / r3, dx * dx / r3),
+        (2.0 * xy / r4, dd / r4, -2.0 * xy / r4),
+    ):
         HP.append(
             (
                 h11 * p11 + h12 * p21,
@@ -99,14 +111,12 @@ def second_order_noise(
                 h12 * p12 + h22 * p22,
             )
         )
-    k = len(rows)
-    out = np.empty((k, k))
-    for a in range(k):
-        A = HP[a]
-        for b in range(k):
-            B = HP[b]  # tr(A B) = A11 B11 + A12 B21 + A21 B12 + A22 B22
-            out[a, b] = 0.5 * (A[0] * B[0] + A[1] * B[2] + A[2] * B[1] + A[3] * B[3])
-    return out
+    (A, B) = HP  # tr(A B) = A11 B11 + A12 B21 + A21 B12 + A22 B22
+    return (
+        0.5 * (A[0] * A[0] + A[1] * A[2] + A[2] * A[1] + A[3] * A[3]),
+        0.5 * (A[0] * B[0] + A[1] * B[2] + A[2] * B[1] + A[3] * B[3]),
+        0.5 * (B[0] * B[0] + B[1] * B[2] + B[2] * B[1] + B[3] * B[3]),
+    )
 
 
 def schmidt_update(
@@ -222,37 +232,73 @@ def target_update(
     """
     n_R = robot_P.shape[0]
     C = np.zeros((n_R, tx.size)) if cross is None else np.asarray(cross, dtype=float)
-    HT, HR, rs, Rs = [], [], [], []
-    for i, z in enumerate(targets):
-        if z.size == 0:
-            continue
-        sensor = sensors[i]
-        ps = robot_x[i, :2]
-        if np.hypot(*(tx[:2] - ps)) < 1e-9:
-            continue
-        H = meas.jacobian(tx[:2], ps, sensor)
-        Ht = np.zeros((H.shape[0], tx.size))
-        Ht[:, :2] = H
-        Hr = np.zeros((H.shape[0], n_R))
-        Hr[:, 3 * i : 3 * i + 2] = -H
-        HT.append(Ht)
-        HR.append(Hr)
-        # second-order term for the relative position's uncertainty (the robots stop at
-        # rho = 1 m from a target known to tens of centimetres: bearing is curved there)
-        a, b = slice(0, 2), slice(3 * i, 3 * i + 2)
-        P_d = tP[a, a] + robot_P[b, b] - C[b, a] - C[b, a].T
-        rows = ("range",) * sensor.kappa_d + ("bearing",) * sensor.kappa_theta
-        R2 = second_order_noise(tx[:2] - ps, P_d, rows)
-        Rs.append(meas.noise_cov(sensor) + R2)
-        rs.append(meas.residual(z, meas.measure(tx[:2], ps, sensor), sensor))
-    if not HT:
+    # All robots at once (at 20 robots a loop of the per-measurement functions took most of
+    # the fusion center's step); the same formulas, in the same order, as those functions.
+    sel = [i for i, z in enumerate(targets) if z.size]
+    if not sel:
         return tx, tP, C
-    H_T, H_R, r = np.vstack(HT), np.vstack(HR), np.concatenate(rs)
-    R = np.zeros((len(r), len(r)))
-    j = 0
-    for Ri in Rs:
-        R[j : j + len(Ri), j : j + len(Ri)] = Ri
-        j += len(Ri)
+    idx = np.array(sel, dtype=np.int64)
+    d = tx[:2] - robot_x[idx, :2]  # p_T - p_S, (k, 2)
+    keep = ~(np.hypot(d[:, 0], d[:, 1]) < 1e-9)  # a robot on the target measures nothing
+    if not keep.all():
+        idx, d = idx[keep], d[keep]
+        if not idx.size:
+            return tx, tP, C
+    if not np.isfinite(d).all():
+        raise ValueError(f"positions must be finite, got {tx[:2]!r} and {robot_x[idx, :2]!r}")
+    has_r = np.empty(idx.size, dtype=bool)
+    has_b = np.empty(idx.size, dtype=bool)
+    var = np.zeros((idx.size, 2))  # sigma_d^2, sigma_theta^2 of the present modalities
+    z = np.zeros((idx.size, 2))
+    for a, i in enumerate(idx.tolist()):
+        sensor, zi = sensors[i], targets[i]
+        meas._check_sensor(sensor)
+        if zi.shape != (sensor.dim,):
+            raise ValueError(
+                f"z and z_pred must have shape ({sensor.dim},), got {zi.shape} and ({sensor.dim},)"
+            )
+        has_r[a], has_b[a] = sensor.sigma_d is not None, sensor.sigma_theta is not None
+        if has_r[a]:
+            var[a, 0] = sensor.sigma_d**2
+        if has_b[a]:
+            var[a, 1] = sensor.sigma_theta**2
+        z[a, : zi.size] = zi
+        if not has_r[a]:  # a bearing-only measurement: its one value is the bearing
+            z[a, 1] = zi[0]
+    dx, dy = d[:, 0], d[:, 1]
+    n2 = dx * dx + dy * dy
+    n1 = np.sqrt(n2)
+    # rows of the Jacobian w.r.t. the target position (meas.jacobian): range, bearing
+    Hr = d / n1[:, None]
+    Hb = np.column_stack([-dy, dx]) / n2[:, None]
+    res_r = z[:, 0] - np.hypot(dx, dy)
+    res_b = np.asarray(wrap_angle(z[:, 1] - np.arctan2(dy, dx)))
+    # second_order_noise of each relative position, its covariance
+    # P_TT,pp + P_ii,pp - P_iT,pp - P_Ti,pp
+    rows3 = 3 * idx
+    Pii = robot_P[rows3[:, None, None] + np.arange(2)[:, None], rows3[:, None, None] + np.arange(2)]
+    Ci = C[rows3[:, None] + np.arange(2), :2]  # (k, 2, 2): C[b, a]
+    Pd = tP[:2, :2] + Pii - Ci - Ci.transpose(0, 2, 1)
+    P4 = (Pd[:, 0, 0], Pd[:, 0, 1], Pd[:, 1, 0], Pd[:, 1, 1])
+    R_rr, R_rb, R_bb = _second_order_terms(dx, dy, n2 * n1, P4)
+    # the stacked rows: robot by robot, its range first, then its bearing
+    m_i = has_r.astype(np.int64) + has_b
+    first = np.cumsum(m_i) - m_i
+    m = int(m_i.sum())
+    ir, ib = first[has_r], first[has_b] + has_r[has_b]
+    H_T = np.zeros((m, tx.size))
+    H_T[ir, :2], H_T[ib, :2] = Hr[has_r], Hb[has_b]
+    H_R = np.zeros((m, n_R))
+    cols = rows3[:, None] + np.arange(2)
+    H_R[ir[:, None], cols[has_r]] = -Hr[has_r]
+    H_R[ib[:, None], cols[has_b]] = -Hb[has_b]
+    r = np.empty(m)
+    r[ir], r[ib] = res_r[has_r], res_b[has_b]
+    R = np.zeros((m, m))
+    R[ir, ir] = var[has_r, 0] + R_rr[has_r]
+    R[ib, ib] = var[has_b, 1] + R_bb[has_b]
+    both = has_r & has_b
+    R[first[both], first[both] + 1] = R[first[both] + 1, first[both]] = R_rb[both]
     return schmidt_update(tx, tP, C, robot_P, r, H_T, H_R, R)
 
 

@@ -13,6 +13,7 @@ relative measurements).
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -73,46 +74,67 @@ def init(p: SimParams, rng: np.random.Generator) -> World:
 
 
 def sense(p: SimParams, world: World, rng: np.random.Generator) -> list[Sensing]:
-    """Every robot's odometry (k-1 -> k) and noisy measurements at k, robot-id order."""
-    out = []
+    """Every robot's odometry (k-1 -> k) and noisy measurements at k, robot-id order.
+
+    The noise is drawn in one call, in the order of the robot-by-robot loop it stands for:
+    for robot i, the range and then the bearing noise of every robot j it sees (j ascending,
+    range within ``p.cl_range``), then its target measurement's noise. The pairs are O(N^2):
+    computed as arrays, not pair by pair."""
     P = world.poses
-    rows = P.tolist()  # plain floats: the pair loop is O(N^2) scalar work
-    rng_max, s_r, s_b = p.cl_range, p.sigma_range, p.sigma_bearing
-    normal = rng.standard_normal
-    ids = range(p.count)
-    for i in ids:
-        rel = []
-        if p.cl_enabled:
-            for j in ids:
-                if j == i:
-                    continue
-                dist, brg0 = planar.range_bearing(rows[i], rows[j])
-                if dist > rng_max or dist < 1e-9:
-                    continue
-                rng_m = dist + s_r * normal()
-                brg = wrap_scalar(brg0 + s_b * normal())
-                if rng_m > 0.0:  # a range sensor reports no negative range
-                    rel.append([j, rng_m, brg])
+    N = p.count
+    s_r, s_b = p.sigma_range, p.sigma_bearing
+    if p.cl_enabled and N > 1:
+        dx = P[None, :, 0] - P[:, None, 0]  # [i, j]: robot j seen from robot i
+        dy = P[None, :, 1] - P[:, None, 1]
+        dist = np.hypot(dx, dy)
+        seen = ~((dist > p.cl_range) | (dist < 1e-9))
+        np.fill_diagonal(seen, False)
+    else:
+        dist = dx = dy = np.zeros((N, N))
+        seen = np.zeros((N, N), dtype=bool)
+    n_seen = seen.sum(axis=1)
+    # the target: which robots measure it, and how many values each
+    rows = P.tolist()
+    t_dims = [0] * N
+    if world.target.size:
+        tx, ty = float(world.target[0]), float(world.target[1])
+        for i in range(N):
+            d_t, _ = planar.range_bearing(rows[i], (tx, ty))
+            if 1e-9 < d_t <= p.target_range:
+                sensor = p.sensors[i]
+                meas._check_sensor(sensor)
+                t_dims[i] = sensor.dim
+    draws = 2 * n_seen + np.array(t_dims, dtype=np.int64)
+    noise = rng.standard_normal(int(draws.sum()))
+    start = np.cumsum(draws) - draws  # robot i's first draw
+    ii, jj = np.nonzero(seen)  # row-major: robot by robot, j ascending
+    rank = np.arange(ii.size) - (np.cumsum(n_seen) - n_seen)[ii]
+    at = start[ii] + 2 * rank
+    rng_m = dist[ii, jj] + s_r * noise[at]
+    brg = wrap_angle(np.arctan2(dy[ii, jj], dx[ii, jj]) - P[ii, 2] + s_b * noise[at + 1])
+    ok = rng_m > 0.0  # a range sensor reports no negative range
+    rel_all = np.column_stack([jj.astype(float), rng_m, brg])[ok]
+    rels = np.split(rel_all, np.cumsum(np.bincount(ii[ok], minlength=N))[:-1])
+    out = []
+    noise_list = noise.tolist()
+    for i in range(N):
         z_t = np.zeros(0)
-        if world.target.size:
+        if t_dims[i]:
             sensor = p.sensors[i]
-            dist, _ = planar.range_bearing(rows[i], world.target[:2])
-            if 1e-9 < dist <= p.target_range:
-                z = meas.measure(world.target[:2], P[i, :2], sensor)
-                z = z + np.sqrt(np.diag(meas.noise_cov(sensor))) * rng.standard_normal(z.size)
-                if sensor.kappa_theta:
-                    z[-1] = wrap_angle(z[-1])
-                z_t = z
+            xi, yi = rows[i][0], rows[i][1]
+            ddx, ddy = tx - xi, ty - yi
+            k = int(start[i] + 2 * n_seen[i])
+            z = []
+            if sensor.sigma_d is not None:  # meas.measure, then sqrt(diag(R)) * noise
+                z.append(math.hypot(ddx, ddy) + math.sqrt(sensor.sigma_d**2) * noise_list[k])
+                k += 1
+            if sensor.sigma_theta is not None:
+                b = math.atan2(ddy, ddx) + math.sqrt(sensor.sigma_theta**2) * noise_list[k]
+                z.append(wrap_scalar(b))
+            z_t = np.array(z)
         v, w, dt = world.odometry[i]
         out.append(
-            Sensing(
-                v=v,
-                omega=w,
-                dt=dt,
-                rel=np.array(rel, dtype=float).reshape(-1, 3),
-                target=z_t,
-                landmarks=np.zeros((0, 3)),
-            )
+            Sensing(v=v, omega=w, dt=dt, rel=rels[i], target=z_t, landmarks=np.zeros((0, 3)))
         )
     return out
 

@@ -200,3 +200,81 @@ def test_cross_propagation_and_prediction_are_the_joint_ones():
     np.testing.assert_allclose(x2, Phi @ x, atol=1e-12)
     np.testing.assert_allclose(P2, want[3 * N :, 3 * N :] + Q, atol=1e-12)
     np.testing.assert_allclose(C2, want[: 3 * N, 3 * N :], atol=1e-12)
+
+
+def _target_update_loop(tx, tP, robot_x, robot_P, targets, sensors, C):
+    """target_update robot by robot with the per-measurement functions (the form the batched
+    one replaced): the same model, written independently of its array code."""
+    n_R = robot_P.shape[0]
+    HT, HR, rs, Rs = [], [], [], []
+    for i, z in enumerate(targets):
+        if z.size == 0:
+            continue
+        s, ps = sensors[i], robot_x[i, :2]
+        if np.hypot(*(tx[:2] - ps)) < 1e-9:
+            continue
+        H = meas.jacobian(tx[:2], ps, s)
+        Ht = np.zeros((H.shape[0], tx.size))
+        Ht[:, :2] = H
+        Hr = np.zeros((H.shape[0], n_R))
+        Hr[:, 3 * i : 3 * i + 2] = -H
+        HT.append(Ht)
+        HR.append(Hr)
+        a, b = slice(0, 2), slice(3 * i, 3 * i + 2)
+        P_d = tP[a, a] + robot_P[b, b] - C[b, a] - C[b, a].T
+        rows = ("range",) * s.kappa_d + ("bearing",) * s.kappa_theta
+        Rs.append(meas.noise_cov(s) + consider.second_order_noise(tx[:2] - ps, P_d, rows))
+        rs.append(meas.residual(z, meas.measure(tx[:2], ps, s), s))
+    if not HT:
+        return tx, tP, C
+    m = sum(len(r) for r in rs)
+    R = np.zeros((m, m))
+    j = 0
+    for Ri in Rs:
+        R[j : j + len(Ri), j : j + len(Ri)] = Ri
+        j += len(Ri)
+    return consider.schmidt_update(
+        tx, tP, C, robot_P, np.concatenate(rs), np.vstack(HT), np.vstack(HR), R
+    )
+
+
+KINDS = [
+    meas.Sensor(sigma_d=0.3, sigma_theta=None),
+    meas.Sensor(sigma_d=None, sigma_theta=0.05),
+    meas.Sensor(sigma_d=0.2, sigma_theta=0.03),
+]
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_target_update_of_the_whole_team_at_once_equals_the_robot_by_robot_form(seed):
+    """Teams of 1-25 robots with mixed sensors, some silent, one sometimes on the target."""
+    rng = np.random.default_rng(seed)
+    N = int(rng.integers(1, 26))
+    n = 3 * N
+    sensors = [KINDS[int(k)] for k in rng.integers(0, 3, N)]
+    robot_x = np.c_[rng.uniform(-8, 8, (N, 2)), rng.uniform(-3, 3, N)]
+    P_joint = 0.05 * _spd(rng, n + 4)
+    tx = np.array([0.4, -0.3, 0.2, 0.1])
+    if seed % 3 == 0:
+        robot_x[0, :2] = tx[:2]  # on the target: no measurement from it
+    targets = []
+    for i, s in enumerate(sensors):
+        z = meas.measure(tx[:2] + rng.normal(0, 0.3, 2), robot_x[i, :2] + 1e-3, s)
+        targets.append(z if rng.random() < 0.8 else np.zeros(0))
+    if seed % 3 == 1 and sensors[-1].kappa_theta:  # a bearing residual across +-pi: wrapped
+        robot_x[-1, :2] = tx[:2] + [5.0, -1e-3]  # predicted bearing just under pi
+        targets[-1] = meas.measure(tx[:2] - [0.0, 0.05], robot_x[-1, :2], sensors[-1])
+    args = (tx, P_joint[n:, n:], robot_x, P_joint[:n, :n], targets, sensors, P_joint[:n, n:])
+    want = _target_update_loop(*args)
+    got = consider.target_update(*args)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-14)
+
+
+def test_target_update_refuses_a_measurement_of_the_wrong_size():
+    s = meas.Sensor(sigma_d=0.3, sigma_theta=0.05)
+    args = (np.array([1.0, 1.0, 0, 0]), np.eye(4), np.zeros((1, 3)), np.eye(3))
+    with pytest.raises(ValueError, match=r"shape \(2,\), got \(1,\)"):
+        consider.target_update(*args, [np.array([1.0])], [s])
+    with pytest.raises(ValueError, match="sensor must be a Sensor"):
+        consider.target_update(*args, [np.array([1.0, 0.5])], ["lidar"])
