@@ -40,16 +40,32 @@ def unicycle(
     -------
     (3,) ndarray
     """
-    x, y, th = pose
+    x, y, th = (float(c) for c in pose)
+    x, y, th = _unicycle_step(x, y, th, v, w, dt)
+    return np.array([x, y, th])
+
+
+def unicycle_ticks(
+    pose: npt.NDArray[np.float64], v: Sequence[float], w: Sequence[float], dt: float
+) -> npt.NDArray[np.float64]:
+    """:func:`unicycle` tick after tick, (v[j], w[j]) over ``dt`` each: the same values, bit
+    for bit, without an array per tick (the sim moves every robot this way every step)."""
+    x, y, th = (float(c) for c in pose)
+    for vj, wj in zip(v, w, strict=True):
+        x, y, th = _unicycle_step(x, y, th, vj, wj, dt)
+    return np.array([x, y, th])
+
+
+def _unicycle_step(
+    x: float, y: float, th: float, v: float, w: float, dt: float
+) -> tuple[float, float, float]:
     if abs(w) < 1e-12:
-        return np.array([x + v * dt * math.cos(th), y + v * dt * math.sin(th), th])
+        return x + v * dt * math.cos(th), y + v * dt * math.sin(th), th
     th2 = th + w * dt
-    return np.array(
-        [
-            x + v / w * (math.sin(th2) - math.sin(th)),
-            y - v / w * (math.cos(th2) - math.cos(th)),
-            wrap_scalar(th2),
-        ]
+    return (
+        x + v / w * (math.sin(th2) - math.sin(th)),
+        y - v / w * (math.cos(th2) - math.cos(th)),
+        wrap_scalar(th2),
     )
 
 

@@ -86,7 +86,10 @@ def sense(p: SimParams, world: World, rng: np.random.Generator) -> list[Sensing]
     if p.cl_enabled and N > 1:
         dx = P[None, :, 0] - P[:, None, 0]  # [i, j]: robot j seen from robot i
         dy = P[None, :, 1] - P[:, None, 1]
-        dist = np.hypot(dx, dy)
+        # math's hypot and atan2 (by map: no Python frame a pair), the loop's to the last
+        # bit (numpy's hypot differs from math's in the last bit now and then)
+        dist = np.array(list(map(math.hypot, dx.ravel().tolist(), dy.ravel().tolist())))
+        dist = dist.reshape(N, N)
         seen = ~((dist > p.cl_range) | (dist < 1e-9))
         np.fill_diagonal(seen, False)
     else:
@@ -111,7 +114,8 @@ def sense(p: SimParams, world: World, rng: np.random.Generator) -> list[Sensing]
     rank = np.arange(ii.size) - (np.cumsum(n_seen) - n_seen)[ii]
     at = start[ii] + 2 * rank
     rng_m = dist[ii, jj] + s_r * noise[at]
-    brg = wrap_angle(np.arctan2(dy[ii, jj], dx[ii, jj]) - P[ii, 2] + s_b * noise[at + 1])
+    brg0 = np.array(list(map(math.atan2, dy[ii, jj].tolist(), dx[ii, jj].tolist())))
+    brg = wrap_angle(brg0.reshape(-1) - P[ii, 2] + s_b * noise[at + 1])
     ok = rng_m > 0.0  # a range sensor reports no negative range
     rel_all = np.column_stack([jj.astype(float), rng_m, brg])[ok]
     rels = np.split(rel_all, np.cumsum(np.bincount(ii[ok], minlength=N))[:-1])
@@ -212,18 +216,19 @@ def apply(
     poses = []
     odo = []
     sv, sw, mn = p.sigma_v, p.sigma_omega, p.motion_noise
+    # robot by robot: the true speed's and turn rate's noise, then the odometry's (one draw,
+    # in that order)
+    noise = rng.standard_normal((p.count, 4, n))
+    dts = np.full(n, tick)
     for i in range(p.count):
         pose = world.poses[i]
         goal = commands.get(i)
         v_c, w_c = planar.drive(pose, pose[:2] if goal is None else goal, p.v_max, p.dt, n)
-        v_t = v_c + mn * rng.standard_normal(n)
-        w_t = w_c + mn * rng.standard_normal(n)
-        for j in range(n):
-            pose = planar.unicycle(pose, v_t[j], w_t[j], tick)
-        poses.append(pose)
-        odo.append(
-            (v_t + sv * rng.standard_normal(n), w_t + sw * rng.standard_normal(n), np.full(n, tick))
-        )
+        e = noise[i]
+        v_t = v_c + mn * e[0]
+        w_t = w_c + mn * e[1]
+        poses.append(planar.unicycle_ticks(pose, v_t.tolist(), w_t.tolist(), tick))
+        odo.append((v_t + sv * e[2], w_t + sw * e[3], dts.copy()))
     target = world.target
     if target.size:
         model = p.target

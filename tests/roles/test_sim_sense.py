@@ -1,7 +1,7 @@
-"""The sim's sensing as arrays against the robot-by-robot, pair-by-pair loop it replaced: the
-same random draws in the same order (the generator ends in the same state), the same pairs,
-the same values (to the last bit but for ``math.hypot`` against numpy's, which may differ in
-the last bit), for teams of 1-25 robots, with and without a target, in and out of range."""
+"""The sim's sensing and move as arrays against the robot-by-robot, pair-by-pair and tick-by-tick
+loops they replaced: the same random draws in the same order (the generator ends in the same
+state), the same pairs, the same values to the last bit, for teams of 1-25 robots, with and
+without a target, in and out of range."""
 
 import dataclasses
 import math
@@ -83,9 +83,8 @@ def test_the_array_sensing_draws_and_measures_as_the_loop(seed):
     assert len(got) == N
     for s, (rel, z_t) in zip(got, want, strict=True):
         assert s.rel.shape == rel.shape and s.target.shape == z_t.shape
-        np.testing.assert_array_equal(s.rel[:, 0], rel[:, 0])  # the same robots seen
-        np.testing.assert_allclose(s.rel[:, 1:], rel[:, 1:], rtol=1e-15, atol=1e-15)
-        np.testing.assert_array_equal(s.target, z_t)  # the target's: bit for bit
+        np.testing.assert_array_equal(s.rel, rel)
+        np.testing.assert_array_equal(s.target, z_t)
 
 
 def test_a_robot_on_the_target_or_beyond_its_range_measures_nothing():
@@ -99,3 +98,66 @@ def test_a_robot_on_the_target_or_beyond_its_range_measures_nothing():
     got = sim.sense(sp, world, np.random.default_rng(0))
     assert [s.target.size for s in got] == [0, 0, 2]
     assert abs(got[2].target[0] - 5.0) < 1.0 and abs(got[2].target[1] - math.atan2(-4, -3)) < 0.2
+
+
+def _apply_loop(p, world, commands, rng):
+    """The sim's move robot by robot and tick by tick (:func:`planar.unicycle`), each noise
+    drawn where it is used."""
+    n, tick = p.ticks, p.dt / p.ticks
+    poses, odo = [], []
+    for i in range(p.count):
+        pose = world.poses[i]
+        goal = commands.get(i)
+        v_c, w_c = planar.drive(pose, pose[:2] if goal is None else goal, p.v_max, p.dt, n)
+        v_t = v_c + p.motion_noise * rng.standard_normal(n)
+        w_t = w_c + p.motion_noise * rng.standard_normal(n)
+        for j in range(n):
+            pose = planar.unicycle(pose, v_t[j], w_t[j], tick)
+        poses.append(pose)
+        v_o = v_t + p.sigma_v * rng.standard_normal(n)
+        odo.append((v_o, w_t + p.sigma_omega * rng.standard_normal(n), np.full(n, tick)))
+    target = world.target
+    if target.size and not p.target.static:
+        target = p.target.Phi @ target + p.target.Lq @ rng.standard_normal(4)
+    elif target.size:
+        target = p.target.Phi @ target
+    return np.array(poses), target, odo
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_move_draws_and_moves_as_the_tick_by_tick_loop_bit_for_bit(seed):
+    rng = np.random.default_rng(seed)
+    N = int(rng.integers(1, 22))
+    scn = sc.load("default").with_overrides(robots_count=N)
+    sp = SimParams.from_scenario(scn)
+    if seed % 2:
+        sp = dataclasses.replace(sp, ticks=1)  # one tick: the arc
+    poses = np.c_[rng.uniform(-6, 6, (N, 2)), rng.uniform(-3.1, 3.1, N)]
+    target = np.array([0.5, -0.2, 0.1, 0.0])
+    world = sim.World(k=3, poses=poses, target=target)
+    # some robots commanded (some beyond the speed limit, one to where it is), some not
+    commands = {i: poses[i, :2] + rng.normal(0, 0.3, 2) for i in range(N) if rng.random() < 0.8}
+    if 0 in commands:
+        commands[0] = poses[0, :2].copy()
+    rng_a, rng_b = np.random.default_rng(7 + seed), np.random.default_rng(7 + seed)
+    got = sim.apply(sp, world, commands, rng_a)
+    want_poses, want_target, want_odo = _apply_loop(sp, world, commands, rng_b)
+    assert rng_a.bit_generator.state == rng_b.bit_generator.state
+    np.testing.assert_array_equal(got.poses, want_poses)
+    np.testing.assert_array_equal(got.target, want_target)
+    assert got.k == 4
+    for g, w in zip(got.odometry, want_odo, strict=True):
+        for a, b in zip(g, w, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_ticks_of_the_unicycle_are_the_unicycle_tick_by_tick():
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        pose = np.array([*rng.uniform(-5, 5, 2), rng.uniform(-3.2, 3.2)])
+        v = rng.uniform(-1, 1, 4).tolist()
+        w = [0.0, 1e-13, *rng.uniform(-3, 3, 2).tolist()]  # straight, all but straight, arcs
+        want = pose
+        for vj, wj in zip(v, w, strict=True):
+            want = planar.unicycle(want, vj, wj, 0.05)
+        np.testing.assert_array_equal(planar.unicycle_ticks(pose, v, w, 0.05), want)
