@@ -49,25 +49,22 @@ def _sense_loop(p, world, rng):
     return out
 
 
-KINDS = [
-    meas.Sensor(sigma_d=0.3, sigma_theta=None),
-    meas.Sensor(sigma_d=None, sigma_theta=0.05),
-    meas.Sensor(sigma_d=0.2, sigma_theta=0.03),
-]
+def _team(seed: int, most: int):
+    """A random team size (1 to ``most``), its generator and the default scenario's sim."""
+    rng = np.random.default_rng(seed)
+    N = int(rng.integers(1, most + 1))
+    return rng, N, SimParams.from_scenario(sc.load("default").with_overrides(robots_count=N))
 
 
 @pytest.mark.parametrize("seed", range(16))
-def test_the_array_sensing_draws_and_measures_as_the_loop(seed):
-    rng = np.random.default_rng(seed)
-    N = int(rng.integers(1, 26))
-    scn = sc.load("default").with_overrides(robots_count=N)
-    sp = SimParams.from_scenario(scn)
+def test_the_array_sensing_draws_and_measures_as_the_loop(seed, sensor_kinds):
+    rng, N, sp = _team(seed, 25)
     sp = dataclasses.replace(
         sp,
         cl_enabled=seed % 5 != 4,
         cl_range=float(rng.uniform(1.0, 12.0)),  # some robots out of each other's range
         sigma_range=float(rng.choice([0.05, 2.0])),  # 2 m: some ranges drawn negative
-        sensors=tuple(KINDS[int(k)] for k in rng.integers(0, 3, N)),
+        sensors=tuple(sensor_kinds[int(k)] for k in rng.integers(0, 3, N)),
         target_range=float(rng.uniform(2.0, 15.0)),
     )
     poses = np.c_[rng.uniform(-6, 6, (N, 2)), rng.uniform(-3.1, 3.1, N)]
@@ -87,10 +84,10 @@ def test_the_array_sensing_draws_and_measures_as_the_loop(seed):
         np.testing.assert_array_equal(s.target, z_t)
 
 
-def test_a_robot_on_the_target_or_beyond_its_range_measures_nothing():
+def test_a_robot_on_the_target_or_beyond_its_range_measures_nothing(sensor_kinds):
     scn = sc.load("default").with_overrides(robots_count=3)
     sp = dataclasses.replace(
-        SimParams.from_scenario(scn), target_range=5.0, sensors=(KINDS[2],) * 3
+        SimParams.from_scenario(scn), target_range=5.0, sensors=(sensor_kinds[2],) * 3
     )
     poses = np.array([[0.0, 0.0, 0.0], [9.0, 0.0, 0.0], [3.0, 4.0, 1.0]])  # 0 m, 9 m, 5 m
     e = np.zeros(3)
@@ -126,10 +123,7 @@ def _apply_loop(p, world, commands, rng):
 
 @pytest.mark.parametrize("seed", range(8))
 def test_the_move_draws_and_moves_as_the_tick_by_tick_loop_bit_for_bit(seed):
-    rng = np.random.default_rng(seed)
-    N = int(rng.integers(1, 22))
-    scn = sc.load("default").with_overrides(robots_count=N)
-    sp = SimParams.from_scenario(scn)
+    rng, N, sp = _team(seed, 21)
     if seed % 2:
         sp = dataclasses.replace(sp, ticks=1)  # one tick: the arc
     poses = np.c_[rng.uniform(-6, 6, (N, 2)), rng.uniform(-3.1, 3.1, N)]

@@ -5,6 +5,7 @@ correlated update."""
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 from activesense.estimation import consider
 from activesense.estimation import measurement as meas
@@ -227,31 +228,19 @@ def _target_update_loop(tx, tP, robot_x, robot_P, targets, sensors, C):
         rs.append(meas.residual(z, meas.measure(tx[:2], ps, s), s))
     if not HT:
         return tx, tP, C
-    m = sum(len(r) for r in rs)
-    R = np.zeros((m, m))
-    j = 0
-    for Ri in Rs:
-        R[j : j + len(Ri), j : j + len(Ri)] = Ri
-        j += len(Ri)
+    R = scipy.linalg.block_diag(*Rs)
     return consider.schmidt_update(
         tx, tP, C, robot_P, np.concatenate(rs), np.vstack(HT), np.vstack(HR), R
     )
 
 
-KINDS = [
-    meas.Sensor(sigma_d=0.3, sigma_theta=None),
-    meas.Sensor(sigma_d=None, sigma_theta=0.05),
-    meas.Sensor(sigma_d=0.2, sigma_theta=0.03),
-]
-
-
 @pytest.mark.parametrize("seed", range(12))
-def test_target_update_of_the_whole_team_at_once_equals_the_robot_by_robot_form(seed):
+def test_target_update_of_the_whole_team_at_once_equals_the_robot_by_robot_form(seed, sensor_kinds):
     """Teams of 1-25 robots with mixed sensors, some silent, one sometimes on the target."""
     rng = np.random.default_rng(seed)
     N = int(rng.integers(1, 26))
     n = 3 * N
-    sensors = [KINDS[int(k)] for k in rng.integers(0, 3, N)]
+    sensors = [sensor_kinds[int(k)] for k in rng.integers(0, 3, N)]
     robot_x = np.c_[rng.uniform(-8, 8, (N, 2)), rng.uniform(-3, 3, N)]
     P_joint = 0.05 * _spd(rng, n + 4)
     tx = np.array([0.4, -0.3, 0.2, 0.1])
