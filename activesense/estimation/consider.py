@@ -85,18 +85,21 @@ def second_order_noise(
     for name in rows:
         if name not in ("range", "bearing"):
             raise ValueError(f"rows must name 'range' or 'bearing', got {name!r}")
-    rr, rb, bb = _second_order_terms(dx, dy, r2 * math.sqrt(r2), (p11, p12, p21, p22))
+    rr, rb, bb = _second_order_terms(dx, dy, r2, r2 * math.sqrt(r2), (p11, p12, p21, p22))
     terms = {("range", "range"): rr, ("range", "bearing"): rb, ("bearing", "range"): rb}
     terms[("bearing", "bearing")] = bb
     return np.array([[terms[(a, b)] for b in rows] for a in rows], dtype=float)
 
 
-def _second_order_terms(dx: Any, dy: Any, r3: Any, P: tuple[Any, ...]) -> tuple[Any, Any, Any]:
+def _second_order_terms(
+    dx: Any, dy: Any, r2: Any, r3: Any, P: tuple[Any, ...]
+) -> tuple[Any, Any, Any]:
     """R2's range-range, range-bearing and bearing-bearing entries of a relative position
-    (dx, dy), ``r3`` = ||delta||^3, with covariance ``P`` given row-major (p11, p12, p21, p22):
-    1/2 tr(H''_a P H''_b P). Floats or arrays alike (elementwise: every robot at once)."""
+    (dx, dy), ``r2`` = ||delta||^2 and ``r3`` = ||delta||^3, with covariance ``P`` given
+    row-major (p11, p12, p21, p22): 1/2 tr(H''_a P H''_b P). Floats or arrays alike
+    (elementwise: every robot at once)."""
     p11, p12, p21, p22 = P
-    r4 = (dx * dx + dy * dy) ** 2
+    r4 = r2 * r2
     xy, dd = dx * dy, dy * dy - dx * dx
     HP = []  # H'' P of the range and of the bearing, row-major
     for h11, h12, h22 in (  # the Hessians of ||delta|| and of atan2(dy, dx)
@@ -239,9 +242,10 @@ def target_update(
         return tx, tP, C
     idx = np.array(sel, dtype=np.int64)
     d = tx[:2] - robot_x[idx, :2]  # p_T - p_S, (k, 2)
-    keep = ~(np.hypot(d[:, 0], d[:, 1]) < 1e-9)  # a robot on the target measures nothing
+    ranges = np.hypot(d[:, 0], d[:, 1])  # the predicted range (meas.measure)
+    keep = ~(ranges < 1e-9)  # a robot on the target measures nothing
     if not keep.all():
-        idx, d = idx[keep], d[keep]
+        idx, d, ranges = idx[keep], d[keep], ranges[keep]
         if not idx.size:
             return tx, tP, C
     if not np.isfinite(d).all():
@@ -254,9 +258,7 @@ def target_update(
         sensor, zi = sensors[i], targets[i]
         meas._check_sensor(sensor)
         if zi.shape != (sensor.dim,):
-            raise ValueError(
-                f"z and z_pred must have shape ({sensor.dim},), got {zi.shape} and ({sensor.dim},)"
-            )
+            raise ValueError(f"targets[{i}] must have shape ({sensor.dim},), got {zi.shape}")
         has_r[a], has_b[a] = sensor.sigma_d is not None, sensor.sigma_theta is not None
         if has_r[a]:
             var[a, 0] = sensor.sigma_d**2
@@ -271,7 +273,7 @@ def target_update(
     # rows of the Jacobian w.r.t. the target position (meas.jacobian): range, bearing
     Hr = d / n1[:, None]
     Hb = np.column_stack([-dy, dx]) / n2[:, None]
-    res_r = z[:, 0] - np.hypot(dx, dy)
+    res_r = z[:, 0] - ranges
     res_b = np.asarray(wrap_angle(z[:, 1] - np.arctan2(dy, dx)))
     # second_order_noise of each relative position, its covariance
     # P_TT,pp + P_ii,pp - P_iT,pp - P_Ti,pp
@@ -280,7 +282,7 @@ def target_update(
     Ci = C[rows3[:, None] + np.arange(2), :2]  # (k, 2, 2): C[b, a]
     Pd = tP[:2, :2] + Pii - Ci - Ci.transpose(0, 2, 1)
     P4 = (Pd[:, 0, 0], Pd[:, 0, 1], Pd[:, 1, 0], Pd[:, 1, 1])
-    R_rr, R_rb, R_bb = _second_order_terms(dx, dy, n2 * n1, P4)
+    R_rr, R_rb, R_bb = _second_order_terms(dx, dy, n2, n2 * n1, P4)
     # the stacked rows: robot by robot, its range first, then its bearing
     m_i = has_r.astype(np.int64) + has_b
     first = np.cumsum(m_i) - m_i

@@ -99,11 +99,12 @@ def sense(p: SimParams, world: World, rng: np.random.Generator) -> list[Sensing]
     # the target: which robots measure it, and how many values each
     rows = P.tolist()
     t_dims = [0] * N
+    t_range = [0.0] * N
     if world.target.size:
         tx, ty = float(world.target[0]), float(world.target[1])
         for i in range(N):
-            d_t, _ = planar.range_bearing(rows[i], (tx, ty))
-            if 1e-9 < d_t <= p.target_range:
+            t_range[i], _ = planar.range_bearing(rows[i], (tx, ty))
+            if 1e-9 < t_range[i] <= p.target_range:
                 sensor = p.sensors[i]
                 meas._check_sensor(sensor)
                 t_dims[i] = sensor.dim
@@ -115,7 +116,7 @@ def sense(p: SimParams, world: World, rng: np.random.Generator) -> list[Sensing]
     at = start[ii] + 2 * rank
     rng_m = dist[ii, jj] + s_r * noise[at]
     brg0 = np.array(list(map(math.atan2, dy[ii, jj].tolist(), dx[ii, jj].tolist())))
-    brg = wrap_angle(brg0.reshape(-1) - P[ii, 2] + s_b * noise[at + 1])
+    brg = wrap_angle(brg0 - P[ii, 2] + s_b * noise[at + 1])
     ok = rng_m > 0.0  # a range sensor reports no negative range
     rel_all = np.column_stack([jj.astype(float), rng_m, brg])[ok]
     rels = np.split(rel_all, np.cumsum(np.bincount(ii[ok], minlength=N))[:-1])
@@ -125,15 +126,14 @@ def sense(p: SimParams, world: World, rng: np.random.Generator) -> list[Sensing]
         z_t = np.zeros(0)
         if t_dims[i]:
             sensor = p.sensors[i]
-            xi, yi = rows[i][0], rows[i][1]
-            ddx, ddy = tx - xi, ty - yi
             k = int(start[i] + 2 * n_seen[i])
             z = []
             if sensor.sigma_d is not None:  # meas.measure, then sqrt(diag(R)) * noise
-                z.append(math.hypot(ddx, ddy) + math.sqrt(sensor.sigma_d**2) * noise_list[k])
+                z.append(t_range[i] + math.sqrt(sensor.sigma_d**2) * noise_list[k])
                 k += 1
             if sensor.sigma_theta is not None:
-                b = math.atan2(ddy, ddx) + math.sqrt(sensor.sigma_theta**2) * noise_list[k]
+                bearing = math.atan2(ty - rows[i][1], tx - rows[i][0])
+                b = bearing + math.sqrt(sensor.sigma_theta**2) * noise_list[k]
                 z.append(wrap_scalar(b))
             z_t = np.array(z)
         v, w, dt = world.odometry[i]
