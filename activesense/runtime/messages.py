@@ -920,6 +920,52 @@ def _fast_body(cls: type[_M], raw: msgspec.Raw, policy: Policy) -> _M:
     return msg
 
 
+try:  # the compiled path (activesense/runtime/_wire.c); optional: without it, the above
+    from activesense.runtime import _wire
+except ImportError:  # pragma: no cover - built where a C compiler is (setup.py)
+    _wire = None  # type: ignore[assignment]
+
+
+@functools.cache
+def _wire_plans() -> list[tuple[str, type, tuple[str, ...], tuple[Any, ...]]]:
+    """Every message type's plan as the compiled decoder takes it: (type, class, the roles
+    that send it, fields); a field (name, kind, shape, wire dtype string, ``'f'``/``'i'``,
+    itemsize), a symbolic dimension as ``-(slot + 1)`` (its slot the same in every field of
+    the type)."""
+    plans = []
+    for name, cls in MESSAGE_TYPES.items():
+        fields, _, _ = _plan(cls)
+        slots: dict[str, int] = {}
+        out = []
+        for fname, kind, shape, want, want_str, itemsize, is_float in fields:
+            dims = tuple(
+                d if type(d) is int else -(slots.setdefault(str(d), len(slots)) + 1) for d in shape
+            )
+            code = 0 if want is None else ord("f" if is_float else want.kind)
+            out.append((fname, kind, dims, want_str, code, itemsize))
+        plans.append((name, cls, SENDER_ROLES[name], tuple(out)))
+    return plans
+
+
+def compiled_decoder(session: str, policy: Policy) -> Any:
+    """The compiled path of a codec of ``session`` with ``policy`` (None when the package
+    was installed without it): ``decode(payload, expected, step, min_step, max_step, body)``
+    returns the Envelope :meth:`Codec.decode` would, or None where it is not sure (the Python
+    path then decides and names the reason)."""
+    if _wire is None:
+        return None
+    return _wire.Decoder(
+        _wire_plans(),
+        Envelope,
+        session,
+        policy.members,
+        None if policy.robots is None else sorted(policy.robots),
+        policy.landmarks,
+        policy.max_step,
+        policy.max_payload,
+    )
+
+
 #: logged rejections of one reason: the first, then the 10th, 100th, ... (with the count)
 def _log_this(n: int) -> bool:
     while n >= 10 and n % 10 == 0:
@@ -951,6 +997,9 @@ class Codec:
         The session's last step (its statistics'); later steps are rejected. Default: none.
     max_payload : int, optional
         Largest payload accepted, bytes, checked before unpacking (default :data:`MAX_PAYLOAD`).
+    compiled : bool, optional
+        Take valid messages by the compiled path (:func:`compiled_decoder`, one C call) where
+        the package has it (default). False: the Python path only (the tests' reference).
 
     Use :meth:`for_scenario` to set all of them from a scenario.
     """
@@ -966,6 +1015,7 @@ class Codec:
         landmarks: int | None = None,
         max_step: int | None = None,
         max_payload: int | None = MAX_PAYLOAD,
+        compiled: bool = True,
     ):
         self.session = session
         self.sender = sender
@@ -981,6 +1031,8 @@ class Codec:
             max_step=None if max_step is None else int(max_step),
             max_payload=None if max_payload is None else int(max_payload),
         )
+        self.compiled = bool(compiled)
+        self._compiled: tuple[str, Policy, Any] | None = None  # (for session, policy, decoder)
 
     @classmethod
     def for_scenario(
@@ -1019,6 +1071,15 @@ class Codec:
         accepted (below: stale, above: future). ``body=False`` checks the envelope only
         (``msg`` None; ``expected`` not checked)."""
         pol = self.policy
+        c = self._compiled
+        if c is None or c[0] is not self.session or c[1] is not pol:  # made for these
+            dec = compiled_decoder(self.session, pol) if self.compiled else None
+            c = self._compiled = (self.session, pol, dec)
+        if c[2] is not None:  # the compiled path: one call for a valid message
+            out = c[2].decode(payload, expected, step, min_step, max_step, body)
+            if out is not None:
+                self.received += 1
+                return out
         msg = None
         env: dict[str, Any]  # the envelope's fields (the fast path's, or the reference path's)
         try:

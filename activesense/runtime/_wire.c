@@ -1,0 +1,981 @@
+/* The decoder's compiled path: a whole message (envelope, body, schema and value checks,
+ * the session's policy) decoded and validated in one call, where the Python path makes a
+ * dozen calls of its own per message, each of them costing its cold-cache price in a process
+ * just woken (docs/cpu.md).
+ *
+ * It only ever accepts: a payload it is not sure of (anything malformed, of a type it does not
+ * know, a covariance whose definiteness is close to a call, a value it does not handle) makes
+ * it return None, and the caller's Python path decides and names the reason. So what it
+ * accepts is a subset of what the Python path accepts, with the same values; the tests hold it
+ * to that over the fuzz tests' payloads (tests/runtime/test_runtime_cwire.py).
+ *
+ * The plan of each message type (its fields, kinds, shapes, dtypes) comes from
+ * activesense.runtime.messages at construction; the value checks are written out here per
+ * type, by name, and a type this file does not know is declined.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
+
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+#define WIRE_NATIVE 1 /* the wire's arrays are little-endian: copied as they are */
+#else
+#define WIRE_NATIVE 0 /* any other host: every message declined (the Python path swaps) */
+#endif
+
+enum { K_ARRAY = 0, K_FLOAT = 1, K_INT = 2, K_BOOL = 3, K_STR = 4 }; /* messages._ARRAY.. */
+enum {
+    C_NONE, C_ODOMETRY, C_MEASUREMENTS, C_TRUTH, C_STATE, C_POSTERIOR, C_POSES, C_BELIEF,
+    C_PROPOSAL, C_RELPOSE
+};
+
+#define MAX_RANK 4
+#define MAX_FIELDS 12
+#define MAX_SYM 8
+#define MAX_TYPES 24
+#define MAX_ROLES 8
+#define MAX_DEPTH 32
+#define SYM_RTOL 1e-9     /* messages.SYM_RTOL */
+#define PIVOT_MARGIN 1e-9 /* messages._PIVOT_MARGIN */
+
+typedef struct {
+    char name[32];
+    Py_ssize_t name_len;
+    PyObject *pyname; /* the field's name, interned */
+    int kind;
+    int rank;
+    int shape[MAX_RANK]; /* >= 0: fixed; < 0: symbolic dimension -(slot + 1) */
+    int npy_type;        /* NPY_DOUBLE or NPY_INT64 */
+    int itemsize;
+    int is_float;
+    char dtype[8]; /* the wire's dtype string, e.g. "<f8" */
+    Py_ssize_t dtype_len;
+} Field;
+
+typedef struct {
+    char name[32];
+    Py_ssize_t name_len;
+    PyObject *cls;
+    PyObject *pyname; /* cls.TYPE */
+    int check;
+    int nfields;
+    Field f[MAX_FIELDS];
+    int nroles;
+    char roles[MAX_ROLES][16];
+    Py_ssize_t role_len[MAX_ROLES];
+    int ix[8]; /* the fields the type's checks read, by position (see type_checks) */
+} Type;
+
+typedef struct {
+    PyObject_HEAD
+    int ntypes;
+    Type types[MAX_TYPES];
+    PyObject *envelope_cls;
+    PyObject *session; /* str */
+    const char *session_utf8;
+    Py_ssize_t session_len;
+    PyObject *members; /* frozenset of str, or None */
+    int64_t *robots;   /* sorted, or NULL: not checked */
+    Py_ssize_t nrobots;
+    int has_landmarks;
+    int64_t landmarks;
+    int has_max_step;
+    int64_t max_step;
+    int has_max_payload;
+    int64_t max_payload;
+} Decoder;
+
+/* ---------------------------------------------------------------------------------------- */
+/* msgpack reading                                                                          */
+/* ---------------------------------------------------------------------------------------- */
+
+typedef struct {
+    const uint8_t *p, *end;
+} Rd;
+
+static inline int need(Rd *r, Py_ssize_t n) { return (r->end - r->p) >= n; }
+
+static inline uint64_t be(const uint8_t *p, int n) {
+    uint64_t v = 0;
+    for (int i = 0; i < n; i++) v = (v << 8) | p[i];
+    return v;
+}
+
+/* An integer (any msgpack int that fits int64); 0 when the next value is not one. */
+static int rd_int(Rd *r, int64_t *out) {
+    if (!need(r, 1)) return 0;
+    uint8_t c = *r->p;
+    if (c <= 0x7f) { *out = c; r->p += 1; return 1; }
+    if (c >= 0xe0) { *out = (int8_t)c; r->p += 1; return 1; }
+    int n;
+    int sign;
+    switch (c) {
+        case 0xcc: n = 1; sign = 0; break;
+        case 0xcd: n = 2; sign = 0; break;
+        case 0xce: n = 4; sign = 0; break;
+        case 0xcf: n = 8; sign = 0; break;
+        case 0xd0: n = 1; sign = 1; break;
+        case 0xd1: n = 2; sign = 1; break;
+        case 0xd2: n = 4; sign = 1; break;
+        case 0xd3: n = 8; sign = 1; break;
+        default: return 0;
+    }
+    if (!need(r, 1 + n)) return 0;
+    uint64_t u = be(r->p + 1, n);
+    if (sign) {
+        if (n == 1) *out = (int8_t)u;
+        else if (n == 2) *out = (int16_t)u;
+        else if (n == 4) *out = (int32_t)u;
+        else *out = (int64_t)u;
+    } else {
+        if (u > (uint64_t)INT64_MAX) return 0;
+        *out = (int64_t)u;
+    }
+    r->p += 1 + n;
+    return 1;
+}
+
+static int rd_float(Rd *r, double *out) {
+    if (!need(r, 1)) return 0;
+    uint8_t c = *r->p;
+    if (c == 0xcb) {
+        if (!need(r, 9)) return 0;
+        uint64_t u = be(r->p + 1, 8);
+        memcpy(out, &u, 8);
+        r->p += 9;
+        return 1;
+    }
+    if (c == 0xca) {
+        if (!need(r, 5)) return 0;
+        uint32_t u = (uint32_t)be(r->p + 1, 4);
+        float f;
+        memcpy(&f, &u, 4);
+        *out = (double)f;
+        r->p += 5;
+        return 1;
+    }
+    return 0;
+}
+
+/* A str's bytes (pure ASCII only: anything else is the Python path's). */
+static int rd_str(Rd *r, const char **s, Py_ssize_t *n) {
+    if (!need(r, 1)) return 0;
+    uint8_t c = *r->p;
+    Py_ssize_t len, h;
+    if (c >= 0xa0 && c <= 0xbf) { len = c & 0x1f; h = 1; }
+    else if (c == 0xd9) { if (!need(r, 2)) return 0; len = r->p[1]; h = 2; }
+    else if (c == 0xda) { if (!need(r, 3)) return 0; len = (Py_ssize_t)be(r->p + 1, 2); h = 3; }
+    else if (c == 0xdb) { if (!need(r, 5)) return 0; len = (Py_ssize_t)be(r->p + 1, 4); h = 5; }
+    else return 0;
+    if (!need(r, h + len)) return 0;
+    const uint8_t *b = r->p + h;
+    for (Py_ssize_t i = 0; i < len; i++)
+        if (b[i] & 0x80) return 0;
+    *s = (const char *)b;
+    *n = len;
+    r->p += h + len;
+    return 1;
+}
+
+static int rd_bin(Rd *r, const uint8_t **s, Py_ssize_t *n) {
+    if (!need(r, 1)) return 0;
+    uint8_t c = *r->p;
+    Py_ssize_t len, h;
+    if (c == 0xc4) { if (!need(r, 2)) return 0; len = r->p[1]; h = 2; }
+    else if (c == 0xc5) { if (!need(r, 3)) return 0; len = (Py_ssize_t)be(r->p + 1, 2); h = 3; }
+    else if (c == 0xc6) { if (!need(r, 5)) return 0; len = (Py_ssize_t)be(r->p + 1, 4); h = 5; }
+    else return 0;
+    if (!need(r, h + len)) return 0;
+    *s = r->p + h;
+    *n = len;
+    r->p += h + len;
+    return 1;
+}
+
+static int rd_map(Rd *r, Py_ssize_t *n) {
+    if (!need(r, 1)) return 0;
+    uint8_t c = *r->p;
+    if (c >= 0x80 && c <= 0x8f) { *n = c & 0x0f; r->p += 1; return 1; }
+    if (c == 0xde) { if (!need(r, 3)) return 0; *n = (Py_ssize_t)be(r->p + 1, 2); r->p += 3; return 1; }
+    if (c == 0xdf) { if (!need(r, 5)) return 0; *n = (Py_ssize_t)be(r->p + 1, 4); r->p += 5; return 1; }
+    return 0;
+}
+
+static int rd_array(Rd *r, Py_ssize_t *n) {
+    if (!need(r, 1)) return 0;
+    uint8_t c = *r->p;
+    if (c >= 0x90 && c <= 0x9f) { *n = c & 0x0f; r->p += 1; return 1; }
+    if (c == 0xdc) { if (!need(r, 3)) return 0; *n = (Py_ssize_t)be(r->p + 1, 2); r->p += 3; return 1; }
+    if (c == 0xdd) { if (!need(r, 5)) return 0; *n = (Py_ssize_t)be(r->p + 1, 4); r->p += 5; return 1; }
+    return 0;
+}
+
+/* Skip one value, checking that it is what msgpack's unpacker would take without error:
+ * nil, bools, ints, floats, ASCII strs, bins, arrays, and maps with str or bin keys. */
+static int skip(Rd *r, int depth) {
+    if (depth > MAX_DEPTH || !need(r, 1)) return 0;
+    uint8_t c = *r->p;
+    int64_t i;
+    double d;
+    const char *s;
+    const uint8_t *b;
+    Py_ssize_t n;
+    if (c <= 0x7f || c >= 0xe0 || (c >= 0xcc && c <= 0xd3)) return rd_int(r, &i);
+    if (c == 0xc0 || c == 0xc2 || c == 0xc3) { r->p += 1; return 1; }
+    if (c == 0xca || c == 0xcb) return rd_float(r, &d);
+    if ((c >= 0xa0 && c <= 0xbf) || (c >= 0xd9 && c <= 0xdb)) return rd_str(r, &s, &n);
+    if (c >= 0xc4 && c <= 0xc6) return rd_bin(r, &b, &n);
+    if ((c >= 0x90 && c <= 0x9f) || c == 0xdc || c == 0xdd) {
+        if (!rd_array(r, &n)) return 0;
+        for (Py_ssize_t k = 0; k < n; k++)
+            if (!skip(r, depth + 1)) return 0;
+        return 1;
+    }
+    if ((c >= 0x80 && c <= 0x8f) || c == 0xde || c == 0xdf) {
+        if (!rd_map(r, &n)) return 0;
+        for (Py_ssize_t k = 0; k < n; k++) {
+            if (!need(r, 1)) return 0;
+            uint8_t kc = *r->p;
+            Py_ssize_t kn;
+            if ((kc >= 0xa0 && kc <= 0xbf) || (kc >= 0xd9 && kc <= 0xdb)) {
+                if (!rd_str(r, &s, &kn)) return 0;
+            } else if (kc >= 0xc4 && kc <= 0xc6) {
+                if (!rd_bin(r, &b, &kn)) return 0;
+            } else {
+                return 0;
+            }
+            if (!skip(r, depth + 1)) return 0;
+        }
+        return 1;
+    }
+    return 0; /* ext, 0xc1 */
+}
+
+static inline int eq(const char *s, Py_ssize_t n, const char *lit) {
+    return (Py_ssize_t)strlen(lit) == n && memcmp(s, lit, n) == 0;
+}
+
+/* ---------------------------------------------------------------------------------------- */
+/* value checks                                                                             */
+/* ---------------------------------------------------------------------------------------- */
+
+/* Symmetric (to SYM_RTOL of its largest variance) and clearly positive definite: a Cholesky
+ * of its lower triangle (what dpotrf reads) with every pivot above PIVOT_MARGIN of the largest
+ * variance. 0: not sure (the Python path decides, with LAPACK). */
+static int cov_ok(const double *P, Py_ssize_t n) {
+    if (n == 0) return 1;
+    double scale = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double a = fabs(P[i * n + i]);
+        if (a > scale) scale = a;
+    }
+    double asym = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++)
+        for (Py_ssize_t j = 0; j < i; j++) {
+            double a = fabs(P[i * n + j] - P[j * n + i]);
+            if (a > asym) asym = a;
+        }
+    if (!(asym <= SYM_RTOL * scale)) return 0;
+    double tol = PIVOT_MARGIN * scale;
+    double small[64], *L = small;
+    if (n * n > 64) {
+        L = PyMem_Malloc(sizeof(double) * n * n);
+        if (L == NULL) return 0;
+    }
+    int ok = 1;
+    for (Py_ssize_t j = 0; j < n && ok; j++) {
+        double dj = P[j * n + j];
+        for (Py_ssize_t k = 0; k < j; k++) dj -= L[j * n + k] * L[j * n + k];
+        if (!(dj > tol) || !(dj > 0.0)) { ok = 0; break; }
+        double ljj = sqrt(dj);
+        L[j * n + j] = ljj;
+        for (Py_ssize_t i = j + 1; i < n; i++) {
+            double a = P[i * n + j];
+            for (Py_ssize_t k = 0; k < j; k++) a -= L[i * n + k] * L[j * n + k];
+            L[i * n + j] = a / ljj;
+        }
+    }
+    if (L != small) PyMem_Free(L);
+    return ok;
+}
+
+static int robot_known(const Decoder *D, int64_t x) {
+    if (D->robots == NULL) return 1;
+    Py_ssize_t lo = 0, hi = D->nrobots;
+    while (lo < hi) {
+        Py_ssize_t mid = (lo + hi) / 2;
+        if (D->robots[mid] < x) lo = mid + 1;
+        else hi = mid;
+    }
+    return lo < D->nrobots && D->robots[lo] == x;
+}
+
+/* messages._check_ids of an int array: ids >= 0, of the session, none twice */
+static int ids_ok(const Decoder *D, const int64_t *ids, Py_ssize_t n) {
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (ids[i] < 0 || !robot_known(D, ids[i])) return 0;
+        for (Py_ssize_t j = 0; j < i; j++)
+            if (ids[j] == ids[i]) return 0;
+    }
+    return 1;
+}
+
+/* an id carried as a float (a measurement row's): an integer >= 0 (of the session, of the
+ * map) */
+static int fid_ok(const Decoder *D, double x, int landmark) {
+    if (!(x >= 0.0) || x != floor(x) || x > 9.0e15) return 0;
+    if (landmark) return !D->has_landmarks || x < (double)D->landmarks;
+    return robot_known(D, (int64_t)x);
+}
+
+/* messages._check_rows: [id, range, bearing] rows, ids known, ranges > 0 */
+static int rows_ok(const Decoder *D, PyArrayObject *a, int landmark) {
+    npy_intp n = PyArray_DIM(a, 0);
+    const double *v = (const double *)PyArray_DATA(a);
+    for (npy_intp i = 0; i < n; i++) {
+        if (!fid_ok(D, v[3 * i], landmark)) return 0;
+        if (!(v[3 * i + 1] > 0.0)) return 0;
+    }
+    return 1;
+}
+
+static int cov_field_ok(PyObject *o) {
+    PyArrayObject *a = (PyArrayObject *)o;
+    return cov_ok((const double *)PyArray_DATA(a), PyArray_DIM(a, 0));
+}
+
+#define ARR(j) ((PyArrayObject *)vals[T->ix[j]])
+#define SIZE(j) PyArray_SIZE(ARR(j))
+#define DBL(j) PyFloat_AS_DOUBLE(vals[T->ix[j]])
+#define INT(j) PyLong_AsLongLong(vals[T->ix[j]])
+
+/* The type's value checks (messages._check_*), on the decoded fields; 0: declined. */
+static int type_checks(const Decoder *D, const Type *T, PyObject **vals) {
+    switch (T->check) {
+        case C_NONE:
+            return 1;
+        case C_ODOMETRY: { /* ix: dt */
+            npy_intp n = SIZE(0);
+            const double *dt = (const double *)PyArray_DATA(ARR(0));
+            for (npy_intp i = 0; i < n; i++)
+                if (!(dt[i] >= 0.0)) return 0;
+            return 1;
+        }
+        case C_MEASUREMENTS: /* ix: rel, landmarks, target */
+            return rows_ok(D, ARR(0), 0) && rows_ok(D, ARR(1), 1) && SIZE(2) <= 2;
+        case C_TRUTH: /* ix: ids, target */
+            return ids_ok(D, (const int64_t *)PyArray_DATA(ARR(0)), SIZE(0)) &&
+                   (SIZE(1) == 0 || SIZE(1) == 4);
+        case C_STATE: /* ix: cov */
+            return cov_field_ok(vals[T->ix[0]]);
+        case C_POSTERIOR: { /* ix: ids, P, accepted, rejected */
+            npy_intp n = SIZE(0);
+            if (PyArray_DIM(ARR(1), 0) != 3 * n) return 0;
+            return ids_ok(D, (const int64_t *)PyArray_DATA(ARR(0)), n) &&
+                   cov_field_ok(vals[T->ix[1]]) && INT(2) >= 0 && INT(3) >= 0;
+        }
+        case C_POSES: { /* ix: ids, P (n, 3, 3) */
+            if (!ids_ok(D, (const int64_t *)PyArray_DATA(ARR(0)), SIZE(0))) return 0;
+            npy_intp n = PyArray_DIM(ARR(1), 0);
+            const double *P = (const double *)PyArray_DATA(ARR(1));
+            for (npy_intp i = 0; i < n; i++)
+                if (!cov_ok(P + 9 * i, 3)) return 0;
+            return 1;
+        }
+        case C_BELIEF: { /* ix: x_post, P_post, P_pred, order, objective0, max_sweeps; rtol */
+            npy_intp t = SIZE(0);
+            if (t != 0 && t != 4) return 0;
+            if (!cov_field_ok(vals[T->ix[1]]) || !cov_field_ok(vals[T->ix[2]])) return 0;
+            if (!ids_ok(D, (const int64_t *)PyArray_DATA(ARR(3)), SIZE(3))) return 0;
+            if (!(DBL(4) >= 0.0) || INT(5) < 1) return 0;
+            return 1; /* rtol: below, it is the seventh */
+        }
+        case C_PROPOSAL: { /* ix: sweep, turn, ss, objective, prev_objective */
+            int64_t turn = INT(1);
+            return INT(0) >= 0 && turn >= 0 && turn < PyArray_DIM(ARR(2), 0) &&
+                   DBL(3) >= 0.0 && DBL(4) >= 0.0;
+        }
+        case C_RELPOSE: /* ix: P */
+            return cov_field_ok(vals[T->ix[0]]);
+    }
+    return 0;
+}
+
+/* ---------------------------------------------------------------------------------------- */
+/* the body                                                                                 */
+/* ---------------------------------------------------------------------------------------- */
+
+/* One array map {dtype, shape, data} of field F; a new array, or NULL (declined, no error). */
+static PyObject *rd_array_field(Rd *r, const Field *F, int64_t *sym) {
+    Py_ssize_t n;
+    if (!rd_map(r, &n) || n != 3) return NULL;
+    int got_dtype = 0, got_shape = 0, got_data = 0;
+    npy_intp dims[MAX_RANK];
+    const uint8_t *data = NULL;
+    Py_ssize_t data_len = 0;
+    for (int k = 0; k < 3; k++) {
+        const char *key;
+        Py_ssize_t kn;
+        if (!rd_str(r, &key, &kn)) return NULL;
+        if (eq(key, kn, "dtype")) {
+            const char *s;
+            Py_ssize_t sn;
+            if (got_dtype++ || !rd_str(r, &s, &sn)) return NULL;
+            if (sn != F->dtype_len || memcmp(s, F->dtype, sn) != 0) return NULL;
+        } else if (eq(key, kn, "shape")) {
+            Py_ssize_t rank;
+            if (got_shape++ || !rd_array(r, &rank) || rank != F->rank) return NULL;
+            for (int d = 0; d < rank; d++) {
+                int64_t v;
+                if (!rd_int(r, &v) || v < 0 || v > (int64_t)1 << 31) return NULL;
+                int exp = F->shape[d];
+                if (exp >= 0) {
+                    if (v != exp) return NULL;
+                } else {
+                    int slot = -exp - 1;
+                    if (sym[slot] < 0) sym[slot] = v;
+                    else if (sym[slot] != v) return NULL;
+                }
+                dims[d] = (npy_intp)v;
+            }
+        } else if (eq(key, kn, "data")) {
+            if (got_data++ || !rd_bin(r, &data, &data_len)) return NULL;
+        } else {
+            return NULL;
+        }
+    }
+    int64_t count = 1;
+    for (int d = 0; d < F->rank; d++) {
+        if (dims[d] != 0 && count > ((int64_t)1 << 40) / dims[d]) return NULL;
+        count *= dims[d];
+    }
+    if (data_len != count * F->itemsize) return NULL;
+    if (F->is_float) {
+        for (int64_t i = 0; i < count; i++) {
+            double v;
+            memcpy(&v, data + 8 * i, 8);
+            if (!isfinite(v)) return NULL;
+        }
+    }
+    PyObject *a = PyArray_SimpleNew(F->rank, dims, F->npy_type);
+    if (a == NULL) {
+        PyErr_Clear();
+        return NULL;
+    }
+    if (data_len) memcpy(PyArray_DATA((PyArrayObject *)a), data, data_len);
+    return a;
+}
+
+/* The body of type T at r: the message object, or NULL (declined, no error set). */
+static PyObject *rd_body(const Decoder *D, const Type *T, Rd *r) {
+    Py_ssize_t n;
+    if (!rd_map(r, &n) || n != T->nfields) return NULL;
+    PyObject *vals[MAX_FIELDS] = {NULL};
+    int64_t sym[MAX_SYM];
+    for (int s = 0; s < MAX_SYM; s++) sym[s] = -1;
+    PyObject *msg = NULL;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        const char *key;
+        Py_ssize_t kn;
+        if (!rd_str(r, &key, &kn)) goto done;
+        int j = 0;
+        while (j < T->nfields && !(T->f[j].name_len == kn && memcmp(T->f[j].name, key, kn) == 0))
+            j++;
+        if (j == T->nfields || vals[j] != NULL) goto done; /* unknown, or twice */
+        const Field *F = &T->f[j];
+        switch (F->kind) {
+            case K_ARRAY:
+                vals[j] = rd_array_field(r, F, sym);
+                break;
+            case K_FLOAT: {
+                double v;
+                if (rd_float(r, &v) && isfinite(v)) vals[j] = PyFloat_FromDouble(v);
+                break;
+            }
+            case K_INT: {
+                int64_t v;
+                if (rd_int(r, &v)) vals[j] = PyLong_FromLongLong(v);
+                break;
+            }
+            case K_BOOL:
+                if (need(r, 1) && (*r->p == 0xc2 || *r->p == 0xc3)) {
+                    vals[j] = *r->p == 0xc3 ? Py_True : Py_False;
+                    Py_INCREF(vals[j]);
+                    r->p += 1;
+                }
+                break;
+            default: /* str fields: the Python path's */
+                break;
+        }
+        if (vals[j] == NULL) {
+            PyErr_Clear();
+            goto done;
+        }
+    }
+    if (T->check == C_BELIEF) { /* rtol in (0, 1) */
+        int j = T->ix[6];
+        double rtol = PyFloat_AS_DOUBLE(vals[j]);
+        if (!(rtol > 0.0 && rtol < 1.0)) goto done;
+    }
+    if (!type_checks(D, T, vals)) {
+        PyErr_Clear();
+        goto done;
+    }
+    msg = ((PyTypeObject *)T->cls)->tp_alloc((PyTypeObject *)T->cls, 0);
+    if (msg == NULL) goto fail;
+    PyObject *dict = PyObject_GenericGetDict(msg, NULL);
+    if (dict == NULL) goto fail;
+    for (int j = 0; j < T->nfields; j++) {
+        if (PyDict_SetItem(dict, T->f[j].pyname, vals[j]) < 0) {
+            Py_DECREF(dict);
+            goto fail;
+        }
+    }
+    Py_DECREF(dict);
+    goto done;
+fail:
+    PyErr_Clear();
+    Py_CLEAR(msg);
+done:
+    for (int j = 0; j < T->nfields; j++) Py_XDECREF(vals[j]);
+    return msg;
+}
+
+/* ---------------------------------------------------------------------------------------- */
+/* Decoder                                                                                  */
+/* ---------------------------------------------------------------------------------------- */
+
+static PyObject *ENVELOPE_KEYS[6]; /* type, session, step, stamp, sender, msg */
+
+static const Type *find_type(const Decoder *D, const char *s, Py_ssize_t n) {
+    for (int i = 0; i < D->ntypes; i++)
+        if (D->types[i].name_len == n && memcmp(D->types[i].name, s, n) == 0) return &D->types[i];
+    return NULL;
+}
+
+static int role_ok(const Type *T, const char *sender, Py_ssize_t n) {
+    Py_ssize_t cut = 0;
+    while (cut < n && sender[cut] != '/') cut++;
+    for (int i = 0; i < T->nroles; i++)
+        if (T->role_len[i] == cut && memcmp(T->roles[i], sender, cut) == 0) return 1;
+    return 0;
+}
+
+static PyObject *Decoder_decode(Decoder *D, PyObject *const *args, Py_ssize_t nargs) {
+    /* decode(payload, expected, step, min_step, max_step, body) */
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError, "decode(payload, expected, step, min_step, max_step, body)");
+        return NULL;
+    }
+    PyObject *payload = args[0], *expected = args[1];
+    if (!WIRE_NATIVE || !PyBytes_CheckExact(payload)) Py_RETURN_NONE;
+    int64_t step_want = 0, min_step = 0, max_step = 0;
+    int has_step = args[2] != Py_None, has_min = args[3] != Py_None, has_max = args[4] != Py_None;
+    if ((has_step && !PyLong_CheckExact(args[2])) || (has_min && !PyLong_CheckExact(args[3])) ||
+        (has_max && !PyLong_CheckExact(args[4])))
+        Py_RETURN_NONE;
+    if (has_step) step_want = PyLong_AsLongLong(args[2]);
+    if (has_min) min_step = PyLong_AsLongLong(args[3]);
+    if (has_max) max_step = PyLong_AsLongLong(args[4]);
+    if (PyErr_Occurred()) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    int body = PyObject_IsTrue(args[5]);
+    if (body < 0) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    Py_ssize_t len = PyBytes_GET_SIZE(payload);
+    if (D->has_max_payload && len > D->max_payload) Py_RETURN_NONE;
+    Rd r = {(const uint8_t *)PyBytes_AS_STRING(payload), NULL};
+    r.end = r.p + len;
+
+    /* the envelope: exactly its seven fields, once each */
+    Py_ssize_t n;
+    if (!rd_map(&r, &n) || n != 7) Py_RETURN_NONE;
+    int seen = 0;
+    int64_t v = -1, step = -1, stamp = 0;
+    const char *typ = NULL, *sess = NULL, *sender = NULL;
+    Py_ssize_t typ_n = 0, sess_n = 0, sender_n = 0;
+    Rd body_at = {NULL, NULL};
+    for (Py_ssize_t k = 0; k < 7; k++) {
+        const char *key;
+        Py_ssize_t kn;
+        int bit, ok;
+        if (!rd_str(&r, &key, &kn)) Py_RETURN_NONE;
+        if (eq(key, kn, "v")) { bit = 1; ok = rd_int(&r, &v); }
+        else if (eq(key, kn, "type")) { bit = 2; ok = rd_str(&r, &typ, &typ_n); }
+        else if (eq(key, kn, "session")) { bit = 4; ok = rd_str(&r, &sess, &sess_n); }
+        else if (eq(key, kn, "step")) { bit = 8; ok = rd_int(&r, &step); }
+        else if (eq(key, kn, "stamp")) { bit = 16; ok = rd_int(&r, &stamp); }
+        else if (eq(key, kn, "sender")) { bit = 32; ok = rd_str(&r, &sender, &sender_n); }
+        else if (eq(key, kn, "body")) { bit = 64; body_at = r; ok = skip(&r, 0); }
+        else Py_RETURN_NONE;
+        if (!ok || (seen & bit)) Py_RETURN_NONE;
+        seen |= bit;
+    }
+    if (r.p != r.end || v != 1 || step < 0) Py_RETURN_NONE;
+    const Type *T = find_type(D, typ, typ_n);
+    if (T == NULL) Py_RETURN_NONE;
+
+    /* the policy and the caller's window (messages.Codec.decode's checks) */
+    if (sess_n != D->session_len || memcmp(sess, D->session_utf8, sess_n) != 0) Py_RETURN_NONE;
+    if (D->has_max_step && step > D->max_step) Py_RETURN_NONE;
+    if ((has_step && step != step_want) || (has_min && step < min_step) ||
+        (has_max && step > max_step))
+        Py_RETURN_NONE;
+    if (body && expected != Py_None && expected != T->cls) {
+        int sub = PyObject_IsSubclass(T->cls, expected);
+        if (sub != 1) {
+            PyErr_Clear();
+            Py_RETURN_NONE;
+        }
+    }
+    PyObject *py_sender = PyUnicode_DecodeASCII(sender, sender_n, NULL);
+    if (py_sender == NULL) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    if (D->members != Py_None) {
+        int in = PySet_Contains(D->members, py_sender);
+        if (in != 1 || !role_ok(T, sender, sender_n)) {
+            PyErr_Clear();
+            Py_DECREF(py_sender);
+            Py_RETURN_NONE;
+        }
+    }
+    PyObject *msg = Py_None;
+    Py_INCREF(msg);
+    if (body) {
+        Py_DECREF(msg);
+        msg = rd_body(D, T, &body_at);
+        if (msg == NULL) {
+            Py_DECREF(py_sender);
+            Py_RETURN_NONE;
+        }
+    }
+    PyObject *vals[6] = {T->pyname, D->session, PyLong_FromLongLong(step),
+                         PyLong_FromLongLong(stamp), py_sender, msg};
+    PyObject *env = NULL, *dict = NULL;
+    if (vals[2] == NULL || vals[3] == NULL) goto fail;
+    env = ((PyTypeObject *)D->envelope_cls)->tp_alloc((PyTypeObject *)D->envelope_cls, 0);
+    if (env == NULL) goto fail;
+    dict = PyObject_GenericGetDict(env, NULL);
+    if (dict == NULL) goto fail;
+    for (int i = 0; i < 6; i++)
+        if (PyDict_SetItem(dict, ENVELOPE_KEYS[i], vals[i]) < 0) goto fail;
+    Py_DECREF(dict);
+    Py_XDECREF(vals[2]);
+    Py_XDECREF(vals[3]);
+    Py_DECREF(py_sender);
+    Py_DECREF(msg);
+    return env;
+fail:
+    PyErr_Clear();
+    Py_XDECREF(dict);
+    Py_XDECREF(env);
+    Py_XDECREF(vals[2]);
+    Py_XDECREF(vals[3]);
+    Py_DECREF(py_sender);
+    Py_DECREF(msg);
+    Py_RETURN_NONE;
+}
+
+static int copy_name(char *dst, size_t cap, Py_ssize_t *len, PyObject *s, const char *what) {
+    Py_ssize_t n;
+    const char *u = PyUnicode_AsUTF8AndSize(s, &n);
+    if (u == NULL) return -1;
+    if ((size_t)n >= cap) {
+        PyErr_Format(PyExc_ValueError, "%s %R: longer than %zu bytes", what, s, cap - 1);
+        return -1;
+    }
+    memcpy(dst, u, n);
+    dst[n] = 0;
+    *len = n;
+    return 0;
+}
+
+static int check_of(const char *name) {
+    static const struct { const char *name; int check; } table[] = {
+        {"odometry", C_ODOMETRY}, {"measurements", C_MEASUREMENTS},
+        {"robot_measurements", C_MEASUREMENTS}, {"truth", C_TRUTH}, {"robot_state", C_STATE},
+        {"posterior", C_POSTERIOR}, {"robot_poses", C_POSES}, {"target_belief", C_BELIEF},
+        {"proposal", C_PROPOSAL}, {"command", C_NONE}, {"relative_pose", C_RELPOSE},
+    };
+    for (size_t i = 0; i < sizeof(table) / sizeof(table[0]); i++)
+        if (strcmp(table[i].name, name) == 0) return table[i].check;
+    return -1;
+}
+
+/* the fields each check reads, by name, with the kind it must be */
+static const struct { int check; const char *names[7]; int kinds[7]; } NEEDS[] = {
+    {C_ODOMETRY, {"dt"}, {K_ARRAY}},
+    {C_MEASUREMENTS, {"rel", "landmarks", "target"}, {K_ARRAY, K_ARRAY, K_ARRAY}},
+    {C_TRUTH, {"ids", "target"}, {K_ARRAY, K_ARRAY}},
+    {C_STATE, {"cov"}, {K_ARRAY}},
+    {C_POSTERIOR, {"ids", "P", "accepted", "rejected"}, {K_ARRAY, K_ARRAY, K_INT, K_INT}},
+    {C_POSES, {"ids", "P"}, {K_ARRAY, K_ARRAY}},
+    {C_BELIEF, {"x_post", "P_post", "P_pred", "order", "objective0", "max_sweeps", "rtol"},
+     {K_ARRAY, K_ARRAY, K_ARRAY, K_ARRAY, K_FLOAT, K_INT, K_FLOAT}},
+    {C_PROPOSAL, {"sweep", "turn", "ss", "objective", "prev_objective"},
+     {K_INT, K_INT, K_ARRAY, K_FLOAT, K_FLOAT}},
+    {C_RELPOSE, {"P"}, {K_ARRAY}},
+};
+
+static int resolve_checks(Type *T) {
+    for (size_t i = 0; i < sizeof(NEEDS) / sizeof(NEEDS[0]); i++) {
+        if (NEEDS[i].check != T->check) continue;
+        for (int k = 0; k < 7 && NEEDS[i].names[k] != NULL; k++) {
+            int j = 0;
+            while (j < T->nfields && strcmp(T->f[j].name, NEEDS[i].names[k]) != 0) j++;
+            if (j == T->nfields || T->f[j].kind != NEEDS[i].kinds[k]) {
+                PyErr_Format(PyExc_ValueError, "%s: its checks need field %s of kind %d",
+                             T->name, NEEDS[i].names[k], NEEDS[i].kinds[k]);
+                return -1;
+            }
+            T->ix[k] = j;
+        }
+    }
+    return 0;
+}
+
+/* One type's plan: (name, cls, roles, fields); fields: (name, kind, shape, dtype, npy, size),
+ * shape of ints (< 0: symbolic, its slot), dtype the wire's string ("" unless an array). */
+static int load_type(Type *T, PyObject *plan) {
+    PyObject *name, *cls, *roles, *fields;
+    if (!PyArg_ParseTuple(plan, "UOOO", &name, &cls, &roles, &fields)) return -1;
+    if (copy_name(T->name, sizeof T->name, &T->name_len, name, "type")) return -1;
+    if (!PyType_Check(cls)) {
+        PyErr_Format(PyExc_TypeError, "%R: not a class", cls);
+        return -1;
+    }
+    T->cls = cls;
+    Py_INCREF(cls);
+    T->pyname = name;
+    Py_INCREF(name);
+    T->check = check_of(T->name);
+    PyObject *rs = PySequence_Fast(roles, "roles: a sequence");
+    if (rs == NULL) return -1;
+    Py_ssize_t nr = PySequence_Fast_GET_SIZE(rs);
+    if (nr > MAX_ROLES) nr = 0;
+    T->nroles = (int)nr;
+    for (Py_ssize_t i = 0; i < nr; i++)
+        if (copy_name(T->roles[i], sizeof T->roles[i], &T->role_len[i],
+                      PySequence_Fast_GET_ITEM(rs, i), "role")) {
+            Py_DECREF(rs);
+            return -1;
+        }
+    Py_DECREF(rs);
+    PyObject *fs = PySequence_Fast(fields, "fields: a sequence");
+    if (fs == NULL) return -1;
+    Py_ssize_t nf = PySequence_Fast_GET_SIZE(fs);
+    if (nf > MAX_FIELDS) {
+        Py_DECREF(fs);
+        PyErr_Format(PyExc_ValueError, "%s: more than %d fields", T->name, MAX_FIELDS);
+        return -1;
+    }
+    T->nfields = (int)nf;
+    for (Py_ssize_t j = 0; j < nf; j++) {
+        Field *F = &T->f[j];
+        PyObject *fname, *shape, *dtype;
+        int kind, npy, size;
+        if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(fs, j), "UiOUii", &fname, &kind, &shape,
+                              &dtype, &npy, &size) ||
+            copy_name(F->name, sizeof F->name, &F->name_len, fname, "field") ||
+            copy_name(F->dtype, sizeof F->dtype, &F->dtype_len, dtype, "dtype")) {
+            Py_DECREF(fs);
+            return -1;
+        }
+        Py_INCREF(fname);
+        F->pyname = fname;
+        PyUnicode_InternInPlace(&F->pyname);
+        F->kind = kind;
+        F->npy_type = npy == 'f' ? NPY_DOUBLE : NPY_INT64;
+        F->itemsize = size;
+        F->is_float = npy == 'f';
+        F->rank = 0;
+        if (kind == K_ARRAY) {
+            PyObject *ss = PySequence_Fast(shape, "shape: a sequence");
+            if (ss == NULL) {
+                Py_DECREF(fs);
+                return -1;
+            }
+            Py_ssize_t rank = PySequence_Fast_GET_SIZE(ss);
+            int bad = rank > MAX_RANK || size != 8 || (npy != 'f' && npy != 'i');
+            for (Py_ssize_t d = 0; d < rank && !bad; d++) {
+                long x = PyLong_AsLong(PySequence_Fast_GET_ITEM(ss, d));
+                if (x == -1 && PyErr_Occurred()) bad = 1;
+                else if (x < -MAX_SYM) bad = 1;
+                else F->shape[d] = (int)x;
+            }
+            Py_DECREF(ss);
+            if (bad) {
+                Py_DECREF(fs);
+                if (!PyErr_Occurred())
+                    PyErr_Format(PyExc_ValueError, "%s.%s: an array this decoder cannot take",
+                                 T->name, F->name);
+                return -1;
+            }
+            F->rank = (int)rank;
+        }
+    }
+    Py_DECREF(fs);
+    if (T->check >= 0 && resolve_checks(T)) return -1;
+    return 0;
+}
+
+static void clear_type(Type *T) {
+    Py_CLEAR(T->cls);
+    Py_CLEAR(T->pyname);
+    for (int j = 0; j < MAX_FIELDS; j++) Py_CLEAR(T->f[j].pyname);
+}
+
+static int Decoder_init(Decoder *D, PyObject *args, PyObject *kw) {
+    static char *kwlist[] = {"plans", "envelope", "session", "members", "robots", "landmarks",
+                             "max_step", "max_payload", NULL};
+    PyObject *plans, *env, *session, *members, *robots, *landmarks, *max_step, *max_payload;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOUOOOOO", kwlist, &plans, &env, &session,
+                                     &members, &robots, &landmarks, &max_step, &max_payload))
+        return -1;
+    if (D->ntypes) {
+        PyErr_SetString(PyExc_RuntimeError, "a Decoder is initialized once");
+        return -1;
+    }
+    if (!PyType_Check(env)) {
+        PyErr_SetString(PyExc_TypeError, "envelope: a class");
+        return -1;
+    }
+    PyObject *ps = PySequence_Fast(plans, "plans: a sequence");
+    if (ps == NULL) return -1;
+    Py_ssize_t np_ = PySequence_Fast_GET_SIZE(ps);
+    if (np_ > MAX_TYPES) {
+        Py_DECREF(ps);
+        PyErr_Format(PyExc_ValueError, "more than %d message types", MAX_TYPES);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < np_; i++) {
+        Type *T = &D->types[D->ntypes];
+        memset(T, 0, sizeof *T);
+        int rc = load_type(T, PySequence_Fast_GET_ITEM(ps, i));
+        if (rc || T->check < 0) { /* an error, or a type without checks here: left out */
+            clear_type(T);
+            if (rc) {
+                Py_DECREF(ps);
+                return -1;
+            }
+            continue;
+        }
+        D->ntypes++;
+    }
+    Py_DECREF(ps);
+    D->envelope_cls = env;
+    Py_INCREF(env);
+    D->session = session;
+    Py_INCREF(session);
+    D->session_utf8 = PyUnicode_AsUTF8AndSize(session, &D->session_len);
+    if (D->session_utf8 == NULL) return -1;
+    if (members != Py_None && !PyFrozenSet_Check(members)) {
+        PyErr_SetString(PyExc_TypeError, "members: a frozenset or None");
+        return -1;
+    }
+    D->members = members;
+    Py_INCREF(members);
+    if (robots != Py_None) {
+        PyObject *rs = PySequence_Fast(robots, "robots: a sequence of ints");
+        if (rs == NULL) return -1;
+        Py_ssize_t nr = PySequence_Fast_GET_SIZE(rs);
+        D->robots = PyMem_Malloc(sizeof(int64_t) * (nr ? nr : 1));
+        D->nrobots = nr;
+        for (Py_ssize_t i = 0; i < nr; i++) {
+            D->robots[i] = PyLong_AsLongLong(PySequence_Fast_GET_ITEM(rs, i));
+            for (Py_ssize_t j = i; j > 0 && D->robots[j - 1] > D->robots[j]; j--) {
+                int64_t t = D->robots[j];
+                D->robots[j] = D->robots[j - 1];
+                D->robots[j - 1] = t;
+            }
+        }
+        Py_DECREF(rs);
+        if (PyErr_Occurred()) return -1;
+    }
+#define OPT(obj, flag, field)                                  \
+    if (obj != Py_None) {                                      \
+        D->flag = 1;                                           \
+        D->field = PyLong_AsLongLong(obj);                     \
+        if (D->field == -1 && PyErr_Occurred()) return -1;     \
+    }
+    OPT(landmarks, has_landmarks, landmarks)
+    OPT(max_step, has_max_step, max_step)
+    OPT(max_payload, has_max_payload, max_payload)
+#undef OPT
+    return 0;
+}
+
+static void Decoder_dealloc(Decoder *D) {
+    for (int i = 0; i < D->ntypes; i++) clear_type(&D->types[i]);
+    Py_XDECREF(D->envelope_cls);
+    Py_XDECREF(D->session);
+    Py_XDECREF(D->members);
+    PyMem_Free(D->robots);
+    Py_TYPE(D)->tp_free((PyObject *)D);
+}
+
+static PyObject *Decoder_types(Decoder *D, PyObject *Py_UNUSED(unused)) {
+    PyObject *out = PyList_New(0);
+    for (int i = 0; out != NULL && i < D->ntypes; i++)
+        if (PyList_Append(out, D->types[i].pyname) < 0) Py_CLEAR(out);
+    return out;
+}
+
+static PyMethodDef Decoder_methods[] = {
+    {"decode", (PyCFunction)(void (*)(void))Decoder_decode, METH_FASTCALL,
+     "decode(payload, expected, step, min_step, max_step, body) -> Envelope or None\n\n"
+     "The message, decoded and validated as messages.Codec.decode would accept it; None when "
+     "this path is not sure (the Python path decides)."},
+    {"types", (PyCFunction)Decoder_types, METH_NOARGS, "the message types this decoder takes"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject DecoderType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "activesense.runtime._wire.Decoder",
+    .tp_basicsize = sizeof(Decoder),
+    .tp_dealloc = (destructor)Decoder_dealloc,
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Decoder(plans, envelope, session, members, robots, landmarks, max_step, "
+              "max_payload): one codec's compiled path (see the module's docstring).",
+    .tp_methods = Decoder_methods,
+    .tp_init = (initproc)Decoder_init,
+    .tp_new = PyType_GenericNew,
+};
+
+static struct PyModuleDef wire_module = {
+    PyModuleDef_HEAD_INIT,
+    .m_name = "activesense.runtime._wire",
+    .m_doc = "The decoder's compiled path (activesense/runtime/_wire.c).",
+    .m_size = -1,
+};
+
+PyMODINIT_FUNC PyInit__wire(void) {
+    import_array();
+    static const char *keys[6] = {"type", "session", "step", "stamp", "sender", "msg"};
+    for (int i = 0; i < 6; i++) {
+        ENVELOPE_KEYS[i] = PyUnicode_InternFromString(keys[i]);
+        if (ENVELOPE_KEYS[i] == NULL) return NULL;
+    }
+    if (PyType_Ready(&DecoderType) < 0) return NULL;
+    PyObject *mod = PyModule_Create(&wire_module);
+    if (mod == NULL) return NULL;
+    Py_INCREF(&DecoderType);
+    if (PyModule_AddObject(mod, "Decoder", (PyObject *)&DecoderType) < 0) {
+        Py_DECREF(&DecoderType);
+        Py_DECREF(mod);
+        return NULL;
+    }
+    return mod;
+}
