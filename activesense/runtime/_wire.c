@@ -1,4 +1,4 @@
-/* The decoder's compiled path: a whole message (envelope, body, schema and value checks,
+/* The codec's compiled path. Decoder: a whole message (envelope, body, schema and value checks,
  * the session's policy) decoded and validated in one call, where the Python path makes a
  * dozen calls of its own per message, each of them costing its cold-cache price in a process
  * just woken (docs/cpu.md).
@@ -12,6 +12,10 @@
  * The plan of each message type (its fields, kinds, shapes, dtypes) comes from
  * activesense.runtime.messages at construction; the value checks are written out here per
  * type, by name, and a type this file does not know is declined.
+ *
+ * Encoder: a message's envelope and body written as msgpack in one call, the same bytes as the
+ * Python encoder's (tests/runtime/test_runtime_cwire.py); a message it does not take (an array
+ * to convert first) is the Python encoder's.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -954,6 +958,287 @@ static PyTypeObject DecoderType = {
     .tp_new = PyType_GenericNew,
 };
 
+
+/* ---------------------------------------------------------------------------------------- */
+/* Encoder                                                                                  */
+/* ---------------------------------------------------------------------------------------- */
+
+/* One call for messages._fast_encoder's bytes (msgpack's own, as msgspec writes them: ints in
+ * their shortest form, floats as float64, maps, strs and bins with the shortest header): the
+ * envelope and the body of a message whose arrays are C-contiguous ndarrays of their wire
+ * dtype; None for anything else (the Python encoder converts it). */
+
+typedef struct {
+    PyObject_HEAD
+    int ntypes;
+    Type types[MAX_TYPES];
+} Encoder;
+
+typedef struct {
+    char *p, *end;
+} Wr;
+
+static inline void w_raw(Wr *w, const void *src, size_t n) {
+    memcpy(w->p, src, n);
+    w->p += n;
+}
+
+static inline void w_be(Wr *w, uint8_t head, uint64_t v, int n) {
+    *w->p++ = (char)head;
+    for (int i = n - 1; i >= 0; i--) *w->p++ = (char)((v >> (8 * i)) & 0xff);
+}
+
+static void w_int(Wr *w, int64_t v) {
+    if (v >= 0) {
+        if (v < 128) *w->p++ = (char)v;
+        else if (v <= 0xff) w_be(w, 0xcc, (uint64_t)v, 1);
+        else if (v <= 0xffff) w_be(w, 0xcd, (uint64_t)v, 2);
+        else if (v <= 0xffffffffLL) w_be(w, 0xce, (uint64_t)v, 4);
+        else w_be(w, 0xcf, (uint64_t)v, 8);
+    } else {
+        if (v >= -32) *w->p++ = (char)(int8_t)v;
+        else if (v >= -128) w_be(w, 0xd0, (uint64_t)(uint8_t)(int8_t)v, 1);
+        else if (v >= -32768) w_be(w, 0xd1, (uint64_t)(uint16_t)(int16_t)v, 2);
+        else if (v >= -2147483648LL) w_be(w, 0xd2, (uint64_t)(uint32_t)(int32_t)v, 4);
+        else w_be(w, 0xd3, (uint64_t)v, 8);
+    }
+}
+
+static void w_float(Wr *w, double d) {
+    uint64_t u;
+    memcpy(&u, &d, 8);
+    w_be(w, 0xcb, u, 8);
+}
+
+static void w_str(Wr *w, const char *s, Py_ssize_t n) {
+    if (n < 32) *w->p++ = (char)(0xa0 | n);
+    else if (n <= 0xff) w_be(w, 0xd9, (uint64_t)n, 1);
+    else if (n <= 0xffff) w_be(w, 0xda, (uint64_t)n, 2);
+    else w_be(w, 0xdb, (uint64_t)n, 4);
+    w_raw(w, s, n);
+}
+
+static void w_bin(Wr *w, const void *s, Py_ssize_t n) {
+    if (n <= 0xff) w_be(w, 0xc4, (uint64_t)n, 1);
+    else if (n <= 0xffff) w_be(w, 0xc5, (uint64_t)n, 2);
+    else w_be(w, 0xc6, (uint64_t)n, 4);
+    w_raw(w, s, n);
+}
+
+static void w_map(Wr *w, Py_ssize_t n) {
+    if (n < 16) *w->p++ = (char)(0x80 | n);
+    else if (n <= 0xffff) w_be(w, 0xde, (uint64_t)n, 2);
+    else w_be(w, 0xdf, (uint64_t)n, 4);
+}
+
+static void w_array(Wr *w, Py_ssize_t n) {
+    if (n < 16) *w->p++ = (char)(0x90 | n);
+    else if (n <= 0xffff) w_be(w, 0xdc, (uint64_t)n, 2);
+    else w_be(w, 0xdd, (uint64_t)n, 4);
+}
+
+#define W_LIT(w, lit) w_str(w, lit, (Py_ssize_t)(sizeof(lit) - 1))
+
+/* a scalar field's value as the fast encoder casts it (float(), int(), bool(), str()) */
+typedef struct {
+    int kind;
+    double d;
+    int64_t i;
+    int b;
+    PyObject *s; /* a new reference to a str (K_STR) */
+} Scalar;
+
+static PyObject *Encoder_encode(Encoder *E, PyObject *const *args, Py_ssize_t nargs) {
+    /* encode(msg, session, step, stamp, sender) */
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "encode(msg, session, step, stamp, sender)");
+        return NULL;
+    }
+    PyObject *msg = args[0], *session = args[1], *sender = args[4];
+    if (!WIRE_NATIVE || !PyUnicode_CheckExact(session) || !PyUnicode_CheckExact(sender) ||
+        !PyLong_CheckExact(args[2]) || !PyLong_CheckExact(args[3]))
+        Py_RETURN_NONE;
+    const Type *T = NULL;
+    for (int i = 0; i < E->ntypes; i++)
+        if ((PyObject *)Py_TYPE(msg) == E->types[i].cls) T = &E->types[i];
+    if (T == NULL) Py_RETURN_NONE;
+    int overflow = 0;
+    int64_t step = PyLong_AsLongLongAndOverflow(args[2], &overflow);
+    if (overflow) Py_RETURN_NONE;
+    int64_t stamp = PyLong_AsLongLongAndOverflow(args[3], &overflow);
+    if (overflow) Py_RETURN_NONE;
+    Py_ssize_t sess_n, sender_n;
+    const char *sess = PyUnicode_AsUTF8AndSize(session, &sess_n);
+    const char *snd = sess ? PyUnicode_AsUTF8AndSize(sender, &sender_n) : NULL;
+    if (snd == NULL) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    PyObject *dict = PyObject_GenericGetDict(msg, NULL);
+    if (dict == NULL) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    PyObject *vals[MAX_FIELDS] = {NULL}; /* borrowed from the dict (kept by it) */
+    Scalar sc[MAX_FIELDS];
+    PyObject *out = NULL;
+    Py_ssize_t size = 128 + sess_n + sender_n + T->name_len;
+    int j;
+    for (j = 0; j < T->nfields; j++) {
+        const Field *F = &T->f[j];
+        PyObject *v = PyDict_GetItemWithError(dict, F->pyname);
+        sc[j].s = NULL;
+        sc[j].kind = F->kind;
+        if (v == NULL) goto decline; /* an attribute elsewhere than the instance: Python's */
+        vals[j] = v;
+        size += 64 + F->name_len;
+        if (F->kind == K_ARRAY) {
+            if (!PyArray_CheckExact(v)) goto decline;
+            PyArrayObject *a = (PyArrayObject *)v;
+            PyArray_Descr *dt = PyArray_DESCR(a);
+            if (dt->type_num != F->npy_type || !PyArray_ISNBO(dt->byteorder) ||
+                !PyArray_IS_C_CONTIGUOUS(a) || PyArray_NDIM(a) > 16)
+                goto decline;
+            size += PyArray_NBYTES(a) + 9 * PyArray_NDIM(a);
+        } else if (F->kind == K_FLOAT) {
+            sc[j].d = PyFloat_CheckExact(v) ? PyFloat_AS_DOUBLE(v) : PyFloat_AsDouble(v);
+            if (sc[j].d == -1.0 && PyErr_Occurred()) goto decline;
+        } else if (F->kind == K_INT) {
+            if (PyLong_CheckExact(v)) {
+                sc[j].i = PyLong_AsLongLongAndOverflow(v, &overflow);
+            } else {
+                PyObject *n = PyNumber_Long(v);
+                if (n == NULL) goto decline;
+                sc[j].i = PyLong_AsLongLongAndOverflow(n, &overflow);
+                Py_DECREF(n);
+            }
+            if (overflow || (sc[j].i == -1 && PyErr_Occurred())) goto decline;
+        } else if (F->kind == K_BOOL) {
+            sc[j].b = PyObject_IsTrue(v);
+            if (sc[j].b < 0) goto decline;
+        } else {
+            sc[j].s = PyObject_Str(v);
+            if (sc[j].s == NULL) goto decline;
+            Py_ssize_t n;
+            if (PyUnicode_AsUTF8AndSize(sc[j].s, &n) == NULL) goto decline;
+            size += n;
+        }
+    }
+    out = PyBytes_FromStringAndSize(NULL, size);
+    if (out == NULL) goto decline;
+    Wr w = {PyBytes_AS_STRING(out), PyBytes_AS_STRING(out) + size};
+    w_map(&w, 7);
+    W_LIT(&w, "v");
+    w_int(&w, 1);
+    W_LIT(&w, "type");
+    w_str(&w, T->name, T->name_len);
+    W_LIT(&w, "session");
+    w_str(&w, sess, sess_n);
+    W_LIT(&w, "step");
+    w_int(&w, step);
+    W_LIT(&w, "stamp");
+    w_int(&w, stamp);
+    W_LIT(&w, "sender");
+    w_str(&w, snd, sender_n);
+    W_LIT(&w, "body");
+    w_map(&w, T->nfields);
+    for (j = 0; j < T->nfields; j++) {
+        const Field *F = &T->f[j];
+        w_str(&w, F->name, F->name_len);
+        if (F->kind == K_ARRAY) {
+            PyArrayObject *a = (PyArrayObject *)vals[j];
+            int nd = PyArray_NDIM(a);
+            w_map(&w, 3);
+            W_LIT(&w, "dtype");
+            w_str(&w, F->dtype, F->dtype_len);
+            W_LIT(&w, "shape");
+            w_array(&w, nd);
+            for (int d = 0; d < nd; d++) w_int(&w, (int64_t)PyArray_DIM(a, d));
+            W_LIT(&w, "data");
+            w_bin(&w, PyArray_DATA(a), PyArray_NBYTES(a));
+        } else if (F->kind == K_FLOAT) {
+            w_float(&w, sc[j].d);
+        } else if (F->kind == K_INT) {
+            w_int(&w, sc[j].i);
+        } else if (F->kind == K_BOOL) {
+            *w.p++ = sc[j].b ? (char)0xc3 : (char)0xc2;
+        } else {
+            Py_ssize_t n;
+            const char *u = PyUnicode_AsUTF8AndSize(sc[j].s, &n);
+            w_str(&w, u, n);
+        }
+    }
+    for (int k = 0; k < T->nfields; k++) Py_XDECREF(sc[k].s);
+    Py_DECREF(dict);
+    if (_PyBytes_Resize(&out, w.p - PyBytes_AS_STRING(out)) < 0) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    return out;
+decline:
+    PyErr_Clear();
+    for (int k = 0; k < j && k < T->nfields; k++) Py_XDECREF(sc[k].s);
+    if (j < T->nfields) Py_XDECREF(sc[j].s);
+    Py_XDECREF(out);
+    Py_DECREF(dict);
+    Py_RETURN_NONE;
+}
+
+static int Encoder_init(Encoder *E, PyObject *args, PyObject *kw) {
+    static char *kwlist[] = {"plans", NULL};
+    PyObject *plans;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "O", kwlist, &plans)) return -1;
+    if (E->ntypes) {
+        PyErr_SetString(PyExc_RuntimeError, "an Encoder is initialized once");
+        return -1;
+    }
+    PyObject *ps = PySequence_Fast(plans, "plans: a sequence");
+    if (ps == NULL) return -1;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(ps);
+    if (n > MAX_TYPES) {
+        Py_DECREF(ps);
+        PyErr_Format(PyExc_ValueError, "more than %d message types", MAX_TYPES);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        Type *T = &E->types[E->ntypes];
+        memset(T, 0, sizeof *T);
+        if (load_type(T, PySequence_Fast_GET_ITEM(ps, i))) {
+            clear_type(T);
+            Py_DECREF(ps);
+            return -1;
+        }
+        E->ntypes++;
+    }
+    Py_DECREF(ps);
+    return 0;
+}
+
+static void Encoder_dealloc(Encoder *E) {
+    for (int i = 0; i < E->ntypes; i++) clear_type(&E->types[i]);
+    Py_TYPE(E)->tp_free((PyObject *)E);
+}
+
+static PyMethodDef Encoder_methods[] = {
+    {"encode", (PyCFunction)(void (*)(void))Encoder_encode, METH_FASTCALL,
+     "encode(msg, session, step, stamp, sender) -> bytes or None\n\n"
+     "The envelope's msgpack bytes, as messages._fast_encoder writes them; None for a message "
+     "this path does not take (an array to convert, a type it was not given)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject EncoderType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "activesense.runtime._wire.Encoder",
+    .tp_basicsize = sizeof(Encoder),
+    .tp_dealloc = (destructor)Encoder_dealloc,
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Encoder(plans): the encoder's compiled path (see the module's docstring).",
+    .tp_methods = Encoder_methods,
+    .tp_init = (initproc)Encoder_init,
+    .tp_new = PyType_GenericNew,
+};
+
 static struct PyModuleDef wire_module = {
     PyModuleDef_HEAD_INIT,
     .m_name = "activesense.runtime._wire",
@@ -968,12 +1253,11 @@ PyMODINIT_FUNC PyInit__wire(void) {
         ENVELOPE_KEYS[i] = PyUnicode_InternFromString(keys[i]);
         if (ENVELOPE_KEYS[i] == NULL) return NULL;
     }
-    if (PyType_Ready(&DecoderType) < 0) return NULL;
+    if (PyType_Ready(&DecoderType) < 0 || PyType_Ready(&EncoderType) < 0) return NULL;
     PyObject *mod = PyModule_Create(&wire_module);
     if (mod == NULL) return NULL;
-    Py_INCREF(&DecoderType);
-    if (PyModule_AddObject(mod, "Decoder", (PyObject *)&DecoderType) < 0) {
-        Py_DECREF(&DecoderType);
+    if (PyModule_AddObjectRef(mod, "Decoder", (PyObject *)&DecoderType) < 0 ||
+        PyModule_AddObjectRef(mod, "Encoder", (PyObject *)&EncoderType) < 0) {
         Py_DECREF(mod);
         return NULL;
     }

@@ -510,6 +510,11 @@ def encode(
     if getattr(cls, "TYPE", None) not in MESSAGE_TYPES:
         raise TypeError(f"{cls.__name__} is not a registered message type")
     stamp = time.time_ns() if stamp is None else int(stamp)
+    c = _compiled_encoder()
+    if c is not None:  # the compiled path: one call (None: an array to convert first)
+        out = c.encode(msg, session, step, stamp, sender)
+        if out is not None:
+            return out
     out = _fast_encoder(cls)(msg, session, int(step), stamp, sender)
     if out is not None:
         return out
@@ -945,6 +950,14 @@ def _wire_plans() -> list[tuple[str, type, tuple[str, ...], tuple[Any, ...]]]:
             out.append((fname, kind, dims, want_str, code, itemsize))
         plans.append((name, cls, SENDER_ROLES[name], tuple(out)))
     return plans
+
+
+@functools.cache
+def _compiled_encoder() -> Any:
+    """The compiled encoder of every message type (None when the package was installed
+    without it): ``encode(msg, session, step, stamp, sender)`` returns :func:`_fast_encoder`'s
+    bytes, or None for a message it does not take (an array to convert first)."""
+    return None if _wire is None else _wire.Encoder(_wire_plans())
 
 
 def compiled_decoder(session: str, policy: Policy) -> Any:

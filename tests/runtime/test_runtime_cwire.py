@@ -322,3 +322,104 @@ def test_a_bad_plan_is_an_error_at_construction():
         m._wire.Decoder([(name, "not a class", roles, fields)], m.Envelope, "s", None, None,
                         None, None, None)  # fmt: skip
     assert SENDER  # the fuzz corpus's senders are the ones this file's payloads use
+
+
+# --------------------------------------------------------------------------------------------
+# The encoder
+# --------------------------------------------------------------------------------------------
+
+
+def _ref_bytes(msg, session=SESSION, step=5, stamp=1_798_000_000_123_456_789, sender="robot/1"):
+    return m._encode_reference(msg, session=session, step=step, sender=sender, stamp=stamp)
+
+
+@pytest.mark.parametrize("typ", TYPES)
+def test_the_compiled_encoder_writes_the_python_encoders_bytes(typ):
+    enc = m._compiled_encoder()
+    cls = m.MESSAGE_TYPES[typ]
+    for seed in range(40):
+        msg, _ = valid_payload(cls, seed, 1 + seed % 4, 1 + seed % 30)
+        for session, step, stamp, sender in (
+            (SESSION, 5, 1_798_000_000_123_456_789, SENDER[typ]),
+            ("s" * 40, 0, 0, "robot/12"),
+            ("é-session", 300, 70_000, "x" * 300),
+            ("", 2**31, 2**40, ""),
+        ):
+            got = enc.encode(msg, session, step, stamp, sender)
+            assert got == _ref_bytes(msg, session, step, stamp, sender), (typ, seed, session)
+            assert got == m.encode(msg, session=session, step=step, sender=sender, stamp=stamp)
+
+
+def test_every_msgpack_width_is_the_python_encoders():
+    enc = m._compiled_encoder()
+    ints = [0, 1, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**63 - 1]
+    ints += [-1, -32, -33, -128, -129, -32768, -32769, -(2**31), -(2**31) - 1, -(2**63)]
+    for v in ints:  # an int field, and a step
+        msg = m.Stats(
+            sent=v, received=0, rejected=0, reasons="{}", timeouts=0, late=0, cpu_s=0.5,
+            latency_ns=np.zeros(0, dtype=np.int64), sweeps=np.arange(3),
+        )  # fmt: skip
+        assert enc.encode(msg, SESSION, v, 7, "sim/0") == _ref_bytes(
+            msg, step=v, stamp=7, sender="sim/0"
+        ), v
+    for n in (0, 31, 32, 255, 256, 65535, 65536):  # str, array-length and bin headers
+        msg = m.Stats(
+            sent=1, received=0, rejected=0, reasons="r" * n, timeouts=np.int64(3),
+            late=True, cpu_s=np.float64(0.25), latency_ns=np.arange(n // 8 + 1),
+            sweeps=np.zeros(n, dtype=np.int64),
+        )  # fmt: skip
+        assert enc.encode(msg, SESSION, 1, 2, "sim/0") == _ref_bytes(
+            msg, step=1, stamp=2, sender="sim/0"
+        ), n
+    # dimensions past every int width, floats given as ints, bools from numpy
+    pose = m.RelativePose(x=np.zeros(300), P=np.eye(300))
+    assert enc.encode(pose, SESSION, 1, 2, "robot/1") == _ref_bytes(pose, step=1, stamp=2)
+    prop = m.Proposal(sweep=np.int32(2), turn=1, s=np.zeros(2), ss=np.zeros((3, 2)),
+                      objective=3, prev_objective=np.float32(0.5), done=np.bool_(True))  # fmt: skip
+    assert enc.encode(prop, SESSION, 1, 2, "robot/1") == _ref_bytes(prop, step=1, stamp=2)
+
+
+def test_the_compiled_encoder_declines_what_needs_converting():
+    enc = m._compiled_encoder()
+    P = np.asfortranarray(np.diag([1.0, 2.0, 3.0]) + 0.1)
+    cases = [
+        m.RobotState(pose=np.zeros(3), cov=P, phi=np.eye(3)),  # Fortran order
+        m.RobotState(pose=np.zeros(3, dtype=np.float32), cov=np.eye(3), phi=np.eye(3)),
+        m.RobotState(pose=[0.0, 0.0, 0.0], cov=np.eye(3), phi=np.eye(3)),  # a list
+        m.RobotState(pose=np.zeros(3).view(np.recarray), cov=np.eye(3), phi=np.eye(3)),
+        m.RobotState(pose=np.zeros(3, dtype=">f8"), cov=np.eye(3), phi=np.eye(3)),
+        m.Command(position=np.zeros(4)[::2]),  # not contiguous
+    ]
+    for msg in cases:
+        assert enc.encode(msg, SESSION, 1, 2, "robot/1") is None
+        # the Python encoder converts it: the message as its arrays' values say
+        got = m.unpack(m.encode(msg, session=SESSION, step=1, sender="robot/1", stamp=2)).msg
+        for name in m.specs(type(msg)):
+            assert np.array_equal(getattr(got, name), np.asarray(getattr(msg, name)))
+    ok = m.Command(position=np.zeros(2))
+    assert enc.encode(ok, SESSION, np.int64(1), 2, "robot/1") is None  # the caller's int()
+    assert enc.encode(ok, SESSION, 2**64, 2, "robot/1") is None
+    assert enc.encode(ok, b"s", 1, 2, "robot/1") is None
+    assert enc.encode(object(), SESSION, 1, 2, "robot/1") is None
+    assert enc.encode(ok, SESSION, 1, 2, "robot/1") is not None
+
+
+def test_the_encoder_keeps_and_loses_no_reference():
+    enc = m._compiled_encoder()
+    msgs = [valid_payload(m.MESSAGE_TYPES[t], 2, 3, 4)[0] for t in TYPES]
+    msgs.append(m.RobotState(pose=[0.0, 0.0, 0.0], cov=np.eye(3), phi=np.eye(3)))  # declined
+    watched = [SESSION, "robot/1", True, False, *(m.MESSAGE_TYPES[t] for t in TYPES)]
+    watched += [n for t in TYPES for n in m.specs(m.MESSAGE_TYPES[t])]
+    fields = [getattr(x, n) for x in msgs for n in m.specs(type(x))]
+    watched += [f for f in fields if type(f) is not int or not -5 <= f <= 256]  # (shared ints)
+    for x in msgs:
+        enc.encode(x, SESSION, 1, 2, "robot/1")
+    gc.collect()
+    before = [sys.getrefcount(w) for w in watched]
+    for _round in range(300):
+        for x in msgs:
+            enc.encode(x, SESSION, 1, 2, "robot/1")
+    gc.collect()
+    after = [sys.getrefcount(w) for w in watched]
+    moved = [(w, a - b) for w, a, b in zip(watched, after, before, strict=True) if a != b]
+    assert not moved, moved
