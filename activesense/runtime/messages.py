@@ -31,6 +31,7 @@ import functools
 import json
 import logging
 import math
+import os
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -930,6 +931,16 @@ try:  # the compiled path (activesense/runtime/_wire.c); optional: without it, t
 except ImportError:  # pragma: no cover - built where a C compiler is (setup.py)
     _wire = None  # type: ignore[assignment]
 
+#: ``ACTIVESENSE_WIRE=0`` in a process's environment: its codecs take the Python path only
+#: (the launcher passes its environment on to every process of a session)
+WIRE_ENV = "ACTIVESENSE_WIRE"
+
+
+def compiled_path() -> bool:
+    """Do this process's codecs take the compiled path (built, and not switched off by
+    ``ACTIVESENSE_WIRE=0``)?"""
+    return _wire is not None and os.environ.get(WIRE_ENV, "1") != "0"
+
 
 @functools.cache
 def _wire_plans() -> list[tuple[str, type, tuple[str, ...], tuple[Any, ...]]]:
@@ -955,17 +966,19 @@ def _wire_plans() -> list[tuple[str, type, tuple[str, ...], tuple[Any, ...]]]:
 @functools.cache
 def _compiled_encoder() -> Any:
     """The compiled encoder of every message type (None when the package was installed
-    without it): ``encode(msg, session, step, stamp, sender)`` returns :func:`_fast_encoder`'s
-    bytes, or None for a message it does not take (an array to convert first)."""
-    return None if _wire is None else _wire.Encoder(_wire_plans())
+    without it, or ``ACTIVESENSE_WIRE=0``): ``encode(msg, session, step, stamp, sender)``
+    returns :func:`_fast_encoder`'s bytes, or None for a message it does not take (an array
+    to convert first)."""
+    return _wire.Encoder(_wire_plans()) if compiled_path() else None
 
 
 def compiled_decoder(session: str, policy: Policy) -> Any:
     """The compiled path of a codec of ``session`` with ``policy`` (None when the package
-    was installed without it): ``decode(payload, expected, step, min_step, max_step, body)``
+    was installed without it, or ``ACTIVESENSE_WIRE=0``): ``decode(payload, expected, step,
+    min_step, max_step, body)``
     returns the Envelope :meth:`Codec.decode` would, or None where it is not sure (the Python
     path then decides and names the reason)."""
-    if _wire is None:
+    if not compiled_path():
         return None
     return _wire.Decoder(
         _wire_plans(),

@@ -406,6 +406,10 @@ def main(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
     results["wake"] = _wake_cost()
+    # which codec path the session's processes took (they inherit this environment)
+    from activesense.runtime.messages import compiled_path
+
+    results["codec"] = "compiled" if compiled_path() else "python"
     if args.secure:
         results["link"] = _link_rtt(out / "link")
     if not args.no_realtime:
@@ -489,7 +493,11 @@ def main(args: argparse.Namespace) -> int:
         )
     w = results["wake"]
     print(
-        f"\none message encoded and decoded (a robot state): {w['hot_us']:.1f} us in a hot "
+        f"\ncodec: the {results['codec']} path (activesense/runtime/_wire.c; ACTIVESENSE_WIRE=0: "
+        "the Python path)"
+    )
+    print(
+        f"one message encoded and decoded (a robot state): {w['hot_us']:.1f} us in a hot "
         f"loop, {w['after_sleep_us']:.1f} us right after a 10 ms sleep (x{w['ratio']:.1f})"
     )
     sleeps = [c for c in w.get("curve", []) if c["mode"] == "sleep"]

@@ -106,3 +106,6 @@ def test_bench_runtime_prints_the_cpu_table_of_session_and_floor(tmp_path):
         assert c["us"] > 0 and abs(c["ratio"] - c["us"] / wake["hot_us"]) < 1e-9
     assert wake["after_sleep_us"] == curve[3]["us"]
     assert "ms of spinning" in r.stdout
+    # which codec path ran: the compiled one where the package has it
+    assert res["codec"] == ("compiled" if m.compiled_path() else "python")
+    assert f"codec: the {res['codec']} path" in r.stdout

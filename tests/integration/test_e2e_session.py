@@ -1,6 +1,7 @@
 """A distributed session (real processes, real Zenoh on loopback) equals its --inprocess twin."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -60,6 +61,16 @@ def _assert_same(dist, inproc, steps):
 def test_distributed_equals_inprocess_at_every_step(twin_runs):
     compared = _assert_same(*twin_runs, STEPS)
     assert compared > STEPS * 3 * 5
+
+
+def test_the_python_codec_path_gives_the_same_session(tmp_path, twin_runs):
+    """Every process on the Python path of the codec (``ACTIVESENSE_WIRE=0``: as installed
+    without a C compiler): the same session, message for message, as the compiled path's."""
+    out = tmp_path / "python-path"
+    env = dict(os.environ, ACTIVESENSE_WIRE="0")
+    r = run_cli("run", "default", "--steps", STEPS, "--seed", 5, "--out", out, "--quiet", env=env)
+    assert r.returncode == 0, r.stderr
+    assert _assert_same(out, twin_runs[1], STEPS) > STEPS * 3 * 5
 
 
 def test_formation_distributed_equals_inprocess(tmp_path):

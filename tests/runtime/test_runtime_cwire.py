@@ -423,3 +423,22 @@ def test_the_encoder_keeps_and_loses_no_reference():
     after = [sys.getrefcount(w) for w in watched]
     moved = [(w, a - b) for w, a, b in zip(watched, after, before, strict=True) if a != b]
     assert not moved, moved
+
+
+def test_activesense_wire_0_switches_the_compiled_path_off(monkeypatch):
+    monkeypatch.setenv(m.WIRE_ENV, "0")
+    m._compiled_encoder.cache_clear()
+    try:
+        assert not m.compiled_path() and m._compiled_encoder() is None
+        codec, ref = strict_codec(), _python()
+        _, payload = valid_payload(m.MESSAGE_TYPES["odometry"], 1, 2, 3)
+        _same(codec.decode(payload), ref.decode(payload))
+        assert codec._compiled is not None and codec._compiled[2] is None  # Python path only
+        msg = valid_payload(m.MESSAGE_TYPES["proposal"], 1, 2, 3)[0]
+        assert m.encode(msg, session=SESSION, step=1, sender="robot/1", stamp=2) == _ref_bytes(
+            msg, step=1, stamp=2
+        )
+    finally:
+        m._compiled_encoder.cache_clear()
+    monkeypatch.delenv(m.WIRE_ENV)
+    assert m.compiled_path() and m._compiled_encoder() is not None
