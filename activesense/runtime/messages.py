@@ -1079,6 +1079,11 @@ class Codec:
 
     def encode(self, msg: WireMessage, step: int, stamp: int | None = None) -> bytes:
         self.sent += 1
+        c = _compiled_encoder()
+        if c is not None and stamp is None:  # the compiled path, without encode()'s frame
+            out = c.encode(msg, self.session, step, time.time_ns(), self.sender)
+            if out is not None:
+                return out
         return encode(msg, session=self.session, step=step, sender=self.sender, stamp=stamp)
 
     def decode(

@@ -442,3 +442,19 @@ def test_activesense_wire_0_switches_the_compiled_path_off(monkeypatch):
         m._compiled_encoder.cache_clear()
     monkeypatch.delenv(m.WIRE_ENV)
     assert m.compiled_path() and m._compiled_encoder() is not None
+
+
+def test_a_codecs_encode_takes_the_compiled_path_with_its_clock():
+    import time
+
+    codec = m.Codec(SESSION, "robot/1")
+    for typ in TYPES:
+        msg = valid_payload(m.MESSAGE_TYPES[typ], 3, 2, 3)[0]
+        t0 = time.time_ns()
+        got = codec.encode(msg, 9)
+        t1 = time.time_ns()
+        stamp = msgpack.unpackb(got)["stamp"]
+        assert t0 <= stamp <= t1
+        assert got == _ref_bytes(msg, step=9, stamp=stamp, sender="robot/1"), typ
+        assert codec.encode(msg, 9, stamp=5) == _ref_bytes(msg, step=9, stamp=5, sender="robot/1")
+    assert codec.sent == 2 * len(TYPES)
