@@ -840,6 +840,35 @@ static void clear_type(Type *T) {
     for (int j = 0; j < MAX_FIELDS; j++) Py_CLEAR(T->f[j].pyname);
 }
 
+/* Every plan of ``plans`` into ``types`` (``*ntypes`` of them); ``checked_only``: a type this
+ * file has no value checks for is left out (the decoder declines it). -1 with an error set. */
+static int load_plans(Type *types, int *ntypes, PyObject *plans, int checked_only) {
+    PyObject *ps = PySequence_Fast(plans, "plans: a sequence");
+    if (ps == NULL) return -1;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(ps);
+    if (n > MAX_TYPES) {
+        Py_DECREF(ps);
+        PyErr_Format(PyExc_ValueError, "more than %d message types", MAX_TYPES);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        Type *T = &types[*ntypes];
+        memset(T, 0, sizeof *T);
+        int rc = load_type(T, PySequence_Fast_GET_ITEM(ps, i));
+        if (rc || (checked_only && T->check < 0)) {
+            clear_type(T);
+            if (rc) {
+                Py_DECREF(ps);
+                return -1;
+            }
+            continue;
+        }
+        (*ntypes)++;
+    }
+    Py_DECREF(ps);
+    return 0;
+}
+
 static int Decoder_init(Decoder *D, PyObject *args, PyObject *kw) {
     static char *kwlist[] = {"plans", "envelope", "session", "members", "robots", "landmarks",
                              "max_step", "max_payload", NULL};
@@ -855,29 +884,7 @@ static int Decoder_init(Decoder *D, PyObject *args, PyObject *kw) {
         PyErr_SetString(PyExc_TypeError, "envelope: a class");
         return -1;
     }
-    PyObject *ps = PySequence_Fast(plans, "plans: a sequence");
-    if (ps == NULL) return -1;
-    Py_ssize_t np_ = PySequence_Fast_GET_SIZE(ps);
-    if (np_ > MAX_TYPES) {
-        Py_DECREF(ps);
-        PyErr_Format(PyExc_ValueError, "more than %d message types", MAX_TYPES);
-        return -1;
-    }
-    for (Py_ssize_t i = 0; i < np_; i++) {
-        Type *T = &D->types[D->ntypes];
-        memset(T, 0, sizeof *T);
-        int rc = load_type(T, PySequence_Fast_GET_ITEM(ps, i));
-        if (rc || T->check < 0) { /* an error, or a type without checks here: left out */
-            clear_type(T);
-            if (rc) {
-                Py_DECREF(ps);
-                return -1;
-            }
-            continue;
-        }
-        D->ntypes++;
-    }
-    Py_DECREF(ps);
+    if (load_plans(D->types, &D->ntypes, plans, 1)) return -1;
     D->envelope_cls = env;
     Py_INCREF(env);
     D->session = session;
@@ -1192,26 +1199,7 @@ static int Encoder_init(Encoder *E, PyObject *args, PyObject *kw) {
         PyErr_SetString(PyExc_RuntimeError, "an Encoder is initialized once");
         return -1;
     }
-    PyObject *ps = PySequence_Fast(plans, "plans: a sequence");
-    if (ps == NULL) return -1;
-    Py_ssize_t n = PySequence_Fast_GET_SIZE(ps);
-    if (n > MAX_TYPES) {
-        Py_DECREF(ps);
-        PyErr_Format(PyExc_ValueError, "more than %d message types", MAX_TYPES);
-        return -1;
-    }
-    for (Py_ssize_t i = 0; i < n; i++) {
-        Type *T = &E->types[E->ntypes];
-        memset(T, 0, sizeof *T);
-        if (load_type(T, PySequence_Fast_GET_ITEM(ps, i))) {
-            clear_type(T);
-            Py_DECREF(ps);
-            return -1;
-        }
-        E->ntypes++;
-    }
-    Py_DECREF(ps);
-    return 0;
+    return load_plans(E->types, &E->ntypes, plans, 0);
 }
 
 static void Encoder_dealloc(Encoder *E) {

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from scipy.linalg import lapack
+from test_runtime_fastdecode import _same as _same_values
 from test_runtime_fuzz import (
     LANDMARKS,
     ROBOTS,
@@ -62,15 +63,10 @@ def _c(dec, payload, expected=None, step=None, min_step=None, max_step=None, bod
 
 
 def _same_msg(a, b) -> None:
-    assert type(a) is type(b)
+    _same_values(a, b)  # test_runtime_fastdecode's: type, dtypes, shapes, values, writeable
     for name in m.specs(type(a)):
-        x, y = getattr(a, name), getattr(b, name)
-        if isinstance(x, np.ndarray):
-            assert x.dtype == y.dtype and x.shape == y.shape, name
-            assert np.array_equal(x, y), name
-            assert x.flags.writeable and x.flags.c_contiguous, name
-        else:
-            assert type(x) is type(y) and x == y, name
+        x = getattr(a, name)
+        assert not isinstance(x, np.ndarray) or x.flags.c_contiguous, name
 
 
 def _same(a: m.Envelope, b: m.Envelope) -> None:
