@@ -68,3 +68,18 @@ def test_the_package_data_is_in_the_wheel(wheel):
     assert any(n.startswith("activesense/runtime/foxglove_schemas/") for n in names)
     entry = wheel.read(next(n for n in names if n.endswith("entry_points.txt"))).decode()
     assert "activesense = activesense.launch_scripts.cli:main" in entry
+
+
+def test_the_wheel_has_the_compiled_codec_where_a_compiler_is(wheel):
+    """setup.py builds activesense/runtime/_wire.c where a C compiler is (and .ci/run requires
+    it); without one the wheel has the Python path only."""
+    import os
+    import sysconfig
+
+    compiled = [n for n in wheel.namelist() if n.startswith("activesense/runtime/_wire.")]
+    has_so = any(n.endswith(sysconfig.get_config_var("EXT_SUFFIX")) for n in compiled)
+    cc = shutil.which(os.environ.get("CC", "cc"))
+    if cc or os.environ.get("ACTIVESENSE_REQUIRE_WIRE"):
+        assert has_so, compiled
+    else:
+        assert not has_so, compiled
