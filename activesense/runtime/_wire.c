@@ -1086,17 +1086,20 @@ static PyObject *Encoder_encode(Encoder *E, PyObject *const *args, Py_ssize_t na
         PyErr_Clear();
         Py_RETURN_NONE;
     }
-    PyObject *vals[MAX_FIELDS] = {NULL}; /* borrowed from the dict (kept by it) */
+    PyObject *vals[MAX_FIELDS] = {NULL}; /* held: a field's __float__ (or the like) may run
+                                            code that changes the message's dict */
     Scalar sc[MAX_FIELDS];
     PyObject *out = NULL;
     Py_ssize_t size = 128 + sess_n + sender_n + T->name_len;
-    int j;
+    int j, filled = 0; /* sc[:filled] and vals[:filled] are set (released at the end) */
     for (j = 0; j < T->nfields; j++) {
         const Field *F = &T->f[j];
         PyObject *v = PyDict_GetItemWithError(dict, F->pyname);
         sc[j].s = NULL;
+        filled = j + 1;
         sc[j].kind = F->kind;
         if (v == NULL) goto decline; /* an attribute elsewhere than the instance: Python's */
+        Py_INCREF(v);
         vals[j] = v;
         size += 64 + F->name_len;
         if (F->kind == K_ARRAY) {
@@ -1155,6 +1158,7 @@ static PyObject *Encoder_encode(Encoder *E, PyObject *const *args, Py_ssize_t na
         if (F->kind == K_ARRAY) {
             PyArrayObject *a = (PyArrayObject *)vals[j];
             int nd = PyArray_NDIM(a);
+            if (w.end - w.p < PyArray_NBYTES(a) + 9 * nd + 64) goto decline; /* changed since */
             w_map(&w, 3);
             W_LIT(&w, "dtype");
             w_str(&w, F->dtype, F->dtype_len);
@@ -1175,7 +1179,10 @@ static PyObject *Encoder_encode(Encoder *E, PyObject *const *args, Py_ssize_t na
             w_str(&w, u, n);
         }
     }
-    for (int k = 0; k < T->nfields; k++) Py_XDECREF(sc[k].s);
+    for (int k = 0; k < filled; k++) {
+        Py_XDECREF(sc[k].s);
+        Py_XDECREF(vals[k]);
+    }
     Py_DECREF(dict);
     if (_PyBytes_Resize(&out, w.p - PyBytes_AS_STRING(out)) < 0) {
         PyErr_Clear();
@@ -1184,8 +1191,10 @@ static PyObject *Encoder_encode(Encoder *E, PyObject *const *args, Py_ssize_t na
     return out;
 decline:
     PyErr_Clear();
-    for (int k = 0; k < j && k < T->nfields; k++) Py_XDECREF(sc[k].s);
-    if (j < T->nfields) Py_XDECREF(sc[j].s);
+    for (int k = 0; k < filled; k++) {
+        Py_XDECREF(sc[k].s);
+        Py_XDECREF(vals[k]);
+    }
     Py_XDECREF(out);
     Py_DECREF(dict);
     Py_RETURN_NONE;

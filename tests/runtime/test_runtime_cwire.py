@@ -454,3 +454,28 @@ def test_a_codecs_encode_takes_the_compiled_path_with_its_clock():
         assert got == _ref_bytes(msg, step=9, stamp=stamp, sender="robot/1"), typ
         assert codec.encode(msg, 9, stamp=5) == _ref_bytes(msg, step=9, stamp=5, sender="robot/1")
     assert codec.sent == 2 * len(TYPES)
+
+
+def test_a_field_whose_conversion_changes_the_message_is_encoded_safely():
+    """A scalar field's __float__ may run any code, here replacing the message's arrays
+    while the encoder holds them: the encoder stays on the values it took (or declines), and
+    what it writes decodes."""
+    enc = m._compiled_encoder()
+
+    class Sly:
+        def __init__(self, msg):
+            self.msg = msg
+
+        def __float__(self):
+            self.msg.__dict__["ss"] = np.zeros((500, 2))  # the message changes meanwhile
+            return 0.5
+
+    msg = m.Proposal(sweep=1, turn=0, s=np.ones(2), ss=np.ones((3, 2)), objective=1.0,
+                     prev_objective=1.0, done=False)  # fmt: skip
+    msg.__dict__["objective"] = Sly(msg)
+    for _ in range(50):
+        msg.__dict__["ss"] = np.ones((3, 2))
+        out = enc.encode(msg, SESSION, 1, 2, "robot/1")
+        if out is not None:
+            got = m.unpack(out).msg
+            assert got.objective == 0.5 and got.ss.shape in ((3, 2), (500, 2))
