@@ -201,23 +201,21 @@ static int rd_bin(Rd *r, const uint8_t **s, Py_ssize_t *n) {
     return 1;
 }
 
-static int rd_map(Rd *r, Py_ssize_t *n) {
+/* A map's or an array's length: fix* header (``fix``: 0x80 or 0x90, 16 of them), or the 16-
+ * and 32-bit forms (``h16``, ``h16 + 1``). */
+static int rd_len(Rd *r, uint8_t fix, uint8_t h16, Py_ssize_t *n) {
     if (!need(r, 1)) return 0;
     uint8_t c = *r->p;
-    if (c >= 0x80 && c <= 0x8f) { *n = c & 0x0f; r->p += 1; return 1; }
-    if (c == 0xde) { if (!need(r, 3)) return 0; *n = (Py_ssize_t)be(r->p + 1, 2); r->p += 3; return 1; }
-    if (c == 0xdf) { if (!need(r, 5)) return 0; *n = (Py_ssize_t)be(r->p + 1, 4); r->p += 5; return 1; }
-    return 0;
+    if (c >= fix && c <= fix + 0x0f) { *n = c & 0x0f; r->p += 1; return 1; }
+    int w = c == h16 ? 2 : c == h16 + 1 ? 4 : 0;
+    if (w == 0 || !need(r, 1 + w)) return 0;
+    *n = (Py_ssize_t)be(r->p + 1, w);
+    r->p += 1 + w;
+    return 1;
 }
 
-static int rd_array(Rd *r, Py_ssize_t *n) {
-    if (!need(r, 1)) return 0;
-    uint8_t c = *r->p;
-    if (c >= 0x90 && c <= 0x9f) { *n = c & 0x0f; r->p += 1; return 1; }
-    if (c == 0xdc) { if (!need(r, 3)) return 0; *n = (Py_ssize_t)be(r->p + 1, 2); r->p += 3; return 1; }
-    if (c == 0xdd) { if (!need(r, 5)) return 0; *n = (Py_ssize_t)be(r->p + 1, 4); r->p += 5; return 1; }
-    return 0;
-}
+static inline int rd_map(Rd *r, Py_ssize_t *n) { return rd_len(r, 0x80, 0xde, n); }
+static inline int rd_array(Rd *r, Py_ssize_t *n) { return rd_len(r, 0x90, 0xdc, n); }
 
 /* Skip one value, checking that it is what msgpack's unpacker would take without error:
  * nil, bools, ints, floats, ASCII strs, bins, arrays, and maps with str or bin keys. */
@@ -391,13 +389,12 @@ static int type_checks(const Decoder *D, const Type *T, PyObject **vals) {
                 if (!cov_ok(P + 9 * i, 3)) return 0;
             return 1;
         }
-        case C_BELIEF: { /* ix: x_post, P_post, P_pred, order, objective0, max_sweeps; rtol */
+        case C_BELIEF: { /* ix: x_post, P_post, P_pred, order, objective0, max_sweeps, rtol */
             npy_intp t = SIZE(0);
             if (t != 0 && t != 4) return 0;
             if (!cov_field_ok(vals[T->ix[1]]) || !cov_field_ok(vals[T->ix[2]])) return 0;
             if (!ids_ok(D, (const int64_t *)PyArray_DATA(ARR(3)), SIZE(3))) return 0;
-            if (!(DBL(4) >= 0.0) || INT(5) < 1) return 0;
-            return 1; /* rtol: below, it is the seventh */
+            return DBL(4) >= 0.0 && INT(5) >= 1 && DBL(6) > 0.0 && DBL(6) < 1.0;
         }
         case C_PROPOSAL: { /* ix: sweep, turn, ss, objective, prev_objective */
             int64_t turn = INT(1);
@@ -520,11 +517,6 @@ static PyObject *rd_body(const Decoder *D, const Type *T, Rd *r) {
             PyErr_Clear();
             goto done;
         }
-    }
-    if (T->check == C_BELIEF) { /* rtol in (0, 1) */
-        int j = T->ix[6];
-        double rtol = PyFloat_AS_DOUBLE(vals[j]);
-        if (!(rtol > 0.0 && rtol < 1.0)) goto done;
     }
     if (!type_checks(D, T, vals)) {
         PyErr_Clear();

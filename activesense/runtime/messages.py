@@ -507,15 +507,21 @@ def encode(
     msg: WireMessage, *, session: str, step: int, sender: str, stamp: int | None = None
 ) -> bytes:
     """msgpack bytes of ``msg`` in its envelope."""
-    cls = type(msg)
-    if getattr(cls, "TYPE", None) not in MESSAGE_TYPES:
-        raise TypeError(f"{cls.__name__} is not a registered message type")
     stamp = time.time_ns() if stamp is None else int(stamp)
     c = _compiled_encoder()
     if c is not None:  # the compiled path: one call (None: an array to convert first)
         out = c.encode(msg, session, step, stamp, sender)
         if out is not None:
             return out
+    return _encode_python(msg, session, step, stamp, sender)
+
+
+def _encode_python(msg: WireMessage, session: str, step: int, stamp: int, sender: str) -> bytes:
+    """:func:`encode` without the compiled path: the generated encoder, else the general plan
+    (any array-like field); TypeError for a class that is not a message type."""
+    cls = type(msg)
+    if getattr(cls, "TYPE", None) not in MESSAGE_TYPES:
+        raise TypeError(f"{cls.__name__} is not a registered message type")
     out = _fast_encoder(cls)(msg, session, int(step), stamp, sender)
     if out is not None:
         return out
@@ -1079,12 +1085,13 @@ class Codec:
 
     def encode(self, msg: WireMessage, step: int, stamp: int | None = None) -> bytes:
         self.sent += 1
+        stamp = time.time_ns() if stamp is None else int(stamp)
         c = _compiled_encoder()
-        if c is not None and stamp is None:  # the compiled path, without encode()'s frame
-            out = c.encode(msg, self.session, step, time.time_ns(), self.sender)
+        if c is not None:  # encode()'s compiled path, without its frame
+            out = c.encode(msg, self.session, step, stamp, self.sender)
             if out is not None:
                 return out
-        return encode(msg, session=self.session, step=step, sender=self.sender, stamp=stamp)
+        return _encode_python(msg, self.session, step, stamp, self.sender)
 
     def decode(
         self,
