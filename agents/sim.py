@@ -86,6 +86,9 @@ def main(config: ProcessConfig) -> None:
         mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "command"))
         warm_up(scn, "sim")
         sp = SimParams.from_scenario(scn)
+        ctx.bus.declare([pr.k_truth(sid)])
+        for i in scn.robot_ids:
+            ctx.bus.declare([pr.k_odometry(sid, i), pr.k_measurements(sid, i)])
         ctx.announce()
         alive = wait_for_team(ctx)
         robots = {pr.sender("robot", i): i for i in scn.robot_ids}

@@ -168,6 +168,9 @@ def main(config: ProcessConfig) -> None:
             mail.attach(ctx.bus, pr.k_finals(sid))
         fu.alive.attach(ctx.bus, sid)
         warm_up(scn, "fusion")
+        ctx.bus.declare([pr.k_poses(sid), pr.k_posterior(sid)])
+        if scn.target.enabled:
+            ctx.bus.declare([pr.k_target(sid)])
         ckpt = checkpoint_path(config.out)
         checkpointing = getattr(getattr(scn, "respawn", None), "checkpoint", True)
         fs, sweeps, k = fusion.init(fp), [], 0

@@ -333,11 +333,21 @@ class Bus:
     def publish(self, key: str, payload: bytes) -> None:
         pub = self._pubs.get(key)
         if pub is None:
-            pub = self._open().declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
-            )
-            self._pubs[key] = pub
+            pub = self._publisher(key)
         pub.put(payload)
+
+    def _publisher(self, key: str) -> zenoh.Publisher:
+        pub = self._pubs[key] = self._open().declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
+        return pub
+
+    def declare(self, keys: Iterable[str]) -> None:
+        """Declare the publishers of ``keys`` now, before the session's first step, rather than
+        at their first put (a process's first puts then cost what its later ones do)."""
+        for key in keys:
+            if key not in self._pubs:
+                self._publisher(key)
 
     def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
         """Call ``callback(key, payload)`` on Zenoh's thread for every sample on ``key``."""

@@ -44,6 +44,7 @@ STREAMS = (
 #: steps at the start left out of the statistics (links and caches warming up)
 WARMUP_STEPS = 5
 _HEAD = struct.Struct("<q")  # the step number, first in every payload
+HW_STREAMS = ("odometry", "measurements")  # the sim's streams of each robot
 
 
 def session_profile(mcap_path) -> dict:
@@ -108,6 +109,10 @@ class _Node:
     def put(self, key: str, step: int, size: int) -> None:
         self.bus.publish(f"{self.prefix}/{key}", _payload(step, size))
 
+    def declare(self, keys: list[str]) -> None:
+        """Its publishers, declared before the first step (as a session's processes do)."""
+        self.bus.declare(f"{self.prefix}/{k}" for k in keys)
+
     def wait(self, step: int, match) -> str:
         """The key of the next message of ``step`` whose key ``match``es (later ones kept)."""
         for j, (k, s) in enumerate(self.kept):
@@ -146,6 +151,7 @@ class _Node:
 def _sim(spec: dict, ctx) -> None:
     M, sz, steps = spec["robots"], spec["sizes"], spec["steps"]
     node = _Node(spec, "sim", [f"robot/{i}/command" for i in range(M)], ctx)
+    node.declare(["sim/0/truth"] + [f"hw/{i}/{s}" for i in range(M) for s in HW_STREAMS])
     node.wait_up(M + 3)
     period = 1.0 / spec["rate"] if spec.get("rate") else 0.0
     lat = []
@@ -171,6 +177,7 @@ def _sim(spec: dict, ctx) -> None:
 def _fusion(spec: dict, ctx) -> None:
     M, sz = spec["robots"], spec["sizes"]
     node = _Node(spec, "fusion", ["robot/*/state", "robot/*/measurements", "robot/*/proposal"], ctx)
+    node.declare(["fusion/0/target", "fusion/0/poses", "fusion/0/posterior"])
     node.wait_up(M + 3)
     for k in range(spec["steps"]):
         for _ in range(2 * M):
@@ -188,8 +195,10 @@ def _robot(spec: dict, i: int, ctx) -> None:
     keys = [f"hw/{i}/odometry", f"hw/{i}/measurements", "fusion/0/target", "fusion/0/poses"]
     keys += [f"robot/*/turn-{i}", "robot/*/proposal"]
     node = _Node(spec, f"robot-{i}", keys, ctx)
-    node.wait_up(M + 3)
     nxt = (i + 1) % M
+    node.declare([f"robot/{i}/{s}" for s in ("state", "measurements", "proposal", "command")])
+    node.declare([f"robot/{i}/turn-{nxt}"])
+    node.wait_up(M + 3)
     for k in range(spec["steps"]):
         sweeps = spec["sweeps"][k]
         node.wait(k, lambda key: key.endswith(f"hw/{i}/odometry"))

@@ -122,3 +122,23 @@ def test_an_inbox_hands_over_real_samples_as_key_and_payload(router):
             a.publish("s5/x/y", b"\x01\x02")
             got = box.get(time.monotonic() + 0.1)
         assert got == ("s5/x/y", b"\x01\x02")
+
+
+def test_declared_publishers_are_the_ones_publish_uses(router):
+    """Bus.declare makes a key's publisher before its first put (once, however often it is
+    declared); publish then sends through it, and what it sends arrives."""
+    key = keys.data("s4", "robot", 3, "command")
+    with bus.Bus(bus.client_config([router])) as a, bus.Bus(bus.client_config([router])) as b:
+        mail = pr.Mailbox(m.Codec("s4", "sim/0"))
+        mail.attach(a, key)
+        b.declare([key, key])
+        b.declare(k for k in [key])  # any iterable, twice over: still the one publisher
+        assert list(b._pubs) == [key]
+        pub = b._pubs[key]
+        until = time.monotonic() + 10
+        while not pub.matching_status.matching and time.monotonic() < until:
+            time.sleep(0.005)
+        b.publish(key, m.Codec("s4", "robot/3").encode(m.Command(position=np.ones(2)), 0))
+        assert b._pubs[key] is pub  # the declared one, not a second
+        env = mail.wait_one(m.Command, 0, "robot/3", time.monotonic() + 10)
+        assert env.msg.position.tolist() == [1.0, 1.0]
