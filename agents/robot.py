@@ -208,10 +208,10 @@ def main(config: ProcessConfig) -> None:
             for j in set(members) - {i}:  # the others' final turns
                 mail.attach(ctx.bus, pr.k_proposal(sid, j))
         rb.alive.attach(ctx.bus, sid)
-        ctx.bus.declare([pr.k_state(sid, i), pr.k_robot_meas(sid, i), pr.k_command(sid, i)])
-        if i in members:  # its turns, to each possible successor, and its final turn
-            ctx.bus.declare([pr.k_proposal(sid, i)])
-            ctx.bus.declare(pr.k_turn_to(sid, i, j) for j in members if j != i)
+        own = [pr.k_state(sid, i), pr.k_robot_meas(sid, i), pr.k_command(sid, i)]
+        if i in members:  # its final turn, and its turns to each possible successor
+            own += [pr.k_proposal(sid, i)] + [pr.k_turn_to(sid, i, j) for j in members if j != i]
+        ctx.bus.declare(own)
         warm_up(scn, "robot")
         rp, strategy = RobotParams.from_scenario(scn), strategy_for(scn)
         filt = robot.init(rp, i)

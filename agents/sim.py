@@ -87,8 +87,9 @@ def main(config: ProcessConfig) -> None:
         warm_up(scn, "sim")
         sp = SimParams.from_scenario(scn)
         ctx.bus.declare([pr.k_truth(sid)])
-        for i in scn.robot_ids:
-            ctx.bus.declare([pr.k_odometry(sid, i), pr.k_measurements(sid, i)])
+        ctx.bus.declare(
+            k for i in scn.robot_ids for k in (pr.k_odometry(sid, i), pr.k_measurements(sid, i))
+        )
         ctx.announce()
         alive = wait_for_team(ctx)
         robots = {pr.sender("robot", i): i for i in scn.robot_ids}

@@ -44,7 +44,6 @@ STREAMS = (
 #: steps at the start left out of the statistics (links and caches warming up)
 WARMUP_STEPS = 5
 _HEAD = struct.Struct("<q")  # the step number, first in every payload
-HW_STREAMS = ("odometry", "measurements")  # the sim's streams of each robot
 
 
 def session_profile(mcap_path) -> dict:
@@ -151,7 +150,9 @@ class _Node:
 def _sim(spec: dict, ctx) -> None:
     M, sz, steps = spec["robots"], spec["sizes"], spec["steps"]
     node = _Node(spec, "sim", [f"robot/{i}/command" for i in range(M)], ctx)
-    node.declare(["sim/0/truth"] + [f"hw/{i}/{s}" for i in range(M) for s in HW_STREAMS])
+    node.declare(
+        ["sim/0/truth"] + [f"hw/{i}/{s}" for i in range(M) for s in ("odometry", "measurements")]
+    )
     node.wait_up(M + 3)
     period = 1.0 / spec["rate"] if spec.get("rate") else 0.0
     lat = []
@@ -196,8 +197,8 @@ def _robot(spec: dict, i: int, ctx) -> None:
     keys += [f"robot/*/turn-{i}", "robot/*/proposal"]
     node = _Node(spec, f"robot-{i}", keys, ctx)
     nxt = (i + 1) % M
-    node.declare([f"robot/{i}/{s}" for s in ("state", "measurements", "proposal", "command")])
-    node.declare([f"robot/{i}/turn-{nxt}"])
+    streams = ("state", "measurements", "proposal", "command", f"turn-{nxt}")
+    node.declare([f"robot/{i}/{s}" for s in streams])
     node.wait_up(M + 3)
     for k in range(spec["steps"]):
         sweeps = spec["sweeps"][k]
