@@ -22,7 +22,10 @@
 #define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
 #include <numpy/arrayobject.h>
 
+#include <structmember.h>
+
 #include <math.h>
+#include <time.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -1228,6 +1231,705 @@ static PyTypeObject EncoderType = {
     .tp_new = PyType_GenericNew,
 };
 
+/* ---------------------------------------------------------------------------------------- */
+/* The mailbox's hot path                                                                   */
+/* ---------------------------------------------------------------------------------------- */
+
+/* MailCore: the base of activesense.runtime.mailbox.Mailbox. Its put, _take_in, wait_one and
+ * next are mailbox.PyMailbox's, line for line (the same acceptance, the same rejections with
+ * the same reasons and details, the same state after), in one C call each: a wait takes in
+ * sample after sample from the inbox's queue, decodes each by the codec's Decoder (above,
+ * without a Python frame), files it and claims what it waits for, where the Python path makes
+ * some twenty calls of its own a message (docs/cpu.md, sixth session). The state is the
+ * Python subclass's too (the members below): its rare paths (advance, newest, the multi-sender
+ * waits, a joining process's trim) stay Python. tests/runtime/test_runtime_mailbox.py runs
+ * every test on both and holds them to each other over random sequences. */
+
+typedef struct {
+    PyObject_HEAD
+    PyObject *codec;       /* messages.Codec */
+    PyObject *box;         /* bus.Inbox */
+    PyObject *kept;        /* dict: (type, step) -> list of Envelope */
+    PyObject *seen;        /* dict: step -> dict: (type, sender, stamp) -> bytes */
+    PyObject *ahead;       /* int or None */
+    PyObject *window;      /* int or None */
+    PyObject *sample_type; /* zenoh.Sample (or None): what the inbox's queue hands over raw */
+    PyObject *timeout;     /* mailbox.Timeout */
+    PyObject *decode;      /* None, or what decodes instead of the Decoder (the timers') */
+    long long floor;
+    Py_ssize_t n_kept;
+    Py_ssize_t max_kept;
+    char joining;
+} Mail;
+
+static PyObject *MS[24]; /* interned names, MS_* below */
+enum {
+    MS_Q, MS_LIMIT, MS_QSIZE, MS_GET_NOWAIT, MS_GET, MS_KEY_EXPR, MS_PAYLOAD, MS_TO_BYTES,
+    MS_COMPILED, MS_SESSION, MS_POLICY, MS_RECEIVED, MS_DECODE, MS_REVOKE, MS_KEEP_NEWEST,
+    MS_TYPEATTR, MS_N
+};
+static const char *MS_NAMES[MS_N] = {
+    "_q", "limit", "qsize", "get_nowait", "get", "key_expr", "payload", "to_bytes",
+    "_compiled", "session", "policy", "received", "decode", "revoke", "_keep_newest", "TYPE",
+};
+static PyObject *QueueEmpty; /* _queue.Empty */
+
+static double mono(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts); /* time.monotonic()'s clock on Linux */
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static int mail_ready(Mail *M) {
+    if (M->codec == NULL || M->box == NULL || M->kept == NULL || M->seen == NULL ||
+        M->window == NULL || M->ahead == NULL || M->timeout == NULL || M->sample_type == NULL ||
+        M->decode == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "MailCore: its state was not set (Mailbox.__init__)");
+        return 0;
+    }
+    if (!PyDict_Check(M->kept) || !PyDict_Check(M->seen)) {
+        PyErr_SetString(PyExc_TypeError, "MailCore: _kept and _seen must be dicts");
+        return 0;
+    }
+    return 1;
+}
+
+static int mail_revoke(Mail *M, const char *reason, PyObject *detail) {
+    /* codec.revoke(reason, detail); steals detail */
+    if (detail == NULL) return -1;
+    PyObject *r = PyUnicode_FromString(reason);
+    if (r == NULL) {
+        Py_DECREF(detail);
+        return -1;
+    }
+    PyObject *args[3] = {M->codec, r, detail};
+    PyObject *out = PyObject_VectorcallMethod(MS[MS_REVOKE], args, 3, NULL);
+    Py_DECREF(r);
+    Py_DECREF(detail);
+    if (out == NULL) return -1;
+    Py_DECREF(out);
+    return 0;
+}
+
+/* The next item of the inbox (bus.Inbox.get): 1 with *item (a new reference), 0 when none came
+ * by the deadline, -1 on an error. */
+static int inbox_get(Mail *M, double deadline, PyObject **item) {
+    *item = NULL;
+    PyObject *box = M->box;
+    PyObject *q = PyObject_GetAttr(box, MS[MS_Q]);
+    if (q == NULL) return -1;
+    PyObject *lim = PyObject_GetAttr(box, MS[MS_LIMIT]);
+    long long limit = lim == NULL ? -1 : PyLong_AsLongLong(lim);
+    Py_XDECREF(lim);
+    if (limit == -1 && PyErr_Occurred()) goto fail;
+    PyObject *args[2] = {q, NULL};
+    PyObject *nobj = PyObject_VectorcallMethod(MS[MS_QSIZE], args, 1, NULL);
+    if (nobj == NULL) goto fail;
+    long long n = PyLong_AsLongLong(nobj);
+    Py_DECREF(nobj);
+    if (n == -1 && PyErr_Occurred()) goto fail;
+    PyObject *it;
+    if (n > limit) { /* a flood: the inbox's own get drops the oldest and converts */
+        PyObject *d = PyFloat_FromDouble(deadline);
+        if (d == NULL) goto fail;
+        PyObject *a2[2] = {box, d};
+        it = PyObject_VectorcallMethod(MS[MS_GET], a2, 2, NULL);
+        Py_DECREF(d);
+        Py_DECREF(q);
+        if (it == NULL) return -1;
+        if (it == Py_None) {
+            Py_DECREF(it);
+            return 0;
+        }
+        *item = it;
+        return 1;
+    }
+    if (n > 0) {
+        it = PyObject_VectorcallMethod(MS[MS_GET_NOWAIT], args, 1, NULL);
+    } else {
+        double timeout = deadline - mono();
+        if (timeout <= 0) {
+            Py_DECREF(q);
+            return 0;
+        }
+        PyObject *t = PyFloat_FromDouble(timeout);
+        if (t == NULL) goto fail;
+        PyObject *a3[3] = {q, Py_True, t};
+        it = PyObject_VectorcallMethod(MS[MS_GET], a3, 3, NULL);
+        Py_DECREF(t);
+        if (it == NULL && PyErr_ExceptionMatches(QueueEmpty)) {
+            PyErr_Clear();
+            Py_DECREF(q);
+            return 0;
+        }
+    }
+    Py_DECREF(q);
+    if (it == NULL) return -1;
+    if (M->sample_type != Py_None && (PyObject *)Py_TYPE(it) == M->sample_type) {
+        /* (str(sample.key_expr), sample.payload.to_bytes()) */
+        PyObject *ke = PyObject_GetAttr(it, MS[MS_KEY_EXPR]);
+        PyObject *key = ke == NULL ? NULL : PyObject_Str(ke);
+        Py_XDECREF(ke);
+        PyObject *pl = key == NULL ? NULL : PyObject_GetAttr(it, MS[MS_PAYLOAD]);
+        PyObject *payload = NULL;
+        if (pl != NULL) {
+            PyObject *a1[1] = {pl};
+            payload = PyObject_VectorcallMethod(MS[MS_TO_BYTES], a1, 1, NULL);
+            Py_DECREF(pl);
+        }
+        Py_DECREF(it);
+        if (payload == NULL) {
+            Py_XDECREF(key);
+            return -1;
+        }
+        it = PyTuple_Pack(2, key, payload);
+        Py_DECREF(key);
+        Py_DECREF(payload);
+        if (it == NULL) return -1;
+    }
+    *item = it;
+    return 1;
+fail:
+    Py_DECREF(q);
+    return -1;
+}
+
+/* Does sender publish on data key ``key`` (mailbox._key_matches)? 1 yes, 0 no, -1 error. */
+static int key_matches(PyObject *key, PyObject *sender) {
+    PyObject *ks = PyUnicode_CheckExact(key) ? (Py_INCREF(key), key) : PyObject_Str(key);
+    if (ks == NULL) return -1;
+    Py_ssize_t kn, sn;
+    const char *k = PyUnicode_AsUTF8AndSize(ks, &kn);
+    const char *s = PyUnicode_Check(sender) ? PyUnicode_AsUTF8AndSize(sender, &sn) : NULL;
+    if (k == NULL || s == NULL) {
+        Py_DECREF(ks);
+        if (PyErr_Occurred()) return -1;
+        return 0; /* a sender that is no str is no one's */
+    }
+    const char *cut[6];
+    int parts = 1;
+    cut[0] = k;
+    for (Py_ssize_t i = 0; i < kn; i++)
+        if (k[i] == '/') {
+            if (parts < 6) cut[parts] = k + i + 1;
+            parts++;
+        }
+    int ok = 1;
+    if (parts == 5 && cut[1] - cut[0] - 1 == 11 && memcmp(k, "activesense", 11) == 0) {
+        const char *role = cut[2], *ident = cut[3];
+        Py_ssize_t rn = cut[3] - cut[2] - 1, in = cut[4] - cut[3] - 1;
+        if (rn == 2 && memcmp(role, "hw", 2) == 0)
+            ok = (sn == 5 && memcmp(s, "sim/0", 5) == 0) ||
+                 (sn == 3 + in && memcmp(s, "hw/", 3) == 0 && memcmp(s + 3, ident, in) == 0);
+        else
+            ok = sn == rn + 1 + in && memcmp(s, role, rn) == 0 && s[rn] == '/' &&
+                 memcmp(s + rn + 1, ident, in) == 0;
+    }
+    Py_DECREF(ks);
+    return ok;
+}
+
+/* codec.decode(payload, min_step=floor): the Decoder's path without a frame where the codec's
+ * compiled decoder is set (counted received as Codec.decode counts it), else the codec's. */
+static PyObject *mail_decode(Mail *M, PyObject *payload) {
+    PyObject *floor = PyLong_FromLongLong(M->floor);
+    if (floor == NULL) return NULL;
+    PyObject *env = NULL;
+    if (M->decode != Py_None) { /* (bench profile --timers: the codec's decode, timed by type) */
+        PyObject *args[4] = {payload, Py_None, Py_None, floor};
+        env = PyObject_Vectorcall(M->decode, args, 4, NULL);
+        Py_DECREF(floor);
+        return env;
+    }
+    PyObject *comp = PyObject_GetAttr(M->codec, MS[MS_COMPILED]);
+    if (comp == NULL) goto out;
+    if (PyTuple_CheckExact(comp) && PyTuple_GET_SIZE(comp) == 3 &&
+        Py_TYPE(PyTuple_GET_ITEM(comp, 2)) == &DecoderType) {
+        PyObject *sess = PyObject_GetAttr(M->codec, MS[MS_SESSION]);
+        PyObject *pol = sess == NULL ? NULL : PyObject_GetAttr(M->codec, MS[MS_POLICY]);
+        int same = pol != NULL && PyTuple_GET_ITEM(comp, 0) == sess && PyTuple_GET_ITEM(comp, 1) == pol;
+        Py_XDECREF(sess);
+        Py_XDECREF(pol);
+        if (PyErr_Occurred()) goto out;
+        if (same) {
+            PyObject *args[6] = {payload, Py_None, Py_None, floor, Py_None, Py_True};
+            env = Decoder_decode((Decoder *)PyTuple_GET_ITEM(comp, 2), args, 6);
+            if (env == NULL) goto out;
+            if (env != Py_None) {
+                PyObject *rec = PyObject_GetAttr(M->codec, MS[MS_RECEIVED]);
+                long long nrec = rec == NULL ? -1 : PyLong_AsLongLong(rec);
+                Py_XDECREF(rec);
+                PyObject *one = PyErr_Occurred() ? NULL : PyLong_FromLongLong(nrec + 1);
+                if (one == NULL || PyObject_SetAttr(M->codec, MS[MS_RECEIVED], one) < 0)
+                    Py_CLEAR(env);
+                Py_XDECREF(one);
+                goto out;
+            }
+            Py_CLEAR(env); /* not sure: the codec's own path decides and names the reason */
+        }
+    }
+    {
+        PyObject *args[5] = {M->codec, payload, Py_None, Py_None, floor};
+        env = PyObject_VectorcallMethod(MS[MS_DECODE], args, 5, NULL);
+    }
+out:
+    Py_XDECREF(comp);
+    Py_DECREF(floor);
+    return env;
+}
+
+/* Mailbox.put(key, payload): the envelope kept for its wait (a new reference), or None. */
+static PyObject *mail_put(Mail *M, PyObject *key, PyObject *payload) {
+    PyObject *env = mail_decode(M, payload);
+    if (env == NULL || env == Py_None) return env;
+    PyObject *typ = NULL, *step = NULL, *sender = NULL, *stamp = NULL, *seen = NULL;
+    PyObject *ident = NULL, *kkey = NULL, *result = NULL;
+    typ = PyObject_GetAttr(env, ENVELOPE_KEYS[0]);
+    step = typ == NULL ? NULL : PyObject_GetAttr(env, ENVELOPE_KEYS[2]);
+    sender = step == NULL ? NULL : PyObject_GetAttr(env, ENVELOPE_KEYS[4]);
+    stamp = sender == NULL ? NULL : PyObject_GetAttr(env, ENVELOPE_KEYS[3]);
+    if (stamp == NULL) goto done;
+    if (key != Py_None) {
+        int ok = key_matches(key, sender);
+        if (ok < 0) goto done;
+        if (!ok) {
+            if (mail_revoke(M, "key", PyUnicode_FromFormat("%S from %R on %R", typ, sender, key)) == 0)
+                result = Py_NewRef(Py_None);
+            goto done;
+        }
+    }
+    long long k = PyLong_AsLongLong(step);
+    if (k == -1 && PyErr_Occurred()) goto done;
+    if (M->window != Py_None && !M->joining) {
+        long long w = PyLong_AsLongLong(M->window);
+        if (w == -1 && PyErr_Occurred()) goto done;
+        if (k > M->floor + w) {
+            if (M->ahead == Py_None || k > PyLong_AsLongLong(M->ahead)) {
+                if (PyErr_Occurred()) goto done;
+                Py_SETREF(M->ahead, Py_NewRef(step));
+            }
+            if (mail_revoke(M, "future-step",
+                       PyUnicode_FromFormat("%S of step %S > %lld + %S", typ, step, M->floor, M->window)) == 0)
+                result = Py_NewRef(Py_None);
+            goto done;
+        }
+    }
+    seen = PyDict_GetItemWithError(M->seen, step);
+    if (seen == NULL) {
+        if (PyErr_Occurred()) goto done;
+        seen = PyDict_New();
+        if (seen == NULL || PyDict_SetItem(M->seen, step, seen) < 0) goto done;
+    } else {
+        Py_INCREF(seen);
+    }
+    ident = PyTuple_Pack(3, typ, sender, stamp);
+    if (ident == NULL) goto done;
+    PyObject *prev = PyDict_GetItemWithError(seen, ident); /* borrowed */
+    if (prev == NULL && PyErr_Occurred()) goto done;
+    if (prev != NULL) {
+        int same = PyObject_RichCompareBool(prev, payload, Py_EQ);
+        if (same < 0) goto done;
+        if (same) {
+            if (mail_revoke(M, "duplicate", PyUnicode_FromFormat("%S from %S at step %S, again", typ, sender, step)) == 0)
+                result = Py_NewRef(Py_None);
+            goto done;
+        }
+    }
+    if (M->n_kept >= M->max_kept) {
+        if (mail_revoke(M, "kept-full", PyUnicode_FromFormat("%zd messages kept", M->n_kept)) == 0)
+            result = Py_NewRef(Py_None);
+        goto done;
+    }
+    if (prev == NULL && PyDict_SetItem(seen, ident, payload) < 0) goto done;
+    kkey = PyTuple_Pack(2, typ, step);
+    if (kkey == NULL) goto done;
+    PyObject *lst = PyDict_GetItemWithError(M->kept, kkey); /* borrowed */
+    if (lst == NULL) {
+        if (PyErr_Occurred()) goto done;
+        lst = PyList_New(0);
+        if (lst == NULL) goto done;
+        int bad = PyDict_SetItem(M->kept, kkey, lst);
+        Py_DECREF(lst); /* the dict holds it */
+        if (bad < 0) goto done;
+    }
+    if (PyList_Append(lst, env) < 0) goto done;
+    M->n_kept++;
+    if (M->joining && M->window != Py_None) {
+        PyObject *args[2] = {(PyObject *)M, M->window};
+        PyObject *r = PyObject_VectorcallMethod(MS[MS_KEEP_NEWEST], args, 2, NULL);
+        if (r == NULL) goto done;
+        Py_DECREF(r);
+    }
+    result = Py_NewRef(env);
+done:
+    Py_XDECREF(typ);
+    Py_XDECREF(step);
+    Py_XDECREF(sender);
+    Py_XDECREF(stamp);
+    Py_XDECREF(seen);
+    Py_XDECREF(ident);
+    Py_XDECREF(kkey);
+    Py_DECREF(env);
+    return result;
+}
+
+/* One item of the inbox into the mailbox (Mailbox._take_in): 1 taken, 0 none by the deadline,
+ * -1 on an error. */
+static int take_in(Mail *M, double deadline) {
+    PyObject *item;
+    int r = inbox_get(M, deadline, &item);
+    if (r <= 0) return r;
+    PyObject *tup = PyTuple_CheckExact(item) ? (Py_INCREF(item), item) : PySequence_Tuple(item);
+    Py_DECREF(item);
+    if (tup == NULL) return -1;
+    if (PyTuple_GET_SIZE(tup) != 2) {
+        PyErr_Format(PyExc_TypeError, "put() takes 2 arguments (key, payload), the item has %zd",
+                     PyTuple_GET_SIZE(tup));
+        Py_DECREF(tup);
+        return -1;
+    }
+    PyObject *env = mail_put(M, PyTuple_GET_ITEM(tup, 0), PyTuple_GET_ITEM(tup, 1));
+    Py_DECREF(tup);
+    if (env == NULL) return -1;
+    Py_DECREF(env);
+    return 1;
+}
+
+static int arg_deadline(PyObject *o, double *out) {
+    *out = PyFloat_AsDouble(o);
+    return !(*out == -1.0 && PyErr_Occurred());
+}
+
+static PyObject *Mail_put(Mail *M, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "put(key, payload)");
+        return NULL;
+    }
+    if (!mail_ready(M)) return NULL;
+    return mail_put(M, args[0], args[1]);
+}
+
+static PyObject *Mail_take_in(Mail *M, PyObject *arg) {
+    double deadline;
+    if (!arg_deadline(arg, &deadline) || !mail_ready(M)) return NULL;
+    int r = take_in(M, deadline);
+    if (r < 0) return NULL;
+    return PyBool_FromLong(r);
+}
+
+static PyObject *raise_timeout(Mail *M, PyObject *detail) {
+    if (detail != NULL) {
+        PyErr_SetObject(M->timeout, detail);
+        Py_DECREF(detail);
+    }
+    return NULL;
+}
+
+/* Pop a kept list of (type, step) out of the store (a new reference, or NULL: none / error). */
+static PyObject *pop_kept(Mail *M, PyObject *kkey) {
+    PyObject *envs = PyDict_GetItemWithError(M->kept, kkey);
+    if (envs == NULL) return NULL;
+    Py_INCREF(envs);
+    if (PyDict_DelItem(M->kept, kkey) < 0) Py_CLEAR(envs);
+    return envs;
+}
+
+static PyObject *Mail_wait_one(Mail *M, PyObject *const *args, Py_ssize_t nargs) {
+    /* wait_one(cls, step, sender_name, deadline) */
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "wait_one(cls, step, sender_name, deadline)");
+        return NULL;
+    }
+    double deadline;
+    if (!arg_deadline(args[3], &deadline) || !mail_ready(M)) return NULL;
+    PyObject *step = args[1], *want = args[2];
+    PyObject *typ = PyObject_GetAttr(args[0], MS[MS_TYPEATTR]);
+    if (typ == NULL) return NULL;
+    PyObject *kkey = PyTuple_Pack(2, typ, step), *got = NULL;
+    if (kkey == NULL) goto fail;
+    for (;;) {
+        PyObject *envs = pop_kept(M, kkey);
+        if (envs == NULL && PyErr_Occurred()) goto fail;
+        if (envs != NULL) {
+            Py_ssize_t n = PyObject_Length(envs);
+            if (n < 0) {
+                Py_DECREF(envs);
+                goto fail;
+            }
+            M->n_kept -= n;
+            for (Py_ssize_t j = 0; j < n; j++) {
+                PyObject *env = PySequence_GetItem(envs, j);
+                PyObject *s = env == NULL ? NULL : PyObject_GetAttr(env, ENVELOPE_KEYS[4]);
+                int ours = s == NULL ? -1 : PyObject_RichCompareBool(s, want, Py_EQ);
+                int bad = ours < 0;
+                if (!bad && !ours)
+                    bad = mail_revoke(M, "unexpected-sender",
+                                 PyUnicode_FromFormat("%S from %R at step %S", typ, s, step)) < 0;
+                else if (!bad && got != NULL)
+                    bad = mail_revoke(M, "duplicate",
+                                 PyUnicode_FromFormat("a second %S from %S at step %S", typ, s, step)) < 0;
+                else if (!bad)
+                    got = Py_NewRef(env);
+                Py_XDECREF(s);
+                Py_XDECREF(env);
+                if (bad) {
+                    Py_DECREF(envs);
+                    goto fail;
+                }
+            }
+            Py_DECREF(envs);
+        }
+        if (got != NULL) break;
+        int r = take_in(M, deadline);
+        if (r < 0) goto fail;
+        if (r == 0 && mono() >= deadline) {
+            raise_timeout(M, PyUnicode_FromFormat("no %S of step %S from %S by the deadline", typ, step, want));
+            goto fail;
+        }
+    }
+    Py_DECREF(typ);
+    Py_DECREF(kkey);
+    return got;
+fail:
+    Py_DECREF(typ);
+    Py_XDECREF(kkey);
+    Py_XDECREF(got);
+    return NULL;
+}
+
+static PyObject *Mail_next(Mail *M, PyObject *const *args, Py_ssize_t nargs) {
+    /* next(cls, step, senders, deadline) */
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "next(cls, step, senders, deadline)");
+        return NULL;
+    }
+    double deadline;
+    if (!arg_deadline(args[3], &deadline) || !mail_ready(M)) return NULL;
+    PyObject *step = args[1], *senders = args[2];
+    PyObject *typ = PyObject_GetAttr(args[0], MS[MS_TYPEATTR]);
+    if (typ == NULL) return NULL;
+    PyObject *kkey = PyTuple_Pack(2, typ, step);
+    if (kkey == NULL) goto fail;
+    for (;;) {
+        PyObject *kept = PyDict_GetItemWithError(M->kept, kkey); /* borrowed */
+        if (kept == NULL && PyErr_Occurred()) goto fail;
+        if (kept != NULL) {
+            Py_INCREF(kept);
+            for (;;) {
+                int nonempty = PyObject_IsTrue(kept);
+                if (nonempty < 0) {
+                    Py_DECREF(kept);
+                    goto fail;
+                }
+                if (!nonempty) break;
+                PyObject *env = PySequence_GetItem(kept, 0);
+                if (env == NULL || PySequence_DelItem(kept, 0) < 0) {
+                    Py_XDECREF(env);
+                    Py_DECREF(kept);
+                    goto fail;
+                }
+                M->n_kept--;
+                PyObject *s = PyObject_GetAttr(env, ENVELOPE_KEYS[4]);
+                int ours = s == NULL ? -1 : PySequence_Contains(senders, s);
+                if (ours == 1) {
+                    Py_DECREF(s);
+                    Py_DECREF(kept);
+                    Py_DECREF(typ);
+                    Py_DECREF(kkey);
+                    return env;
+                }
+                int bad = ours < 0 ||
+                          mail_revoke(M, "unexpected-sender",
+                                 PyUnicode_FromFormat("%S from %R at step %S", typ, s, step)) < 0;
+                Py_XDECREF(s);
+                Py_DECREF(env);
+                if (bad) {
+                    Py_DECREF(kept);
+                    goto fail;
+                }
+            }
+            Py_DECREF(kept);
+        }
+        int r = take_in(M, deadline);
+        if (r < 0) goto fail;
+        if (r == 0 && mono() >= deadline) {
+            PyObject *lst = PySequence_List(senders);
+            if (lst == NULL || PyList_Sort(lst) < 0) {
+                Py_XDECREF(lst);
+                goto fail;
+            }
+            raise_timeout(M, PyUnicode_FromFormat("no %S of step %S from %S in time", typ, step, lst));
+            Py_DECREF(lst);
+            goto fail;
+        }
+    }
+fail:
+    Py_DECREF(typ);
+    Py_XDECREF(kkey);
+    return NULL;
+}
+
+/* Claim the kept (type, step) messages into got (Mailbox._claim): the first of each sender of
+ * want not in it yet; a stranger or a second one is rejected. 0, or -1 on an error. */
+static int mail_claim(Mail *M, PyObject *kkey, PyObject *typ, PyObject *step, PyObject *want,
+                      PyObject *got) {
+    PyObject *envs = pop_kept(M, kkey);
+    if (envs == NULL) return PyErr_Occurred() ? -1 : 0;
+    Py_ssize_t n = PyObject_Length(envs);
+    if (n < 0) {
+        Py_DECREF(envs);
+        return -1;
+    }
+    M->n_kept -= n;
+    int bad = 0;
+    for (Py_ssize_t j = 0; j < n && !bad; j++) {
+        PyObject *env = PySequence_GetItem(envs, j);
+        PyObject *s = env == NULL ? NULL : PyObject_GetAttr(env, ENVELOPE_KEYS[4]);
+        int ours = s == NULL ? -1 : PySequence_Contains(want, s);
+        int dup = ours == 1 ? PyDict_Contains(got, s) : 0;
+        if (ours < 0 || dup < 0)
+            bad = 1;
+        else if (!ours)
+            bad = mail_revoke(M, "unexpected-sender",
+                              PyUnicode_FromFormat("%S from %R at step %S", typ, s, step)) < 0;
+        else if (dup)
+            bad = mail_revoke(M, "duplicate",
+                              PyUnicode_FromFormat("a second %S from %S at step %S", typ, s, step)) < 0;
+        else
+            bad = PyDict_SetItem(got, s, env) < 0;
+        Py_XDECREF(s);
+        Py_XDECREF(env);
+    }
+    Py_DECREF(envs);
+    return bad ? -1 : 0;
+}
+
+static PyObject *Mail_wait(Mail *M, PyObject *const *args, Py_ssize_t nargs) {
+    /* wait(cls, step, senders, deadline) */
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "wait(cls, step, senders, deadline)");
+        return NULL;
+    }
+    double deadline;
+    if (!arg_deadline(args[3], &deadline) || !mail_ready(M)) return NULL;
+    PyObject *step = args[1];
+    PyObject *typ = PyObject_GetAttr(args[0], MS[MS_TYPEATTR]);
+    if (typ == NULL) return NULL;
+    PyObject *kkey = PyTuple_Pack(2, typ, step);
+    PyObject *want = kkey == NULL ? NULL : PySet_New(args[2]);
+    PyObject *got = want == NULL ? NULL : PyDict_New();
+    if (got == NULL) goto fail;
+    for (;;) {
+        if (mail_claim(M, kkey, typ, step, want, got) < 0) goto fail;
+        if (PyDict_GET_SIZE(got) == PySet_GET_SIZE(want)) break;
+        int r = take_in(M, deadline);
+        if (r < 0) goto fail;
+        if (r == 0 && mono() >= deadline) break;
+    }
+    Py_DECREF(typ);
+    Py_DECREF(kkey);
+    Py_DECREF(want);
+    return got;
+fail:
+    Py_DECREF(typ);
+    Py_XDECREF(kkey);
+    Py_XDECREF(want);
+    Py_XDECREF(got);
+    return NULL;
+}
+
+static int Mail_traverse(Mail *M, visitproc visit, void *arg) {
+    Py_VISIT(M->codec);
+    Py_VISIT(M->box);
+    Py_VISIT(M->kept);
+    Py_VISIT(M->seen);
+    Py_VISIT(M->ahead);
+    Py_VISIT(M->window);
+    Py_VISIT(M->sample_type);
+    Py_VISIT(M->timeout);
+    Py_VISIT(M->decode);
+    return 0;
+}
+
+static int Mail_clear(Mail *M) {
+    Py_CLEAR(M->codec);
+    Py_CLEAR(M->box);
+    Py_CLEAR(M->kept);
+    Py_CLEAR(M->seen);
+    Py_CLEAR(M->ahead);
+    Py_CLEAR(M->window);
+    Py_CLEAR(M->sample_type);
+    Py_CLEAR(M->timeout);
+    Py_CLEAR(M->decode);
+    return 0;
+}
+
+static void Mail_dealloc(Mail *M) {
+    /* (a Python subclass's instance: its subtype_dealloc untracks it before and drops its
+     * type's reference after) */
+    PyObject_GC_UnTrack(M);
+    Mail_clear(M);
+    Py_TYPE(M)->tp_free((PyObject *)M);
+}
+
+static PyMethodDef Mail_methods[] = {
+    {"put", (PyCFunction)(void (*)(void))Mail_put, METH_FASTCALL,
+     "put(key, payload) -> Envelope or None: decode one sample and keep it for its wait"},
+    {"_take_in", (PyCFunction)Mail_take_in, METH_O,
+     "_take_in(deadline) -> bool: take in the inbox's next sample (False: none came in time)"},
+    {"wait_one", (PyCFunction)(void (*)(void))Mail_wait_one, METH_FASTCALL,
+     "wait_one(cls, step, sender_name, deadline) -> Envelope (Timeout at the deadline)"},
+    {"wait", (PyCFunction)(void (*)(void))Mail_wait, METH_FASTCALL,
+     "wait(cls, step, senders, deadline) -> dict: one message from every sender, by then"},
+    {"next", (PyCFunction)(void (*)(void))Mail_next, METH_FASTCALL,
+     "next(cls, step, senders, deadline) -> Envelope (Timeout at the deadline)"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyMemberDef Mail_members[] = {
+    {"codec", T_OBJECT_EX, offsetof(Mail, codec), 0, NULL},
+    {"box", T_OBJECT_EX, offsetof(Mail, box), 0, NULL},
+    {"_kept", T_OBJECT_EX, offsetof(Mail, kept), 0, NULL},
+    {"_seen", T_OBJECT_EX, offsetof(Mail, seen), 0, NULL},
+    {"ahead", T_OBJECT_EX, offsetof(Mail, ahead), 0, NULL},
+    {"window", T_OBJECT_EX, offsetof(Mail, window), 0, NULL},
+    {"_sample_type", T_OBJECT_EX, offsetof(Mail, sample_type), 0, NULL},
+    {"_timeout", T_OBJECT_EX, offsetof(Mail, timeout), 0, NULL},
+    {"_decode", T_OBJECT_EX, offsetof(Mail, decode), 0, NULL},
+    {"floor", T_LONGLONG, offsetof(Mail, floor), 0, NULL},
+    {"_n_kept", T_PYSSIZET, offsetof(Mail, n_kept), 0, NULL},
+    {"max_kept", T_PYSSIZET, offsetof(Mail, max_kept), 0, NULL},
+    {"joining", T_BOOL, offsetof(Mail, joining), 0, NULL},
+    {NULL, 0, 0, 0, NULL},
+};
+
+static PyTypeObject MailType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "activesense.runtime._wire.MailCore",
+    .tp_basicsize = sizeof(Mail),
+    .tp_dealloc = (destructor)Mail_dealloc,
+    .tp_traverse = (traverseproc)Mail_traverse,
+    .tp_clear = (inquiry)Mail_clear,
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_BASETYPE | Py_TPFLAGS_HAVE_GC,
+    .tp_doc = "The mailbox's hot path (see the section's comment); the base of mailbox.Mailbox.",
+    .tp_methods = Mail_methods,
+    .tp_members = Mail_members,
+    .tp_new = PyType_GenericNew,
+};
+
+static int mail_init_module(void) {
+    for (int i = 0; i < MS_N; i++) {
+        MS[i] = PyUnicode_InternFromString(MS_NAMES[i]);
+        if (MS[i] == NULL) return -1;
+    }
+    PyObject *qm = PyImport_ImportModule("_queue");
+    if (qm == NULL) return -1;
+    QueueEmpty = PyObject_GetAttrString(qm, "Empty");
+    Py_DECREF(qm);
+    if (QueueEmpty == NULL) return -1;
+    return PyType_Ready(&MailType);
+}
+
 static struct PyModuleDef wire_module = {
     PyModuleDef_HEAD_INIT,
     .m_name = "activesense.runtime._wire",
@@ -1243,10 +1945,12 @@ PyMODINIT_FUNC PyInit__wire(void) {
         if (ENVELOPE_KEYS[i] == NULL) return NULL;
     }
     if (PyType_Ready(&DecoderType) < 0 || PyType_Ready(&EncoderType) < 0) return NULL;
+    if (mail_init_module() < 0) return NULL;
     PyObject *mod = PyModule_Create(&wire_module);
     if (mod == NULL) return NULL;
     if (PyModule_AddObjectRef(mod, "Decoder", (PyObject *)&DecoderType) < 0 ||
-        PyModule_AddObjectRef(mod, "Encoder", (PyObject *)&EncoderType) < 0) {
+        PyModule_AddObjectRef(mod, "Encoder", (PyObject *)&EncoderType) < 0 ||
+        PyModule_AddObjectRef(mod, "MailCore", (PyObject *)&MailType) < 0) {
         Py_DECREF(mod);
         return NULL;
     }

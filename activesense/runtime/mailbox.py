@@ -29,8 +29,14 @@ import functools
 import os
 import time
 from collections.abc import Set
+from typing import TYPE_CHECKING, Any
 
 from activesense.runtime import messages as m
+
+try:
+    from activesense.runtime import _wire
+except ImportError:  # installed without its compiled module: the Python path
+    _wire = None  # type: ignore[assignment]
 
 #: steps ahead of the current one a message may be (kept for later); beyond: rejected (and
 #: MAX_KEPT bounds the count). The lockstep protocol needs 1 (a fast process's next step); a
@@ -41,6 +47,10 @@ FUTURE_WINDOW = 128
 
 #: messages kept for later steps at most (per process)
 MAX_KEPT = 10_000
+
+#: the compiled mailbox decodes by ``Codec.decode`` (a Python call a message) instead of the
+#: codec's compiled decoder directly: set by :func:`activesense.runtime.timers.install`
+DECODE_BY_CODEC = False
 
 #: set by the launcher in a respawned process (its restarts so far): its Mailbox joins
 RESTARTS_ENV = "ACTIVESENSE_RESTARTS"
@@ -78,23 +88,31 @@ def _key_senders(key: str) -> tuple[str, ...] | None:
     return (f"{role}/{ident}",)
 
 
-class Mailbox:
-    """One process's inbox of decoded messages, waited on by (type, step, sender).
+class _MailboxState:
+    """What both mailboxes share: the state, and the paths that are not hot (``wait_up``'s
+    outer loop, a joining process's trim, advance). :class:`PyMailbox` adds the hot path in
+    Python, :class:`Mailbox` the same in C (``_wire.MailCore``)."""
 
-    Parameters
-    ----------
-    codec : Codec
-        Decodes, validates and counts.
-    window : int or None
-        Steps ahead of the current one accepted (kept for later); None: no bound.
-    max_kept : int
-        Messages kept for later at most.
-    joining : bool or None
-        The process joins a running session (a restart): until its first :meth:`advance` it
-        takes messages of any step (the codec still bounds them by the session's last step),
-        keeping those of the newest ``window`` steps only. None (default): joining when the
-        launcher has respawned this process (``ACTIVESENSE_RESTARTS`` > 0).
-    """
+    codec: m.Codec
+    box: Any
+    _kept: dict[tuple, list]
+    _n_kept: int
+    _seen: dict[int, dict[tuple, bytes]]
+    floor: int
+    ahead: int | None
+    window: int | None
+    max_kept: int
+    joining: bool
+
+    if TYPE_CHECKING:  # the hot path, in PyMailbox (Python) and _wire.MailCore (C)
+
+        def put(self, key, payload) -> m.Envelope | None: ...
+        def _take_in(self, deadline: float) -> bool: ...
+        def next(self, cls, step: int, senders: Set[str], deadline: float) -> m.Envelope: ...
+        def wait(
+            self, cls, step: int, senders: set[str], deadline: float
+        ) -> dict[str, m.Envelope]: ...
+        def wait_one(self, cls, step: int, sender_name: str, deadline: float) -> m.Envelope: ...
 
     def __init__(
         self,
@@ -109,19 +127,110 @@ class Mailbox:
             raise ValueError(f"window {window!r}: expected an integer >= 1 or None")
         self.codec = codec
         self.box = Inbox()
-        self._kept: dict[tuple, list] = {}
+        self._kept = {}
         self._n_kept = 0
-        self._seen: dict[int, dict[tuple, bytes]] = {}  # step -> (type, sender, stamp) -> bytes
+        self._seen = {}  # step -> (type, sender, stamp) -> bytes
         self.floor = 0  # messages of steps below are stale
-        self.ahead: int | None = None  # newest step of a valid message beyond the window
+        self.ahead = None  # newest step of a valid message beyond the window
         self.window = None if window is None else int(window)
         self.max_kept = int(max_kept)
         if joining is None:
             joining = restarts() > 0
         self.joining = bool(joining)
+        self._sample_type = _sample_type()
+        self._timeout = Timeout
+        # the compiled path decodes by the codec's decoder directly, unless the timers are on
+        # (bench profile --timers): then by Codec.decode, which they time by message type
+        self._decode = codec.decode if DECODE_BY_CODEC else None
 
     def attach(self, bus, key: str) -> None:
         bus.inbox(key, self.box)
+
+    def _keep_newest(self, n_steps: int) -> None:
+        steps = sorted({k for _, k in self._kept})
+        for old in steps[:-n_steps]:
+            for key in [key for key in self._kept if key[1] == old]:
+                for env in self._kept.pop(key):
+                    self._n_kept -= 1
+                    self.codec.revoke("stale-step", f"{env.type} of step {old}: newer kept")
+            self._seen.pop(old, None)
+
+    def wait_up(
+        self, cls, step: int, up, deadline: float, suspects=(), poll=0.05, grace=0.2
+    ) -> dict[str, m.Envelope]:
+        """One ``cls`` of ``step`` from every sender of ``up()`` (called again every ``poll``
+        s: who is up now, so that one that leaves is no longer waited for), and from the
+        ``suspects`` (up, but silent by an earlier deadline) what they send by then and at
+        most ``grace`` s after the others: they are heard from again as soon as they answer,
+        and cost at most ``grace`` a step until then."""
+        got: dict[str, m.Envelope] = {}
+        extra = set(suspects)
+        while True:
+            need = set(up()) - extra - set(got)
+            if not need:
+                if extra - set(got):
+                    until = min(deadline, time.monotonic() + grace)
+                    got.update(self.wait(cls, step, extra - set(got), until))
+                return got
+            # the suspects are in the set, so what they sent is taken, not turned away
+            slice_ = poll if not extra else min(poll, 0.002)
+            senders = need | (extra - set(got))
+            got.update(self.wait(cls, step, senders, min(deadline, time.monotonic() + slice_)))
+            if time.monotonic() >= deadline:
+                return got
+
+    def newest(self, cls) -> m.Envelope | None:
+        """The newest kept ``cls`` message (of the newest step), after taking in every sample
+        that has arrived; None if there is none."""
+        step = self.newest_step(cls)
+        return None if step is None else self._kept[(cls.TYPE, step)][-1]
+
+    def newest_step(self, cls) -> int | None:
+        """The newest step of which a ``cls`` message is kept, after taking in every sample
+        that has arrived; None if there is none."""
+        while self._take_in(0.0):
+            pass
+        steps = [k for (t, k) in self._kept if t == cls.TYPE]
+        return max(steps) if steps else None
+
+    def advance(self, step: int) -> None:
+        """Steps below ``step`` are over: drop what was kept for them, reject what comes (and
+        end ``joining``: the window applies from here on)."""
+        self.floor = step
+        self.joining = False
+        for key in [k for k in self._kept if k[1] < step]:
+            for env in self._kept.pop(key):
+                self._n_kept -= 1
+                self.codec.revoke(
+                    "stale-step", f"{env.type} of step {env.step} from {env.sender}, not taken"
+                )
+        for k in [k for k in self._seen if k < step]:
+            del self._seen[k]
+
+
+class PyMailbox(_MailboxState):
+    """The mailbox in Python: the reference of :class:`Mailbox` (the tests hold the two to each
+    other), and the path where the package was installed without its compiled module or with
+    ``ACTIVESENSE_WIRE=0``."""
+
+    def _claim(self, cls, step: int, want, got: dict[str, m.Envelope]) -> None:
+        """Take the kept ``cls`` messages of ``step`` into ``got`` (by sender): the first of
+        each sender of ``want`` not in it yet; a stranger or a second one is rejected."""
+        envs = self._kept.pop((cls.TYPE, step), None)
+        if not envs:
+            return
+        self._n_kept -= len(envs)
+        for env in envs:
+            if env.sender not in want:
+                self.codec.revoke(
+                    "unexpected-sender", f"{cls.TYPE} from {env.sender!r} at step {step}"
+                )
+            elif env.sender in got:
+                self.codec.revoke(
+                    "duplicate", f"a second {cls.TYPE} from {env.sender} at step {step}"
+                )
+            else:
+                got[env.sender] = env
 
     def _take_in(self, deadline: float) -> bool:
         """Take in the next sample (by the deadline); False if none came."""
@@ -165,34 +274,6 @@ class Mailbox:
             self._keep_newest(self.window)
         return env
 
-    def _keep_newest(self, n_steps: int) -> None:
-        steps = sorted({k for _, k in self._kept})
-        for old in steps[:-n_steps]:
-            for key in [key for key in self._kept if key[1] == old]:
-                for env in self._kept.pop(key):
-                    self._n_kept -= 1
-                    self.codec.revoke("stale-step", f"{env.type} of step {old}: newer kept")
-            self._seen.pop(old, None)
-
-    def _claim(self, cls, step: int, want, got: dict[str, m.Envelope]) -> None:
-        """Take the kept ``cls`` messages of ``step`` into ``got`` (by sender): the first of
-        each sender of ``want`` not in it yet; a stranger or a second one is rejected."""
-        envs = self._kept.pop((cls.TYPE, step), None)
-        if not envs:
-            return
-        self._n_kept -= len(envs)
-        for env in envs:
-            if env.sender not in want:
-                self.codec.revoke(
-                    "unexpected-sender", f"{cls.TYPE} from {env.sender!r} at step {step}"
-                )
-            elif env.sender in got:
-                self.codec.revoke(
-                    "duplicate", f"a second {cls.TYPE} from {env.sender} at step {step}"
-                )
-            else:
-                got[env.sender] = env
-
     def wait(self, cls, step: int, senders: set[str], deadline: float) -> dict[str, m.Envelope]:
         """One message of type ``cls`` at ``step`` from every one of ``senders``; returns what
         arrived by the deadline, keyed by sender (a duplicate or a stranger is rejected)."""
@@ -203,30 +284,6 @@ class Mailbox:
             if len(got) == len(want):  # (got holds senders of want only)
                 return got
             if not self._take_in(deadline) and time.monotonic() >= deadline:
-                return got
-
-    def wait_up(
-        self, cls, step: int, up, deadline: float, suspects=(), poll=0.05, grace=0.2
-    ) -> dict[str, m.Envelope]:
-        """One ``cls`` of ``step`` from every sender of ``up()`` (called again every ``poll``
-        s: who is up now, so that one that leaves is no longer waited for), and from the
-        ``suspects`` (up, but silent by an earlier deadline) what they send by then and at
-        most ``grace`` s after the others: they are heard from again as soon as they answer,
-        and cost at most ``grace`` a step until then."""
-        got: dict[str, m.Envelope] = {}
-        extra = set(suspects)
-        while True:
-            need = set(up()) - extra - set(got)
-            if not need:
-                if extra - set(got):
-                    until = min(deadline, time.monotonic() + grace)
-                    got.update(self.wait(cls, step, extra - set(got), until))
-                return got
-            # the suspects are in the set, so what they sent is taken, not turned away
-            slice_ = poll if not extra else min(poll, 0.002)
-            senders = need | (extra - set(got))
-            got.update(self.wait(cls, step, senders, min(deadline, time.monotonic() + slice_)))
-            if time.monotonic() >= deadline:
                 return got
 
     def next(self, cls, step: int, senders: Set[str], deadline: float) -> m.Envelope:
@@ -258,33 +315,41 @@ class Mailbox:
             if not self._take_in(deadline) and time.monotonic() >= deadline:
                 raise Timeout(f"no {cls.TYPE} of step {step} from {sender_name} by the deadline")
 
-    def newest(self, cls) -> m.Envelope | None:
-        """The newest kept ``cls`` message (of the newest step), after taking in every sample
-        that has arrived; None if there is none."""
-        step = self.newest_step(cls)
-        return None if step is None else self._kept[(cls.TYPE, step)][-1]
 
-    def newest_step(self, cls) -> int | None:
-        """The newest step of which a ``cls`` message is kept, after taking in every sample
-        that has arrived; None if there is none."""
-        while self._take_in(0.0):
-            pass
-        steps = [k for (t, k) in self._kept if t == cls.TYPE]
-        return max(steps) if steps else None
+def _sample_type() -> type | None:
+    """What Zenoh's thread puts in an inbox (the compiled path converts it as Inbox.get does)."""
+    try:
+        import zenoh
+    except ImportError:  # pragma: no cover - zenoh is a dependency
+        return None
+    return zenoh.Sample
 
-    def advance(self, step: int) -> None:
-        """Steps below ``step`` are over: drop what was kept for them, reject what comes (and
-        end ``joining``: the window applies from here on)."""
-        self.floor = step
-        self.joining = False
-        for key in [k for k in self._kept if k[1] < step]:
-            for env in self._kept.pop(key):
-                self._n_kept -= 1
-                self.codec.revoke(
-                    "stale-step", f"{env.type} of step {env.step} from {env.sender}, not taken"
-                )
-        for k in [k for k in self._seen if k < step]:
-            del self._seen[k]
+
+if _wire is not None and m.compiled_path():
+
+    class Mailbox(_wire.MailCore, _MailboxState):
+        """One process's inbox of decoded messages, waited on by (type, step, sender).
+
+        Its hot path (``put``, ``_take_in``, ``wait``, ``wait_one``, ``next``) is one C call each
+        (``_wire.MailCore``), :class:`PyMailbox`'s line for line; the rest is Python, shared.
+
+        Parameters
+        ----------
+        codec : Codec
+            Decodes, validates and counts.
+        window : int or None
+            Steps ahead of the current one accepted (kept for later); None: no bound.
+        max_kept : int
+            Messages kept for later at most.
+        joining : bool or None
+            The process joins a running session (a restart): until its first :meth:`advance`
+            it takes messages of any step (the codec still bounds them by the session's last
+            step), keeping those of the newest ``window`` steps only. None (default): joining
+            when the launcher has respawned this process (``ACTIVESENSE_RESTARTS`` > 0).
+        """
+
+else:
+    Mailbox = PyMailbox  # type: ignore[assignment,misc]
 
 
 class Outbox:

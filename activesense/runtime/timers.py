@@ -3,11 +3,12 @@
 With ``ACTIVESENSE_TIMERS=DIR`` in its environment, a session process (:func:`activesense.
 runtime.process.run_main`) times a fixed set of functions with the CPU clock of its own thread
 (``time.thread_time``): the decoding of every message (by type), encoding, publishing, the
-mailbox's take-in and wait, and the numerics of its role (the fusion step, the sim's sensing
-and motion, a robot's propagation, reset and ring turn). It counts from its liveliness token
-(:meth:`~activesense.runtime.process.Context.announce`: after its warm-up) to the end of its
-``main``, and writes ``DIR/<role>-<id>.json`` (the totals in seconds, the calls, its main
-thread's CPU over the same span and the session's steps).
+mailbox's take-in and wait (the compiled mailbox's waits as wholes), and the numerics of its
+role (the fusion step, the sim's sensing and motion, a robot's propagation, reset and ring
+turn). It counts from its liveliness token (:meth:`~activesense.runtime.process.Context.
+announce`: after its warm-up) to the end of its ``main``, and writes
+``DIR/<role>-<id>.json`` (the totals in seconds, the calls, its main thread's CPU over the
+same span and the session's steps).
 
 Unlike a sampling profiler it sees every call, and it measures what a call costs where it
 runs: in a session, right after the process was woken with its caches cold, which is several
@@ -102,6 +103,14 @@ def install(role: str) -> Timers | None:
     t.wrap(bus.Bus, "publish", "publish (Zenoh put)")
     t.wrap(bus.Inbox, "get", "inbox get (incl. the wait's wake-up)")
     t.wrap(mailbox.Mailbox, "put", "mailbox put (incl. its decode)")
+    if mailbox.Mailbox is not mailbox.PyMailbox:  # the compiled waits take in, decode, file
+        # and wait inside one C call each: timed as wholes (the inbox's get in them is not seen
+        # apart); they decode by Codec.decode, so that each message's decode is still timed
+        mailbox.DECODE_BY_CODEC = True
+        t.wrap(mailbox.Mailbox, "wait", "mailbox wait (C: take-in, decode, wake-up)")
+        t.wrap(mailbox.Mailbox, "wait_one", "mailbox wait_one (C: take-in, decode, wake-up)")
+        t.wrap(mailbox.Mailbox, "next", "mailbox next (C: take-in, decode, wake-up)")
+        t.wrap(mailbox.Mailbox, "_take_in", "mailbox take-in (C: decode, wake-up)")
     numerics: dict[str, list[tuple[str, str]]] = {
         "fusion": [("activesense.roles.fusion", "step"), ("activesense.roles.ring", "setup")],
         "sim": [("activesense.roles.sim", "sense"), ("activesense.roles.sim", "apply")],

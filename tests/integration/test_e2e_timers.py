@@ -28,11 +28,12 @@ def test_bench_profile_timers_reports_every_process_kind(tmp_path):
     assert abs(robot["robot.propagate"]["calls_per_step"] - 1.0) < 1e-9
     assert abs({r["function"]: r for r in kinds["fusion"]["rows"]}["fusion.step"]["calls_per_step"]
                - 1.0) < 1e-9  # fmt: skip
-    # the mailbox's take-in contains its decode
-    assert (
-        robot["mailbox put (incl. its decode)"]["us_per_step"]
-        >= robot["decode odometry"]["us_per_step"]
+    # the mailbox's take-in contains its decode (the compiled mailbox's: its waits)
+    take_in = (
+        robot.get("mailbox put (incl. its decode)")
+        or robot["mailbox wait_one (C: take-in, decode, wake-up)"]
     )
+    assert take_in["us_per_step"] >= robot["decode odometry"]["us_per_step"]
 
 
 def test_bench_profile_timers_rejects_bad_steps(tmp_path):

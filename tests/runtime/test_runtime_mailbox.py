@@ -4,6 +4,7 @@ overfull store are rejected by reason; a joining process keeps the newest steps 
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from collections import Counter
@@ -16,9 +17,19 @@ from mcap.reader import make_reader
 from test_runtime_fuzz import MUTATORS
 
 from activesense.runtime import inprocess
+from activesense.runtime import mailbox as mb
 from activesense.runtime import messages as m
 from activesense.runtime import scenario as sc
-from activesense.runtime.mailbox import FUTURE_WINDOW, Mailbox, Timeout
+from activesense.runtime.mailbox import FUTURE_WINDOW, Timeout
+
+#: both mailboxes: every test runs on each (the compiled one where the package has it)
+IMPLS = [mb.PyMailbox] + ([mb.Mailbox] if mb.Mailbox is not mb.PyMailbox else [])
+
+
+@pytest.fixture(params=IMPLS, ids=lambda c: c.__name__)
+def impl(request):
+    return request.param
+
 
 SESSION = "inprocess"
 STEPS = 5
@@ -80,7 +91,7 @@ def _fingerprint(env: m.Envelope) -> tuple:
     return (env.type, env.session, env.step, env.stamp, env.sender, repr(sorted(body.items())))
 
 
-def _run(mail: Mailbox, steps: dict[int, list], script: dict[int, list]) -> list:
+def _run(mail: mb.PyMailbox | mb.Mailbox, steps: dict[int, list], script: dict[int, list]) -> list:
     """Feed each step's samples, then make that step's waits; what every wait returned."""
     results: list = []
     for k in sorted(steps):
@@ -151,9 +162,9 @@ _MUT = MUTATORS
 
 
 @pytest.fixture(scope="module")
-def clean(recorded):
+def clean(recorded):  # (the reference mailbox's: every implementation must give it)
     scn, items = recorded
-    mail = Mailbox(_codec(scn))
+    mail = mb.PyMailbox(_codec(scn))
     steps = _by_step(items)
     res = _run(mail, steps, _script(items))
     assert mail.codec.rejected == 0 and mail.codec.received == len(items)
@@ -174,7 +185,7 @@ def test_recorded_stream_alone(recorded, clean):
     suppress_health_check=list(HealthCheck),
 )
 @given(data=st.data())
-def test_bad_messages_change_nothing_of_the_valid_stream(recorded, clean, data):
+def test_bad_messages_change_nothing_of_the_valid_stream(recorded, clean, impl, data):
     scn, items = recorded
     steps = _by_step(items)
     mixed: dict[int, list] = {}
@@ -188,7 +199,7 @@ def test_bad_messages_change_nothing_of_the_valid_stream(recorded, clean, data):
             lo = seq.index(item) + 1 if item in seq else 0
             seq.insert(data.draw(st.integers(lo, len(seq))), item)
         mixed[k] = seq
-    mail = Mailbox(_codec(scn))
+    mail = impl(_codec(scn))
     assert _run(mail, mixed, _script(items)) == clean
     # every bad sample rejected once (an exact duplicate: it, or the original after it)
     assert mail.codec.rejected == n_bad, dict(mail.codec.reasons)
@@ -206,7 +217,7 @@ def _cmd(k, sender="robot/0", x=1.0, stamp=None):
     )
 
 
-def _mail(**kw):
+def _mail(impl, **kw):
     codec = m.Codec(
         "s",
         "sim/0",
@@ -215,14 +226,14 @@ def _mail(**kw):
         robot_ids=range(3),
         max_step=1000,
     )
-    return Mailbox(codec, **kw)
+    return impl(codec, **kw)
 
 
 KEY0 = "activesense/s/robot/0/command"
 
 
-def test_window_bounds_the_future():
-    mail = _mail(window=4)
+def test_window_bounds_the_future(impl):
+    mail = _mail(impl, window=4)
     assert mail.put(KEY0, _cmd(4)) is not None  # floor 0 + 4: kept
     assert mail.ahead is None
     assert mail.put(KEY0, _cmd(5)) is None
@@ -235,8 +246,8 @@ def test_window_bounds_the_future():
     assert mail.codec.received == 2 and mail.codec.rejected == 3
 
 
-def test_duplicates_key_mismatch_and_strangers():
-    mail = _mail()
+def test_duplicates_key_mismatch_and_strangers(impl):
+    mail = _mail(impl)
     p = _cmd(0)
     assert mail.put(KEY0, p) is not None
     assert mail.put(KEY0, p) is None  # exact duplicate
@@ -252,8 +263,8 @@ def test_duplicates_key_mismatch_and_strangers():
     assert mail.put(KEY0, p) is None and mail.codec.reasons["stale-step"] == 1
 
 
-def test_the_same_payload_after_it_was_taken_is_a_duplicate():
-    mail = _mail()
+def test_the_same_payload_after_it_was_taken_is_a_duplicate(impl):
+    mail = _mail(impl)
     p = _cmd(0)
     mail.put(KEY0, p)
     assert mail.next(m.Command, 0, {"robot/0"}, time.monotonic()).step == 0
@@ -262,8 +273,8 @@ def test_the_same_payload_after_it_was_taken_is_a_duplicate():
         mail.next(m.Command, 0, {"robot/0"}, time.monotonic())
 
 
-def test_kept_store_is_bounded():
-    mail = _mail(max_kept=3)
+def test_kept_store_is_bounded(impl):
+    mail = _mail(impl, max_kept=3)
     for i in range(5):
         mail.put(KEY0, _cmd(1, x=float(i)))
     assert mail._n_kept == 3 and mail.codec.reasons == Counter({"kept-full": 2})
@@ -272,8 +283,8 @@ def test_kept_store_is_bounded():
     assert mail.codec.received == 0 and mail.codec.rejected == 5
 
 
-def test_joining_takes_any_step_and_keeps_the_newest():
-    mail = _mail(window=2, joining=True)
+def test_joining_takes_any_step_and_keeps_the_newest(impl):
+    mail = _mail(impl, window=2, joining=True)
     for k in (40, 41, 90, 91, 92):
         assert mail.put(KEY0, _cmd(k)) is not None
     assert sorted(k for _, k in mail._kept) == [91, 92]
@@ -284,20 +295,20 @@ def test_joining_takes_any_step_and_keeps_the_newest():
     assert mail.put(KEY0, _cmd(1001)) is None  # the session's last step is 1000
 
 
-def test_a_respawned_process_joins(monkeypatch):
+def test_a_respawned_process_joins(impl, monkeypatch):
     monkeypatch.setenv("ACTIVESENSE_RESTARTS", "1")
-    assert _mail().joining and _mail().put(KEY0, _cmd(500)) is not None
+    assert _mail(impl).joining and _mail(impl).put(KEY0, _cmd(500)) is not None
     monkeypatch.setenv("ACTIVESENSE_RESTARTS", "0")
-    assert not _mail().joining and _mail().put(KEY0, _cmd(500)) is None
+    assert not _mail(impl).joining and _mail(impl).put(KEY0, _cmd(500)) is None
     monkeypatch.delenv("ACTIVESENSE_RESTARTS")
-    assert not _mail().joining
+    assert not _mail(impl).joining
 
 
-def test_wait_up_drops_who_leaves_and_gives_suspects_a_grace_only():
+def test_wait_up_drops_who_leaves_and_gives_suspects_a_grace_only(impl):
     """The sim's and the fusion center's wait: senders that leave are not waited for, a silent
     suspect costs the grace and no more, a suspect that did send is taken."""
     codec = m.Codec("s", "sim/0", quiet)
-    mail = Mailbox(codec)
+    mail = impl(codec)
     cmd = m.Command(position=np.zeros(2))
     for i in (0, 1, 3):
         mail.put(None, m.encode(cmd, session="s", step=0, sender=f"robot/{i}"))
@@ -320,17 +331,17 @@ def test_wait_up_drops_who_leaves_and_gives_suspects_a_grace_only():
     assert codec.rejected == 0
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
 @given(
     senders=st.lists(st.sampled_from(["robot/0", "robot/1", "robot/2"]), min_size=0, max_size=6),
     stamps=st.lists(st.integers(0, 2), min_size=6, max_size=6),
     want=st.sampled_from(["robot/0", "robot/1"]),
 )
-def test_wait_one_is_wait_for_one_sender(senders, stamps, want):
+def test_wait_one_is_wait_for_one_sender(impl, senders, stamps, want):
     """wait_one returns what wait({sender}) returns, and rejects the same (strangers,
     duplicates) with the same counts, over random arrivals of one type and step."""
     rng = np.random.default_rng(len(senders))
-    boxes = [Mailbox(m.Codec(SESSION, "fusion/0", quiet)) for _ in range(2)]
+    boxes = [impl(m.Codec(SESSION, "fusion/0", quiet)) for _ in range(2)]
     for j, who in enumerate(senders):
         msg = m.Command(position=rng.standard_normal(2))
         payload = m.encode(msg, session=SESSION, step=3, sender=who, stamp=stamps[j])
@@ -348,3 +359,107 @@ def test_wait_one_is_wait_for_one_sender(senders, stamps, want):
         np.testing.assert_array_equal(got.msg.position, one.msg.position)
     assert boxes[0].codec.reasons == boxes[1].codec.reasons
     assert boxes[0]._n_kept == boxes[1]._n_kept == 0
+
+
+# --------------------------------------------------------------------------------------------
+# The compiled mailbox against the Python one
+# --------------------------------------------------------------------------------------------
+
+_SENDERS = ["robot/0", "robot/1", "robot/2", "sim/0", "nobody/9"]
+_KEYS = [None, KEY0, "activesense/s/robot/1/command", "activesense/s/hw/0/odometry",
+         "activesense/s/robot/2/command", "other/key", "activesense/s/x/y/z/w"]  # fmt: skip
+
+
+def _note(reject, details: list, reason: str, detail: str = "") -> None:
+    details.append((reason, detail))
+    reject(reason, detail)
+
+
+def _state(mail) -> tuple:
+    kept = {k: [_fingerprint(e) for e in v] for k, v in mail._kept.items()}
+    seen = {k: dict(v) for k, v in mail._seen.items()}
+    c = mail.codec
+    return (kept, seen, mail._n_kept, mail.floor, mail.ahead, mail.joining,
+            c.received, c.rejected, dict(c.reasons), mail.details)  # fmt: skip
+
+
+def _apply(mail, op) -> object:
+    """One operation; what it returned (a fingerprint) or raised (type and text)."""
+    kind = op[0]
+    now = time.monotonic()
+    try:
+        if kind == "put":
+            env = mail.put(op[1], op[2])
+            return None if env is None else _fingerprint(env)
+        if kind == "box":  # through the inbox: the waits take it in
+            mail.box.put((op[1], op[2]))
+            return None
+        if kind == "take":
+            return mail._take_in(now)
+        if kind == "one":
+            return _fingerprint(mail.wait_one(m.Command, op[1], op[2], now))
+        if kind == "next":
+            return _fingerprint(mail.next(m.Command, op[1], set(op[2]), now))
+        if kind == "wait":
+            got = mail.wait(m.Command, op[1], set(op[2]), now)
+            return sorted((k, _fingerprint(e)) for k, e in got.items())
+        if kind == "advance":
+            mail.advance(op[1])
+            return None
+        if kind == "newest":
+            return mail.newest_step(m.Command)
+    except Timeout as exc:
+        return ("Timeout", str(exc))
+    raise AssertionError(kind)
+
+
+_payloads = st.builds(
+    _cmd,
+    st.integers(0, 9),
+    st.sampled_from(_SENDERS),
+    st.sampled_from([0.0, 1.0, 2.0]),
+    st.integers(0, 2),
+)
+_ops = st.one_of(
+    st.tuples(st.just("put"), st.sampled_from(_KEYS), _payloads),
+    st.tuples(st.just("box"), st.sampled_from(_KEYS), _payloads),
+    st.tuples(st.just("put"), st.sampled_from(_KEYS), st.just(b"\xc1")),
+    st.tuples(st.just("take")),
+    st.tuples(st.just("one"), st.integers(0, 9), st.sampled_from(_SENDERS)),
+    st.tuples(st.just("next"), st.integers(0, 9), st.sets(st.sampled_from(_SENDERS), max_size=3)),
+    st.tuples(st.just("wait"), st.integers(0, 9), st.sets(st.sampled_from(_SENDERS), max_size=3)),
+    st.tuples(st.just("advance"), st.integers(0, 9)),
+    st.tuples(st.just("newest")),
+)
+
+
+@pytest.mark.skipif(len(IMPLS) < 2, reason="the package was installed without its C module")
+@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+@given(
+    ops=st.lists(_ops, max_size=60),
+    window=st.sampled_from([None, 1, 3]),
+    max_kept=st.sampled_from([2, 6, 10_000]),
+    joining=st.booleans(),
+    by_codec=st.booleans(),
+)
+def test_compiled_mailbox_is_the_python_one(ops, window, max_kept, joining, by_codec):
+    """Over random puts (valid, malformed, stale, future, duplicate, on wrong keys, from
+    strangers), takes through the inbox, waits, advances: the C mailbox returns and raises
+    what the Python one does, and leaves the same state and counts after every operation
+    (decoding by the codec's decoder directly, or by ``Codec.decode``)."""
+    boxes = [c(_mail_codec(), window=window, max_kept=max_kept, joining=joining) for c in IMPLS]
+    if by_codec:  # the compiled one decoding by Codec.decode (as under bench profile --timers)
+        boxes[1]._decode = boxes[1].codec.decode
+    for box in boxes:  # the rejections' details too, not only their counts
+        box.details = []
+        box.codec.reject = functools.partial(_note, box.codec.reject, box.details)
+    for op in ops:
+        out = [_apply(b, op) for b in boxes]
+        assert out[0] == out[1], op
+        assert _state(boxes[0]) == _state(boxes[1]), op
+
+
+def _mail_codec() -> m.Codec:
+    return m.Codec(
+        "s", "sim/0", quiet, members=m.session_members(range(3)), robot_ids=range(3), max_step=8
+    )
