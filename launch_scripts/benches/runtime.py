@@ -53,6 +53,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-realtime", action="store_true", help="skip the real-time session")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
+        "--rounds",
+        type=int,
+        default=1,
+        help="rounds of (session, twin, floor) per robot count, run alternately; each goal "
+        "ratio is then the median of the rounds' (default 1)",
+    )
+    parser.add_argument(
         "--no-floor", action="store_true", help="skip the transport floor beside each session"
     )
     parser.add_argument(
@@ -326,9 +333,84 @@ def _floor(session_dir: Path, robots: int, steps: int, rate=None):
     return np.asarray(floor.run(robots, steps, profile, session_dir / "floor", rate)) * 1e3
 
 
+def _round(args: argparse.Namespace, d: Path, M: int) -> tuple[dict, list, list, list | None]:
+    """One round at M robots in folder ``d``: the session, its twin and its floor; the result's
+    row of the JSON, of the latency table, of the CPU table, of the goals table."""
+    import numpy as np
+
+    cpu_part: list[list[Any]] = []
+    goal_row: list[Any] | None = None
+    s = _distributed(d, args.scenario, M, args.steps, args.seed)
+    ref, ref_cpu = _inprocess(args.scenario, M, args.steps, args.seed)
+    d_med, d_p99 = s["latency_ms"]["median"], s["latency_ms"]["p99"]
+    i_med, i_p99 = float(np.median(ref)), float(np.percentile(ref, 99))
+    r = {
+        "robots": M,
+        "steps": args.steps,
+        "distributed_median_ms": d_med,
+        "distributed_p99_ms": d_p99,
+        "inprocess_median_ms": i_med,
+        "inprocess_p99_ms": i_p99,
+        "ratio_median": d_med / i_med,
+        "overhead_median_ms": d_med - i_med,
+        "sweeps_mean": s.get("sweeps", {}).get("mean"),
+    }
+    row = [M, d_med, d_p99, i_med, i_p99, d_med / i_med, d_med - i_med]
+    if not args.no_floor:
+        f_lat = _floor(d, M, args.steps)
+        f_med, f_p99 = float(np.median(f_lat)), float(np.percentile(f_lat, 99))
+        r.update(floor_median_ms=f_med, floor_p99_ms=f_p99, floor_ratio_median=d_med / f_med)
+        row += [f_med, f_p99, d_med / f_med]
+        s_cpu, f_cpu = _cpu(d, s), _cpu(d)
+        r.update(cpu_session=s_cpu, cpu_floor=f_cpu, cpu_inprocess_ms=ref_cpu)
+        cpu_part = _cpu_rows(M, s_cpu, f_cpu, ref_cpu)
+        goals = {
+            "latency_median": d_med / (f_med + i_med),
+            "latency_p99": d_p99 / (f_p99 + i_p99),
+        }
+        if s_cpu and f_cpu:
+            goals["cpu"] = s_cpu["total_ms"] / (f_cpu["total_ms"] + ref_cpu)
+        r["goals"] = goals
+        r["cpu_left"] = cpu_left(r)
+        goal_row = [
+            M, goals["latency_median"], goals["latency_p99"], goals.get("cpu"),
+            (s_cpu or {}).get("us_per_delivery"), (f_cpu or {}).get("us_per_delivery"),
+            (s_cpu or {}).get("deliveries_per_step"), (f_cpu or {}).get("deliveries_per_step"),
+        ]  # fmt: skip
+    return r, row, cpu_part, goal_row
+
+
+def _pooled(last: dict, rounds: list[dict]) -> dict:
+    """The result of several rounds at one robot count: the last round's figures, each goal
+    ratio the median of the rounds' (a round in a slow minute of the machine counts as one of
+    them, not as the result), and every round's goals and totals under ``rounds``."""
+    import numpy as np
+
+    out = dict(last)
+    keys = [k for k in last["goals"] if all(k in r.get("goals", {}) for r in rounds)]
+    out["goals"] = {k: float(np.median([r["goals"][k] for r in rounds])) for k in keys}
+    out["rounds"] = [
+        {
+            "goals": r["goals"],
+            "distributed_median_ms": r["distributed_median_ms"],
+            "distributed_p99_ms": r["distributed_p99_ms"],
+            "floor_median_ms": r.get("floor_median_ms"),
+            "floor_p99_ms": r.get("floor_p99_ms"),
+            "cpu_session_ms": (r.get("cpu_session") or {}).get("total_ms"),
+            "cpu_floor_ms": (r.get("cpu_floor") or {}).get("total_ms"),
+            "cpu_inprocess_ms": r.get("cpu_inprocess_ms"),
+        }
+        for r in rounds
+    ]
+    return out
+
+
 def main(args: argparse.Namespace) -> int:
     import numpy as np
 
+    if args.rounds < 1:
+        print(f"bench runtime: --rounds {args.rounds}: must be at least 1", file=sys.stderr)
+        return 2
     out = common.out_dir(args.out)
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     rows: list[list[Any]] = []
@@ -336,43 +418,22 @@ def main(args: argparse.Namespace) -> int:
     cpu_rows: list[list[Any]] = []
     goal_rows: list[list[Any]] = []
     for M in sizes:
-        s = _distributed(out / f"M{M}", args.scenario, M, args.steps, args.seed)
-        ref, ref_cpu = _inprocess(args.scenario, M, args.steps, args.seed)
-        d_med, d_p99 = s["latency_ms"]["median"], s["latency_ms"]["p99"]
-        i_med, i_p99 = float(np.median(ref)), float(np.percentile(ref, 99))
-        r = {
-            "robots": M,
-            "steps": args.steps,
-            "distributed_median_ms": d_med,
-            "distributed_p99_ms": d_p99,
-            "inprocess_median_ms": i_med,
-            "inprocess_p99_ms": i_p99,
-            "ratio_median": d_med / i_med,
-            "overhead_median_ms": d_med - i_med,
-            "sweeps_mean": s.get("sweeps", {}).get("mean"),
-        }
-        row = [M, d_med, d_p99, i_med, i_p99, d_med / i_med, d_med - i_med]
-        if not args.no_floor:
-            f_lat = _floor(out / f"M{M}", M, args.steps)
-            f_med, f_p99 = float(np.median(f_lat)), float(np.percentile(f_lat, 99))
-            r.update(floor_median_ms=f_med, floor_p99_ms=f_p99, floor_ratio_median=d_med / f_med)
-            row += [f_med, f_p99, d_med / f_med]
-            s_cpu, f_cpu = _cpu(out / f"M{M}", s), _cpu(out / f"M{M}")
-            r.update(cpu_session=s_cpu, cpu_floor=f_cpu, cpu_inprocess_ms=ref_cpu)
-            cpu_rows += _cpu_rows(M, s_cpu, f_cpu, ref_cpu)
-            goals = {
-                "latency_median": d_med / (f_med + i_med),
-                "latency_p99": d_p99 / (f_p99 + i_p99),
-            }
-            if s_cpu and f_cpu:
-                goals["cpu"] = s_cpu["total_ms"] / (f_cpu["total_ms"] + ref_cpu)
-            r["goals"] = goals
-            r["cpu_left"] = cpu_left(r)
-            goal_rows.append([
-                M, goals["latency_median"], goals["latency_p99"], goals.get("cpu"),
-                (s_cpu or {}).get("us_per_delivery"), (f_cpu or {}).get("us_per_delivery"),
-                (s_cpu or {}).get("deliveries_per_step"), (f_cpu or {}).get("deliveries_per_step"),
-            ])  # fmt: skip
+        per_round = []
+        for j in range(args.rounds):  # (session, twin, floor), round after round
+            per_round.append(_round(args, out / (f"M{M}" if j == 0 else f"M{M}_round{j}"), M))
+        r, row, cpu_part, goal_row = per_round[-1]
+        cpu_rows += cpu_part
+        if args.rounds > 1 and "goals" in r:
+            r = _pooled(r, [pr[0] for pr in per_round])
+            for j, pr in enumerate(per_round):
+                goal_rows.append([f"{M} (round {j + 1})"] + (pr[3] or [M])[1:])
+            goal_rows.append([f"{M} (median of {args.rounds})", r["goals"]["latency_median"],
+                              r["goals"]["latency_p99"], r["goals"].get("cpu")]
+                             + [None] * 4)  # fmt: skip
+        elif goal_row is not None:
+            goal_rows.append(goal_row)
+        d_med, d_p99 = r["distributed_median_ms"], r["distributed_p99_ms"]
+        i_med, i_p99 = r["inprocess_median_ms"], r["inprocess_p99_ms"]
         if args.secure:
             sec = _distributed(
                 out / f"M{M}_secure", args.scenario, M, args.steps, args.seed, None, True
@@ -463,7 +524,8 @@ def main(args: argparse.Namespace) -> int:
         rows,
     )
     if cpu_rows:
-        print("\nCPU per step (ms; own CPU time of each process's threads between steps "
+        print(("\n(the last round's) " if args.rounds > 1 else "\n") +
+              "CPU per step (ms; own CPU time of each process's threads between steps "
               f"{CPU_WARMUP} and the last, from /proc/<pid>/task/*/schedstat; main = the Python "
               "thread, other = Zenoh's and the libraries'; runq = runnable but waiting for a "
               "core; wakeups = times its threads were scheduled; robots added up)")  # fmt: skip

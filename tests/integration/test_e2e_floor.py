@@ -109,3 +109,27 @@ def test_bench_runtime_prints_the_cpu_table_of_session_and_floor(tmp_path):
     # which codec path ran: the compiled one where the package has it
     assert res["codec"] == ("compiled" if m.compiled_path() else "python")
     assert f"codec: the {res['codec']} path" in r.stdout
+
+
+def test_bench_runtime_rounds_take_the_median_of_each_goal(tmp_path):
+    """``--rounds 3``: three rounds of (session, twin, floor) at one robot count, one after the
+    other; each goal ratio is the median of the three rounds' own (each computed as a single
+    round's is), and every round's goals and totals are kept."""
+    out = tmp_path / "b"
+    r = run_cli("bench", "runtime", "--sizes", 3, "--steps", 20, "--rounds", 3, "--no-realtime",
+                "--out", out, "--quiet", timeout=900)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    (row,) = json.loads((out / "bench_runtime.json").read_text())["latency"]
+    rounds = row["rounds"]
+    assert len(rounds) == 3 and (out / "M3_round2" / "summary.json").exists()
+    for g in rounds:
+        want = g["cpu_session_ms"] / (g["cpu_floor_ms"] + g["cpu_inprocess_ms"])
+        assert abs(g["goals"]["cpu"] - want) < 1e-9
+    for key in ("latency_median", "latency_p99", "cpu"):
+        assert row["goals"][key] == sorted(g["goals"][key] for g in rounds)[1]
+    assert "3 (median of 3)" in r.stdout
+
+
+def test_bench_runtime_rejects_zero_rounds(tmp_path):
+    r = run_cli("bench", "runtime", "--rounds", 0, "--out", tmp_path, "--quiet")
+    assert r.returncode == 2 and "--rounds 0" in r.stderr
