@@ -1,5 +1,5 @@
-"""The one compiled module of the package, activesense.runtime._wire (the decoder's compiled
-path, docs/cpu.md). Everything else is in pyproject.toml.
+"""The one compiled module of the package, activesense.runtime._wire (the compiled path of the
+codec and of the mailbox, docs/cpu.md). Everything else is in pyproject.toml.
 
 It is optional: where no C compiler is found the package installs without it and every
 message takes the Python path (the same acceptance, slower). ``ACTIVESENSE_REQUIRE_WIRE=1``

@@ -16,6 +16,9 @@
  * Encoder: a message's envelope and body written as msgpack in one call, the same bytes as the
  * Python encoder's (tests/runtime/test_runtime_cwire.py); a message it does not take (an array
  * to convert first) is the Python encoder's.
+ *
+ * MailCore: the mailbox's hot path (mailbox.Mailbox's base; mailbox.PyMailbox, its Python
+ * twin, is the reference it is tested against): see its section below.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>

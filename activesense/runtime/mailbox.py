@@ -21,6 +21,10 @@ holds, each counted by reason in the codec:
 
 None of these changes what the valid messages around them give: the waits return the same
 messages as without them (tests/runtime/test_runtime_mailbox.py).
+
+:class:`Mailbox` takes, decodes, files and waits in C (``_wire.MailCore``, one call a wait);
+:class:`PyMailbox` is the same in Python, its reference in the tests and the path of a package
+without its C module (``ACTIVESENSE_WIRE=0`` too).
 """
 
 from __future__ import annotations
