@@ -1637,82 +1637,102 @@ static PyObject *pop_kept(Mail *M, PyObject *kkey) {
     return envs;
 }
 
-static PyObject *Mail_wait_one(Mail *M, PyObject *const *args, Py_ssize_t nargs) {
-    /* wait_one(cls, step, sender_name, deadline) */
-    if (nargs != 4) {
-        PyErr_SetString(PyExc_TypeError, "wait_one(cls, step, sender_name, deadline)");
-        return NULL;
+/* Claim the kept (type, step) messages into got (Mailbox._claim): the first of each sender of
+ * want not in it yet; a stranger or a second one is rejected. 0, or -1 on an error. */
+static int mail_claim(Mail *M, PyObject *kkey, PyObject *typ, PyObject *step, PyObject *want,
+                      PyObject *got) {
+    PyObject *envs = pop_kept(M, kkey);
+    if (envs == NULL) return PyErr_Occurred() ? -1 : 0;
+    Py_ssize_t n = PyObject_Length(envs);
+    if (n < 0) {
+        Py_DECREF(envs);
+        return -1;
     }
-    double deadline;
-    if (!arg_deadline(args[3], &deadline) || !mail_ready(M)) return NULL;
-    PyObject *step = args[1], *want = args[2];
-    PyObject *typ = PyObject_GetAttr(args[0], MS[MS_TYPEATTR]);
-    if (typ == NULL) return NULL;
-    PyObject *kkey = PyTuple_Pack(2, typ, step), *got = NULL;
-    if (kkey == NULL) goto fail;
+    M->n_kept -= n;
+    int bad = 0;
+    for (Py_ssize_t j = 0; j < n && !bad; j++) {
+        PyObject *env = PySequence_GetItem(envs, j);
+        PyObject *s = env == NULL ? NULL : PyObject_GetAttr(env, ENVELOPE_KEYS[4]);
+        int ours = s == NULL ? -1 : PySequence_Contains(want, s);
+        int dup = ours == 1 ? PyDict_Contains(got, s) : 0;
+        if (ours < 0 || dup < 0)
+            bad = 1;
+        else if (!ours)
+            bad = mail_revoke(M, "unexpected-sender",
+                              PyUnicode_FromFormat("%S from %R at step %S", typ, s, step)) < 0;
+        else if (dup)
+            bad = mail_revoke(M, "duplicate",
+                              PyUnicode_FromFormat("a second %S from %S at step %S", typ, s, step)) < 0;
+        else
+            bad = PyDict_SetItem(got, s, env) < 0;
+        Py_XDECREF(s);
+        Py_XDECREF(env);
+    }
+    Py_DECREF(envs);
+    return bad ? -1 : 0;
+}
+
+/* The arguments of a wait (cls, step, senders, deadline): the deadline, cls.TYPE and the key
+ * (TYPE, step) of its kept messages (new references); 0 on an error. */
+static int wait_args(Mail *M, PyObject *const *args, Py_ssize_t nargs, const char *usage,
+                     double *deadline, PyObject **typ, PyObject **kkey) {
+    *typ = *kkey = NULL;
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, usage);
+        return 0;
+    }
+    if (!arg_deadline(args[3], deadline) || !mail_ready(M)) return 0;
+    *typ = PyObject_GetAttr(args[0], MS[MS_TYPEATTR]);
+    if (*typ == NULL) return 0;
+    *kkey = PyTuple_Pack(2, *typ, args[1]);
+    if (*kkey == NULL) {
+        Py_CLEAR(*typ);
+        return 0;
+    }
+    return 1;
+}
+
+/* The loop of wait and wait_one: claim, and take in until every sender of want is in got or
+ * the deadline passed; 1 all came, 0 not by the deadline, -1 on an error. */
+static int wait_all(Mail *M, PyObject *kkey, PyObject *typ, PyObject *step, PyObject *want,
+                    Py_ssize_t n_want, PyObject *got, double deadline) {
     for (;;) {
-        PyObject *envs = pop_kept(M, kkey);
-        if (envs == NULL && PyErr_Occurred()) goto fail;
-        if (envs != NULL) {
-            Py_ssize_t n = PyObject_Length(envs);
-            if (n < 0) {
-                Py_DECREF(envs);
-                goto fail;
-            }
-            M->n_kept -= n;
-            for (Py_ssize_t j = 0; j < n; j++) {
-                PyObject *env = PySequence_GetItem(envs, j);
-                PyObject *s = env == NULL ? NULL : PyObject_GetAttr(env, ENVELOPE_KEYS[4]);
-                int ours = s == NULL ? -1 : PyObject_RichCompareBool(s, want, Py_EQ);
-                int bad = ours < 0;
-                if (!bad && !ours)
-                    bad = mail_revoke(M, "unexpected-sender",
-                                 PyUnicode_FromFormat("%S from %R at step %S", typ, s, step)) < 0;
-                else if (!bad && got != NULL)
-                    bad = mail_revoke(M, "duplicate",
-                                 PyUnicode_FromFormat("a second %S from %S at step %S", typ, s, step)) < 0;
-                else if (!bad)
-                    got = Py_NewRef(env);
-                Py_XDECREF(s);
-                Py_XDECREF(env);
-                if (bad) {
-                    Py_DECREF(envs);
-                    goto fail;
-                }
-            }
-            Py_DECREF(envs);
-        }
-        if (got != NULL) break;
+        if (mail_claim(M, kkey, typ, step, want, got) < 0) return -1;
+        if (PyDict_GET_SIZE(got) == n_want) return 1;
         int r = take_in(M, deadline);
-        if (r < 0) goto fail;
-        if (r == 0 && mono() >= deadline) {
-            raise_timeout(M, PyUnicode_FromFormat("no %S of step %S from %S by the deadline", typ, step, want));
-            goto fail;
-        }
+        if (r < 0) return -1;
+        if (r == 0 && mono() >= deadline) return 0;
+    }
+}
+
+static PyObject *Mail_wait_one(Mail *M, PyObject *const *args, Py_ssize_t nargs) {
+    double deadline;
+    PyObject *typ, *kkey;
+    if (!wait_args(M, args, nargs, "wait_one(cls, step, sender_name, deadline)", &deadline, &typ,
+                   &kkey))
+        return NULL;
+    PyObject *step = args[1], *sender = args[2], *env = NULL;
+    PyObject *want = PyTuple_Pack(1, sender), *got = want == NULL ? NULL : PyDict_New();
+    int r = got == NULL ? -1 : wait_all(M, kkey, typ, step, want, 1, got, deadline);
+    if (r == 1) {
+        env = PyDict_GetItemWithError(got, sender);
+        Py_XINCREF(env);
+    } else if (r == 0) {
+        raise_timeout(M, PyUnicode_FromFormat("no %S of step %S from %S by the deadline", typ, step, sender));
     }
     Py_DECREF(typ);
     Py_DECREF(kkey);
-    return got;
-fail:
-    Py_DECREF(typ);
-    Py_XDECREF(kkey);
+    Py_XDECREF(want);
     Py_XDECREF(got);
-    return NULL;
+    return env;
 }
 
 static PyObject *Mail_next(Mail *M, PyObject *const *args, Py_ssize_t nargs) {
-    /* next(cls, step, senders, deadline) */
-    if (nargs != 4) {
-        PyErr_SetString(PyExc_TypeError, "next(cls, step, senders, deadline)");
-        return NULL;
-    }
     double deadline;
-    if (!arg_deadline(args[3], &deadline) || !mail_ready(M)) return NULL;
+    PyObject *typ, *kkey;
+    if (!wait_args(M, args, nargs, "next(cls, step, senders, deadline)", &deadline, &typ, &kkey))
+        return NULL;
     PyObject *step = args[1], *senders = args[2];
-    PyObject *typ = PyObject_GetAttr(args[0], MS[MS_TYPEATTR]);
-    if (typ == NULL) return NULL;
-    PyObject *kkey = PyTuple_Pack(2, typ, step);
-    if (kkey == NULL) goto fail;
     for (;;) {
         PyObject *kept = PyDict_GetItemWithError(M->kept, kkey); /* borrowed */
         if (kept == NULL && PyErr_Occurred()) goto fail;
@@ -1772,73 +1792,19 @@ fail:
     return NULL;
 }
 
-/* Claim the kept (type, step) messages into got (Mailbox._claim): the first of each sender of
- * want not in it yet; a stranger or a second one is rejected. 0, or -1 on an error. */
-static int mail_claim(Mail *M, PyObject *kkey, PyObject *typ, PyObject *step, PyObject *want,
-                      PyObject *got) {
-    PyObject *envs = pop_kept(M, kkey);
-    if (envs == NULL) return PyErr_Occurred() ? -1 : 0;
-    Py_ssize_t n = PyObject_Length(envs);
-    if (n < 0) {
-        Py_DECREF(envs);
-        return -1;
-    }
-    M->n_kept -= n;
-    int bad = 0;
-    for (Py_ssize_t j = 0; j < n && !bad; j++) {
-        PyObject *env = PySequence_GetItem(envs, j);
-        PyObject *s = env == NULL ? NULL : PyObject_GetAttr(env, ENVELOPE_KEYS[4]);
-        int ours = s == NULL ? -1 : PySequence_Contains(want, s);
-        int dup = ours == 1 ? PyDict_Contains(got, s) : 0;
-        if (ours < 0 || dup < 0)
-            bad = 1;
-        else if (!ours)
-            bad = mail_revoke(M, "unexpected-sender",
-                              PyUnicode_FromFormat("%S from %R at step %S", typ, s, step)) < 0;
-        else if (dup)
-            bad = mail_revoke(M, "duplicate",
-                              PyUnicode_FromFormat("a second %S from %S at step %S", typ, s, step)) < 0;
-        else
-            bad = PyDict_SetItem(got, s, env) < 0;
-        Py_XDECREF(s);
-        Py_XDECREF(env);
-    }
-    Py_DECREF(envs);
-    return bad ? -1 : 0;
-}
-
 static PyObject *Mail_wait(Mail *M, PyObject *const *args, Py_ssize_t nargs) {
-    /* wait(cls, step, senders, deadline) */
-    if (nargs != 4) {
-        PyErr_SetString(PyExc_TypeError, "wait(cls, step, senders, deadline)");
-        return NULL;
-    }
     double deadline;
-    if (!arg_deadline(args[3], &deadline) || !mail_ready(M)) return NULL;
-    PyObject *step = args[1];
-    PyObject *typ = PyObject_GetAttr(args[0], MS[MS_TYPEATTR]);
-    if (typ == NULL) return NULL;
-    PyObject *kkey = PyTuple_Pack(2, typ, step);
-    PyObject *want = kkey == NULL ? NULL : PySet_New(args[2]);
-    PyObject *got = want == NULL ? NULL : PyDict_New();
-    if (got == NULL) goto fail;
-    for (;;) {
-        if (mail_claim(M, kkey, typ, step, want, got) < 0) goto fail;
-        if (PyDict_GET_SIZE(got) == PySet_GET_SIZE(want)) break;
-        int r = take_in(M, deadline);
-        if (r < 0) goto fail;
-        if (r == 0 && mono() >= deadline) break;
-    }
+    PyObject *typ, *kkey;
+    if (!wait_args(M, args, nargs, "wait(cls, step, senders, deadline)", &deadline, &typ, &kkey))
+        return NULL;
+    PyObject *want = PySet_New(args[2]), *got = want == NULL ? NULL : PyDict_New();
+    int r = got == NULL ? -1
+                        : wait_all(M, kkey, typ, args[1], want, PySet_GET_SIZE(want), got, deadline);
     Py_DECREF(typ);
     Py_DECREF(kkey);
-    Py_DECREF(want);
-    return got;
-fail:
-    Py_DECREF(typ);
-    Py_XDECREF(kkey);
     Py_XDECREF(want);
-    Py_XDECREF(got);
-    return NULL;
+    if (r < 0) Py_CLEAR(got);
+    return got;
 }
 
 static int Mail_traverse(Mail *M, visitproc visit, void *arg) {
