@@ -1238,14 +1238,14 @@ static PyTypeObject EncoderType = {
 /* The mailbox's hot path                                                                   */
 /* ---------------------------------------------------------------------------------------- */
 
-/* MailCore: the base of activesense.runtime.mailbox.Mailbox. Its put, _take_in, wait_one and
- * next are mailbox.PyMailbox's, line for line (the same acceptance, the same rejections with
+/* MailCore: the base of activesense.runtime.mailbox.Mailbox. Its put, _take_in, wait, wait_one
+ * and next are mailbox.PyMailbox's, line for line (the same acceptance, the same rejections with
  * the same reasons and details, the same state after), in one C call each: a wait takes in
  * sample after sample from the inbox's queue, decodes each by the codec's Decoder (above,
  * without a Python frame), files it and claims what it waits for, where the Python path makes
  * some twenty calls of its own a message (docs/cpu.md, sixth session). The state is the
- * Python subclass's too (the members below): its rare paths (advance, newest, the multi-sender
- * waits, a joining process's trim) stay Python. tests/runtime/test_runtime_mailbox.py runs
+ * Python subclass's too (the members below): its rare paths (advance, newest, wait_up's outer
+ * loop, a joining process's trim) stay Python. tests/runtime/test_runtime_mailbox.py runs
  * every test on both and holds them to each other over random sequences. */
 
 typedef struct {
@@ -1265,12 +1265,12 @@ typedef struct {
     char joining;
 } Mail;
 
-static PyObject *MS[24]; /* interned names, MS_* below */
 enum {
     MS_Q, MS_LIMIT, MS_QSIZE, MS_GET_NOWAIT, MS_GET, MS_KEY_EXPR, MS_PAYLOAD, MS_TO_BYTES,
     MS_COMPILED, MS_SESSION, MS_POLICY, MS_RECEIVED, MS_DECODE, MS_REVOKE, MS_KEEP_NEWEST,
     MS_TYPEATTR, MS_N
 };
+static PyObject *MS[MS_N]; /* interned names, by MS_* */
 static const char *MS_NAMES[MS_N] = {
     "_q", "limit", "qsize", "get_nowait", "get", "key_expr", "payload", "to_bytes",
     "_compiled", "session", "policy", "received", "decode", "revoke", "_keep_newest", "TYPE",

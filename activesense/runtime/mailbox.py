@@ -125,6 +125,8 @@ class _MailboxState:
         max_kept: int = MAX_KEPT,
         joining: bool | None = None,
     ):
+        import zenoh
+
         from activesense.runtime.bus import Inbox
 
         if window is not None and (isinstance(window, bool) or int(window) < 1):
@@ -141,7 +143,7 @@ class _MailboxState:
         if joining is None:
             joining = restarts() > 0
         self.joining = bool(joining)
-        self._sample_type = _sample_type()
+        self._sample_type = zenoh.Sample  # what Zenoh's thread puts in the inbox
         self._timeout = Timeout
         # the compiled path decodes by the codec's decoder directly, unless the timers are on
         # (bench profile --timers): then by Codec.decode, which they time by message type
@@ -318,15 +320,6 @@ class PyMailbox(_MailboxState):
                 return got[sender_name]
             if not self._take_in(deadline) and time.monotonic() >= deadline:
                 raise Timeout(f"no {cls.TYPE} of step {step} from {sender_name} by the deadline")
-
-
-def _sample_type() -> type | None:
-    """What Zenoh's thread puts in an inbox (the compiled path converts it as Inbox.get does)."""
-    try:
-        import zenoh
-    except ImportError:  # pragma: no cover - zenoh is a dependency
-        return None
-    return zenoh.Sample
 
 
 if _wire is not None and m.compiled_path():

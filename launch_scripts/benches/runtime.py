@@ -425,8 +425,8 @@ def main(args: argparse.Namespace) -> int:
         cpu_rows += cpu_part
         if args.rounds > 1 and "goals" in r:
             r = _pooled(r, [pr[0] for pr in per_round])
-            for j, pr in enumerate(per_round):
-                goal_rows.append([f"{M} (round {j + 1})"] + (pr[3] or [M])[1:])
+            goal_rows += [[f"{M} (round {j + 1})", *pr[3][1:]] for j, pr in enumerate(per_round)
+                          if pr[3] is not None]  # fmt: skip
             goal_rows.append([f"{M} (median of {args.rounds})", r["goals"]["latency_median"],
                               r["goals"]["latency_p99"], r["goals"].get("cpu")]
                              + [None] * 4)  # fmt: skip
