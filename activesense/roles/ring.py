@@ -13,9 +13,11 @@ Dissertation (shared/seed/), Chapter 3 (Algorithm 2, Eqs. 3.26, 3.81-3.82).
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -110,6 +112,9 @@ def turn(
         The objective with the new proposals (None unless ``evaluate``).
     """
     order = _ids(p, order)
+    fast = _turn_compiled(p, P_pred, cs, ss, t, evaluate, order)
+    if fast is not None:
+        return fast
     w = _weights(p, order)
     ok_c = cs.ndim == 2 and cs.shape[1] == 2 and 0 <= t < len(cs)
     s = None
@@ -127,6 +132,91 @@ def turn(
     ss = ss.copy()
     ss[t] = s
     return s, ss, (objective(p, P_pred, ss, order) if evaluate else None)
+
+
+def _turn_compiled(
+    p: RingParams,
+    P_pred: np.ndarray,
+    cs: np.ndarray,
+    ss: np.ndarray,
+    t: int,
+    evaluate: bool,
+    order: list[int],
+) -> tuple[np.ndarray, np.ndarray, float | None] | None:
+    """:func:`turn` in one compiled call (:func:`activesense.tracking._kernel.ring_turn`) on
+    arrays as the wire and the fusion step give them: 2-D float64, C-contiguous, writeable.
+    None for anything else, or off the kernel's domain: the scalar and library path of
+    :func:`turn` then decides (and raises on bad input). The same numbers as that scalar path
+    (tests/unit/tracking/test_conditional.py); a turn's Python is a few calls instead of a
+    few dozen, which a session's robots pay cold at every turn (docs/cpu.md)."""
+    w = _weight_arrays(p, order)
+    m = len(order)
+    if (
+        w is None
+        or not 0 <= t < m
+        or not (_ready(P_pred) and P_pred.shape[0] >= 2 and P_pred.shape[1] >= 2)
+        or not (_ready(ss) and ss.shape[0] == m and ss.shape[1] == 2)
+        or not (type(cs) is np.ndarray and cs.ndim == 2 and cs.shape[1] == 2 and t < len(cs))
+    ):
+        return None
+    c1, c2 = cs[t].tolist()
+    ss = ss.copy()
+    x, y, obj, status = _kernel().ring_turn(
+        P_pred, ss, c1, c2, math.hypot(c1, c2), t, p.r, p.rho, w[0], w[1], evaluate
+    )
+    if status == _TURN_OFF_PRIOR:
+        return None
+    if not evaluate:
+        return np.array([x, y]), ss, None
+    if status == _TURN_OFF_OBJECTIVE:  # the validated library call decides (or raises)
+        obj = objective(p, P_pred, ss, order)
+    return np.array([x, y]), ss, obj
+
+
+_TURN_OFF_PRIOR, _TURN_OFF_OBJECTIVE = 1, 2  # as tracking._kernel.TURN_* (numba-free here)
+
+
+def _ready(a: object) -> bool:
+    """Is ``a`` a 2-D C-contiguous writeable float64 array (the one signature the compiled
+    turn is compiled for: another would compile another, in the middle of a session)?"""
+    return (
+        type(a) is np.ndarray
+        and a.dtype == _F64
+        and a.ndim == 2
+        and a.flags.c_contiguous
+        and a.flags.writeable
+    )
+
+
+_F64 = np.dtype(np.float64)
+
+#: (id of the RingParams, order) -> (those params, a_j, b_j as float64 arrays)
+_WEIGHTS: dict[tuple[int, tuple[int, ...]], tuple[RingParams, np.ndarray, np.ndarray]] = {}
+
+
+def _weight_arrays(p: RingParams, order: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`_weights` as float64 arrays, kept by order (the order is mostly the same step
+    after step); None for an id outside the ring's robots."""
+    key = (id(p), tuple(order))
+    hit = _WEIGHTS.get(key)
+    if hit is not None and hit[0] is p:
+        return hit[1], hit[2]
+    w = _weights(p, order)
+    if w is None:
+        return None
+    if len(_WEIGHTS) >= 64:
+        _WEIGHTS.clear()
+    a, b = np.array(w[0], dtype=np.float64), np.array(w[1], dtype=np.float64)
+    _WEIGHTS[key] = (p, a, b)
+    return a, b
+
+
+@functools.cache
+def _kernel() -> Any:
+    """The compiled kernels, imported on first use (numba) and kept."""
+    from activesense.tracking import _kernel as k
+
+    return k
 
 
 def done(p: RingParams, sweep: int, t: int, m: int, prev_obj: float, obj: float) -> bool:

@@ -527,6 +527,67 @@ def single(p11, p12, p22, c1, c2, cn, r, rho, a, b):
 
 
 @_jit
+def _info_adj(p11, p12, p22, ps, a, b, skip):
+    """:func:`activesense.tracking.conditional.conditional_prior_adj` on arrays, with the same
+    operations in the same order: (q11, q12, q22, det, ok), ok False off its domain (a
+    nonpositive prior or information, a sensor on the target, a non-finite value)."""
+    det0 = p11 * p22 - p12 * p12
+    if not (p11 > 0.0 and p22 > 0.0 and det0 > 0.0 and math.isfinite(det0)):
+        return 0.0, 0.0, 0.0, 0.0, False
+    s11, s12, s22 = p22 / det0, -p12 / det0, p11 / det0
+    for j in range(ps.shape[0]):
+        if j == skip:
+            continue
+        x = ps[j, 0]
+        y = ps[j, 1]
+        d = x * x + y * y
+        if not (d > 0.0 and math.isfinite(d)):
+            return 0.0, 0.0, 0.0, 0.0, False
+        w = b[j] / d
+        e = (a[j] - w) / d
+        s11 += e * x * x + w
+        s22 += e * y * y + w
+        s12 += e * x * y
+    det = s11 * s22 - s12 * s12
+    if not (s11 > 0.0 and det > 0.0 and math.isfinite(det)):
+        return 0.0, 0.0, 0.0, 0.0, False
+    return s22, -s12, s11, det, True
+
+
+#: :func:`ring_turn`'s status: done; the prior off its domain (nothing written); s_t
+#: written but the objective off its domain
+TURN_OK, TURN_OFF_PRIOR, TURN_OFF_OBJECTIVE = 0, 1, 2
+
+
+@_jit
+def ring_turn(P, ss, c1, c2, cn, t, r, rho, a, b, evaluate):
+    """Robot t's turn of the ring in one call: Eq. (3.82)'s prior without robot t (from P's
+    symmetrized position block and the proposals ``ss``, (m, 2)), Algorithm 1 on it
+    (:func:`single`, c = (c1, c2), cn = math.hypot(c1, c2) from the caller), s_t written
+    into ``ss`` (the caller's copy) and, with ``evaluate``, the objective of Eq. (3.26) on
+    the new proposals: (x, y, objective, status), status one of ``TURN_*``.
+
+    The same numbers as the scalar path of :mod:`activesense.tracking.conditional` (its
+    ``best_response_scalar`` and ``objective_scalar``): the same operations in the same order.
+    """
+    p11 = P[0, 0]
+    p12 = 0.5 * (P[0, 1] + P[1, 0])
+    p22 = P[1, 1]
+    q11, q12, q22, det, ok = _info_adj(p11, p12, p22, ss, a, b, t)
+    if not ok or not (math.isfinite(c1) and math.isfinite(c2)):
+        return 0.0, 0.0, math.nan, TURN_OFF_PRIOR
+    x, y, _, _ = single(q11 / det, q12 / det, q22 / det, c1, c2, cn, r, rho, a[t], b[t])
+    ss[t, 0] = x
+    ss[t, 1] = y
+    if not evaluate:
+        return x, y, math.nan, TURN_OK
+    q11, _, q22, det, ok = _info_adj(p11, p12, p22, ss, a, b, -1)
+    if not ok:
+        return x, y, math.nan, TURN_OFF_OBJECTIVE
+    return x, y, (q11 + q22) / det, TURN_OK
+
+
+@_jit
 def nearest(c1, c2, r, rho):
     """As single._nearest without obstacles: the feasible point nearest the target."""
     cn = math.hypot(c1, c2)

@@ -121,3 +121,60 @@ def test_robot_propagate_compiled_path_equals_the_checked_one():
         robot.propagate(rp, f, v, w, dt[:3])
     with pytest.raises(ValueError, match="dt >= 0"):
         robot.propagate(rp, f, [0.1], [0.0], [-1.0])
+
+
+def _scalar_turn(monkeypatch, *args):
+    """ring.turn on its scalar and library path (the compiled call declined)."""
+    with monkeypatch.context() as mp:
+        mp.setattr(ring, "_turn_compiled", lambda *a: None)
+        return ring.turn(*args)
+
+
+@pytest.mark.parametrize("robots", [1, 4, 20])
+def test_compiled_turn_is_the_scalar_turn_to_the_bit(monkeypatch, robots):
+    """The compiled turn (tracking._kernel.ring_turn) gives exactly the scalar path's numbers,
+    proposal, proposals and objective, on random priors and proposals, every turn, with and
+    without the objective; Algorithm 1's four cases all arise (c inside, near and far beyond
+    rho)."""
+    rp = RingParams.from_scenario(sc.load("default").with_overrides(robots_count=robots))
+    order = list(rp.members)
+    rng = np.random.default_rng(robots)
+    for _ in range(60):
+        A = rng.standard_normal((4, 4))
+        P = A @ A.T + rng.uniform(0.01, 2.0) * np.eye(4)
+        scale = rng.choice([0.5 * rp.rho, 2 * rp.rho, 10 * rp.rho])
+        cs = rng.uniform(-scale, scale, (robots, 2))
+        ss = cs + rng.uniform(-rp.r, rp.r, (robots, 2))
+        for t in range(robots):
+            evaluate = bool(rng.integers(2))
+            fast = ring._turn_compiled(rp, P, cs, ss, t, evaluate, order)
+            assert fast is not None
+            want = _scalar_turn(monkeypatch, rp, P, cs, ss, t, evaluate, order)
+            np.testing.assert_array_equal(fast[0], want[0])
+            np.testing.assert_array_equal(fast[1], want[1])
+            assert fast[2] == want[2]
+            assert not np.shares_memory(fast[1], ss)  # the caller's proposals untouched
+
+
+def test_compiled_turn_declines_what_it_was_not_compiled_for(monkeypatch):
+    """Anything but 2-D C-contiguous writeable float64 goes the scalar and library path, with
+    the same result, and off the kernel's domain (a prior that is not positive definite) the
+    library call still raises."""
+    scn = sc.load("default").with_overrides(robots_count=3)
+    out = _fusion_output(scn, 1)
+    rp = RingParams.from_scenario(scn)
+    order = out.order.tolist()
+    P, cs = out.P_pred, out.cs
+    want = _scalar_turn(monkeypatch, rp, P, cs, cs, 1, True, order)
+    fortran = np.asfortranarray(P)
+    frozen = P.copy()
+    frozen.flags.writeable = False
+    for p_in, ss_in in ((fortran, cs), (frozen, cs), (P, cs.astype(np.float32)), (P, cs[:2])):
+        assert ring._turn_compiled(rp, p_in, cs, ss_in, 1, True, order) is None
+    assert ring._turn_compiled(rp, P, cs, cs, 1, True, [0, 1, 99]) is None  # not a member
+    got = ring.turn(rp, fortran, cs, cs, 1, True, order)
+    np.testing.assert_array_equal(got[0], want[0])
+    assert got[2] == want[2]
+    assert ring._turn_compiled(rp, -P, cs, cs, 1, True, order) is None  # off the domain
+    with pytest.raises(ValueError):
+        ring.turn(rp, -P, cs, cs, 1, True, order)
