@@ -233,8 +233,9 @@ def setup(p: RingParams, out: FusionOutput, present: Iterable[int]) -> FusionOut
     """``out`` (a :class:`~activesense.roles.fusion.FusionOutput`) with the ring restricted
     to the robots ``present`` (ids; those the fusion center heard from and sees alive), in
     ring order: order, c_i and the initial objective."""
-    order = [int(j) for j in out.order]
-    keep = [t for t, j in enumerate(order) if j in set(int(q) for q in present)]
+    order = _ids(p, out.order)
+    here = {int(q) for q in present}
+    keep = [t for t, j in enumerate(order) if j in here]
     if len(keep) == len(order):
         return out
     new_order = np.array([order[t] for t in keep], dtype=np.int64)
