@@ -215,8 +215,10 @@ def main(config: ProcessConfig) -> None:
                 ctx.log.error("step %d: nothing from robots %s by the deadline; not waited "
                               "for until heard from again", k, sorted(silent))  # fmt: skip
             fu.suspects = (fu.suspects | silent) - heard
-            states = [pr.filter_of(got_s[r].msg) if r in got_s else None for r in fu.robots]
-            meas = [pr.meas_of(got_m[r].msg) if r in got_m else None for r in fu.robots]
+            # the decoded messages as they are: fusion.step reads their fields (OwnBlock,
+            # RobotSensing), no object made per robot and step
+            states = [got_s[r].msg if r in got_s else None for r in fu.robots]
+            meas = [got_m[r].msg if r in got_m else None for r in fu.robots]
             fs, out = fusion.step(fp, fs, states, meas)
             out = ring.setup(fp.ring, out, heard)
             if scn.target.enabled:  # first: the ring starts on it

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -23,8 +24,31 @@ from activesense.estimation import consider
 from activesense.estimation.angles import wrap_angle
 from activesense.roles import ring
 from activesense.roles.params import FusionParams
-from activesense.roles.robot import OwnFilter
-from activesense.roles.sim import Sensing
+
+
+class OwnBlock(Protocol):
+    """A robot's propagated own block as :func:`step` reads it: an
+    :class:`~activesense.roles.robot.OwnFilter`, or the wire's ``RobotState`` as decoded (the
+    fusion center passes it as it came: no copy into another object per robot and step)."""
+
+    @property
+    def pose(self) -> np.ndarray: ...
+    @property
+    def cov(self) -> np.ndarray: ...
+    @property
+    def phi(self) -> np.ndarray: ...
+
+
+class RobotSensing(Protocol):
+    """A robot's measurements as :func:`step` reads them: a :class:`~activesense.roles.sim.
+    Sensing`, or the wire's ``RobotMeasurements`` as decoded."""
+
+    @property
+    def rel(self) -> np.ndarray: ...
+    @property
+    def target(self) -> np.ndarray: ...
+    @property
+    def landmarks(self) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -78,8 +102,8 @@ def init(p: FusionParams) -> FusionState:
 def step(
     p: FusionParams,
     fs: FusionState,
-    states: Sequence[OwnFilter | None],
-    measurements: Sequence[Sensing | None],
+    states: Sequence[OwnBlock | None],
+    measurements: Sequence[RobotSensing | None],
 ) -> tuple[FusionState, FusionOutput]:
     """Fuse step k: joint propagation, CL update, target update and prediction, ring set-up.
 

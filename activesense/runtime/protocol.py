@@ -160,17 +160,8 @@ def state_msg(f: _robot.OwnFilter) -> m.RobotState:
     return m.RobotState(pose=f.pose, cov=f.cov, phi=f.phi)
 
 
-def filter_of(msg: m.RobotState) -> _robot.OwnFilter:
-    return _robot.OwnFilter(msg.pose, msg.cov, msg.phi)
-
-
 def robot_meas_msg(s: _sim.Sensing) -> m.RobotMeasurements:
     return m.RobotMeasurements(rel=s.rel, target=s.target, landmarks=s.landmarks)
-
-
-def meas_of(msg: m.RobotMeasurements) -> _sim.Sensing:
-    e = np.zeros(0)
-    return _sim.Sensing(e, e, e, msg.rel, msg.target, msg.landmarks)
 
 
 def posterior_msg(out: _fusion.FusionOutput) -> m.Posterior:
