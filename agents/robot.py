@@ -144,7 +144,7 @@ class Robot:
             if p.done:
                 return p.ss[plan.me]
             if env.sender == plan.pred and p.turn == (plan.me - 1) % plan.size:
-                turn = ring.step(self.ring_params, out, pr.turn_of(plan.pred_id, p))
+                turn = ring.step(self.ring_params, out, p)  # the Proposal as it came
                 self._send_turn(plan, turn)
                 if turn.done:
                     return turn.s
@@ -166,7 +166,6 @@ class Robot:
             plan = RingPlan(
                 me=me,
                 size=mm,
-                pred_id=order[me - 1],
                 pred=pr.sender("robot", order[me - 1]),
                 members=frozenset(pr.sender("robot", j) for j in order if j != i),
                 needed=frozenset(("robot", str(j)) for j in order if j != i),
@@ -182,7 +181,6 @@ class RingPlan(NamedTuple):
 
     me: int  #: its index in the order
     size: int  #: robots in the ring
-    pred_id: int  #: its predecessor's id
     pred: str  #: and name
     members: frozenset[str]  #: the others' names
     needed: frozenset[tuple[str, str]]  #: the others as (role, id), for liveliness
@@ -222,6 +220,7 @@ def main(config: ProcessConfig) -> None:
         if rb.alive.wait_for(team if rb.k == 0 else [pr.FUSION], scn.startup_timeout):
             ctx.log.warning("not every process of the session is up at the start")
         local = strategy.init_local(i)  # the behaviour's own filter (a formation follower)
+        k_state, k_meas, k_command = own[:3]  # this robot's keys, made once
         while rb.k < scn.steps:
             k = rb.k
             try:
@@ -233,8 +232,8 @@ def main(config: ProcessConfig) -> None:
                 break
             filt = robot.propagate(rp, filt, odo.v, odo.omega, odo.dt)
             rb.report = [
-                (pr.k_state(sid, i), pr.state_msg(filt)),
-                (pr.k_robot_meas(sid, i), pr.robot_meas_msg(pr.sensing_of(odo, me_))),
+                (k_state, pr.state_msg(filt)),
+                (k_meas, pr.robot_meas_msg(me_)),
             ]
             if local is not None:
                 local = strategy.step_local(local, odo.v, odo.omega, odo.dt, me_.rel)
@@ -263,7 +262,7 @@ def main(config: ProcessConfig) -> None:
                 ctx.timeouts += 1
                 ctx.log.error("step %d: %s; holding position", k, exc)
                 cmd = filt.pose[:2]
-            ctx.send(pr.k_command(sid, i), pr.command_msg(cmd), k)
+            ctx.send(k_command, pr.command_msg(cmd), k)
             if post is None:
                 try:
                     post = rb.one(m.RobotPoses, rb.fusion, ahead=1)

@@ -96,6 +96,7 @@ class Fusion:
         self.mail = pr.Mailbox(ctx.codec)
         self.alive = busmod.AliveSet()
         self.robots = {pr.sender("robot", i): i for i in ctx.scn.robot_ids}
+        self.names = {i: name for name, i in self.robots.items()}  # made once, not per wait
         self.up_robots: set[int] = set()
         self.events: list[dict] = []  # robots leaving and joining: step, time
         # up, but silent by a deadline: not waited for until heard from again (a robot whose
@@ -126,9 +127,9 @@ class Fusion:
         return self.mail.wait_up(
             cls,
             k,
-            lambda: {pr.sender("robot", i) for i in want & self.present(k)},
+            lambda: {self.names[i] for i in want & self.present(k)},
             deadline,
-            {pr.sender("robot", i) for i in also},
+            {self.names[i] for i in also},
             POLL,
             SUSPECT_GRACE,
         )
@@ -200,7 +201,7 @@ def main(config: ProcessConfig) -> None:
             up = fu.present(k)
             want, suspects = up - fu.suspects, up & fu.suspects
             got_s = fu.wait_all(m.RobotState, k, want, deadline, suspects)
-            got_m = fu.wait_all(m.RobotMeasurements, k, set(fu.robots[r] for r in got_s), deadline)
+            got_m = fu.wait_all(m.RobotMeasurements, k, {fu.robots[r] for r in got_s}, deadline)
             if not got_s:
                 newest = mail.newest_step(m.RobotState)
                 if newest is not None and newest > k:

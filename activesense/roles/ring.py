@@ -17,7 +17,7 @@ import functools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -41,6 +41,22 @@ class Turn:
     objective: float
     prev_objective: float
     done: bool
+
+
+class LastTurn(Protocol):
+    """The turn :func:`step` follows, as it reads it: a :class:`Turn`, or the wire's
+    ``Proposal`` as decoded (a robot passes its predecessor's as it came)."""
+
+    @property
+    def sweep(self) -> int: ...
+    @property
+    def turn(self) -> int: ...
+    @property
+    def ss(self) -> np.ndarray: ...
+    @property
+    def objective(self) -> float: ...
+    @property
+    def prev_objective(self) -> float: ...
 
 
 def _ids(p: RingParams, order: Iterable[int] | None) -> list[int]:
@@ -244,7 +260,7 @@ def setup(p: RingParams, out: FusionOutput, present: Iterable[int]) -> FusionOut
     return dataclasses.replace(out, order=new_order, cs=cs, objective0=obj0)
 
 
-def step(p: RingParams, out: FusionOutput, last: Turn | None) -> Turn:
+def step(p: RingParams, out: FusionOutput, last: LastTurn | None) -> Turn:
     """The turn that follows ``last`` (None: the first turn of the step) on the fusion
     output ``out``."""
     m = len(out.order)

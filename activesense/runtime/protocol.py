@@ -144,10 +144,6 @@ def measurements_msg(s: _sim.Sensing) -> m.Measurements:
     return m.Measurements(rel=s.rel, target=s.target, landmarks=s.landmarks)
 
 
-def sensing_of(odo: m.Odometry, me: m.Measurements | m.RobotMeasurements) -> _sim.Sensing:
-    return _sim.Sensing(odo.v, odo.omega, odo.dt, me.rel, me.target, me.landmarks)
-
-
 def truth_msg(world: _sim.World) -> m.Truth:
     """Ground truth; robots without one at this step (NaN rows, recorded data) are left out."""
     ok = np.all(np.isfinite(world.poses), axis=1)
@@ -160,7 +156,9 @@ def state_msg(f: _robot.OwnFilter) -> m.RobotState:
     return m.RobotState(pose=f.pose, cov=f.cov, phi=f.phi)
 
 
-def robot_meas_msg(s: _sim.Sensing) -> m.RobotMeasurements:
+def robot_meas_msg(s: _fusion.RobotSensing) -> m.RobotMeasurements:
+    """The measurements a robot forwards to the fusion center: of a :class:`~activesense.roles.
+    sim.Sensing`, or of the hardware's ``Measurements`` as decoded."""
     return m.RobotMeasurements(rel=s.rel, target=s.target, landmarks=s.landmarks)
 
 
@@ -263,10 +261,6 @@ def proposal_msg(t: _ring.Turn) -> m.Proposal:
         prev_objective=t.prev_objective,
         done=t.done,
     )
-
-
-def turn_of(robot: int, p: m.Proposal) -> _ring.Turn:
-    return _ring.Turn(robot, p.sweep, p.turn, p.s, p.ss, p.objective, p.prev_objective, p.done)
 
 
 def command_msg(pos: ArrayLike) -> m.Command:
