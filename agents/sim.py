@@ -87,9 +87,8 @@ def main(config: ProcessConfig) -> None:
         warm_up(scn, "sim")
         sp = SimParams.from_scenario(scn)
         ctx.bus.declare([pr.k_truth(sid)])
-        ctx.bus.declare(
-            k for i in scn.robot_ids for k in (pr.k_odometry(sid, i), pr.k_measurements(sid, i))
-        )
+        hw_keys = [(pr.k_odometry(sid, i), pr.k_measurements(sid, i)) for i in scn.robot_ids]
+        ctx.bus.declare(k for pair in hw_keys for k in pair)
         ctx.announce()
         alive = wait_for_team(ctx)
         robots = {pr.sender("robot", i): i for i in scn.robot_ids}
@@ -109,9 +108,9 @@ def main(config: ProcessConfig) -> None:
             watch, note = sim.watch_range(sp, world, watch)
             if note is not None:
                 ctx.log.log(*note)
-            for i, s in zip(scn.robot_ids, sim.sense(sp, world, rng), strict=True):
-                ctx.send(pr.k_odometry(sid, i), pr.odometry_msg(s), k)
-                ctx.send(pr.k_measurements(sid, i), pr.measurements_msg(s), k)
+            for (k_odo, k_meas), s in zip(hw_keys, sim.sense(sp, world, rng), strict=True):
+                ctx.send(k_odo, pr.odometry_msg(s), k)
+                ctx.send(k_meas, pr.measurements_msg(s), k)
             got = wait_commands(mail, alive, k, robots, ctx.deadline(k), suspects)
             silent = (set(robots) - set(got) - suspects) & up_names(alive)
             if silent:

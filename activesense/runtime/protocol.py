@@ -43,7 +43,10 @@ FUSION = ("fusion", "0")
 RECORDER = ("recorder", "0")
 
 
+@functools.cache
 def sender(role: str, ident: int | str) -> str:
+    """A process's name, e.g. ``robot/3``; kept, as every wait and liveliness poll of a step
+    asks for the same ones again (a cached call is no Python frame)."""
     return f"{role}/{ident}"
 
 
