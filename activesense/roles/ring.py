@@ -13,17 +13,17 @@ Dissertation (shared/seed/), Chapter 3 (Algorithm 2, Eqs. 3.26, 3.81-3.82).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from activesense.roles.params import RingParams
 from activesense.tracking import conditional as cond
 from activesense.tracking import gsr_converged
+from activesense.tracking.single import _kernel_module
 
 if TYPE_CHECKING:  # roles.fusion imports this module
     from activesense.roles.fusion import FusionOutput
@@ -163,7 +163,7 @@ def _turn_compiled(
     arrays as the wire and the fusion step give them: 2-D float64, C-contiguous, writeable.
     None for anything else, or off the kernel's domain: the scalar and library path of
     :func:`turn` then decides (and raises on bad input). The same numbers as that scalar path
-    (tests/unit/tracking/test_conditional.py); a turn's Python is a few calls instead of a
+    (tests/roles/test_roles.py); a turn's Python is a few calls instead of a
     few dozen, which a session's robots pay cold at every turn (docs/cpu.md)."""
     w = _weight_arrays(p, order)
     m = len(order)
@@ -177,19 +177,17 @@ def _turn_compiled(
         return None
     c1, c2 = cs[t].tolist()
     ss = ss.copy()
-    x, y, obj, status = _kernel().ring_turn(
+    k = _kernel_module()
+    x, y, obj, status = k.ring_turn(
         P_pred, ss, c1, c2, math.hypot(c1, c2), t, p.r, p.rho, w[0], w[1], evaluate
     )
-    if status == _TURN_OFF_PRIOR:
+    if status == k.TURN_OFF_PRIOR:
         return None
     if not evaluate:
         return np.array([x, y]), ss, None
-    if status == _TURN_OFF_OBJECTIVE:  # the validated library call decides (or raises)
+    if status == k.TURN_OFF_OBJECTIVE:  # the validated library call decides (or raises)
         obj = objective(p, P_pred, ss, order)
     return np.array([x, y]), ss, obj
-
-
-_TURN_OFF_PRIOR, _TURN_OFF_OBJECTIVE = 1, 2  # as tracking._kernel.TURN_* (numba-free here)
 
 
 def _ready(a: object) -> bool:
@@ -225,14 +223,6 @@ def _weight_arrays(p: RingParams, order: list[int]) -> tuple[np.ndarray, np.ndar
     a, b = np.array(w[0], dtype=np.float64), np.array(w[1], dtype=np.float64)
     _WEIGHTS[key] = (p, a, b)
     return a, b
-
-
-@functools.cache
-def _kernel() -> Any:
-    """The compiled kernels, imported on first use (numba) and kept."""
-    from activesense.tracking import _kernel as k
-
-    return k
 
 
 def done(p: RingParams, sweep: int, t: int, m: int, prev_obj: float, obj: float) -> bool:
