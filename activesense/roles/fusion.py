@@ -61,7 +61,7 @@ class FusionState:
     tP: np.ndarray  # (4, 4) or (0, 0)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # slots: half the cost of a frozen __init__, cold
 class FusionOutput:
     """What the fusion center publishes at k."""
 

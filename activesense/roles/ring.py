@@ -29,7 +29,7 @@ if TYPE_CHECKING:  # roles.fusion imports this module
     from activesense.roles.fusion import FusionOutput
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # slots: half the cost of a frozen __init__, cold
 class Turn:
     """One ring turn as the wire carries it (a :class:`~activesense.runtime.messages.Proposal`)."""
 
@@ -131,6 +131,20 @@ def turn(
     fast = _turn_compiled(p, P_pred, cs, ss, t, evaluate, order)
     if fast is not None:
         return fast
+    return _turn_scalar(p, P_pred, cs, ss, t, evaluate, order)
+
+
+def _turn_scalar(
+    p: RingParams,
+    P_pred: np.ndarray,
+    cs: np.ndarray,
+    ss: np.ndarray,
+    t: int,
+    evaluate: bool,
+    order: list[int],
+) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """:func:`turn` by the scalar path of :mod:`activesense.tracking.conditional`, or by the
+    validated library calls off it (which raise on bad input)."""
     w = _weights(p, order)
     ok_c = cs.ndim == 2 and cs.shape[1] == 2 and 0 <= t < len(cs)
     s = None
@@ -183,11 +197,12 @@ def _turn_compiled(
     )
     if status == k.TURN_OFF_PRIOR:
         return None
+    s = ss[t]  # the kernel wrote s_t = (x, y) there: a view, no array made from a list
     if not evaluate:
-        return np.array([x, y]), ss, None
+        return s, ss, None
     if status == k.TURN_OFF_OBJECTIVE:  # the validated library call decides (or raises)
         obj = objective(p, P_pred, ss, order)
-    return np.array([x, y]), ss, obj
+    return s, ss, obj
 
 
 def _ready(a: object) -> bool:
@@ -253,7 +268,8 @@ def setup(p: RingParams, out: FusionOutput, present: Iterable[int]) -> FusionOut
 def step(p: RingParams, out: FusionOutput, last: LastTurn | None) -> Turn:
     """The turn that follows ``last`` (None: the first turn of the step) on the fusion
     output ``out``."""
-    m = len(out.order)
+    order = _ids(p, out.order)
+    m = len(order)
     if last is None:
         sweep, t, ss, prev = 0, 0, out.cs, out.objective0
     elif last.turn == m - 1:
@@ -261,12 +277,16 @@ def step(p: RingParams, out: FusionOutput, last: LastTurn | None) -> Turn:
     else:
         sweep, t, ss, prev = last.sweep, last.turn + 1, last.ss, last.prev_objective
     last_turn = t == m - 1
-    s, ss, evaluated = turn(p, out.P_pred, out.cs, ss, t, last_turn, out.order)
+    # turn(), without its second look at the order
+    fast = _turn_compiled(p, out.P_pred, out.cs, ss, t, last_turn, order)
+    if fast is None:
+        fast = _turn_scalar(p, out.P_pred, out.cs, ss, t, last_turn, order)
+    s, ss, evaluated = fast
     # evaluated once per sweep, at its end (all the stop rule needs): None on the other turns
     # (the test on None, not on last_turn, is the same one and tells mypy obj is a float)
     obj = prev if evaluated is None else evaluated
     stop = done(p, sweep, t, m, prev, obj)
-    return Turn(int(out.order[t]), sweep, t, s, ss, obj, prev, stop)
+    return Turn(order[t], sweep, t, s, ss, obj, prev, stop)
 
 
 def run(p: RingParams, out: FusionOutput) -> list[Turn]:

@@ -18,7 +18,7 @@ import numpy.typing as npt
 from activesense.roles.params import RobotParams
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # slots: half the cost of a frozen __init__, cold
 class OwnFilter:
     """Robot i's own block: pose, covariance, transition accumulated since the last update."""
 

@@ -33,7 +33,7 @@ if TYPE_CHECKING:
     from activesense.runtime.scenario import Scenario
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # slots: half the cost of a frozen __init__, cold
 class Belief:
     """What robot ``robot`` knows when it picks its position for step ``step`` + 1."""
 
@@ -128,8 +128,27 @@ class Tracker(Strategy):
     def next_position(self, belief: Belief) -> np.ndarray:
         if belief.ring_s is None:
             return np.asarray(belief.pose[:2])
-        x_pred = np.asarray(belief.fused.x_pred[:2], dtype=float)
-        return x_pred + keep_within(belief.ring_s, self.keep)
+        s, x = belief.ring_s, belief.fused.x_pred
+        if _f64(s) and s.shape == (2,) and _f64(x) and x.ndim == 1 and x.shape[0] >= 2:
+            # keep_within and the sum on floats: the same IEEE operations as on the arrays,
+            # with one array made instead of four (a robot makes it cold, once a step)
+            s1, s2 = s.tolist()
+            d = math.hypot(s1, s2)
+            if not d <= self.keep:  # as keep_within (a NaN distance scales too)
+                f = self.keep / d
+                s1, s2 = s1 * f, s2 * f
+            x1, x2 = x[:2].tolist()
+            return np.array([x1 + s1, x2 + s2])
+        x_pred = np.asarray(x[:2], dtype=float)
+        return x_pred + keep_within(s, self.keep)
+
+
+def _f64(a: object) -> bool:
+    """Is ``a`` a float64 ndarray?"""
+    return type(a) is np.ndarray and a.dtype == _F64
+
+
+_F64 = np.dtype(np.float64)
 
 
 def keep_distance(scn: Scenario) -> float:

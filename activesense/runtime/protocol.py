@@ -222,10 +222,10 @@ def _no_posterior() -> m.Posterior:
 def output_of(post: m.Posterior | None, bel: m.TargetBelief | None) -> _fusion.FusionOutput:
     """The fusion output a robot needs, rebuilt from the two messages (either may be None:
     the ring needs the belief only)."""
-    e1, e2 = np.zeros(0), np.zeros((0, 0))
     if post is None:
         post = _no_posterior()
     if bel is None:
+        e1, e2 = np.zeros(0), np.zeros((0, 0))
         return _fusion.FusionOutput(
             post.x,
             post.P,

@@ -6,7 +6,13 @@ import pytest
 
 from activesense.roles import fusion, ring, robot, sim
 from activesense.roles.params import FusionParams, RingParams, RobotParams, SimParams
-from activesense.roles.strategies import STRATEGIES, Belief, strategy_class, strategy_for
+from activesense.roles.strategies import (
+    STRATEGIES,
+    Belief,
+    keep_within,
+    strategy_class,
+    strategy_for,
+)
 from activesense.runtime import inprocess
 from activesense.runtime import scenario as sc
 from activesense.tracking import gsr
@@ -79,6 +85,25 @@ def test_tracker_goes_to_the_predicted_target_plus_its_proposal_or_holds():
     got = st.next_position(Belief(1, 0, pose, out, s1))
     np.testing.assert_array_equal(got, out.x_pred[:2] + turns[-1].ss[1])
     np.testing.assert_array_equal(st.next_position(Belief(1, 0, pose, out)), pose[:2])
+
+
+def test_tracker_float_path_is_keep_within_to_the_bit():
+    """The command on floats (float64 arrays) equals x_pred + keep_within(s) on arrays, inside
+    and beyond the kept range, and the array path takes what the float path declines."""
+    scn = sc.load("default")
+    out = _fusion_output(scn, 0)
+    st = strategy_for(scn)
+    rng = np.random.default_rng(5)
+    pose = np.zeros(3)
+    for scale in (0.1, 1.0, 10.0, 1e3):
+        for _ in range(50):
+            s = rng.normal(scale=scale, size=2)
+            want = np.asarray(out.x_pred[:2], dtype=float) + keep_within(s, st.keep)
+            got = st.next_position(Belief(1, 0, pose, out, s))
+            np.testing.assert_array_equal(got, want)
+            s32 = s.astype(np.float32)  # declined by the float path: the arrays' path
+            want32 = np.asarray(out.x_pred[:2], dtype=float) + keep_within(s32, st.keep)
+            np.testing.assert_array_equal(st.next_position(Belief(1, 0, pose, out, s32)), want32)
 
 
 def test_circle_path_waypoint_is_on_the_spawn_circle_half_speed():
