@@ -132,8 +132,9 @@ class Robot:
             for turn in ring.run(self.ring_params, out):
                 self._send_turn(plan, turn)
             return turn.s
+        rg = ring.Ring(self.ring_params, out)  # what every turn of this step reads, once
         if plan.me == 0:
-            turn = ring.step(self.ring_params, out, None)
+            turn = rg.step(None)
             self._send_turn(plan, turn)
             if turn.done:
                 return turn.s
@@ -144,7 +145,7 @@ class Robot:
             if p.done:
                 return p.ss[plan.me]
             if env.sender == plan.pred and p.turn == (plan.me - 1) % plan.size:
-                turn = ring.step(self.ring_params, out, p)  # the Proposal as it came
+                turn = rg.step(p)  # the Proposal as it came
                 self._send_turn(plan, turn)
                 if turn.done:
                     return turn.s

@@ -16,7 +16,7 @@ import dataclasses
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -180,18 +180,42 @@ def _turn_compiled(
     (tests/roles/test_roles.py); a turn's Python is a few calls instead of a
     few dozen, which a session's robots pay cold at every turn (docs/cpu.md)."""
     w = _weight_arrays(p, order)
+    if w is None or not _step_ready(P_pred, cs):
+        return None
+    return _kernel_turn(p, P_pred, cs, ss, t, evaluate, order, w, _kernel_module())
+
+
+def _step_ready(P_pred: np.ndarray, cs: np.ndarray) -> bool:
+    """Are the fusion output's prior and c_j what the compiled turn takes (the checks of
+    :func:`_turn_compiled` that hold for every turn of a step)?"""
+    return (
+        _ready(P_pred)
+        and P_pred.shape[0] >= 2
+        and P_pred.shape[1] >= 2
+        and type(cs) is np.ndarray
+        and cs.ndim == 2
+        and cs.shape[1] == 2
+    )
+
+
+def _kernel_turn(
+    p: RingParams,
+    P_pred: np.ndarray,
+    cs: np.ndarray,
+    ss: np.ndarray,
+    t: int,
+    evaluate: bool,
+    order: list[int],
+    w: tuple[np.ndarray, np.ndarray],
+    k: Any,
+) -> tuple[np.ndarray, np.ndarray, float | None] | None:
+    """:func:`_turn_compiled` once its weights ``w`` and :func:`_step_ready` are settled: the
+    checks of this turn (t, the proposals ``ss``) and the call of the kernel module ``k``."""
     m = len(order)
-    if (
-        w is None
-        or not 0 <= t < m
-        or not (_ready(P_pred) and P_pred.shape[0] >= 2 and P_pred.shape[1] >= 2)
-        or not (_ready(ss) and ss.shape[0] == m and ss.shape[1] == 2)
-        or not (type(cs) is np.ndarray and cs.ndim == 2 and cs.shape[1] == 2 and t < len(cs))
-    ):
+    if not (0 <= t < m and t < len(cs) and _ready(ss) and ss.shape[0] == m and ss.shape[1] == 2):
         return None
     c1, c2 = cs[t].tolist()
     ss = ss.copy()
-    k = _kernel_module()
     x, y, obj, status = k.ring_turn(
         P_pred, ss, c1, c2, math.hypot(c1, c2), t, p.r, p.rho, w[0], w[1], evaluate
     )
@@ -265,28 +289,52 @@ def setup(p: RingParams, out: FusionOutput, present: Iterable[int]) -> FusionOut
     return dataclasses.replace(out, order=new_order, cs=cs, objective0=obj0)
 
 
+class Ring:
+    """The ring of one step on the fusion output ``out``, as its turns read it: the order, the
+    robots' weights, the kernel and the checks of ``out``'s arrays are settled once (a robot
+    plays one turn or more of the step; at each they were a few Python calls more, paid cold:
+    docs/cpu.md). :meth:`step` is :func:`step`."""
+
+    __slots__ = ("p", "out", "order", "m", "w", "k")
+
+    def __init__(self, p: RingParams, out: FusionOutput):
+        self.p, self.out = p, out
+        self.order = _ids(p, out.order)
+        self.m = len(self.order)
+        w = _weight_arrays(p, self.order)
+        ok = w is not None and _step_ready(out.P_pred, out.cs)
+        self.w = w if ok else None  # None: every turn goes the scalar and library path
+        self.k = _kernel_module() if ok else None
+
+    def step(self, last: LastTurn | None) -> Turn:
+        """The turn that follows ``last`` (None: the first turn of the step)."""
+        p, out, order, m = self.p, self.out, self.order, self.m
+        if last is None:
+            sweep, t, ss, prev = 0, 0, out.cs, out.objective0
+        elif last.turn == m - 1:
+            sweep, t, ss, prev = last.sweep + 1, 0, last.ss, last.objective
+        else:
+            sweep, t, ss, prev = last.sweep, last.turn + 1, last.ss, last.prev_objective
+        last_turn = t == m - 1
+        fast = None
+        if self.w is not None:
+            fast = _kernel_turn(p, out.P_pred, out.cs, ss, t, last_turn, order, self.w, self.k)
+        if fast is None:
+            fast = _turn_scalar(p, out.P_pred, out.cs, ss, t, last_turn, order)
+        s, ss, evaluated = fast
+        # evaluated once per sweep, at its end (all the stop rule needs): None on the other
+        # turns (the test on None, not on last_turn, is the same one and tells mypy obj is a
+        # float); the stop rule looks only at a sweep's end
+        obj = prev if evaluated is None else evaluated
+        stop = last_turn and done(p, sweep, t, m, prev, obj)
+        return Turn(order[t], sweep, t, s, ss, obj, prev, stop)
+
+
 def step(p: RingParams, out: FusionOutput, last: LastTurn | None) -> Turn:
     """The turn that follows ``last`` (None: the first turn of the step) on the fusion
-    output ``out``."""
-    order = _ids(p, out.order)
-    m = len(order)
-    if last is None:
-        sweep, t, ss, prev = 0, 0, out.cs, out.objective0
-    elif last.turn == m - 1:
-        sweep, t, ss, prev = last.sweep + 1, 0, last.ss, last.objective
-    else:
-        sweep, t, ss, prev = last.sweep, last.turn + 1, last.ss, last.prev_objective
-    last_turn = t == m - 1
-    # turn(), without its second look at the order
-    fast = _turn_compiled(p, out.P_pred, out.cs, ss, t, last_turn, order)
-    if fast is None:
-        fast = _turn_scalar(p, out.P_pred, out.cs, ss, t, last_turn, order)
-    s, ss, evaluated = fast
-    # evaluated once per sweep, at its end (all the stop rule needs): None on the other turns
-    # (the test on None, not on last_turn, is the same one and tells mypy obj is a float)
-    obj = prev if evaluated is None else evaluated
-    stop = done(p, sweep, t, m, prev, obj)
-    return Turn(order[t], sweep, t, s, ss, obj, prev, stop)
+    output ``out`` (:meth:`Ring.step`; a robot that plays more turns of a step keeps its
+    :class:`Ring`)."""
+    return Ring(p, out).step(last)
 
 
 def run(p: RingParams, out: FusionOutput) -> list[Turn]:
@@ -295,8 +343,9 @@ def run(p: RingParams, out: FusionOutput) -> list[Turn]:
     if len(out.order) == 0:
         return turns
     last = None
+    rg = Ring(p, out)
     while True:
-        last = step(p, out, last)
+        last = rg.step(last)
         turns.append(last)
         if last.done:
             return turns

@@ -336,6 +336,11 @@ class Bus:
             pub = self._publisher(key)
         pub.put(payload)
 
+    def publisher(self, key: str) -> zenoh.Publisher:
+        """The publisher of ``key`` (declared now if it was not)."""
+        pub = self._pubs.get(key)
+        return self._publisher(key) if pub is None else pub
+
     def _publisher(self, key: str) -> zenoh.Publisher:
         pub = self._pubs[key] = self._open().declare_publisher(
             key, congestion_control=zenoh.CongestionControl.BLOCK, express=True

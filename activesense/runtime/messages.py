@@ -969,6 +969,13 @@ def _wire_plans() -> list[tuple[str, type, tuple[str, ...], tuple[Any, ...]]]:
     return plans
 
 
+def compiled_encoder() -> Any:
+    """The compiled encoder (:func:`_compiled_encoder`; None without the compiled path): a
+    :class:`~activesense.runtime.process.Context` calls it without :meth:`Codec.encode`'s
+    frame."""
+    return _compiled_encoder()
+
+
 @functools.cache
 def _compiled_encoder() -> Any:
     """The compiled encoder of every message type (None when the package was installed

@@ -7,6 +7,7 @@ import logging
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -111,6 +112,8 @@ class Context:
             )
         )
         self.timeouts = 0
+        self._encoder = m.compiled_encoder()  # None: no compiled path (send() then never fast)
+        self._puts: dict[str, Callable[[bytes], None]] = {}  # key -> its publisher's put
 
     def __enter__(self) -> Context:
         self.bus.__enter__()
@@ -137,7 +140,24 @@ class Context:
         return time.monotonic() + (self.scn.startup_timeout if step == 0 else self.scn.step_timeout)
 
     def send(self, key: str, msg, step: int) -> None:
+        """Encode ``msg`` as of ``step`` (counted by the codec) and publish it on ``key``.
+
+        On the compiled path this is the message's only Python frame: the codec's compiled
+        encoder and the key's publisher are called from here, not through
+        :meth:`~activesense.runtime.messages.Codec.encode` and
+        :meth:`~activesense.runtime.bus.Bus.publish` (two frames more a message, which a
+        process pays cold at every wake-up: docs/cpu.md). The bytes are the same."""
+        put = self._puts.get(key)
+        if put is not None:
+            codec = self.codec
+            out = self._encoder.encode(msg, codec.session, step, time.time_ns(), codec.sender)
+            if out is not None:
+                codec.sent += 1
+                put(out)
+                return
         self.bus.publish(key, self.codec.encode(msg, step))
+        if self._encoder is not None:  # the key's publisher, declared by now: direct next time
+            self._puts[key] = self.bus.publisher(key).put
 
 
 #: set by the launcher in its children's environment: its pid

@@ -101,6 +101,8 @@ def install(role: str) -> Timers | None:
     _decode_by_type(t)
     t.wrap(m.Codec, "encode", "encode")
     t.wrap(bus.Bus, "publish", "publish (Zenoh put)")
+    # a process's messages: encoded and put from Context.send itself on the compiled path
+    t.wrap(process.Context, "send", "send (encode + Zenoh put)")
     t.wrap(bus.Inbox, "get", "inbox get (incl. the wait's wake-up)")
     t.wrap(mailbox.Mailbox, "put", "mailbox put (incl. its decode)")
     if mailbox.Mailbox is not mailbox.PyMailbox:  # the compiled waits take in, decode, file
@@ -117,7 +119,7 @@ def install(role: str) -> Timers | None:
         "robot": [
             ("activesense.roles.robot", "propagate"),
             ("activesense.roles.robot", "reset"),
-            ("activesense.roles.ring", "step"),
+            ("activesense.roles.ring", "Ring.step"),
         ],
         "recorder": [
             ("activesense.runtime.mcaplog", "SessionLog.record"),

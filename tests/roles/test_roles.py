@@ -1,6 +1,8 @@
 """The roles: the ring is Algorithm 2 as the tracking library implements it, every robot
 behaviour is reached through the strategy registry, and the in-process run is deterministic."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -203,3 +205,29 @@ def test_compiled_turn_declines_what_it_was_not_compiled_for(monkeypatch):
     assert ring._turn_compiled(rp, -P, cs, cs, 1, True, order) is None  # off the domain
     with pytest.raises(ValueError):
         ring.turn(rp, -P, cs, cs, 1, True, order)
+
+
+@pytest.mark.parametrize("robots", [1, 4, 10])
+def test_a_kept_ring_plays_the_turns_of_the_scalar_path(monkeypatch, robots):
+    """ring.Ring settles the order, weights and checks once a step; its turns (those of
+    ring.run and of a robot) are the scalar path's to the bit, turn by turn and to the stop;
+    a fusion output it was not compiled for (a Fortran-ordered prior) plays the scalar path."""
+    scn = sc.load("default").with_overrides(robots_count=robots)
+    rp = RingParams.from_scenario(scn)
+    for seed in range(4):
+        out = _fusion_output(scn, seed)
+        fast = ring.run(rp, out)
+        assert ring.Ring(rp, out).w is not None  # the compiled path was taken
+        with monkeypatch.context() as mp:
+            mp.setattr(ring, "_kernel_turn", lambda *a: None)
+            slow = ring.run(rp, out)
+        fortran = dataclasses.replace(out, P_pred=np.asfortranarray(out.P_pred))
+        assert ring.Ring(rp, fortran).w is None
+        declined = ring.run(rp, fortran)
+        for got in (fast, declined):
+            assert len(got) == len(slow) >= len(out.order)
+            for a, b in zip(got, slow, strict=True):
+                assert (a.robot, a.sweep, a.turn, a.done) == (b.robot, b.sweep, b.turn, b.done)
+                np.testing.assert_array_equal(a.s, b.s)
+                np.testing.assert_array_equal(a.ss, b.ss)
+                assert (a.objective, a.prev_objective) == (b.objective, b.prev_objective)
