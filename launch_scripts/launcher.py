@@ -42,6 +42,8 @@ from typing import TYPE_CHECKING, Any
 
 from activesense.errors import ActiveSenseError, OptionError, ScenarioError
 from activesense.launch_scripts import common, validate
+from activesense.runtime import zygote as zygote_mod
+from activesense.runtime.zygote import Forked, Zygote
 
 if TYPE_CHECKING:
     from activesense.runtime.scenario import Scenario
@@ -560,20 +562,40 @@ def resolve(scenario, options: SessionOptions):
 class Child:
     """One spawned process, in its own process group, stderr to DIR/logs/NAME.log."""
 
-    def __init__(self, name: str, argv: list[str], log_dir: Path, env: dict | None = None):
+    def __init__(
+        self,
+        name: str,
+        argv: list[str],
+        log_dir: Path,
+        env: dict | None = None,
+        zygote: Zygote | None = None,
+    ):
         self.name = name
         self.argv = argv
         self.log_path = log_dir / f"{name.replace('/', '_')}.log"
         self._log = open(self.log_path, "ab")
         env = dict(os.environ, ACTIVESENSE_LAUNCHER_PID=str(os.getpid()), **(env or {}))
-        self.proc = subprocess.Popen(
-            argv,
-            stdin=subprocess.DEVNULL,
-            stdout=self._log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,  # Ctrl-C reaches the launcher only; it stops each group
-            env=env,
-        )
+        self.zygote = zygote  # forks it (shared memory: activesense.runtime.zygote), or None
+        forked = None
+        if zygote is not None:
+            try:
+                log = str(self.log_path)
+                forked = zygote.spawn(argv, env, log, log, name=name)
+            except (RuntimeError, OSError, ValueError) as exc:
+                print(f"activesense run: {name}: {exc}; spawned on its own", file=sys.stderr)
+                self.zygote = None
+        self.proc: subprocess.Popen | Forked
+        if forked is not None:
+            self.proc = forked
+        else:
+            self.proc = subprocess.Popen(
+                argv,
+                stdin=subprocess.DEVNULL,
+                stdout=self._log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,  # Ctrl-C reaches the launcher only; it stops each group
+                env=env,
+            )
 
     def poll(self) -> int | None:
         return self.proc.poll()
@@ -685,7 +707,29 @@ def spawn_session(
         print(f"activesense run: live view on ws://127.0.0.1:{int(live)} (Foxglove: Open "
               "connection -> Foxglove WebSocket)", file=sys.stderr)  # fmt: skip
     specs = [(n, a) for n, a in specs if _selected(n, options)]
-    return [Child(name, argv, logs, envs.get(name)) for name, argv in specs]
+    zyg = start_zygote(scn_path, [a[a.index("-m") + 1] for _, a in specs], logs)
+    return [Child(name, argv, logs, envs.get(name), zyg) for name, argv in specs]
+
+
+def start_zygote(scn_path: Path, modules: list[str], logs: Path) -> Zygote | None:
+    """The zygote the session's processes are forked from (:mod:`activesense.runtime.zygote`),
+    with ``modules`` imported and the roles warmed up; None when it is off
+    (``ACTIVESENSE_ZYGOTE=0``), there is nothing to spawn here, or it does not come up (each
+    process is then spawned on its own, as before)."""
+    if not modules or not zygote_mod.enabled():
+        return None
+    env = dict(os.environ, ACTIVESENSE_LAUNCHER_PID=str(os.getpid()))
+    try:
+        return zygote_mod.Zygote(scn_path, modules, env, log=Path(logs) / "zygote.log")
+    except (RuntimeError, OSError) as exc:
+        print(f"activesense run: {exc}; each process spawned on its own", file=sys.stderr)
+        return None
+
+
+def close_zygotes(children: list[Child]) -> None:
+    """Stop the zygote(s) the children were forked from (after they have ended)."""
+    for z in {id(c.zygote): c.zygote for c in children if c.zygote is not None}.values():
+        z.close()
 
 
 def _router_links(options: SessionOptions) -> tuple[list[str], list[str]] | tuple[()]:
@@ -746,7 +790,7 @@ class Watch:
         c.close()
         from activesense.runtime.mailbox import RESTARTS_ENV
 
-        new = Child(c.name, c.argv, self.log_dir, {RESTARTS_ENV: str(n)})
+        new = Child(c.name, c.argv, self.log_dir, {RESTARTS_ENV: str(n)}, c.zygote)
         self.children[self.children.index(c)] = new
         self._event(new, f"respawned ({n})")
         return new
@@ -981,9 +1025,11 @@ def run_distributed(scn, scn_path: Path, out: Path, options: SessionOptions, sim
     try:
         compile_kernels(quiet=options.quiet or options.print_json)
         bar = StepProgress(router, sid, scn.steps, quiet=options.quiet or options.print_json)
-        children = spawn_session(scn_path, sid, scn, endpoint, out, options, sim, credentials)
+        # the probe listens before the processes start: forked from the zygote, warm, they
+        # can be past its first step before a probe made after them would hear it
         watcher = Watch(children, scn, out / "logs")
         probe = cpu_probe(router, sid, scn.steps, watcher)
+        children[:] = spawn_session(scn_path, sid, scn, endpoint, out, options, sim, credentials)
         sampler = options.sampler
         sampler = sampler(router, sid, watcher) if sampler is not None else None
         try:
@@ -1003,6 +1049,7 @@ def run_distributed(scn, scn_path: Path, out: Path, options: SessionOptions, sim
         failed = []
     finally:
         stop_all(children)
+        close_zygotes(children)
         signal.signal(signal.SIGTERM, old_term)
         signal.signal(signal.SIGINT, old_int)
         if router is not None:

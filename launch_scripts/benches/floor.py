@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 
 from activesense.runtime import bus as busmod
+from activesense.runtime.zygote import Forked
 
 #: the streams of the protocol (see :func:`stream_of`)
 STREAMS = (
@@ -290,10 +291,13 @@ def _cpu_probe(router, spec: dict, names: list[str], procs):
         return None
     from activesense.runtime import cpu
 
-    pids = {_kind_name(n): p.pid for n, p in zip(names, procs, strict=True)}
-    pids["launcher"] = os.getpid()
+    def pids() -> dict[str, int]:  # at each snapshot: ``procs`` fills after the probe starts
+        out = {_kind_name(n): p.pid for n, p in zip(names, procs, strict=False)}
+        out["launcher"] = os.getpid()
+        return out
+
     key = f"activesense-floor/{spec['session']}/sim/0/truth"
-    return cpu.CpuProbe(router, key, _step_of, lambda: pids, WARMUP_STEPS, spec["steps"])
+    return cpu.CpuProbe(router, key, _step_of, pids, WARMUP_STEPS, spec["steps"])
 
 
 def _kind_name(name: str) -> str:
@@ -342,12 +346,24 @@ def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = 
             "--session", spec["session"], "--connect", endpoint, "--mode", "peer",
             "--out", str(out)]  # fmt: skip
     env = dict(os.environ, **{LAUNCHER_PID_ENV: str(os.getpid())})  # as the launcher's children
+    from activesense.launch_scripts.launcher import start_zygote
+
+    # forked from a zygote as a session's processes are (activesense.runtime.zygote), or each
+    # spawned on its own as theirs are when it is off
+    zyg = start_zygote(scn_path, ["activesense.launch_scripts.benches.floor"], out)
     with zenoh.open(cfg) as router:
-        procs = [
-            subprocess.Popen(argv + ["--id", n], stdout=subprocess.DEVNULL, stderr=log, env=env)
-            for n, log in zip(names, logs, strict=True)
-        ]
+        procs: list[subprocess.Popen | Forked] = []
+        # listening before the processes start (forked warm, they are quick to step 5)
         probe = _cpu_probe(router, spec, names, procs)
+        for n, log in zip(names, logs, strict=True):
+            if zyg is not None:
+                procs.append(zyg.spawn(argv + ["--id", n], env, None, log.name, name=f"floor-{n}"))
+            else:
+                procs.append(
+                    subprocess.Popen(
+                        argv + ["--id", n], stdout=subprocess.DEVNULL, stderr=log, env=env
+                    )
+                )
         try:
             limit = 120 + steps * 1.0
             for p in procs:
@@ -369,6 +385,8 @@ def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = 
                     p.wait()
             for log in logs:
                 log.close()
+            if zyg is not None:
+                zyg.close()
     bad = [n for n, p in zip(names, procs, strict=True) if p.returncode != 0]
     if bad:
         raise RuntimeError(f"floor: {bad} failed, see {out}/floor_*.log")

@@ -33,7 +33,9 @@ RATE = 10.0
 
 def _cmdline(pid: int) -> list[str]:
     try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")[:-1]
+        # a process forked by the zygote ends its command line in the zeroed room of the
+        # zygote's (activesense.runtime.zygote._set_cmdline): no arguments, dropped
+        return Path(f"/proc/{pid}/cmdline").read_bytes().rstrip(b"\0").decode().split("\0")
     except OSError:
         return []
 

@@ -13,7 +13,7 @@ import pytest
 import zenoh
 from sessiontools import alive, children_of, popen_cli, run_cli
 
-from activesense.runtime import bus
+from activesense.runtime import bus, zygote
 
 
 def _cmdline(pid: int) -> str:
@@ -96,8 +96,10 @@ def _start_long_session(endpoint, box, out):
         "run", "default", "--steps", 100000, "--connect", endpoint, "--out", out, "--quiet"
     )
     _wait_alive(box, {"sim/0", "fusion/0", "recorder/0", "robot/0", "robot/1", "robot/2"})
-    kids = children_of(p.pid)
-    assert len(kids) == 6, [_cmdline(k) for k in kids]  # recorder, fusion, 3 robots, sim
+    kids = children_of(p.pid)  # and the zygote they were forked from (runtime.zygote)
+    procs = [k for k in kids if "activesense.runtime.zygote" not in _cmdline(k)]
+    assert len(procs) == 6, [_cmdline(k) for k in kids]  # recorder, fusion, 3 robots, sim
+    assert len(kids) - len(procs) == (1 if zygote.enabled() else 0)
     return p, kids
 
 

@@ -98,6 +98,11 @@ def _launcher(lan: linkemu.Lan, i: int, eps: list[str], sid: str, out) -> subpro
 
 @pytest.mark.netns
 @pytest.mark.skipif(not linkemu.available(), reason="needs root, iproute2 and tc")
+def _argv(pid: int) -> list[str]:
+    """A process's command line (a forked one's ends in the zygote's zeroed room: dropped)."""
+    return Path(f"/proc/{pid}/cmdline").read_bytes().rstrip(b"\0").decode().split("\0")
+
+
 def test_a_router_per_host_and_one_killed(tmp_path, lan):
     sid = "mesh" + uuid.uuid4().hex[:6]
     hosts = zip(lan.names, lan.ips, strict=True)
@@ -114,9 +119,12 @@ def test_a_router_per_host_and_one_killed(tmp_path, lan):
         lines = _Lines(watcher)
         lines.wait_for(lambda ln: ln == "watching", 60)
         lines.wait_for(lambda ln: ln.isdigit() and int(ln) >= KILL_AT, 120)
-        victims = children_of(procs[2].pid)  # robot 2 (it dies with its launcher)
-        assert len(victims) == 1, "host 2's launcher: not one child"
-        argv = Path(f"/proc/{victims[0]}/cmdline").read_bytes().decode().split("\0")
+        # robot 2 (it dies with its launcher), and the zygote it was forked from
+        victims = children_of(procs[2].pid)
+        argvs = [_argv(v) for v in victims]
+        robots = [a for a in argvs if "activesense.runtime.zygote" not in a]
+        assert len(robots) == 1, f"host 2's launcher: not one child but {argvs}"
+        argv = robots[0]
         # a client of its own host's router (on loopback), not a peer of the others
         assert argv[argv.index("--connect") + 1].startswith("tcp/127.0.0.1:"), argv
         assert "--mode" not in argv, argv
