@@ -104,7 +104,9 @@ def test_the_eta_does_not_count_the_start_up(two_at_once):
         assert draws and draws[-1][0] == draws[-1][1] == STEPS, err[-2000:]
         end = draws[-1][2]
         first = next(t for i, _, t, _ in draws if i >= 1)
-        assert first > 1.0  # there was a start-up before the first step (imports, warm-up)
+        # there was a start-up before the first step (the zygote's imports and warm-up, the
+        # processes' sessions): about a second, several before the processes were forked
+        assert first > 0.3
         for i, n, t, eta in draws:
             if 3 <= i < n:  # the true time left is end - t; with the start-up it was ~10x
                 assert float(eta.rstrip("s")) <= 2.0 * (end - t) + 1.5, (i, t, eta, end)
