@@ -92,6 +92,29 @@ def _distributed(
     return json.loads((out / "summary.json").read_text())
 
 
+def _session_latencies(out: Path):
+    """Per-step latency (ms, an array) of the session recorded in ``out``: the sim's (its
+    end-of-session statistics), every step."""
+    import numpy as np
+    from mcap.reader import make_reader
+
+    from activesense.runtime import messages as m
+
+    with open(out / "session.mcap", "rb") as f:
+        for _, channel, msg in make_reader(f).iter_messages():
+            if channel.topic.endswith("/sim/0/stats"):
+                return np.asarray(m.unpack(msg.data).msg.latency_ns) / 1e6
+    raise RuntimeError(f"{out}/session.mcap: no statistics of the sim")
+
+
+def _warm(lat):
+    """``lat`` without its first WARMUP_STEPS steps (all of it when it is too short), as the
+    transport floor's latencies are (``floor.run``)."""
+    from activesense.launch_scripts.benches import floor
+
+    return lat[floor.WARMUP_STEPS :] if len(lat) > 2 * floor.WARMUP_STEPS else lat
+
+
 def _plain_clients(out: Path, scenario, robots, steps, seed) -> dict:
     """A plain session whose processes are clients of a plain router opened here (the
     topology of a secure session, without TLS, authentication or access control)."""
@@ -342,7 +365,12 @@ def _round(args: argparse.Namespace, d: Path, M: int) -> tuple[dict, list, list,
     goal_row: list[Any] | None = None
     s = _distributed(d, args.scenario, M, args.steps, args.seed)
     ref, ref_cpu = _inprocess(args.scenario, M, args.steps, args.seed)
-    d_med, d_p99 = s["latency_ms"]["median"], s["latency_ms"]["p99"]
+    # the three latencies over the same steps: the floor's leave out its first WARMUP_STEPS
+    # (links and caches warming up), and so do the session's and the twin's here (the CPU
+    # probes start there too)
+    lat = _warm(_session_latencies(d))
+    d_med, d_p99 = float(np.median(lat)), float(np.percentile(lat, 99))
+    ref = _warm(ref)
     i_med, i_p99 = float(np.median(ref)), float(np.percentile(ref, 99))
     r = {
         "robots": M,

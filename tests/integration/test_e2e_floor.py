@@ -93,6 +93,19 @@ def test_bench_runtime_prints_the_cpu_table_of_session_and_floor(tmp_path):
             assert abs(k["total_ms"] - k["main_ms"] - k["other_ms"]) < 1e-9
         assert row[side]["total_ms"] > 0 and row[side]["deliveries_per_step"] > 0
     assert row["cpu_inprocess_ms"] > 0
+    # the session's latencies over the floor's steps: its first floor.WARMUP_STEPS left out
+    with open(out / "M3" / "session.mcap", "rb") as f:
+        (stats,) = [
+            m.unpack(msg.data).msg
+            for _, ch, msg in make_reader(f).iter_messages()
+            if ch.topic.endswith("/sim/0/stats")
+        ]
+    lat = stats.latency_ns[floor.WARMUP_STEPS :] / 1e6
+    assert len(lat) == 30 - floor.WARMUP_STEPS
+    assert row["distributed_median_ms"] == float(np.median(lat))
+    assert row["distributed_p99_ms"] == float(np.percentile(lat, 99))
+    p99 = row["distributed_p99_ms"] / (row["floor_p99_ms"] + row["inprocess_p99_ms"])
+    assert abs(row["goals"]["latency_p99"] - p99) < 1e-12
     want = row["cpu_session"]["total_ms"] / (row["cpu_floor"]["total_ms"] + row["cpu_inprocess_ms"])
     assert abs(row["goals"]["cpu"] - want) < 1e-9
     left = row["cpu_left"]
