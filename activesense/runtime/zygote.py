@@ -35,7 +35,7 @@ import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, NoReturn
 
 #: set to 0 to spawn every process with subprocess.Popen instead
 ENV = "ACTIVESENSE_ZYGOTE"
@@ -223,8 +223,9 @@ def _open_out(path: str | None) -> int:
     return os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
 
 
-def _child(req: dict[str, Any], reply: IO[bytes]) -> None:
-    """In the forked process: become the requested process (never returns)."""
+def _child(req: dict[str, Any], reply: IO[bytes]) -> NoReturn:
+    """In the forked process: become the requested process (never returns: SystemExit with
+    its exit code)."""
     import runpy
 
     code = 1
@@ -247,6 +248,9 @@ def _child(req: dict[str, Any], reply: IO[bytes]) -> None:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         sys.argv = list(req["argv"])
         _set_cmdline([sys.executable, "-P", "-m", *sys.argv], req.get("name") or sys.argv[0])
+        # run afresh as __main__ (as python -m runs it): the preloaded copy leaves sys.modules,
+        # what it imported stays
+        sys.modules.pop(sys.argv[0], None)
         try:
             runpy.run_module(sys.argv[0], run_name="__main__", alter_sys=True)
             code = 0
@@ -261,11 +265,9 @@ def _child(req: dict[str, Any], reply: IO[bytes]) -> None:
             traceback.print_exc()
             code = 1
     finally:
-        try:
-            sys.stdout.flush()
-            sys.stderr.flush()
-        finally:
-            os._exit(code)
+        # the interpreter's own exit (atexit, buffers flushed), as for a process started on its
+        # own: nothing of the zygote's loop runs on, nothing catches it on the way out
+        raise SystemExit(code)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -311,6 +313,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     for line in requests:
         req = json.loads(line)
         r, w = os.pipe()
+        sys.stdout.flush()  # nothing of the zygote's own output left for a child to write
+        sys.stderr.flush()
         mid = os.fork()
         if mid == 0:  # the intermediate: fork the child, tell its pid, exit
             os.close(r)

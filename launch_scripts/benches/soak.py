@@ -292,7 +292,10 @@ class Sampler:
         if self.warmup_step <= step < self.total:
             first = not self.smaps_warmup
             into = self.smaps_warmup if first else self.smaps_last
-            if first or self.count % SMAPS_EVERY == 0:
+            # the latest every SMAPS_EVERY samples, and at the first one after the warm-up's:
+            # a session over in fewer samples (a short one, whose processes, forked warm, start
+            # at once) still has both
+            if first or not self.smaps_last or self.count % SMAPS_EVERY == 0:
                 for name, (p_id, _, _) in rss.items():
                     kinds = smaps_kb(p_id)
                     if kinds is not None:

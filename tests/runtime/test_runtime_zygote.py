@@ -19,14 +19,15 @@ pytestmark = pytest.mark.skipif(not zygote.enabled(), reason="no fork/prctl here
 MODULE = textwrap.dedent(
     """
     import os, sys, time
-    print("argv", sys.argv[1:], flush=True)
-    print("env", os.environ.get("ZYG_TEST"), flush=True)
-    print("ppid", os.getppid(), flush=True)
-    print("loaded", "activesense.roles.fusion" in sys.modules, flush=True)
-    print("oops", file=sys.stderr, flush=True)
-    if sys.argv[1] == "sleep":
-        time.sleep(60)
-    sys.exit(int(sys.argv[1]))
+    if __name__ == "__main__":
+        print("argv", sys.argv[1:], flush=True)
+        print("env", os.environ.get("ZYG_TEST"), flush=True)
+        print("ppid", os.getppid(), flush=True)
+        print("loaded", "activesense.roles.fusion" in sys.modules, flush=True)
+        print("oops", file=sys.stderr, flush=True)
+        if sys.argv[1] == "sleep":
+            time.sleep(60)
+        sys.exit(int(sys.argv[1]))
     """
 )
 
@@ -34,10 +35,15 @@ MODULE = textwrap.dedent(
 @pytest.fixture()
 def zyg(tmp_path):
     (tmp_path / "zygmod.py").write_text(MODULE)
+    (tmp_path / "zygpkg").mkdir()  # a module of a package, preloaded: as the agents are
+    (tmp_path / "zygpkg" / "__init__.py").write_text("")
+    (tmp_path / "zygpkg" / "mod.py").write_text(MODULE)
     (tmp_path / "noisy.py").write_text("print('an import that prints')\n")  # not a reply
     scn = sc.save_json(sc.Scenario().with_overrides(robots_count=2), tmp_path / "s.json")
     env = dict(os.environ, ACTIVESENSE_LAUNCHER_PID=str(os.getpid()), PYTHONPATH=str(tmp_path))
-    z = zygote.Zygote(scn, ["noisy", "activesense.fusion.center"], env, log=tmp_path / "zygote.log")
+    z = zygote.Zygote(
+        scn, ["noisy", "zygpkg.mod", "activesense.fusion.center"], env, log=tmp_path / "zygote.log"
+    )
     yield z, env, tmp_path
     z.close()
 
@@ -45,7 +51,7 @@ def zyg(tmp_path):
 def test_a_forked_process_runs_its_module_with_its_argv_env_and_exit_code(zyg):
     z, env, d = zyg
     out, err = d / "out.log", d / "err.log"
-    p = z.spawn([sys.executable, "-P", "-m", "zygmod", "3"], dict(env, ZYG_TEST="yes"),
+    p = z.spawn([sys.executable, "-P", "-m", "zygpkg.mod", "3"], dict(env, ZYG_TEST="yes"),
                 str(out), str(err), name="robot/7")  # fmt: skip
     assert p.wait(timeout=30) == 3
     text = out.read_text()
@@ -53,7 +59,8 @@ def test_a_forked_process_runs_its_module_with_its_argv_env_and_exit_code(zyg):
     assert "env yes" in text
     assert f"ppid {os.getpid()}" in text  # re-parented to this process, the subreaper
     assert "loaded True" in text  # imported by the zygote (fusion.center), warmed up there
-    assert err.read_text().strip() == "oops"
+    assert err.read_text().strip() == "oops"  # nothing else: no warning of runpy's either
+    assert "an import that prints" not in text  # the zygote's output is not the child's
     p0 = z.spawn(["zygmod", "0"], env, str(out), str(out))
     assert p0.wait(timeout=30) == 0 and p0.poll() == 0
 
