@@ -42,8 +42,7 @@ from typing import TYPE_CHECKING, Any
 
 from activesense.errors import ActiveSenseError, OptionError, ScenarioError
 from activesense.launch_scripts import common, validate
-from activesense.runtime import zygote as zygote_mod
-from activesense.runtime.zygote import Forked, Zygote
+from activesense.runtime import zygote
 
 if TYPE_CHECKING:
     from activesense.runtime.scenario import Scenario
@@ -568,23 +567,23 @@ class Child:
         argv: list[str],
         log_dir: Path,
         env: dict | None = None,
-        zygote: Zygote | None = None,
+        zyg: zygote.Zygote | None = None,
     ):
         self.name = name
         self.argv = argv
         self.log_path = log_dir / f"{name.replace('/', '_')}.log"
         self._log = open(self.log_path, "ab")
         env = dict(os.environ, ACTIVESENSE_LAUNCHER_PID=str(os.getpid()), **(env or {}))
-        self.zygote = zygote  # forks it (shared memory: activesense.runtime.zygote), or None
+        self.zygote = zyg  # forks it (shared memory: activesense.runtime.zygote), or None
         forked = None
-        if zygote is not None:
+        if zyg is not None:
             try:
                 log = str(self.log_path)
-                forked = zygote.spawn(argv, env, log, log, name=name)
+                forked = zyg.spawn(argv, env, log, log, name=name)
             except (RuntimeError, OSError, ValueError) as exc:
                 print(f"activesense run: {name}: {exc}; spawned on its own", file=sys.stderr)
                 self.zygote = None
-        self.proc: subprocess.Popen | Forked
+        self.proc: subprocess.Popen | zygote.Forked
         if forked is not None:
             self.proc = forked
         else:
@@ -707,23 +706,8 @@ def spawn_session(
         print(f"activesense run: live view on ws://127.0.0.1:{int(live)} (Foxglove: Open "
               "connection -> Foxglove WebSocket)", file=sys.stderr)  # fmt: skip
     specs = [(n, a) for n, a in specs if _selected(n, options)]
-    zyg = start_zygote(scn_path, [a[a.index("-m") + 1] for _, a in specs], logs)
+    zyg = zygote.start(scn_path, [a[a.index("-m") + 1] for _, a in specs], logs)
     return [Child(name, argv, logs, envs.get(name), zyg) for name, argv in specs]
-
-
-def start_zygote(scn_path: Path, modules: list[str], logs: Path) -> Zygote | None:
-    """The zygote the session's processes are forked from (:mod:`activesense.runtime.zygote`),
-    with ``modules`` imported and the roles warmed up; None when it is off
-    (``ACTIVESENSE_ZYGOTE=0``), there is nothing to spawn here, or it does not come up (each
-    process is then spawned on its own, as before)."""
-    if not modules or not zygote_mod.enabled():
-        return None
-    env = dict(os.environ, ACTIVESENSE_LAUNCHER_PID=str(os.getpid()))
-    try:
-        return zygote_mod.Zygote(scn_path, modules, env, log=Path(logs) / "zygote.log")
-    except (RuntimeError, OSError) as exc:
-        print(f"activesense run: {exc}; each process spawned on its own", file=sys.stderr)
-        return None
 
 
 def close_zygotes(children: list[Child]) -> None:

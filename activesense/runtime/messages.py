@@ -508,7 +508,7 @@ def encode(
 ) -> bytes:
     """msgpack bytes of ``msg`` in its envelope."""
     stamp = time.time_ns() if stamp is None else int(stamp)
-    c = _compiled_encoder()
+    c = compiled_encoder()
     if c is not None:  # the compiled path: one call (None: an array to convert first)
         out = c.encode(msg, session, step, stamp, sender)
         if out is not None:
@@ -969,15 +969,8 @@ def _wire_plans() -> list[tuple[str, type, tuple[str, ...], tuple[Any, ...]]]:
     return plans
 
 
-def compiled_encoder() -> Any:
-    """The compiled encoder (:func:`_compiled_encoder`; None without the compiled path): a
-    :class:`~activesense.runtime.process.Context` calls it without :meth:`Codec.encode`'s
-    frame."""
-    return _compiled_encoder()
-
-
 @functools.cache
-def _compiled_encoder() -> Any:
+def compiled_encoder() -> Any:
     """The compiled encoder of every message type (None when the package was installed
     without it, or ``ACTIVESENSE_WIRE=0``): ``encode(msg, session, step, stamp, sender)``
     returns :func:`_fast_encoder`'s bytes, or None for a message it does not take (an array
@@ -1093,7 +1086,7 @@ class Codec:
     def encode(self, msg: WireMessage, step: int, stamp: int | None = None) -> bytes:
         self.sent += 1
         stamp = time.time_ns() if stamp is None else int(stamp)
-        c = _compiled_encoder()
+        c = compiled_encoder()
         if c is not None:  # encode()'s compiled path, without its frame
             out = c.encode(msg, self.session, step, stamp, self.sender)
             if out is not None:

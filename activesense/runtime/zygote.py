@@ -217,6 +217,20 @@ def _set_cmdline(argv: Sequence[str], name: str) -> None:
     libc.prctl(_PR_SET_MM, _PR_SET_MM_ARG_END, start + len(data), 0, 0)  # may be refused
 
 
+def start(scenario: str | Path, modules: Sequence[str], log_dir: str | Path) -> Zygote | None:
+    """The zygote to fork processes of ``modules`` from, started now (its log in
+    ``log_dir``/zygote.log); None when it is off (:func:`enabled`), there is nothing to fork,
+    or it does not come up (said on stderr: each process is then spawned on its own)."""
+    if not modules or not enabled():
+        return None
+    env = dict(os.environ, ACTIVESENSE_LAUNCHER_PID=str(os.getpid()))
+    try:
+        return Zygote(scenario, modules, env, log=Path(log_dir) / "zygote.log")
+    except (RuntimeError, OSError) as exc:
+        print(f"activesense: {exc}; each process spawned on its own", file=sys.stderr)
+        return None
+
+
 def _open_out(path: str | None) -> int:
     if path is None:
         return os.open(os.devnull, os.O_WRONLY)

@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 
 from activesense.runtime import bus as busmod
-from activesense.runtime.zygote import Forked
+from activesense.runtime import zygote
 
 #: the streams of the protocol (see :func:`stream_of`)
 STREAMS = (
@@ -346,13 +346,11 @@ def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = 
             "--session", spec["session"], "--connect", endpoint, "--mode", "peer",
             "--out", str(out)]  # fmt: skip
     env = dict(os.environ, **{LAUNCHER_PID_ENV: str(os.getpid())})  # as the launcher's children
-    from activesense.launch_scripts.launcher import start_zygote
-
     # forked from a zygote as a session's processes are (activesense.runtime.zygote), or each
     # spawned on its own as theirs are when it is off
-    zyg = start_zygote(scn_path, ["activesense.launch_scripts.benches.floor"], out)
+    zyg = zygote.start(scn_path, ["activesense.launch_scripts.benches.floor"], out)
     with zenoh.open(cfg) as router:
-        procs: list[subprocess.Popen | Forked] = []
+        procs: list[subprocess.Popen | zygote.Forked] = []
         # listening before the processes start (forked warm, they are quick to step 5)
         probe = _cpu_probe(router, spec, names, procs)
         for n, log in zip(names, logs, strict=True):

@@ -92,21 +92,6 @@ def _distributed(
     return json.loads((out / "summary.json").read_text())
 
 
-def _session_latencies(out: Path):
-    """Per-step latency (ms, an array) of the session recorded in ``out``: the sim's (its
-    end-of-session statistics), every step."""
-    import numpy as np
-    from mcap.reader import make_reader
-
-    from activesense.runtime import messages as m
-
-    with open(out / "session.mcap", "rb") as f:
-        for _, channel, msg in make_reader(f).iter_messages():
-            if channel.topic.endswith("/sim/0/stats"):
-                return np.asarray(m.unpack(msg.data).msg.latency_ns) / 1e6
-    raise RuntimeError(f"{out}/session.mcap: no statistics of the sim")
-
-
 def _warm(lat):
     """``lat`` without its first WARMUP_STEPS steps (all of it when it is too short), as the
     transport floor's latencies are (``floor.run``)."""
@@ -368,7 +353,9 @@ def _round(args: argparse.Namespace, d: Path, M: int) -> tuple[dict, list, list,
     # the three latencies over the same steps: the floor's leave out its first WARMUP_STEPS
     # (links and caches warming up), and so do the session's and the twin's here (the CPU
     # probes start there too)
-    lat = _warm(_session_latencies(d))
+    from activesense.launch_scripts.benches.soak import sim_latency_ms
+
+    lat = _warm(sim_latency_ms(d / "session.mcap"))
     d_med, d_p99 = float(np.median(lat)), float(np.percentile(lat, 99))
     ref = _warm(ref)
     i_med, i_p99 = float(np.median(ref)), float(np.percentile(ref, 99))

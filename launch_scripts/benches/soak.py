@@ -571,8 +571,9 @@ def rejected(summary: dict) -> dict:
     }
 
 
-def sim_latency_ms(mcap: Path, sid: str):
-    """The sim's per-step latency (ms, an array) from its statistics message in ``mcap``."""
+def sim_latency_ms(mcap: Path, sid: str | None = None):
+    """The sim's per-step latency (ms, an array) from its statistics message in ``mcap``
+    (``sid``: of that session; None: of the one session the file holds)."""
     import numpy as np
     from mcap.reader import make_reader
 
@@ -580,8 +581,10 @@ def sim_latency_ms(mcap: Path, sid: str):
     from activesense.runtime import protocol as pr
 
     with open(mcap, "rb") as f:
-        for _, _, msg in make_reader(f).iter_messages(topics=[pr.k_stats(sid, "sim", 0)]):
-            return np.asarray(m.unpack(msg.data).msg.latency_ns, dtype=float) / 1e6
+        topics = None if sid is None else [pr.k_stats(sid, "sim", 0)]
+        for _, channel, msg in make_reader(f).iter_messages(topics=topics):
+            if channel.topic.endswith("/sim/0/stats"):
+                return np.asarray(m.unpack(msg.data).msg.latency_ns, dtype=float) / 1e6
     return np.zeros(0)
 
 

@@ -331,7 +331,7 @@ def _ref_bytes(msg, session=SESSION, step=5, stamp=1_798_000_000_123_456_789, se
 
 @pytest.mark.parametrize("typ", TYPES)
 def test_the_compiled_encoder_writes_the_python_encoders_bytes(typ):
-    enc = m._compiled_encoder()
+    enc = m.compiled_encoder()
     cls = m.MESSAGE_TYPES[typ]
     for seed in range(40):
         msg, _ = valid_payload(cls, seed, 1 + seed % 4, 1 + seed % 30)
@@ -347,7 +347,7 @@ def test_the_compiled_encoder_writes_the_python_encoders_bytes(typ):
 
 
 def test_every_msgpack_width_is_the_python_encoders():
-    enc = m._compiled_encoder()
+    enc = m.compiled_encoder()
     ints = [0, 1, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**63 - 1]
     ints += [-1, -32, -33, -128, -129, -32768, -32769, -(2**31), -(2**31) - 1, -(2**63)]
     for v in ints:  # an int field, and a step
@@ -376,7 +376,7 @@ def test_every_msgpack_width_is_the_python_encoders():
 
 
 def test_the_compiled_encoder_declines_what_needs_converting():
-    enc = m._compiled_encoder()
+    enc = m.compiled_encoder()
     P = np.asfortranarray(np.diag([1.0, 2.0, 3.0]) + 0.1)
     cases = [
         m.RobotState(pose=np.zeros(3), cov=P, phi=np.eye(3)),  # Fortran order
@@ -401,7 +401,7 @@ def test_the_compiled_encoder_declines_what_needs_converting():
 
 
 def test_the_encoder_keeps_and_loses_no_reference():
-    enc = m._compiled_encoder()
+    enc = m.compiled_encoder()
     msgs = [valid_payload(m.MESSAGE_TYPES[t], 2, 3, 4)[0] for t in TYPES]
     msgs.append(m.RobotState(pose=[0.0, 0.0, 0.0], cov=np.eye(3), phi=np.eye(3)))  # declined
     watched = [SESSION, "robot/1", True, False, *(m.MESSAGE_TYPES[t] for t in TYPES)]
@@ -423,9 +423,9 @@ def test_the_encoder_keeps_and_loses_no_reference():
 
 def test_activesense_wire_0_switches_the_compiled_path_off(monkeypatch):
     monkeypatch.setenv(m.WIRE_ENV, "0")
-    m._compiled_encoder.cache_clear()
+    m.compiled_encoder.cache_clear()
     try:
-        assert not m.compiled_path() and m._compiled_encoder() is None
+        assert not m.compiled_path() and m.compiled_encoder() is None
         codec, ref = strict_codec(), _python()
         _, payload = valid_payload(m.MESSAGE_TYPES["odometry"], 1, 2, 3)
         _same(codec.decode(payload), ref.decode(payload))
@@ -435,9 +435,9 @@ def test_activesense_wire_0_switches_the_compiled_path_off(monkeypatch):
             msg, step=1, stamp=2
         )
     finally:
-        m._compiled_encoder.cache_clear()
+        m.compiled_encoder.cache_clear()
     monkeypatch.delenv(m.WIRE_ENV)
-    assert m.compiled_path() and m._compiled_encoder() is not None
+    assert m.compiled_path() and m.compiled_encoder() is not None
 
 
 def test_a_codecs_encode_takes_the_compiled_path_with_its_clock():
@@ -460,7 +460,7 @@ def test_a_field_whose_conversion_changes_the_message_is_encoded_safely():
     """A scalar field's __float__ may run any code, here replacing the message's arrays
     while the encoder holds them: the encoder stays on the values it took (or declines), and
     what it writes decodes."""
-    enc = m._compiled_encoder()
+    enc = m.compiled_encoder()
 
     class Sly:
         def __init__(self, msg):
