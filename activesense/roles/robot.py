@@ -17,6 +17,11 @@ import numpy.typing as npt
 
 from activesense.roles.params import RobotParams
 
+try:  # the C loop (activesense/cl/_ownblock.c); optional: without it, the numba loop
+    from activesense.cl import _ownblock
+except ImportError:  # pragma: no cover - installed without a C compiler
+    _ownblock = None  # type: ignore[assignment]
+
 
 @dataclass(frozen=True, slots=True)  # slots: half the cost of a frozen __init__, cold
 class OwnFilter:
@@ -39,8 +44,14 @@ def propagate(
 
     The ticks of a decoded :class:`~activesense.runtime.messages.Odometry` (finite float64
     arrays of one length, ``dt >= 0``: the decoder checked them) and this filter's own arrays
-    go to the compiled loop as they are; anything else goes through
+    go to the C loop (``activesense.cl._ownblock``: no numba dispatch, about a quarter of the
+    numba call's cost in a woken process, docs/cpu.md), or where it is not built to the numba
+    loop, as they are; anything else goes through
     :func:`activesense.cl.motion.propagate_robot_ticks`, which checks its inputs."""
+    if _ownblock is not None:  # one C call; None: input it does not take
+        got = _ownblock.propagate_ticks(filt.pose, filt.cov, filt.phi, v, omega, dt, p.odo_cov)
+        if got is not None:
+            return OwnFilter(*got)
     if _kernel_ready(v, omega, dt):
         run = _compiled_ticks()
     else:
@@ -86,4 +97,8 @@ def reset(filt: OwnFilter, post_x: np.ndarray, post_P: np.ndarray, j: int) -> Ow
 def reset_own(filt: OwnFilter, x: np.ndarray, P: np.ndarray) -> OwnFilter:
     """Take the fusion center's posterior of this robot: its pose ``x`` (3,) and its marginal
     covariance ``P`` (3, 3), the joint posterior's block of it; restart Phi."""
+    if _ownblock is not None:
+        got = _ownblock.reset(x, P)  # None: input it does not take (another dtype, a view)
+        if got is not None:
+            return OwnFilter(*got)
     return OwnFilter(np.array(x, dtype=float), np.array(P, dtype=float), _EYE3.copy())

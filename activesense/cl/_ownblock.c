@@ -1,0 +1,177 @@
+/* activesense.cl._ownblock: a robot's own block of the CL filter, Eq. (5.1), in C.
+ *
+ * The same arithmetic as activesense.cl._kernel.propagate_ticks (the numba loop, whose
+ * reference is activesense.cl.motion.propagate_robot), called without numba's dispatch and
+ * its boxing of three arrays in and three out. A robot calls it once a step, right after it
+ * wakes up: there the numba call cost about 47 us and this one about 11 (docs/cpu.md, "tenth
+ * session"). Hot, 11 us against 0.6.
+ *
+ * Optional, like activesense.runtime._wire: without it (no C compiler) activesense.roles.robot
+ * takes the numba loop. Each function returns None for input it does not take (another dtype,
+ * shape or layout; a non-finite value; dt < 0): the caller then goes through the checked
+ * library call, which raises where the input is bad.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
+#include <math.h>
+#include <string.h>
+
+static const double TWO_PI = 2.0 * 3.14159265358979323846;
+static const double PI = 3.14159265358979323846;
+
+/* A C-contiguous float64 array of nd dimensions (n0, n1; n0 < 0: any length); its data. */
+static const double *f64(PyObject *o, int nd, npy_intp n0, npy_intp n1, npy_intp *len) {
+    if (!PyArray_CheckExact(o)) return NULL;
+    PyArrayObject *a = (PyArrayObject *)o;
+    if (PyArray_TYPE(a) != NPY_DOUBLE || PyArray_NDIM(a) != nd || !PyArray_IS_C_CONTIGUOUS(a) ||
+        !PyArray_ISALIGNED(a) || !PyArray_ISNOTSWAPPED(a))
+        return NULL;
+    if (n0 >= 0 && PyArray_DIM(a, 0) != n0) return NULL;
+    if (nd == 2 && PyArray_DIM(a, 1) != n1) return NULL;
+    if (len != NULL) *len = PyArray_DIM(a, 0);
+    return (const double *)PyArray_DATA(a);
+}
+
+static int all_finite(const double *x, npy_intp n) {
+    for (npy_intp i = 0; i < n; i++)
+        if (!isfinite(x[i])) return 0;
+    return 1;
+}
+
+/* activesense.estimation.angles.wrap_scalar: Python's float % (the divisor's sign), then the
+ * interval's closed end moved to +pi. The same value, bit for bit. */
+static double wrap(double a) {
+    double x = a + PI;
+    double mod = fmod(x, TWO_PI);
+    if (mod != 0.0) {
+        if (mod < 0.0) mod += TWO_PI;
+    } else {
+        mod = copysign(0.0, TWO_PI);
+    }
+    double w = mod - PI;
+    return w <= -PI ? w + TWO_PI : w;
+}
+
+/* Three new float64 arrays holding p (3,), P (3, 3) and A (3, 3), as a tuple. */
+static PyObject *pack3(const double *p, const double *P, const double *A) {
+    npy_intp d1[1] = {3}, d2[2] = {3, 3};
+    PyObject *op = PyArray_SimpleNew(1, d1, NPY_DOUBLE);
+    PyObject *oP = PyArray_SimpleNew(2, d2, NPY_DOUBLE);
+    PyObject *oA = PyArray_SimpleNew(2, d2, NPY_DOUBLE);
+    PyObject *t = NULL;
+    if (op != NULL && oP != NULL && oA != NULL) {
+        memcpy(PyArray_DATA((PyArrayObject *)op), p, 3 * sizeof(double));
+        memcpy(PyArray_DATA((PyArrayObject *)oP), P, 9 * sizeof(double));
+        memcpy(PyArray_DATA((PyArrayObject *)oA), A, 9 * sizeof(double));
+        t = PyTuple_Pack(3, op, oP, oA);
+    }
+    Py_XDECREF(op);
+    Py_XDECREF(oP);
+    Py_XDECREF(oA);
+    return t;
+}
+
+PyDoc_STRVAR(propagate_ticks_doc,
+             "propagate_ticks(pose, cov, phi, v, omega, dt, Q) -> (pose, cov, phi) or None\n\n"
+             "Every odometry tick of one robot's own block, Eq. (5.1): per tick, with\n"
+             "Phi = [[1, 0, -v dt s], [0, 1, v dt c], [0, 0, 1]] and\n"
+             "G = [[dt c, 0], [dt s, 0], [0, dt]] at the tick's start heading,\n"
+             "P <- sym(Phi P Phi^T + G Q G^T), Phi_acc <- Phi Phi_acc, and the pose moves by\n"
+             "v dt (c, s), its heading wrapped after + omega dt. New arrays; None for input it\n"
+             "does not take (C-contiguous float64 of shapes (3,), (3, 3), (3, 3), (n,) x 3,\n"
+             "(2, 2); finite; dt >= 0).");
+
+static PyObject *propagate_ticks(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 7) {
+        PyErr_Format(PyExc_TypeError, "propagate_ticks takes 7 arguments, got %zd", nargs);
+        return NULL;
+    }
+    npy_intp n = 0;
+    const double *p0 = f64(args[0], 1, 3, 0, NULL), *P0 = f64(args[1], 2, 3, 3, NULL),
+                 *A0 = f64(args[2], 2, 3, 3, NULL), *v = f64(args[3], 1, -1, 0, &n),
+                 *Q = f64(args[6], 2, 2, 2, NULL);
+    if (p0 == NULL || P0 == NULL || A0 == NULL || v == NULL || Q == NULL) Py_RETURN_NONE;
+    const double *w = f64(args[4], 1, n, 0, NULL), *dt = f64(args[5], 1, n, 0, NULL);
+    if (w == NULL || dt == NULL) Py_RETURN_NONE;
+    if (!all_finite(p0, 3) || !all_finite(P0, 9) || !all_finite(A0, 9) || !all_finite(Q, 4) ||
+        !all_finite(v, n) || !all_finite(w, n) || !all_finite(dt, n))
+        Py_RETURN_NONE;
+    for (npy_intp j = 0; j < n; j++)
+        if (!(dt[j] >= 0.0)) Py_RETURN_NONE;
+    double p[3], P[9], A[9];
+    memcpy(p, p0, sizeof p);
+    memcpy(P, P0, sizeof P);
+    memcpy(A, A0, sizeof A);
+    for (npy_intp j = 0; j < n; j++) {
+        const double vj = v[j], wj = w[j], dj = dt[j];
+        const double c = cos(p[2]), s = sin(p[2]);
+        const double f02 = -vj * dj * s, f12 = vj * dj * c; /* Phi's last column */
+        const double G[6] = {dj * c, 0.0, dj * s, 0.0, 0.0, dj};
+        double T[9], N[9], GQ[6], B[9];
+        for (int k = 0; k < 3; k++) { /* T = Phi P */
+            T[k] = P[k] + f02 * P[6 + k];
+            T[3 + k] = P[3 + k] + f12 * P[6 + k];
+            T[6 + k] = P[6 + k];
+        }
+        for (int r = 0; r < 3; r++) { /* N = T Phi^T */
+            N[3 * r] = T[3 * r] + T[3 * r + 2] * f02;
+            N[3 * r + 1] = T[3 * r + 1] + T[3 * r + 2] * f12;
+            N[3 * r + 2] = T[3 * r + 2];
+        }
+        for (int r = 0; r < 3; r++) /* GQ = G Q */
+            for (int k = 0; k < 2; k++) GQ[2 * r + k] = G[2 * r] * Q[k] + G[2 * r + 1] * Q[2 + k];
+        for (int r = 0; r < 3; r++) /* N += GQ G^T */
+            for (int k = 0; k < 3; k++)
+                N[3 * r + k] += GQ[2 * r] * G[2 * k] + GQ[2 * r + 1] * G[2 * k + 1];
+        for (int r = 0; r < 3; r++)
+            for (int k = 0; k < 3; k++) P[3 * r + k] = 0.5 * (N[3 * r + k] + N[3 * k + r]);
+        for (int k = 0; k < 3; k++) { /* A <- Phi A */
+            B[k] = A[k] + f02 * A[6 + k];
+            B[3 + k] = A[3 + k] + f12 * A[6 + k];
+            B[6 + k] = A[6 + k];
+        }
+        memcpy(A, B, sizeof A);
+        const double x = p[0] + vj * dj * c, y = p[1] + vj * dj * s;
+        p[2] = wrap(p[2] + wj * dj);
+        p[0] = x;
+        p[1] = y;
+    }
+    return pack3(p, P, A);
+}
+
+PyDoc_STRVAR(reset_doc,
+             "reset(x, P) -> (pose, cov, eye(3)) or None\n\n"
+             "A robot's own block from the fusion center's posterior of it: copies of its pose\n"
+             "x (3,) and marginal covariance P (3, 3), and Phi restarted. None for input it does\n"
+             "not take (C-contiguous float64 of those shapes; finite).");
+
+static PyObject *reset(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 2) {
+        PyErr_Format(PyExc_TypeError, "reset takes 2 arguments, got %zd", nargs);
+        return NULL;
+    }
+    const double *x = f64(args[0], 1, 3, 0, NULL), *P = f64(args[1], 2, 3, 3, NULL);
+    if (x == NULL || P == NULL || !all_finite(x, 3) || !all_finite(P, 9)) Py_RETURN_NONE;
+    static const double EYE[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+    return pack3(x, P, EYE);
+}
+
+static PyMethodDef methods[] = {
+    {"propagate_ticks", (PyCFunction)(void (*)(void))propagate_ticks, METH_FASTCALL,
+     propagate_ticks_doc},
+    {"reset", (PyCFunction)(void (*)(void))reset, METH_FASTCALL, reset_doc},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_ownblock", "A robot's own CL block in C (Eq. 5.1).", -1, methods,
+};
+
+PyMODINIT_FUNC PyInit__ownblock(void) {
+    import_array();
+    return PyModule_Create(&module);
+}
