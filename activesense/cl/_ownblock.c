@@ -16,6 +16,7 @@
 #define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
 #include <numpy/arrayobject.h>
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 static const double TWO_PI = 2.0 * 3.14159265358979323846;
@@ -160,15 +161,66 @@ static PyObject *reset(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
     return pack3(x, P, EYE);
 }
 
+PyDoc_STRVAR(own_reset_doc,
+             "own_reset(ids, x, P, i) -> (pose, cov, eye(3)) or None\n\n"
+             "reset(x[j], P[j]) for the row j of robot i in a decoded RobotPoses (ids (n,)\n"
+             "int64, x (n, 3), P (n, 3, 3) float64, C-contiguous): j = i when ids[i] == i (the\n"
+             "fusion center's state order), else the first j with ids[j] == i. None for arrays\n"
+             "it does not take, a non-finite row, or no row of robot i (the caller decides).");
+
+static PyObject *own_reset(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 4) {
+        PyErr_Format(PyExc_TypeError, "own_reset takes 4 arguments, got %zd", nargs);
+        return NULL;
+    }
+    if (!PyArray_CheckExact(args[0]) || !PyLong_Check(args[3])) Py_RETURN_NONE;
+    PyArrayObject *ids = (PyArrayObject *)args[0];
+    if (PyArray_TYPE(ids) != NPY_INT64 || PyArray_NDIM(ids) != 1 || !PyArray_IS_C_CONTIGUOUS(ids) ||
+        !PyArray_ISALIGNED(ids) || !PyArray_ISNOTSWAPPED(ids))
+        Py_RETURN_NONE;
+    npy_intp n = PyArray_DIM(ids, 0);
+    const double *x = f64(args[1], 2, n, 3, NULL);
+    if (x == NULL || !PyArray_CheckExact(args[2])) Py_RETURN_NONE;
+    PyArrayObject *Pa = (PyArrayObject *)args[2];
+    if (PyArray_TYPE(Pa) != NPY_DOUBLE || PyArray_NDIM(Pa) != 3 || !PyArray_IS_C_CONTIGUOUS(Pa) ||
+        !PyArray_ISALIGNED(Pa) || !PyArray_ISNOTSWAPPED(Pa) || PyArray_DIM(Pa, 0) != n ||
+        PyArray_DIM(Pa, 1) != 3 || PyArray_DIM(Pa, 2) != 3)
+        Py_RETURN_NONE;
+    long long i = PyLong_AsLongLong(args[3]);
+    if (i == -1 && PyErr_Occurred()) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    const int64_t *id = (const int64_t *)PyArray_DATA(ids);
+    npy_intp j = -1;
+    if (i >= 0 && i < n && id[i] == i) {
+        j = (npy_intp)i;
+    } else {
+        for (npy_intp q = 0; q < n; q++)
+            if (id[q] == i) {
+                j = q;
+                break;
+            }
+    }
+    if (j < 0) Py_RETURN_NONE;
+    const double *xj = x + 3 * j, *Pj = (const double *)PyArray_DATA(Pa) + 9 * j;
+    if (!all_finite(xj, 3) || !all_finite(Pj, 9)) Py_RETURN_NONE;
+    static const double EYE[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+    return pack3(xj, Pj, EYE);
+}
+
 static PyMethodDef methods[] = {
     {"propagate_ticks", (PyCFunction)(void (*)(void))propagate_ticks, METH_FASTCALL,
      propagate_ticks_doc},
     {"reset", (PyCFunction)(void (*)(void))reset, METH_FASTCALL, reset_doc},
+    {"own_reset", (PyCFunction)(void (*)(void))own_reset, METH_FASTCALL, own_reset_doc},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_ownblock", "A robot's own CL block in C (Eq. 5.1).", -1, methods,
+    NULL, NULL, NULL, NULL,
 };
 
 PyMODINIT_FUNC PyInit__ownblock(void) {

@@ -12,6 +12,8 @@ from activesense.cl.motion import propagate_robot
 from activesense.estimation.angles import wrap_scalar
 from activesense.roles import robot
 from activesense.roles.params import RobotParams
+from activesense.runtime import messages as m
+from activesense.runtime import protocol as pr
 from activesense.runtime import scenario as sc
 
 try:
@@ -130,3 +132,39 @@ def test_robot_takes_the_c_loop_and_its_fallbacks_agree(monkeypatch):
     r = robot.reset_own(c, c.pose, c.cov)
     np.testing.assert_array_equal(r.phi, np.eye(3))
     assert not np.shares_memory(r.pose, c.pose)
+
+
+def test_own_reset_takes_robot_i_s_row_as_own_pose_does():
+    """own_reset(ids, x, P, i) is reset_own of own_pose's row: in state order, permuted, and
+    None (the caller's own look-up decides) where robot i has no row or the arrays differ."""
+    rng = np.random.default_rng(9)
+    n = 6
+    x = rng.standard_normal((n, 3))
+    A = rng.standard_normal((n, 3, 3))
+    P = A @ np.swapaxes(A, 1, 2) + np.eye(3)
+    for ids in (np.arange(n, dtype=np.int64), rng.permutation(n).astype(np.int64),
+                np.array([7, 3, 0, 9, 1, 2], dtype=np.int64)):  # fmt: skip
+        msg = m.RobotPoses(ids=ids, x=x, P=P)
+        for i in range(-1, 11):
+            got = _ownblock.own_reset(msg.ids, msg.x, msg.P, i)
+            ref = pr.own_pose(msg, i)
+            if ref is None:
+                assert got is None, (ids, i)
+                continue
+            np.testing.assert_array_equal(got[0], ref[0])
+            np.testing.assert_array_equal(got[1], ref[1])
+            np.testing.assert_array_equal(got[2], np.eye(3))
+            assert not np.shares_memory(got[0], x) and not np.shares_memory(got[1], P)
+    ids = np.arange(n, dtype=np.int64)
+    assert _ownblock.own_reset(ids.astype(np.int32), x, P, 1) is None
+    assert _ownblock.own_reset(ids, x[:, :2].copy(), P, 1) is None
+    assert _ownblock.own_reset(ids, x, P[:-1], 1) is None
+    xn = x.copy()
+    xn[1, 2] = np.nan
+    assert _ownblock.own_reset(ids, xn, P, 1) is None
+    assert _ownblock.own_reset(ids, xn, P, 2) is not None  # only robot i's row is read
+    f = robot.OwnFilter(np.zeros(3), np.eye(3), np.eye(3))
+    r = robot.reset_from_poses(f, ids, x, P, 4)
+    assert r is not None
+    np.testing.assert_array_equal(r.pose, x[4])
+    assert robot.reset_from_poses(f, ids, x, P, 99) is None
