@@ -70,16 +70,18 @@ def test_the_package_data_is_in_the_wheel(wheel):
     assert "activesense = activesense.launch_scripts.cli:main" in entry
 
 
-def test_the_wheel_has_the_compiled_codec_where_a_compiler_is(wheel):
-    """setup.py builds activesense/runtime/_wire.c where a C compiler is (and .ci/run requires
-    it); without one the wheel has the Python path only."""
+def test_the_wheel_has_the_compiled_modules_where_a_compiler_is(wheel):
+    """setup.py builds activesense/runtime/_wire.c and activesense/cl/_ownblock.c where a C
+    compiler is (and .ci/run requires it); without one the wheel has the Python and numba
+    paths only."""
     import os
     import sysconfig
 
-    compiled = [n for n in wheel.namelist() if n.startswith("activesense/runtime/_wire.")]
-    has_so = any(n.endswith(sysconfig.get_config_var("EXT_SUFFIX")) for n in compiled)
     cc = shutil.which(os.environ.get("CC", "cc"))
-    if cc or os.environ.get("ACTIVESENSE_REQUIRE_WIRE"):
-        assert has_so, compiled
-    else:
-        assert not has_so, compiled
+    for stem in ("activesense/runtime/_wire.", "activesense/cl/_ownblock."):
+        compiled = [n for n in wheel.namelist() if n.startswith(stem)]
+        has_so = any(n.endswith(sysconfig.get_config_var("EXT_SUFFIX")) for n in compiled)
+        if cc or os.environ.get("ACTIVESENSE_REQUIRE_WIRE"):
+            assert has_so, compiled
+        else:
+            assert not has_so, compiled

@@ -21,6 +21,7 @@
 
 static const double TWO_PI = 2.0 * 3.14159265358979323846;
 static const double PI = 3.14159265358979323846;
+static const double EYE[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1}; /* Phi restarted */
 
 /* A C-contiguous float64 array of nd dimensions (n0, n1; n0 < 0: any length); its data. */
 static const double *f64(PyObject *o, int nd, npy_intp n0, npy_intp n1, npy_intp *len) {
@@ -157,7 +158,6 @@ static PyObject *reset(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
     }
     const double *x = f64(args[0], 1, 3, 0, NULL), *P = f64(args[1], 2, 3, 3, NULL);
     if (x == NULL || P == NULL || !all_finite(x, 3) || !all_finite(P, 9)) Py_RETURN_NONE;
-    static const double EYE[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
     return pack3(x, P, EYE);
 }
 
@@ -206,7 +206,6 @@ static PyObject *own_reset(PyObject *self, PyObject *const *args, Py_ssize_t nar
     if (j < 0) Py_RETURN_NONE;
     const double *xj = x + 3 * j, *Pj = (const double *)PyArray_DATA(Pa) + 9 * j;
     if (!all_finite(xj, 3) || !all_finite(Pj, 9)) Py_RETURN_NONE;
-    static const double EYE[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
     return pack3(xj, Pj, EYE);
 }
 

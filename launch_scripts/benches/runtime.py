@@ -45,7 +45,13 @@ from activesense.launch_scripts import common, launcher
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     common.add_output_arguments(parser, "results/bench_runtime")
     parser.add_argument("--sizes", default="3,10,20", help="robot counts (comma-separated)")
-    parser.add_argument("--steps", type=int, default=100, help="steps per latency session")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=200,
+        help="steps per latency session (default 200: the p99 of 100 steps, less the 5 left "
+        "out at the start, is their slowest)",
+    )
     parser.add_argument("--scenario", default="default", help="scenario of the sessions")
     parser.add_argument("--realtime-robots", type=int, default=20)
     parser.add_argument("--realtime-steps", type=int, default=600)
@@ -55,9 +61,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--rounds",
         type=int,
-        default=1,
+        default=3,
         help="rounds of (session, twin, floor) per robot count, run alternately; each goal "
-        "ratio is then the median of the rounds' (default 1)",
+        "ratio is then the median of the rounds' (default 3: one round's ratio moves with the "
+        "host's speed by more than the goal's margin, docs/cpu.md)",
     )
     parser.add_argument(
         "--no-floor", action="store_true", help="skip the transport floor beside each session"

@@ -78,8 +78,8 @@ def test_bench_runtime_prints_the_cpu_table_of_session_and_floor(tmp_path):
     session and of its floor (main and other threads), the twin's, the goal ratios computed
     from them, and what is left of the CPU budget, process by process."""
     out = tmp_path / "b"
-    r = run_cli("bench", "runtime", "--sizes", 3, "--steps", 30, "--no-realtime", "--out", out,
-                "--quiet", timeout=600)  # fmt: skip
+    r = run_cli("bench", "runtime", "--sizes", 3, "--steps", 30, "--rounds", 1, "--no-realtime",
+                "--out", out, "--quiet", timeout=600)  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
     assert "CPU per step" in r.stdout and "CPU budget" in r.stdout
     res = json.loads((out / "bench_runtime.json").read_text())
