@@ -114,7 +114,7 @@ class Robot:
     def reset(self, filt: OwnFilter, poses: m.RobotPoses) -> OwnFilter:
         """The own filter from the fusion center's posterior of this robot (unchanged, and
         logged, when ``poses`` has none of it)."""
-        fast = robot.reset_from_poses(filt, poses.ids, poses.x, poses.P, self.i)
+        fast = robot.reset_from_poses(poses.ids, poses.x, poses.P, self.i)
         if fast is not None:
             return fast
         own = pr.own_pose(poses, self.i)

@@ -94,9 +94,7 @@ def reset(filt: OwnFilter, post_x: np.ndarray, post_P: np.ndarray, j: int) -> Ow
     return reset_own(filt, post_x[j], post_P[3 * j : 3 * j + 3, 3 * j : 3 * j + 3])
 
 
-def reset_from_poses(
-    filt: OwnFilter, ids: np.ndarray, x: np.ndarray, P: np.ndarray, i: int
-) -> OwnFilter | None:
+def reset_from_poses(ids: np.ndarray, x: np.ndarray, P: np.ndarray, i: int) -> OwnFilter | None:
     """:func:`reset_own` from robot ``i``'s row of a decoded
     :class:`~activesense.runtime.messages.RobotPoses` (``ids``, ``x``, ``P``) in one C call;
     None where that call does not take them (not built, no row of robot i, another layout):
@@ -111,7 +109,7 @@ def reset_own(filt: OwnFilter, x: np.ndarray, P: np.ndarray) -> OwnFilter:
     """Take the fusion center's posterior of this robot: its pose ``x`` (3,) and its marginal
     covariance ``P`` (3, 3), the joint posterior's block of it; restart Phi."""
     if _ownblock is not None:
-        got = _ownblock.reset(x, P)  # None: input it does not take (another dtype, a view)
+        got = _ownblock.reset(x, P)  # None: input it does not take (dtype, layout, non-finite)
         if got is not None:
             return OwnFilter(*got)
     return OwnFilter(np.array(x, dtype=float), np.array(P, dtype=float), _EYE3.copy())

@@ -163,8 +163,7 @@ def test_own_reset_takes_robot_i_s_row_as_own_pose_does():
     xn[1, 2] = np.nan
     assert _ownblock.own_reset(ids, xn, P, 1) is None
     assert _ownblock.own_reset(ids, xn, P, 2) is not None  # only robot i's row is read
-    f = robot.OwnFilter(np.zeros(3), np.eye(3), np.eye(3))
-    r = robot.reset_from_poses(f, ids, x, P, 4)
+    r = robot.reset_from_poses(ids, x, P, 4)
     assert r is not None
     np.testing.assert_array_equal(r.pose, x[4])
-    assert robot.reset_from_poses(f, ids, x, P, 99) is None
+    assert robot.reset_from_poses(ids, x, P, 99) is None
