@@ -45,7 +45,11 @@ def wait_for_team(ctx: Context) -> busmod.AliveSet:
 
 def up_names(alive: busmod.AliveSet) -> set[str]:
     alive.poll()
-    return {pr.sender(r, i) for r, i in alive.up()}
+    return set(alive.of_up(_names))  # made again only after a change of liveliness
+
+
+def _names(up: frozenset[tuple[str, str]]) -> frozenset[str]:
+    return frozenset(pr.sender(r, i) for r, i in up)
 
 
 def wait_commands(mail, alive, k: int, robots: dict, deadline: float, suspects=()) -> dict:

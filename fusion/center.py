@@ -102,11 +102,16 @@ class Fusion:
         # up, but silent by a deadline: not waited for until heard from again (a robot whose
         # link came back but whose traffic does not, must not cost every step a deadline)
         self.suspects: set[int] = set()
+        self.robot_ids = frozenset(self.robots.values())
+
+    def _robots_of(self, up: frozenset[tuple[str, str]]) -> frozenset[int]:
+        """The session's robots among the processes ``up``."""
+        return frozenset(int(i) for (r, i) in up if r == "robot") & self.robot_ids
 
     def present(self, k: int) -> set[int]:
         """Robots up now; arrivals and departures are logged with the step."""
         self.alive.poll()
-        up = {int(i) for (r, i) in self.alive.up() if r == "robot"} & set(self.robots.values())
+        up = set(self.alive.of_up(self._robots_of))  # made again only after a change
         for i in sorted(self.up_robots - up):
             self._event("left", i, k)
         for i in sorted(up - self.up_robots):

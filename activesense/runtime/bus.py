@@ -34,11 +34,13 @@ import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from types import FrameType
-from typing import Any, cast
+from typing import Any, TypeVar, cast
 
 import zenoh
 
 from activesense.runtime import keys
+
+_T = TypeVar("_T")
 
 #: how long a session that has published waits before it closes, s (:meth:`Bus.close`)
 CLOSE_LINGER_S = 0.1
@@ -428,6 +430,11 @@ class AliveSet:
     def __init__(self) -> None:
         self._box = Inbox()
         self.members: dict[tuple[str, str], set[str]] = {}
+        #: liveliness changes taken in so far (:meth:`up` and :meth:`of_up` are kept until
+        #: the next one)
+        self.version = 0
+        self._up: tuple[int, frozenset[tuple[str, str]]] = (0, frozenset())
+        self._of_up: dict[Callable[[frozenset[tuple[str, str]]], Any], tuple[int, Any]] = {}
 
     def attach(self, bus: Bus, session_id: str) -> AliveSet:
         bus.watch_alive(session_id, lambda k, up: self._box.put((k, up)))
@@ -444,10 +451,25 @@ class AliveSet:
             return True
         insts = self.members.setdefault((role, ident), set())
         (insts.add if up else insts.discard)(inst)
+        self.version += 1
         return True
 
-    def up(self) -> set[tuple[str, str]]:
-        return {m for m, insts in self.members.items() if insts}
+    def up(self) -> frozenset[tuple[str, str]]:
+        """The ``(role, id)`` of every process up, as of the changes taken in so far. Made
+        again only after a change (the waits ask several times a step, and a change is rare)."""
+        version, up = self._up
+        if version != self.version:
+            up = frozenset(m for m, insts in self.members.items() if insts)
+            self._up = (self.version, up)
+        return up
+
+    def of_up(self, fn: Callable[[frozenset[tuple[str, str]]], _T]) -> _T:
+        """``fn(self.up())``, kept until the next change of liveliness (``fn`` is the key:
+        pass the same function each time; what it returns should not be changed by callers)."""
+        got = self._of_up.get(fn)
+        if got is None or got[0] != self.version:
+            got = self._of_up[fn] = (self.version, fn(self.up()))
+        return cast("_T", got[1])
 
     def wait_for(
         self, expected: Iterable[tuple[str, str | int]], timeout: float

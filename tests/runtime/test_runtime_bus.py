@@ -142,3 +142,34 @@ def test_declared_publishers_are_the_ones_publish_uses(router):
         assert b._pubs[key] is pub  # the declared one, not a second
         env = mail.wait_one(m.Command, 0, "robot/3", time.monotonic() + 10)
         assert env.msg.position.tolist() == [1.0, 1.0]
+
+
+def test_alive_set_up_and_of_up_follow_every_change():
+    """``up()`` and ``of_up(fn)`` are kept between changes of liveliness and made again after
+    each one: a token that comes, a second instance, one that goes, a process that leaves."""
+    alive = bus.AliveSet()
+    calls = []
+
+    def robots(up):
+        calls.append(1)
+        return frozenset(int(i) for r, i in up if r == "robot")
+
+    assert alive.up() == frozenset() and alive.of_up(robots) == frozenset()
+    events = [
+        (keys.alive("s", "robot", 0, "a"), True, {0}),
+        (keys.alive("s", "sim", 0, "b"), True, {0}),
+        (keys.alive("s", "robot", 1, "c"), True, {0, 1}),
+        (keys.alive("s", "robot", 1, "d"), True, {0, 1}),  # a second instance of robot 1
+        (keys.alive("s", "robot", 1, "c"), False, {0, 1}),  # one of them goes
+        (keys.alive("s", "robot", 1, "d"), False, {0}),  # robot 1 left
+        (keys.alive("s", "robot", 0, "a"), False, set()),
+    ]
+    for key, up, want in events:
+        alive._box.put((key, up))
+        n = len(calls)
+        alive.poll()
+        assert alive.of_up(robots) == want, (key, up)
+        assert alive.of_up(robots) == want and len(calls) == n + 1  # made once, then kept
+        assert alive.up() == {m for m, insts in alive.members.items() if insts}
+        assert alive.up() is alive.up()
+    assert ("sim", "0") in alive.up()
