@@ -23,17 +23,31 @@ static const double TWO_PI = 2.0 * 3.14159265358979323846;
 static const double PI = 3.14159265358979323846;
 static const double EYE[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1}; /* Phi restarted */
 
-/* A C-contiguous float64 array of nd dimensions (n0, n1; n0 < 0: any length); its data. */
-static const double *f64(PyObject *o, int nd, npy_intp n0, npy_intp n1, npy_intp *len) {
+/* The data of o if it is a C-contiguous, aligned, native array of numpy type `type` with nd
+ * dimensions of the lengths dims (a length < 0: any; *len: the first one), else NULL. */
+static const void *arr(PyObject *o, int type, int nd, const npy_intp *dims, npy_intp *len) {
     if (!PyArray_CheckExact(o)) return NULL;
     PyArrayObject *a = (PyArrayObject *)o;
-    if (PyArray_TYPE(a) != NPY_DOUBLE || PyArray_NDIM(a) != nd || !PyArray_IS_C_CONTIGUOUS(a) ||
+    if (PyArray_TYPE(a) != type || PyArray_NDIM(a) != nd || !PyArray_IS_C_CONTIGUOUS(a) ||
         !PyArray_ISALIGNED(a) || !PyArray_ISNOTSWAPPED(a))
         return NULL;
-    if (n0 >= 0 && PyArray_DIM(a, 0) != n0) return NULL;
-    if (nd == 2 && PyArray_DIM(a, 1) != n1) return NULL;
+    for (int d = 0; d < nd; d++)
+        if (dims[d] >= 0 && PyArray_DIM(a, d) != dims[d]) return NULL;
     if (len != NULL) *len = PyArray_DIM(a, 0);
-    return (const double *)PyArray_DATA(a);
+    return PyArray_DATA(a);
+}
+
+/* A float64 array of nd <= 2 dimensions (n0, n1; n0 < 0: any length): arr()'s data. */
+static const double *f64(PyObject *o, int nd, npy_intp n0, npy_intp n1, npy_intp *len) {
+    const npy_intp dims[2] = {n0, n1};
+    return (const double *)arr(o, NPY_DOUBLE, nd, dims, len);
+}
+
+/* 1 when a function called `name` got `want` arguments; else 0, with a TypeError. */
+static int nargs_are(const char *name, Py_ssize_t nargs, Py_ssize_t want) {
+    if (nargs == want) return 1;
+    PyErr_Format(PyExc_TypeError, "%s takes %zd arguments, got %zd", name, want, nargs);
+    return 0;
 }
 
 static int all_finite(const double *x, npy_intp n) {
@@ -87,10 +101,7 @@ PyDoc_STRVAR(propagate_ticks_doc,
 
 static PyObject *propagate_ticks(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 7) {
-        PyErr_Format(PyExc_TypeError, "propagate_ticks takes 7 arguments, got %zd", nargs);
-        return NULL;
-    }
+    if (!nargs_are("propagate_ticks", nargs, 7)) return NULL;
     npy_intp n = 0;
     const double *p0 = f64(args[0], 1, 3, 0, NULL), *P0 = f64(args[1], 2, 3, 3, NULL),
                  *A0 = f64(args[2], 2, 3, 3, NULL), *v = f64(args[3], 1, -1, 0, &n),
@@ -152,10 +163,7 @@ PyDoc_STRVAR(reset_doc,
 
 static PyObject *reset(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 2) {
-        PyErr_Format(PyExc_TypeError, "reset takes 2 arguments, got %zd", nargs);
-        return NULL;
-    }
+    if (!nargs_are("reset", nargs, 2)) return NULL;
     const double *x = f64(args[0], 1, 3, 0, NULL), *P = f64(args[1], 2, 3, 3, NULL);
     if (x == NULL || P == NULL || !all_finite(x, 3) || !all_finite(P, 9)) Py_RETURN_NONE;
     return pack3(x, P, EYE);
@@ -170,29 +178,21 @@ PyDoc_STRVAR(own_reset_doc,
 
 static PyObject *own_reset(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 4) {
-        PyErr_Format(PyExc_TypeError, "own_reset takes 4 arguments, got %zd", nargs);
-        return NULL;
-    }
-    if (!PyArray_CheckExact(args[0]) || !PyLong_Check(args[3])) Py_RETURN_NONE;
-    PyArrayObject *ids = (PyArrayObject *)args[0];
-    if (PyArray_TYPE(ids) != NPY_INT64 || PyArray_NDIM(ids) != 1 || !PyArray_IS_C_CONTIGUOUS(ids) ||
-        !PyArray_ISALIGNED(ids) || !PyArray_ISNOTSWAPPED(ids))
-        Py_RETURN_NONE;
-    npy_intp n = PyArray_DIM(ids, 0);
-    const double *x = f64(args[1], 2, n, 3, NULL);
-    if (x == NULL || !PyArray_CheckExact(args[2])) Py_RETURN_NONE;
-    PyArrayObject *Pa = (PyArrayObject *)args[2];
-    if (PyArray_TYPE(Pa) != NPY_DOUBLE || PyArray_NDIM(Pa) != 3 || !PyArray_IS_C_CONTIGUOUS(Pa) ||
-        !PyArray_ISALIGNED(Pa) || !PyArray_ISNOTSWAPPED(Pa) || PyArray_DIM(Pa, 0) != n ||
-        PyArray_DIM(Pa, 1) != 3 || PyArray_DIM(Pa, 2) != 3)
-        Py_RETURN_NONE;
+    if (!nargs_are("own_reset", nargs, 4)) return NULL;
+    if (!PyLong_Check(args[3])) Py_RETURN_NONE;
+    npy_intp n = 0;
+    const npy_intp any[1] = {-1};
+    const int64_t *id = arr(args[0], NPY_INT64, 1, any, &n);
+    if (id == NULL) Py_RETURN_NONE;
+    const npy_intp dx[2] = {n, 3}, dP[3] = {n, 3, 3};
+    const double *x = arr(args[1], NPY_DOUBLE, 2, dx, NULL);
+    const double *P = arr(args[2], NPY_DOUBLE, 3, dP, NULL);
+    if (x == NULL || P == NULL) Py_RETURN_NONE;
     long long i = PyLong_AsLongLong(args[3]);
     if (i == -1 && PyErr_Occurred()) {
         PyErr_Clear();
         Py_RETURN_NONE;
     }
-    const int64_t *id = (const int64_t *)PyArray_DATA(ids);
     npy_intp j = -1;
     if (i >= 0 && i < n && id[i] == i) {
         j = (npy_intp)i;
@@ -204,7 +204,7 @@ static PyObject *own_reset(PyObject *self, PyObject *const *args, Py_ssize_t nar
             }
     }
     if (j < 0) Py_RETURN_NONE;
-    const double *xj = x + 3 * j, *Pj = (const double *)PyArray_DATA(Pa) + 9 * j;
+    const double *xj = x + 3 * j, *Pj = P + 9 * j;
     if (!all_finite(xj, 3) || !all_finite(Pj, 9)) Py_RETURN_NONE;
     return pack3(xj, Pj, EYE);
 }
