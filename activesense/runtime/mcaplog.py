@@ -42,7 +42,7 @@ import math
 import struct
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, cast
 
@@ -144,30 +144,42 @@ class _FastMessages:
         except AttributeError:
             return None
 
-    def add(self, cid: int, log_time: int, data: bytes, publish_time: int, seq: int) -> None:
-        st, cb = self._stats, self._chunk
-        if st.message_count == 0 or log_time < st.message_start_time:
-            st.message_start_time = log_time
-        if log_time > st.message_end_time:
-            st.message_end_time = log_time
-        st.channel_message_counts[cid] += 1
-        st.message_count += 1
-        if cb.num_messages == 0 or log_time < cb.message_start_time:
-            cb.message_start_time = log_time
-        if log_time > cb.message_end_time:
-            cb.message_end_time = log_time
-        buf = self._rec._buffer  # a new one after every chunk (RecordBuilder.end)
-        index = cb.message_indices.get(cid)
-        if index is None:
-            index = cb.message_indices[cid] = _MessageIndex(channel_id=cid, records=[])
-        index.records.append((log_time, buf.tell()))
-        cb.num_messages += 1
-        buf.write(
-            _MESSAGE_HEAD.pack(Opcode.MESSAGE, 22 + len(data), cid, seq, log_time, publish_time)
-        )
-        buf.write(data)
-        if buf.tell() > self._size:
-            self._finalize()
+    def add_many(self, log: McapLog, items: Iterable[tuple[int, int, bytes, int]]) -> None:
+        """Write each ``(channel id, log time, data, publish time)`` of ``items`` as a message
+        of ``log`` (its sequence numbers, count and chunk age: :meth:`McapLog._add_many`), in
+        one loop: a batch of the recorder's costs one Python frame, not five a message."""
+        st, cb, size, rec = self._stats, self._chunk, self._size, self._rec
+        finalize = self._finalize
+        counts, indices, head = st.channel_message_counts, cb.message_indices, _MESSAGE_HEAD.pack
+        seqs, clock, flush_after, op = log._seq, log._clock, log.flush_after, Opcode.MESSAGE
+        for cid, log_time, data, publish_time in items:
+            seq = seqs.get(cid, 0)
+            seqs[cid] = seq + 1
+            if st.message_count == 0 or log_time < st.message_start_time:
+                st.message_start_time = log_time
+            if log_time > st.message_end_time:
+                st.message_end_time = log_time
+            counts[cid] += 1
+            st.message_count += 1
+            if cb.num_messages == 0 or log_time < cb.message_start_time:
+                cb.message_start_time = log_time
+            if log_time > cb.message_end_time:
+                cb.message_end_time = log_time
+            buf = rec._buffer  # a new one after every chunk (RecordBuilder.end)
+            index = indices.get(cid)
+            if index is None:
+                index = indices[cid] = _MessageIndex(channel_id=cid, records=[])
+            index.records.append((log_time, buf.tell()))
+            cb.num_messages += 1
+            buf.write(head(op, 22 + len(data), cid, seq, log_time, publish_time))
+            buf.write(data)
+            if buf.tell() > size:
+                finalize()
+            log.written += 1
+            if log._open_since is None:
+                log._open_since = clock()
+            elif clock() - log._open_since >= flush_after:  # McapLog.tick
+                log.flush()
 
 
 class McapLog:
@@ -258,36 +270,86 @@ class McapLog:
         return cid
 
     def _add(self, cid: int, log_time: int, data: bytes, publish_time: int) -> None:
+        self._add_many(((cid, log_time, data, publish_time),))
+
+    def _add_many(self, items: Iterable[tuple[int, int, bytes, int]]) -> None:
+        """Write each ``(channel id, log time, data, publish time)`` of ``items`` in order:
+        the next sequence number of its channel, then a chunk closed when its first message is
+        ``flush_after`` old (:meth:`tick` after each message)."""
         if self._finished:
             raise ValueError(f"{self.path}: write after finish()")
-        seq = self._seq.get(cid, 0)
-        self._seq[cid] = seq + 1
-        if self._fast is None:
+        if self._fast is not None:
+            self._fast.add_many(self, items)
+            return
+        for cid, log_time, data, publish_time in items:
+            seq = self._seq.get(cid, 0)
+            self._seq[cid] = seq + 1
             self._w.add_message(
                 channel_id=cid, log_time=log_time, data=data, publish_time=publish_time,
                 sequence=seq,
             )  # fmt: skip
-        else:
-            self._fast.add(cid, log_time, data, publish_time, seq)
-        self.written += 1
-        if self._open_since is None:
-            self._open_since = self._clock()
-        else:
-            self.tick()
+            self.written += 1
+            if self._open_since is None:
+                self._open_since = self._clock()
+            else:
+                self.tick()
 
     # -- public ---------------------------------------------------------------------------------
     def write_wire(self, topic: str, env: m.Envelope, payload: bytes, log_time: int) -> None:
         """Record a wire message verbatim on its key (``env``: its validated envelope; the body
         may be left undecoded)."""
-        cls = m.MESSAGE_TYPES[env.type]
         got = self._channels.get(topic)
-        if got is None or got[1] != cls.TYPE:  # the fast path skips both lookups
-            self._refuse_other_type(topic, cls.TYPE)
-            sid = self._schema(f"activesense.{cls.TYPE}", "jsonschema", lambda: m.json_schema(cls))
-            cid = self._channel(topic, cls.TYPE, "msgpack", sid)
-        else:
-            cid = got[0]
+        cid = got[0] if got is not None and got[1] == env.type else self._wire_channel(topic, env)
         self._add(cid, log_time, payload, env.stamp)
+
+    def write_wires(
+        self,
+        rows: Iterable[tuple[str, m.Envelope, bytes, int]],
+        on_error: Callable[[tuple[str, m.Envelope, bytes, int], ValueError], None],
+    ) -> list[tuple[str, m.Envelope, bytes, int]]:
+        """:meth:`write_wire` of every ``(topic, env, payload, log_time)`` of ``rows``, in
+        order, the same file (one loop, not a few calls a message); a row refused (a second
+        type on its topic, a write after :meth:`finish`) goes to ``on_error`` with its error
+        and the others are written. Returns the rows written."""
+        written: list[tuple[str, m.Envelope, bytes, int]] = []
+        if self._finished:
+            for row in rows:
+                on_error(row, ValueError(f"{self.path}: write after finish()"))
+            return written
+        self._add_many(self._channel_rows(rows, on_error, written))
+        return written
+
+    def _channel_rows(
+        self,
+        rows: Iterable[tuple[str, m.Envelope, bytes, int]],
+        on_error: Callable[[tuple[str, m.Envelope, bytes, int], ValueError], None],
+        written: list[tuple[str, m.Envelope, bytes, int]],
+    ) -> Iterator[tuple[int, int, bytes, int]]:
+        """``(channel id, log time, payload, stamp)`` of each row that has its channel (made
+        on the first message of a topic, as :meth:`write_wire` makes it), in order; the rows
+        kept go to ``written``, the others to ``on_error``."""
+        channels, keep = self._channels, written.append
+        for row in rows:
+            topic, env, payload, log_time = row
+            got = channels.get(topic)
+            if got is not None and got[1] == env.type:
+                cid = got[0]
+            else:
+                try:
+                    cid = self._wire_channel(topic, env)
+                except ValueError as exc:
+                    on_error(row, exc)
+                    continue
+            keep(row)
+            yield cid, log_time, payload, env.stamp
+
+    def _wire_channel(self, topic: str, env: m.Envelope) -> int:
+        """The channel of ``topic`` for ``env``'s type, registered (with its schema) on first
+        use; ValueError when the topic carries another type."""
+        cls = m.MESSAGE_TYPES[env.type]
+        self._refuse_other_type(topic, cls.TYPE)
+        sid = self._schema(f"activesense.{cls.TYPE}", "jsonschema", lambda: m.json_schema(cls))
+        return self._channel(topic, cls.TYPE, "msgpack", sid)
 
     def write_json(self, topic: str, schema_name: str, data: str | bytes, log_time: int) -> None:
         """Record a JSON message (``data``: a dict, or its JSON text as str or bytes) of one of
@@ -782,6 +844,35 @@ class SessionLog:
             if env.msg is None:
                 env = m.unpack(payload)
             self.viz.feed(env, log_time)
+
+    def record_many(
+        self,
+        rows: Sequence[tuple[str, m.Envelope, bytes, int]],
+        on_error: Callable[[tuple[str, m.Envelope, bytes, int], ValueError], None],
+    ) -> list[tuple[str, m.Envelope, bytes, int]]:
+        """:meth:`record` of every ``(topic, env, payload, log_time)`` of ``rows`` (the
+        recorder's batch), the same files; a row refused goes to ``on_error`` with its error.
+        Returns the rows recorded. With the visualization deferred (its spool), the wire
+        messages are written in one loop (:meth:`McapLog.write_wires`), then the drawn ones
+        spooled; with a live view, message by message (each one's drawing follows it)."""
+        spool = self._spool
+        if spool is None:
+            done = []
+            for row in rows:
+                try:
+                    self.record(*row)
+                except ValueError as exc:
+                    on_error(row, exc)
+                else:
+                    done.append(row)
+            return done
+        done = self.mcap.write_wires(rows, on_error)
+        viz, head = self.VIZ_TYPES, _SPOOL_HEAD.pack
+        for _, env, payload, log_time in done:
+            if env.type in viz:
+                spool.write(head(len(payload), log_time))
+                spool.write(payload)
+        return done
 
     def _feed(self, payload: bytes, log_time: int) -> None:
         """Draw one recorded wire message (its envelope was checked when it came; a body that

@@ -143,19 +143,20 @@ def main(config: ProcessConfig) -> None:
         want = expected_stats(scn)
         seen: set[str] = set()
 
-        def handle(key: str, payload: bytes) -> None:
-            # the envelope is validated here; bodies by their receivers (and by the
-            # visualization, for the few types it draws)
-            env = ctx.codec.decode(payload, body=False)
-            if env is None:
-                return
-            try:
-                log.record(key, env, payload, time.time_ns())
-            except ValueError as exc:
-                ctx.codec.reject(str(exc))
-                return
-            if env.type == m.Stats.TYPE:
-                seen.add(env.sender)
+        def refuse(row, exc: ValueError) -> None:
+            ctx.codec.reject(str(exc))
+
+        def handle(batch) -> None:
+            # the envelopes are validated here; bodies by their receivers (and by the
+            # visualization, for the few types it draws); the batch is written in one loop
+            decode, rows = ctx.codec.decode, []
+            for key, payload in batch:
+                env = decode(payload, body=False)
+                if env is not None:
+                    rows.append((key, env, payload, time.time_ns()))
+            for _, env, _, _ in log.record_many(rows, refuse):
+                if env.type == m.Stats.TYPE:
+                    seen.add(env.sender)
 
         try:
             box = ctx.bus.batches(keys.session_all(sid))
@@ -163,8 +164,7 @@ def main(config: ProcessConfig) -> None:
             limit = time.monotonic() + scn.startup_timeout + scn.steps * scn.step_timeout * 4
             while not want <= seen and stop.signum is None and time.monotonic() < limit:
                 batch = box.take()
-                for item in batch:
-                    handle(*item)
+                handle(batch)
                 if not batch:
                     log.tick()
                     time.sleep(BATCH_TICK_S)
@@ -174,8 +174,7 @@ def main(config: ProcessConfig) -> None:
             drain_until, quiet = time.monotonic() + DRAIN_S, 0
             while quiet < QUIET_TICKS and time.monotonic() < drain_until:
                 batch = box.take()
-                for item in batch:
-                    handle(*item)
+                handle(batch)
                 quiet = 0 if batch else quiet + 1
                 if not batch:
                     time.sleep(BATCH_TICK_S)

@@ -390,3 +390,93 @@ def test_errors_wait_for_the_truth_of_their_step():
     assert tr == {"step": 0, "robot_4": 2.0, "robots_mean": 2.0}
     viz.feed(_env(post, step=0, sender="fusion/0")[0], 11)  # after its step's plots: late
     assert viz.late == 1
+
+
+class _Ticking:
+    """A clock that moves on at each reading (chunks then close by age in mid-batch)."""
+
+    def __init__(self, dt: float):
+        self.t, self.dt = 0.0, dt
+
+    def __call__(self) -> float:
+        self.t += self.dt
+        return self.t
+
+
+def _rows(n: int, seed: int):
+    rng = np.random.default_rng(seed)
+    rows = []
+    for k in range(n):
+        j = int(rng.integers(0, 6))
+        msg: object
+        if j < 3:
+            msg, topic, sender = (
+                m.Command(position=rng.normal(size=2)),
+                f"robot/{j}/command",
+                f"robot/{j}",
+            )
+        elif j < 5:
+            msg = m.Truth(ids=np.arange(2), poses=rng.normal(size=(2, 3)), target=np.zeros(4))
+            topic, sender = "sim/0/truth", "sim/0"
+        else:  # a second type on a topic that carries commands: refused
+            msg = m.Odometry(v=np.zeros(1), omega=np.zeros(1), dt=np.ones(1))
+            topic, sender = "robot/0/command", "sim/0"
+        env, payload = _env(msg, step=k, sender=sender, stamp=int(rng.integers(0, 1 << 40)))
+        rows.append((f"activesense/s/{topic}", env, payload, 5_000 + 10 * k))
+    return rows
+
+
+@pytest.mark.parametrize("chunk_size", [500, 1 << 20])
+def test_a_batch_writes_the_file_message_by_message_writes(tmp_path, chunk_size):
+    """write_wires (the recorder's batches, of 1 to 40 rows) against write_wire row by row,
+    over chunks closed by size and by age in the middle of a batch, with refused rows."""
+    rows = _rows(600, 5)
+    ref = McapLog(tmp_path / "ref.mcap", chunk_size, flush_after=0.3, clock=_Ticking(0.01))
+    ref_errors = []
+    for row in rows:
+        try:
+            ref.write_wire(*row)
+        except ValueError as exc:
+            ref_errors.append((row[3], str(exc)))
+    ref.finish()
+    log = McapLog(tmp_path / "batch.mcap", chunk_size, flush_after=0.3, clock=_Ticking(0.01))
+    errors, written, i = [], [], 0
+    sizes = np.random.default_rng(1).integers(1, 41, size=len(rows))
+    while i < len(rows):
+        batch = rows[i : i + int(sizes[i])]
+        written += log.write_wires(batch, lambda row, exc: errors.append((row[3], str(exc))))
+        i += len(batch)
+    assert log.flushes == ref.flushes > 3
+    log.finish()
+    assert (tmp_path / "batch.mcap").read_bytes() == (tmp_path / "ref.mcap").read_bytes()
+    assert errors == ref_errors and len(errors) > 10 and "second type" in errors[0][1]
+    assert len(written) == len(rows) - len(errors) == log.written
+    refused = log.write_wires(rows[:3], lambda row, exc: errors.append((row[3], str(exc))))
+    assert refused == [] and all("after finish" in e for _, e in errors[-3:])
+
+
+def test_a_session_log_batch_spools_what_it_draws_as_record_does(tmp_path):
+    rows = _rows(300, 7)
+    ref = SessionLog(tmp_path / "ref.mcap", chunk_size=2048)
+    ref.mcap._clock = _Ticking(0.01)
+    ok_ref = []
+    for row in rows:
+        try:
+            ref.record(*row)
+            ok_ref.append(row)
+        except ValueError:
+            pass
+    ref._spool.flush()
+    spool_ref = ref._spool_path.read_bytes()
+    log = SessionLog(tmp_path / "batch.mcap", chunk_size=2048)
+    log.mcap._clock = _Ticking(0.01)
+    refused = []
+    ok = []
+    for i in range(0, len(rows), 17):
+        ok += log.record_many(rows[i : i + 17], lambda row, exc: refused.append(row))
+    log._spool.flush()
+    assert log._spool_path.read_bytes() == spool_ref and len(spool_ref) > 0
+    assert ok == ok_ref and len(refused) == len(rows) - len(ok) > 0
+    ref.finish()
+    log.finish()
+    assert (tmp_path / "batch.mcap").read_bytes() == (tmp_path / "ref.mcap").read_bytes()
