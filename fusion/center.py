@@ -98,6 +98,8 @@ class Fusion:
         self.robots = {pr.sender("robot", i): i for i in ctx.scn.robot_ids}
         self.names = {i: name for name, i in self.robots.items()}  # made once, not per wait
         self.up_robots: set[int] = set()
+        # the liveliness version and the set that present() last made of it
+        self._present: tuple[int, set[int] | None] = (-1, None)
         self.events: list[dict] = []  # robots leaving and joining: step, time
         # up, but silent by a deadline: not waited for until heard from again (a robot whose
         # link came back but whose traffic does not, must not cost every step a deadline)
@@ -109,8 +111,13 @@ class Fusion:
         return frozenset(int(i) for (r, i) in up if r == "robot") & self.robot_ids
 
     def present(self, k: int) -> set[int]:
-        """Robots up now; arrivals and departures are logged with the step."""
+        """Robots up now (the caller does not change the set); arrivals and departures are
+        logged with the step. Looked at again only after a change of liveliness: the step's
+        waits ask about five times a step, and a change is rare."""
         self.alive.poll()
+        seen = self._present
+        if seen[0] == self.alive.version and seen[1] is self.up_robots:
+            return self.up_robots
         up = set(self.alive.of_up(self._robots_of))  # made again only after a change
         for i in sorted(self.up_robots - up):
             self._event("left", i, k)
@@ -119,6 +126,7 @@ class Fusion:
             if self.events or k > 0:
                 self._event("joined", i, k)
         self.up_robots = up
+        self._present = (self.alive.version, up)
         return up
 
     def _event(self, what: str, i: int, k: int) -> None:
