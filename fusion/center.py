@@ -106,9 +106,9 @@ class Fusion:
         self.suspects: set[int] = set()
         self.robot_ids = frozenset(self.robots.values())
 
-    def _robots_of(self, up: frozenset[tuple[str, str]]) -> frozenset[int]:
+    def _robots_of(self, up: frozenset[tuple[str, str]]) -> set[int]:
         """The session's robots among the processes ``up``."""
-        return frozenset(int(i) for (r, i) in up if r == "robot") & self.robot_ids
+        return {int(i) for (r, i) in up if r == "robot"} & self.robot_ids
 
     def present(self, k: int) -> set[int]:
         """Robots up now (the caller does not change the set); arrivals and departures are
@@ -118,7 +118,7 @@ class Fusion:
         seen = self._present
         if seen[0] == self.alive.version and seen[1] is self.up_robots:
             return self.up_robots
-        up = set(self.alive.of_up(self._robots_of))  # made again only after a change
+        up = self._robots_of(self.alive.up())
         for i in sorted(self.up_robots - up):
             self._event("left", i, k)
         for i in sorted(up - self.up_robots):
