@@ -210,7 +210,7 @@ def main(config: ProcessConfig) -> None:
             for j in set(members) - {i}:  # the others' final turns
                 mail.attach(ctx.bus, pr.k_proposal(sid, j))
         rb.alive.attach(ctx.bus, sid)
-        own = [pr.k_state(sid, i), pr.k_robot_meas(sid, i), pr.k_command(sid, i)]
+        own = [pr.k_report(sid, i), pr.k_command(sid, i)]
         if i in members:  # its final turn, and its turns to each possible successor
             own += [pr.k_proposal(sid, i)] + [pr.k_turn_to(sid, i, j) for j in members if j != i]
         ctx.bus.declare(own)
@@ -224,7 +224,7 @@ def main(config: ProcessConfig) -> None:
         if rb.alive.wait_for(team if rb.k == 0 else [pr.FUSION], scn.startup_timeout):
             ctx.log.warning("not every process of the session is up at the start")
         local = strategy.init_local(i)  # the behaviour's own filter (a formation follower)
-        k_state, k_meas, k_command = own[:3]  # this robot's keys, made once
+        k_report, k_command = own[:2]  # this robot's keys, made once
         while rb.k < scn.steps:
             k = rb.k
             try:
@@ -235,10 +235,7 @@ def main(config: ProcessConfig) -> None:
                     continue
                 break
             filt = robot.propagate(rp, filt, odo.v, odo.omega, odo.dt)
-            rb.report = [
-                (k_state, pr.state_msg(filt)),
-                (k_meas, pr.robot_meas_msg(me_)),
-            ]
+            rb.report = [(k_report, pr.report_msg(filt, me_))]
             if local is not None:
                 local = strategy.step_local(local, odo.v, odo.omega, odo.dt, me_.rel)
                 rb.report.append((pr.k_relpose(sid, i), pr.relpose_msg(local)))

@@ -1,6 +1,6 @@
 """The fusion center: joint CL update (Modified Householder QR), target EKF, ring set-up.
 
-Per step k it waits for the propagated state and the measurements of every robot that is up
+Per step k it waits for the report (propagated state and measurements) of every robot that is up
 (Zenoh liveliness; a robot that leaves is dropped from the wait at once, one that comes back
 is waited for from the next step), calls :func:`activesense.roles.fusion.step`,
 restricts the ring to the robots it heard from, publishes the target belief (posterior at k,
@@ -160,7 +160,7 @@ class Fusion:
             except pr.Timeout:
                 if members - self.present(k):
                     return 0
-                newest = self.mail.newest_step(m.RobotState)
+                newest = self.mail.newest_step(m.RobotReport)
                 if newest is not None and newest > k:  # the ring ended while this process was
                     return 0  # down (a respawn): the robots report the next step already
                 if time.monotonic() >= deadline:
@@ -175,8 +175,7 @@ def main(config: ProcessConfig) -> None:
         scn, sid = ctx.scn, config.session
         fu = Fusion(ctx)
         mail = fu.mail
-        mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "state"))
-        mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "measurements"))
+        mail.attach(ctx.bus, pr.keys.streams(sid, "robot", "report"))
         fp = FusionParams.from_scenario(scn)
         if fp.ring.members:
             mail.attach(ctx.bus, pr.k_finals(sid))
@@ -213,27 +212,25 @@ def main(config: ProcessConfig) -> None:
             deadline = ctx.deadline(k)
             up = fu.present(k)
             want, suspects = up - fu.suspects, up & fu.suspects
-            got_s = fu.wait_all(m.RobotState, k, want, deadline, suspects)
-            got_m = fu.wait_all(m.RobotMeasurements, k, {fu.robots[r] for r in got_s}, deadline)
-            if not got_s:
-                newest = mail.newest_step(m.RobotState)
+            got = fu.wait_all(m.RobotReport, k, want, deadline, suspects)
+            if not got:
+                newest = mail.newest_step(m.RobotReport)
                 if newest is not None and newest > k:
                     ctx.log.warning("step %d: nothing heard; the robots are at step %d", k, newest)
                     k = newest
                     mail.advance(k)
                     continue
-            heard = {fu.robots[r] for r in got_s if r in got_m}
+            heard = {fu.robots[r] for r in got}
             silent = want - heard
             if silent:
                 ctx.timeouts += 1
                 ctx.log.error("step %d: nothing from robots %s by the deadline; not waited "
                               "for until heard from again", k, sorted(silent))  # fmt: skip
             fu.suspects = (fu.suspects | silent) - heard
-            # the decoded messages as they are: fusion.step reads their fields (OwnBlock,
-            # RobotSensing), no object made per robot and step
-            states = [got_s[r].msg if r in got_s else None for r in fu.robots]
-            meas = [got_m[r].msg if r in got_m else None for r in fu.robots]
-            fs, out = fusion.step(fp, fs, states, meas)
+            # the decoded reports as they are: fusion.step reads their fields (OwnBlock and
+            # RobotSensing, both the same report), no object made per robot and step
+            reports = [got[r].msg if r in got else None for r in fu.robots]
+            fs, out = fusion.step(fp, fs, reports, reports)
             out = ring.setup(fp.ring, out, heard)
             if scn.target.enabled:  # first: the ring starts on it
                 ctx.send(pr.k_target(sid), pr.belief_msg(scn, out), k)

@@ -28,7 +28,7 @@ from activesense.roles.params import FusionParams
 
 class OwnBlock(Protocol):
     """A robot's propagated own block as :func:`step` reads it: an
-    :class:`~activesense.roles.robot.OwnFilter`, or the wire's ``RobotState`` as decoded (the
+    :class:`~activesense.roles.robot.OwnFilter`, or the wire's ``RobotReport`` as decoded (the
     fusion center passes it as it came: no copy into another object per robot and step)."""
 
     @property
@@ -41,7 +41,8 @@ class OwnBlock(Protocol):
 
 class RobotSensing(Protocol):
     """A robot's measurements as :func:`step` reads them: a :class:`~activesense.roles.sim.
-    Sensing`, or the wire's ``RobotMeasurements`` as decoded."""
+    Sensing`, or the wire's ``RobotReport`` as decoded (the same object as its
+    :class:`OwnBlock`)."""
 
     @property
     def rel(self) -> np.ndarray: ...

@@ -40,7 +40,7 @@
 
 enum { K_ARRAY = 0, K_FLOAT = 1, K_INT = 2, K_BOOL = 3, K_STR = 4 }; /* messages._ARRAY.. */
 enum {
-    C_NONE, C_ODOMETRY, C_MEASUREMENTS, C_TRUTH, C_STATE, C_POSTERIOR, C_POSES, C_BELIEF,
+    C_NONE, C_ODOMETRY, C_MEASUREMENTS, C_TRUTH, C_REPORT, C_POSTERIOR, C_POSES, C_BELIEF,
     C_PROPOSAL, C_RELPOSE
 };
 
@@ -379,8 +379,9 @@ static int type_checks(const Decoder *D, const Type *T, PyObject **vals) {
         case C_TRUTH: /* ix: ids, target */
             return ids_ok(D, (const int64_t *)PyArray_DATA(ARR(0)), SIZE(0)) &&
                    (SIZE(1) == 0 || SIZE(1) == 4);
-        case C_STATE: /* ix: cov */
-            return cov_field_ok(vals[T->ix[0]]);
+        case C_REPORT: /* ix: rel, landmarks, target, cov */
+            return rows_ok(D, ARR(0), 0) && rows_ok(D, ARR(1), 1) && SIZE(2) <= 2 &&
+                   cov_field_ok(vals[T->ix[3]]);
         case C_POSTERIOR: { /* ix: ids, P, accepted, rejected */
             npy_intp n = SIZE(0);
             if (PyArray_DIM(ARR(1), 0) != 3 * n) return 0;
@@ -706,7 +707,7 @@ static int copy_name(char *dst, size_t cap, Py_ssize_t *len, PyObject *s, const 
 static int check_of(const char *name) {
     static const struct { const char *name; int check; } table[] = {
         {"odometry", C_ODOMETRY}, {"measurements", C_MEASUREMENTS},
-        {"robot_measurements", C_MEASUREMENTS}, {"truth", C_TRUTH}, {"robot_state", C_STATE},
+        {"truth", C_TRUTH}, {"robot_report", C_REPORT},
         {"posterior", C_POSTERIOR}, {"robot_poses", C_POSES}, {"target_belief", C_BELIEF},
         {"proposal", C_PROPOSAL}, {"command", C_NONE}, {"relative_pose", C_RELPOSE},
     };
@@ -720,7 +721,7 @@ static const struct { int check; const char *names[7]; int kinds[7]; } NEEDS[] =
     {C_ODOMETRY, {"dt"}, {K_ARRAY}},
     {C_MEASUREMENTS, {"rel", "landmarks", "target"}, {K_ARRAY, K_ARRAY, K_ARRAY}},
     {C_TRUTH, {"ids", "target"}, {K_ARRAY, K_ARRAY}},
-    {C_STATE, {"cov"}, {K_ARRAY}},
+    {C_REPORT, {"rel", "landmarks", "target", "cov"}, {K_ARRAY, K_ARRAY, K_ARRAY, K_ARRAY}},
     {C_POSTERIOR, {"ids", "P", "accepted", "rejected"}, {K_ARRAY, K_ARRAY, K_INT, K_INT}},
     {C_POSES, {"ids", "P"}, {K_ARRAY, K_ARRAY}},
     {C_BELIEF, {"x_post", "P_post", "P_pred", "order", "objective0", "max_sweeps", "rtol"},

@@ -104,8 +104,7 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
             spent += time.perf_counter_ns() - t0
             cpu += time.thread_time_ns() - c0
             for i in scn.robot_ids:
-                wire.send(R[i], pr.k_state(sid, i), pr.state_msg(filters[i]), k)
-                wire.send(R[i], pr.k_robot_meas(sid, i), pr.robot_meas_msg(sensing[i]), k)
+                wire.send(R[i], pr.k_report(sid, i), pr.report_msg(filters[i], sensing[i]), k)
                 if i in locals_:
                     wire.send(R[i], pr.k_relpose(sid, i), pr.relpose_msg(locals_[i]), k)
             t0, c0 = time.perf_counter_ns(), time.thread_time_ns()

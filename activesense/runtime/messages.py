@@ -224,26 +224,21 @@ class Truth:
     target: np.ndarray = arr("t", doc="target state [px, py, vx, vy], empty if none")
 
 
-@message("robot_state")
-class RobotState:
-    """Robot i's propagated state at k (robot -> fusion).
+@message("robot_report")
+class RobotReport:
+    """Robot i's report of step k to the fusion center: its propagated state and its own
+    measurements, in one message (robot -> fusion).
 
     ``phi`` is the transition accumulated over the odometry ticks since the last fusion
     update, so the fusion center propagates the cross-covariances exactly
-    (P_ij <- Phi_i P_ij Phi_j^T, Chapter 5).
+    (P_ij <- Phi_i P_ij Phi_j^T, Chapter 5). ``rel``, ``target`` and ``landmarks`` are the
+    robot's measurements of step k as the hardware gave them (:class:`Measurements`).
     """
 
-    TYPE: ClassVar[str]  # "robot_state", set by @message
+    TYPE: ClassVar[str]  # "robot_report", set by @message
     pose: np.ndarray = arr(3, doc="propagated pose [x, y, theta]")
     cov: np.ndarray = arr(3, 3, doc="propagated own covariance")
     phi: np.ndarray = arr(3, 3, doc="accumulated state transition since the last update")
-
-
-@message("robot_measurements")
-class RobotMeasurements:
-    """Robot i's own measurements at k, forwarded to the fusion center (robot -> fusion)."""
-
-    TYPE: ClassVar[str]  # "robot_measurements", set by @message
     rel: np.ndarray = arr("r", 3, doc="[robot id, range m, bearing rad]")
     target: np.ndarray = arr("m", doc="target measurement by modality, empty if none")
     landmarks: np.ndarray = arr("l", 3, doc="[landmark id, range m, bearing rad]")
@@ -395,8 +390,7 @@ SENDER_ROLES: dict[str, tuple[str, ...]] = {
     "odometry": ("sim", "hw"),
     "measurements": ("sim", "hw"),
     "truth": ("sim",),
-    "robot_state": ("robot",),
-    "robot_measurements": ("robot",),
+    "robot_report": ("robot",),
     "posterior": ("fusion",),
     "robot_poses": ("fusion",),
     "target_belief": ("fusion",),
@@ -1393,7 +1387,7 @@ def _check_odometry(msg: Odometry, pol: Policy) -> None:
         raise MessageError("range", "field 'dt': negative tick duration")
 
 
-def _check_measurements(msg: Measurements | RobotMeasurements, pol: Policy) -> None:
+def _check_measurements(msg: Measurements | RobotReport, pol: Policy) -> None:
     _check_rows("rel", msg.rel, pol, False)
     _check_rows("landmarks", msg.landmarks, pol, True)
     if msg.target.size > 2:
@@ -1406,8 +1400,9 @@ def _check_truth(msg: Truth, pol: Policy) -> None:
         raise MessageError("shape", f"field 'target': {msg.target.size} values, expected 0 or 4")
 
 
-def _check_state(msg: RobotState, pol: Policy) -> None:
+def _check_report(msg: RobotReport, pol: Policy) -> None:
     _check_cov("cov", msg.cov)
+    _check_measurements(msg, pol)
 
 
 def _check_posterior(msg: Posterior, pol: Policy) -> None:
@@ -1471,9 +1466,8 @@ def _check_stats(msg: Stats, pol: Policy) -> None:
 _CHECKS: dict[str, _Check] = {
     "odometry": _check_odometry,
     "measurements": _check_measurements,
-    "robot_measurements": _check_measurements,
     "truth": _check_truth,
-    "robot_state": _check_state,
+    "robot_report": _check_report,
     "posterior": _check_posterior,
     "robot_poses": _check_poses,
     "target_belief": _check_belief,

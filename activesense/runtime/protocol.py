@@ -67,12 +67,8 @@ def k_truth(sid: str) -> str:
     return keys.data(sid, "sim", 0, "truth")
 
 
-def k_state(sid: str, i: int | str) -> str:
-    return keys.data(sid, "robot", i, "state")
-
-
-def k_robot_meas(sid: str, i: int | str) -> str:
-    return keys.data(sid, "robot", i, "measurements")
+def k_report(sid: str, i: int | str) -> str:
+    return keys.data(sid, "robot", i, "report")
 
 
 def k_proposal(sid: str, i: int | str) -> str:
@@ -155,14 +151,13 @@ def truth_msg(world: _sim.World) -> m.Truth:
     )
 
 
-def state_msg(f: _robot.OwnFilter) -> m.RobotState:
-    return m.RobotState(pose=f.pose, cov=f.cov, phi=f.phi)
-
-
-def robot_meas_msg(s: _fusion.RobotSensing) -> m.RobotMeasurements:
-    """The measurements a robot forwards to the fusion center: of a :class:`~activesense.roles.
-    sim.Sensing`, or of the hardware's ``Measurements`` as decoded."""
-    return m.RobotMeasurements(rel=s.rel, target=s.target, landmarks=s.landmarks)
+def report_msg(f: _robot.OwnFilter, s: _fusion.RobotSensing) -> m.RobotReport:
+    """A robot's report to the fusion center: its propagated filter and the measurements it
+    forwards (of a :class:`~activesense.roles.sim.Sensing`, or of the hardware's
+    ``Measurements`` as decoded)."""
+    return m.RobotReport(
+        pose=f.pose, cov=f.cov, phi=f.phi, rel=s.rel, target=s.target, landmarks=s.landmarks
+    )
 
 
 def posterior_msg(out: _fusion.FusionOutput) -> m.Posterior:

@@ -3,7 +3,7 @@
 ``activesense bench runtime`` runs it beside every distributed session: the same processes (a
 sim, a fusion center, one per robot, a niced recorder that takes in everything), the same
 Zenoh configuration (peers of an embedded router on 127.0.0.1, :mod:`activesense.runtime.bus`),
-the same messages in the same order (odometry and measurements per robot, two reports each,
+the same messages in the same order (odometry and measurements per robot, a report each,
 the target belief, every robot's pose posterior (to the robots) and the joint posterior (to the
 recorder), one ring turn per robot per sweep addressed to the next, the final turn to all, one
 command each), with each stream's payload as large as the session's own (median bytes, from
@@ -39,7 +39,7 @@ from activesense.runtime import zygote
 
 #: the streams of the protocol (see :func:`stream_of`)
 STREAMS = (
-    "truth", "odometry", "hw_measurements", "state", "robot_measurements", "belief",
+    "truth", "odometry", "hw_measurements", "report", "belief",
     "poses", "posterior", "turn", "final", "command",
 )  # fmt: skip
 #: steps at the start left out of the statistics (links and caches warming up)
@@ -178,12 +178,12 @@ def _sim(spec: dict, ctx) -> None:
 
 def _fusion(spec: dict, ctx) -> None:
     M, sz = spec["robots"], spec["sizes"]
-    node = _Node(spec, "fusion", ["robot/*/state", "robot/*/measurements", "robot/*/proposal"], ctx)
+    node = _Node(spec, "fusion", ["robot/*/report", "robot/*/proposal"], ctx)
     node.declare(["fusion/0/target", "fusion/0/poses", "fusion/0/posterior"])
     node.wait_up(M + 3)
     for k in range(spec["steps"]):
-        for _ in range(2 * M):
-            node.wait(k, lambda key: key.endswith("/state") or key.endswith("/measurements"))
+        for _ in range(M):
+            node.wait(k, lambda key: key.endswith("/report"))
         node.put("fusion/0/target", k, sz["belief"])
         node.put("fusion/0/poses", k, sz["poses"])
         node.put("fusion/0/posterior", k, sz["posterior"])
@@ -198,15 +198,14 @@ def _robot(spec: dict, i: int, ctx) -> None:
     keys += [f"robot/*/turn-{i}", "robot/*/proposal"]
     node = _Node(spec, f"robot-{i}", keys, ctx)
     nxt = (i + 1) % M
-    streams = ("state", "measurements", "proposal", "command", f"turn-{nxt}")
+    streams = ("report", "proposal", "command", f"turn-{nxt}")
     node.declare([f"robot/{i}/{s}" for s in streams])
     node.wait_up(M + 3)
     for k in range(spec["steps"]):
         sweeps = spec["sweeps"][k]
         node.wait(k, lambda key: key.endswith(f"hw/{i}/odometry"))
         node.wait(k, lambda key: key.endswith(f"hw/{i}/measurements"))
-        node.put(f"robot/{i}/state", k, sz["state"])
-        node.put(f"robot/{i}/measurements", k, sz["robot_measurements"])
+        node.put(f"robot/{i}/report", k, sz["report"])
         node.wait(k, lambda key: key.endswith("fusion/0/target"))
         final = sweeps * M - 1  # the last turn: the ring's last robot at the last sweep
         for t in range(i, sweeps * M, M):  # turn t of the ring is robot t mod M's
@@ -235,8 +234,7 @@ def stream_of(key: str) -> str | None:
         ("sim", "truth"): "truth",
         ("hw", "odometry"): "odometry",
         ("hw", "measurements"): "hw_measurements",
-        ("robot", "state"): "state",
-        ("robot", "measurements"): "robot_measurements",
+        ("robot", "report"): "report",
         ("fusion", "target"): "belief",
         ("fusion", "poses"): "poses",
         ("fusion", "posterior"): "posterior",

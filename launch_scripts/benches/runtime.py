@@ -281,7 +281,8 @@ WAKE_SPIN = 0.01
 
 
 def _wake_cost() -> dict:
-    """Median time (us) of one message encode and decode (a robot's state, through its codec)
+    """Median time (us) of one message encode and decode (a robot's report with no
+    measurements in it, through its codec)
     in a hot loop, right after sleeps of WAKE_SLEEPS, and right after WAKE_SPIN s of spinning
     on a clock (this thread never leaves the core, which never idles, and touches almost
     nothing meanwhile): what the same code costs a process that has just been woken, as every
@@ -299,7 +300,9 @@ def _wake_cost() -> dict:
 
     scn = scmod.load("default")
     codec = m.Codec.for_scenario(scn, "wake", "robot/0")
-    msg = pr.state_msg(robot.init(RobotParams.from_scenario(scn), 0))
+    none = np.zeros((0, 3))
+    sensing = m.Measurements(rel=none, target=np.zeros(0), landmarks=none)
+    msg = pr.report_msg(robot.init(RobotParams.from_scenario(scn), 0), sensing)
 
     def work():
         codec.decode(codec.encode(msg, 1))
@@ -581,7 +584,7 @@ def main(args: argparse.Namespace) -> int:
         "the Python path)"
     )
     print(
-        f"one message encoded and decoded (a robot state): {w['hot_us']:.1f} us in a hot "
+        f"one message encoded and decoded (a robot report): {w['hot_us']:.1f} us in a hot "
         f"loop, {w['after_sleep_us']:.1f} us right after a 10 ms sleep (x{w['ratio']:.1f})"
     )
     sleeps = [c for c in w.get("curve", []) if c["mode"] == "sleep"]

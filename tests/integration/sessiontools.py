@@ -86,8 +86,7 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
         want |= {
             f"hw/{i}/odometry",
             f"hw/{i}/measurements",
-            f"robot/{i}/state",
-            f"robot/{i}/measurements",
+            f"robot/{i}/report",
             f"robot/{i}/command",
             f"robot/{i}/stats",
         }
@@ -138,8 +137,7 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
             for stream in (
                 f"hw/{i}/odometry",
                 f"hw/{i}/measurements",
-                f"robot/{i}/state",
-                f"robot/{i}/measurements",
+                f"robot/{i}/report",
                 f"robot/{i}/command",
             ):
                 n = count.get((stream, k), 0)

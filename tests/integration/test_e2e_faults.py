@@ -207,9 +207,9 @@ def test_a_restarted_robot_rejoins_from_the_fusion_estimate(tmp_path):
     assert set(range(k_join + 1, K)) <= cmds  # commands again every step after it joined
     # it started from the fusion center's posterior: its first reported pose after the
     # restart is that posterior propagated by one step of odometry, close to the fused one
-    k1 = min(k for k in _steps_of(t, "robot_state", "robot/1") if k > 15)
+    k1 = min(k for k in _steps_of(t, "robot_report", "robot/1") if k > 15)
     post = t["posterior"][("fusion/0", k1 - 1)][0].msg
-    state = t["robot_state"][("robot/1", k1)][0].msg
+    state = t["robot_report"][("robot/1", k1)][0].msg
     assert np.hypot(*(state.pose[:2] - post.x[1, :2])) < 1.0
     # and it is back in the ring
     late = [e[0].msg for (snd, k), e in t["target_belief"].items() if k > k_join + 2]

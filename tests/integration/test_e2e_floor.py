@@ -31,8 +31,8 @@ def _stream(topic: str) -> str | None:
     if stream == "proposal":
         return "final"
     if stream == "measurements":
-        return "hw_measurements" if role == "hw" else "robot_measurements"
-    names = {"truth": "truth", "odometry": "odometry", "state": "state", "target": "belief"}
+        return "hw_measurements" if role == "hw" else None
+    names = {"truth": "truth", "odometry": "odometry", "report": "report", "target": "belief"}
     names.update(poses="poses", posterior="posterior", command="command")
     return names.get(stream)
 
@@ -42,7 +42,8 @@ def test_stream_of_names_every_stream_of_the_protocol():
     assert floor.stream_of(f"{sid}/robot/3/turn-4") == "turn"
     assert floor.stream_of(f"{sid}/robot/3/proposal") == "final"
     assert floor.stream_of(f"{sid}/hw/3/measurements") == "hw_measurements"
-    assert floor.stream_of(f"{sid}/robot/3/measurements") == "robot_measurements"
+    assert floor.stream_of(f"{sid}/robot/3/report") == "report"
+    assert floor.stream_of(f"{sid}/robot/3/measurements") is None
     assert floor.stream_of(f"{sid}/fusion/0/target") == "belief"
     assert floor.stream_of(f"{sid}/robot/3/stats") is None
 
@@ -62,7 +63,7 @@ def test_the_floor_sends_the_sessions_messages_with_their_sizes(tmp_path):
     assert len(prof["sweeps"]) == STEPS
     hist = json.loads((out / "summary.json").read_text())["sweeps"]["histogram"]
     assert Counter(str(s) for s in prof["sweeps"]) == Counter(hist)
-    for stream in ("poses", "posterior", "turn", "state", "command"):
+    for stream in ("poses", "posterior", "turn", "report", "command"):
         assert prof["sizes"][stream] == int(np.median(sizes[stream]))
 
     lat = floor.run(3, STEPS, prof, tmp_path / "floor")

@@ -18,7 +18,7 @@ COMPARED = {
     "target_belief": ("x_post", "P_post", "x_pred", "P_pred", "cs"),
     "proposal": ("s", "ss", "objective", "prev_objective", "sweep", "turn", "done"),
     "command": ("position",),
-    "robot_state": ("pose", "cov", "phi"),
+    "robot_report": ("pose", "cov", "phi", "rel", "target", "landmarks"),
 }
 
 

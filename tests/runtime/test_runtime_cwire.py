@@ -266,7 +266,7 @@ def test_the_stack_of_pose_covariances_is_checked_block_by_block():
 
 def test_a_codec_takes_the_compiled_path_and_counts_as_before():
     codec, ref = strict_codec(), _python()
-    cls = m.MESSAGE_TYPES["robot_state"]
+    cls = m.MESSAGE_TYPES["robot_report"]
     _, payload = valid_payload(cls, 4, 2, 3)
     got = codec.decode(payload)
     assert codec._compiled is not None and codec._compiled[2] is not None
@@ -309,7 +309,7 @@ def test_no_reference_is_kept_or_lost_per_message():
 
 def test_a_bad_plan_is_an_error_at_construction():
     plans = m._wire_plans()
-    name, cls, roles, fields = next(p for p in plans if p[0] == "robot_state")
+    name, cls, roles, fields = next(p for p in plans if p[0] == "robot_report")
     without_cov = tuple(f for f in fields if f[0] != "cov")
     with pytest.raises(ValueError, match="cov"):
         m._wire.Decoder([(name, cls, roles, without_cov)], m.Envelope, "s", None, None, None,
@@ -375,15 +375,21 @@ def test_every_msgpack_width_is_the_python_encoders():
     assert enc.encode(prop, SESSION, 1, 2, "robot/1") == _ref_bytes(prop, step=1, stamp=2)
 
 
+def _report(pose, cov, phi) -> m.RobotReport:
+    """A robot report with no measurements in it."""
+    none = np.zeros((0, 3))
+    return m.RobotReport(pose=pose, cov=cov, phi=phi, rel=none, target=np.zeros(0), landmarks=none)
+
+
 def test_the_compiled_encoder_declines_what_needs_converting():
     enc = m.compiled_encoder()
     P = np.asfortranarray(np.diag([1.0, 2.0, 3.0]) + 0.1)
     cases = [
-        m.RobotState(pose=np.zeros(3), cov=P, phi=np.eye(3)),  # Fortran order
-        m.RobotState(pose=np.zeros(3, dtype=np.float32), cov=np.eye(3), phi=np.eye(3)),
-        m.RobotState(pose=[0.0, 0.0, 0.0], cov=np.eye(3), phi=np.eye(3)),  # a list
-        m.RobotState(pose=np.zeros(3).view(np.recarray), cov=np.eye(3), phi=np.eye(3)),
-        m.RobotState(pose=np.zeros(3, dtype=">f8"), cov=np.eye(3), phi=np.eye(3)),
+        _report(pose=np.zeros(3), cov=P, phi=np.eye(3)),  # Fortran order
+        _report(pose=np.zeros(3, dtype=np.float32), cov=np.eye(3), phi=np.eye(3)),
+        _report(pose=[0.0, 0.0, 0.0], cov=np.eye(3), phi=np.eye(3)),  # a list
+        _report(pose=np.zeros(3).view(np.recarray), cov=np.eye(3), phi=np.eye(3)),
+        _report(pose=np.zeros(3, dtype=">f8"), cov=np.eye(3), phi=np.eye(3)),
         m.Command(position=np.zeros(4)[::2]),  # not contiguous
     ]
     for msg in cases:
@@ -403,7 +409,7 @@ def test_the_compiled_encoder_declines_what_needs_converting():
 def test_the_encoder_keeps_and_loses_no_reference():
     enc = m.compiled_encoder()
     msgs = [valid_payload(m.MESSAGE_TYPES[t], 2, 3, 4)[0] for t in TYPES]
-    msgs.append(m.RobotState(pose=[0.0, 0.0, 0.0], cov=np.eye(3), phi=np.eye(3)))  # declined
+    msgs.append(_report(pose=[0.0, 0.0, 0.0], cov=np.eye(3), phi=np.eye(3)))  # declined
     watched = [SESSION, "robot/1", True, False, *(m.MESSAGE_TYPES[t] for t in TYPES)]
     watched += [n for t in TYPES for n in m.specs(m.MESSAGE_TYPES[t])]
     fields = [getattr(x, n) for x in msgs for n in m.specs(type(x))]

@@ -37,8 +37,7 @@ SENDER = {
     "odometry": "sim/0",
     "measurements": "sim/0",
     "truth": "sim/0",
-    "robot_state": "robot/1",
-    "robot_measurements": "robot/2",
+    "robot_report": "robot/2",
     "posterior": "fusion/0",
     "robot_poses": "fusion/0",
     "target_belief": "fusion/0",
@@ -50,7 +49,7 @@ SENDER = {
 
 #: the covariance fields of each type
 COVS = {
-    "robot_state": ("cov",),
+    "robot_report": ("cov",),
     "posterior": ("P",),
     "robot_poses": ("P",),
     "target_belief": ("P_post", "P_pred"),
@@ -282,7 +281,7 @@ def out_of_range(draw, cls, msg, step, payload):
         dt = msg.dt.copy()
         dt[draw(st.integers(0, dt.size - 1))] = neg
         bad = _replace(msg, dt=dt)
-    elif t in ("measurements", "robot_measurements"):
+    elif t in ("measurements", "robot_report"):
         if not len(msg.rel):
             return None
         rel = msg.rel.copy()
@@ -313,7 +312,7 @@ def out_of_range(draw, cls, msg, step, payload):
 def robot_ids(draw, cls, msg, step, payload):
     t = cls.TYPE
     stranger = draw(st.sampled_from([99, -1, len(ROBOTS), 10**9]))
-    if t in ("measurements", "robot_measurements"):
+    if t in ("measurements", "robot_report"):
         if not len(msg.rel):
             return None
         rel = msg.rel.copy()
@@ -337,7 +336,7 @@ def robot_ids(draw, cls, msg, step, payload):
 
 
 def landmark_ids(draw, cls, msg, step, payload):
-    if cls.TYPE not in ("measurements", "robot_measurements"):
+    if cls.TYPE not in ("measurements", "robot_report"):
         return None
     j = draw(st.sampled_from([LANDMARKS, LANDMARKS + 3, -1, 0.5]))
     row = np.array([[j, 2.0, 0.1]])
@@ -493,7 +492,7 @@ def test_fuzz_every_decoder_rejects_every_kind_by_its_reason():
             assert counts[(t, kind)] >= 20, (t, kind, counts[(t, kind)])
     for t in COVS:
         assert counts[(t, "covariance")] >= 20
-    for t in ("measurements", "robot_measurements", "truth", "posterior", "robot_poses",
+    for t in ("measurements", "robot_report", "truth", "posterior", "robot_poses",
               "target_belief"):  # fmt: skip
         assert counts[(t, "robot ids")] >= 20
     want = set(m.REASONS) - {

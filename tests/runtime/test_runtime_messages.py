@@ -35,7 +35,7 @@ def valid_example(cls, rng, n=3):
     ids = np.sort(rng.choice(ROBOTS, size=min(n, len(ROBOTS)), replace=False)).astype(np.int64)
     if cls is m.Odometry:
         return m.Odometry(v=f(n), omega=f(n), dt=rng.uniform(0.0, 0.5, n))
-    if cls in (m.Measurements, m.RobotMeasurements):
+    if cls is m.Measurements:
         return cls(
             rel=_rows(rng, list(ROBOTS), n),
             target=rng.uniform(0.1, 3.0, int(rng.integers(0, 3))),
@@ -43,8 +43,15 @@ def valid_example(cls, rng, n=3):
         )
     if cls is m.Truth:
         return m.Truth(ids=ids, poses=f((ids.size, 3)), target=f(4))
-    if cls is m.RobotState:
-        return m.RobotState(pose=f(3), cov=_pd(rng, 3), phi=f((3, 3)))
+    if cls is m.RobotReport:
+        return m.RobotReport(
+            pose=f(3),
+            cov=_pd(rng, 3),
+            phi=f((3, 3)),
+            rel=_rows(rng, list(ROBOTS), n),
+            target=rng.uniform(0.1, 3.0, int(rng.integers(0, 3))),
+            landmarks=_rows(rng, list(range(LANDMARKS)), int(rng.integers(0, n + 1))),
+        )
     if cls is m.Posterior:
         d = 3 * ids.size
         return m.Posterior(

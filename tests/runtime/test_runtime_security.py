@@ -194,17 +194,17 @@ def _first_through(pub: bus.Bus, watcher: Watcher, key: str) -> None:
 
 
 def test_robot_1_publishes_only_under_its_own_keys(router, creds):
-    own = keys.data(SID, "robot", 1, "state")
+    own = keys.data(SID, "robot", 1, "report")
     forbidden = [
-        keys.data(SID, "robot", 2, "state"),
+        keys.data(SID, "robot", 2, "report"),
         keys.data(SID, "robot", 2, "command"),
         keys.data(SID, "fusion", 0, "target"),
         keys.data(SID, "hw", 1, "odometry"),
         keys.data(SID, "sim", 0, "truth"),
         keys.data(SID, "recorder", 0, "stats"),
-        "activesense/othersession/robot/1/state",
+        "activesense/othersession/robot/1/report",
     ]
-    wildcards = [f"{keys.ROOT}/{SID}/robot/*/state", f"{keys.ROOT}/{SID}/**"]  # reach robot 2
+    wildcards = [f"{keys.ROOT}/{SID}/robot/*/report", f"{keys.ROOT}/{SID}/**"]  # reach robot 2
     with _open_as(router, creds, "recorder", 0) as rec, _open_as(router, creds, "robot", 1) as r1:
         w = Watcher(rec)
         _first_through(r1, w, own)
@@ -240,7 +240,7 @@ def test_the_sim_and_the_fusion_center_publish_their_own_roles_only(router, cred
 
         _first_through(fus, w, keys.data(SID, "fusion", 0, "target"))
         fus.publish(keys.data(SID, "fusion", 1, "target"), b"forged")
-        fus.publish(keys.data(SID, "robot", 0, "state"), b"forged")
+        fus.publish(keys.data(SID, "robot", 0, "report"), b"forged")
         fus.publish(keys.data(SID, "hw", 0, "odometry"), b"forged")
         fus.publish(keys.data(SID, "fusion", 0, "posterior"), b"end")
         got = Watcher.until(w.samples, (keys.data(SID, "fusion", 0, "posterior"), b"end"))
@@ -253,7 +253,7 @@ def test_one_process_certificate_with_another_s_password_has_no_rights(router, c
     s = security.client_settings(creds, "robot", 1)
     s["transport/auth/usrpwd/user"] = "robot-2"
     s["transport/auth/usrpwd/password"] = (creds / "robot-2.password").read_text()
-    own2 = keys.data(SID, "robot", 2, "state")
+    own2 = keys.data(SID, "robot", 2, "report")
     with (
         _open_as(router, creds, "recorder", 0) as rec,
         _open_as(router, creds, "robot", 2) as r2,
@@ -263,7 +263,7 @@ def test_one_process_certificate_with_another_s_password_has_no_rights(router, c
         seen: queue.Queue = queue.Queue()
         mixed.subscribe(f"{keys.ROOT}/{SID}/**", lambda k, p: seen.put((k, p)))
         _first_through(r2, w, own2)
-        for k in (own2, keys.data(SID, "robot", 1, "state")):
+        for k in (own2, keys.data(SID, "robot", 1, "report")):
             mixed.publish(k, b"forged")
         r2.publish(own2, b"end")
         assert Watcher.until(w.samples, (own2, b"end")) == [(own2, b"end")]
@@ -295,7 +295,7 @@ def test_liveliness_history_reaches_a_later_watcher(router, creds):
 
 def test_queries_are_denied(router, creds):
     """The runtime neither queries nor serves queries: nobody may (the admin space neither)."""
-    key = keys.data(SID, "robot", 2, "state")
+    key = keys.data(SID, "robot", 2, "report")
     with _open_as(router, creds, "robot", 2) as r2, _open_as(router, creds, "robot", 1) as r1:
         watcher = bus.AliveSet().attach(r1, SID)
         q = r2.session.declare_queryable(key, lambda query: query.reply(key, b"answer"))
