@@ -39,8 +39,7 @@ def main(config: ProcessConfig) -> None:
             for i, s in zip(
                 scn.robot_ids, sim.recorded_sensing(run, k, scn.robots.count), strict=True
             ):
-                ctx.send(pr.k_odometry(sid, i), pr.odometry_msg(s), k)
-                ctx.send(pr.k_measurements(sid, i), pr.measurements_msg(s), k)
+                ctx.send(pr.k_sensing(sid, i), pr.sensing_msg(s), k)
             player_commands(ctx, mail, alive, k, robots)
             latency.append(time.perf_counter_ns() - t0)
             mail.advance(k + 1)

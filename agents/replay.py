@@ -2,8 +2,8 @@
 
 Sibling of :mod:`agents.mrclam` (the same messages on the same keys as :mod:`agents.sim`): per
 step k it republishes, under this session's id, the recorded ground truth (for the log) and
-each robot's recorded odometry and measurements of step k, then waits for every robot's
-command (lockstep). The recorded sensing was produced in closed loop with the recorded
+each robot's recorded sensing of step k (odometry and measurements), then waits for every
+robot's command (lockstep). The recorded sensing was produced in closed loop with the recorded
 commands, which the recording cannot obey again; with deterministic robots and fusion the new
 commands are the recorded ones, and so are the estimates (``activesense replay`` compares).
 
@@ -40,7 +40,7 @@ def _progress(path: Path, done: int) -> None:
 
 
 def _order(item) -> tuple:
-    """The sim's order within a step: truth, then each robot's odometry and measurements."""
+    """The sim's order within a step: truth, then each robot's sensing."""
     role, ident, name = item[0].split("/")
     return (role != "sim", int(ident), sf.HW_STREAMS.index(name) if role == "hw" else 0)
 

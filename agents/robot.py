@@ -77,7 +77,7 @@ class Robot:
 
     def one(self, cls, sender: str, needed=(), deadline=None, ahead: int = 0):
         """One message of type ``cls`` of this step from ``sender`` (Timeout at the step's
-        deadline; Left when one of ``needed`` (role, id) leaves first; Behind when odometry
+        deadline; Left when one of ``needed`` (role, id) leaves first; Behind when sensing
         of a step beyond this one + ``ahead`` came: the session went on without this robot,
         e.g. while its link was down)."""
         deadline = self.ctx.deadline(self.k) if deadline is None else deadline
@@ -92,10 +92,10 @@ class Robot:
             self.behind(ahead)
 
     def behind(self, ahead: int = 0) -> None:
-        """Raise Behind if odometry of a step beyond this one + ``ahead`` is waiting (before
-        its command, a robot can see the next step's odometry only if the sim went on
+        """Raise Behind if sensing of a step beyond this one + ``ahead`` is waiting (before
+        its command, a robot can see the next step's sensing only if the sim went on
         without it; after its command, the next step's comes as a matter of course)."""
-        newest = self.mail.newest_step(m.Odometry)
+        newest = self.mail.newest_step(m.HwSensing)
         if newest is not None and newest > self.k + ahead:
             raise Behind(f"the session is at step {newest}, this robot at {self.k}")
 
@@ -199,8 +199,7 @@ def main(config: ProcessConfig) -> None:
             raise ValueError(f"robot id {i} not in the scenario's robots {scn.robot_ids}")
         rb = Robot(ctx, i)
         mail = rb.mail
-        mail.attach(ctx.bus, pr.k_odometry(sid, i))
-        mail.attach(ctx.bus, pr.k_measurements(sid, i))
+        mail.attach(ctx.bus, pr.k_sensing(sid, i))
         mail.attach(ctx.bus, pr.k_poses(sid))  # its own block: not the joint posterior
         if scn.target.enabled:
             mail.attach(ctx.bus, pr.k_target(sid))
@@ -228,16 +227,15 @@ def main(config: ProcessConfig) -> None:
         while rb.k < scn.steps:
             k = rb.k
             try:
-                odo = rb.one(m.Odometry, rb.sim, deadline=ctx.deadline(k))
-                me_ = rb.one(m.Measurements, rb.sim)
+                sensed = rb.one(m.HwSensing, rb.sim, deadline=ctx.deadline(k))
             except pr.Timeout as exc:
                 if catch_up(rb, exc):
                     continue
                 break
-            filt = robot.propagate(rp, filt, odo.v, odo.omega, odo.dt)
-            rb.report = [(k_report, pr.report_msg(filt, me_))]
+            filt = robot.propagate(rp, filt, sensed.v, sensed.omega, sensed.dt)
+            rb.report = [(k_report, pr.report_msg(filt, sensed))]
             if local is not None:
-                local = strategy.step_local(local, odo.v, odo.omega, odo.dt, me_.rel)
+                local = strategy.step_local(local, sensed.v, sensed.omega, sensed.dt, sensed.rel)
                 rb.report.append((pr.k_relpose(sid, i), pr.relpose_msg(local)))
             for key, msg in rb.report:
                 ctx.send(key, msg, k)
@@ -278,9 +276,9 @@ def main(config: ProcessConfig) -> None:
 
 
 def catch_up(rb: Robot, exc: Exception) -> bool:
-    """After a wait for odometry ran out: jump to the newest step heard of (True), wait on
+    """After a wait for the sensing ran out: jump to the newest step heard of (True), wait on
     while the sim is up (True), or end (False: the sim is gone, the session is over)."""
-    newest = rb.mail.newest_step(m.Odometry)
+    newest = rb.mail.newest_step(m.HwSensing)
     ahead = rb.mail.ahead
     if newest is None and ahead is not None and ahead > rb.k:  # so far ahead it kept none
         newest = ahead + 1

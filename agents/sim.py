@@ -1,10 +1,12 @@
 """The simulator: ground truth of robots and target, noisy odometry and measurements, the
 step clock. The one process a hardware driver would replace (it publishes the same messages
-on the ``hw/<robot>`` keys).
+on the ``hw/<robot>`` keys: each robot's odometry and measurements of a step in one
+``sensing`` message).
 
 Waits until every process of the session is up (liveliness), then runs the lockstep steps:
-publish odometry and measurements of step k, wait for every robot's command (or the
-deadline), move the truth: step k+1. Paced at ``rate_hz`` when the scenario sets it.
+publish each robot's sensing of step k (odometry and measurements), wait for every robot's
+command (or the deadline), move the truth: step k+1. Paced at ``rate_hz`` when the scenario
+sets it.
 
     python -m activesense.agents.sim --scenario S.json --session ID --connect tcp/127.0.0.1:PORT
 """
@@ -91,8 +93,8 @@ def main(config: ProcessConfig) -> None:
         warm_up(scn, "sim")
         sp = SimParams.from_scenario(scn)
         ctx.bus.declare([pr.k_truth(sid)])
-        hw_keys = [(pr.k_odometry(sid, i), pr.k_measurements(sid, i)) for i in scn.robot_ids]
-        ctx.bus.declare(k for pair in hw_keys for k in pair)
+        hw_keys = [pr.k_sensing(sid, i) for i in scn.robot_ids]
+        ctx.bus.declare(hw_keys)
         ctx.announce()
         alive = wait_for_team(ctx)
         robots = {pr.sender("robot", i): i for i in scn.robot_ids}
@@ -112,9 +114,8 @@ def main(config: ProcessConfig) -> None:
             watch, note = sim.watch_range(sp, world, watch)
             if note is not None:
                 ctx.log.log(*note)
-            for (k_odo, k_meas), s in zip(hw_keys, sim.sense(sp, world, rng), strict=True):
-                ctx.send(k_odo, pr.odometry_msg(s), k)
-                ctx.send(k_meas, pr.measurements_msg(s), k)
+            for key, s in zip(hw_keys, sim.sense(sp, world, rng), strict=True):
+                ctx.send(key, pr.sensing_msg(s), k)
             got = wait_commands(mail, alive, k, robots, ctx.deadline(k), suspects)
             silent = (set(robots) - set(got) - suspects) & up_names(alive)
             if silent:

@@ -1,9 +1,9 @@
 """``activesense replay SESSION.mcap``: re-run the fusion center and the robots on a recording.
 
-The recorded hardware traffic (``hw/<id>/odometry``, ``hw/<id>/measurements``, and
-``sim/0/truth`` for the log) is republished onto Zenoh by :mod:`agents.replay` under a fresh
-session id, at the recorded pace or as fast as the processes go, while the normal fusion
-center, robots and recorder run as in ``activesense run``. Then the new estimates (target
+The recorded hardware traffic (``hw/<id>/sensing``, and ``sim/0/truth`` for the log) is
+republished onto Zenoh by :mod:`agents.replay` under a fresh session id, at the recorded pace
+or as fast as the processes go, while the normal fusion center, robots and recorder run as in
+``activesense run``. Then the new estimates (target
 belief, joint posterior, commands) are compared with the recorded ones step by step: the
 largest absolute differences are printed and written to DIR/replay_compare.json (per step:
 DIR/replay_compare.csv). A replay of an unchanged recording gives differences of 0 (the
@@ -114,6 +114,13 @@ def main(args: argparse.Namespace) -> int:
         scn = sf.load_scenario(path)
         ref = sf.read(path, hardware=True)
         steps = min(scn.steps, ref.hw_steps, ref.estimated_steps or ref.hw_steps)
+        if steps < 1 and ref.old_hw:
+            raise scmod.ScenarioError(
+                "steps",
+                f"{path} was recorded by an earlier version (each robot's odometry and "
+                "measurements as two messages, hw/<i>/odometry and hw/<i>/measurements); "
+                "this version replays hw/<i>/sensing only",
+            )
         if steps < 1:
             raise scmod.ScenarioError("steps", f"{path} holds no hardware messages")
         scn = scn.with_overrides(steps=steps)

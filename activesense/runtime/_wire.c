@@ -40,7 +40,7 @@
 
 enum { K_ARRAY = 0, K_FLOAT = 1, K_INT = 2, K_BOOL = 3, K_STR = 4 }; /* messages._ARRAY.. */
 enum {
-    C_NONE, C_ODOMETRY, C_MEASUREMENTS, C_TRUTH, C_REPORT, C_POSTERIOR, C_POSES, C_BELIEF,
+    C_NONE, C_SENSING, C_TRUTH, C_REPORT, C_POSTERIOR, C_POSES, C_BELIEF,
     C_PROPOSAL, C_RELPOSE
 };
 
@@ -367,15 +367,13 @@ static int type_checks(const Decoder *D, const Type *T, PyObject **vals) {
     switch (T->check) {
         case C_NONE:
             return 1;
-        case C_ODOMETRY: { /* ix: dt */
+        case C_SENSING: { /* ix: dt, rel, landmarks, target */
             npy_intp n = SIZE(0);
             const double *dt = (const double *)PyArray_DATA(ARR(0));
             for (npy_intp i = 0; i < n; i++)
                 if (!(dt[i] >= 0.0)) return 0;
-            return 1;
+            return rows_ok(D, ARR(1), 0) && rows_ok(D, ARR(2), 1) && SIZE(3) <= 2;
         }
-        case C_MEASUREMENTS: /* ix: rel, landmarks, target */
-            return rows_ok(D, ARR(0), 0) && rows_ok(D, ARR(1), 1) && SIZE(2) <= 2;
         case C_TRUTH: /* ix: ids, target */
             return ids_ok(D, (const int64_t *)PyArray_DATA(ARR(0)), SIZE(0)) &&
                    (SIZE(1) == 0 || SIZE(1) == 4);
@@ -706,8 +704,7 @@ static int copy_name(char *dst, size_t cap, Py_ssize_t *len, PyObject *s, const 
 
 static int check_of(const char *name) {
     static const struct { const char *name; int check; } table[] = {
-        {"odometry", C_ODOMETRY}, {"measurements", C_MEASUREMENTS},
-        {"truth", C_TRUTH}, {"robot_report", C_REPORT},
+        {"sensing", C_SENSING}, {"truth", C_TRUTH}, {"robot_report", C_REPORT},
         {"posterior", C_POSTERIOR}, {"robot_poses", C_POSES}, {"target_belief", C_BELIEF},
         {"proposal", C_PROPOSAL}, {"command", C_NONE}, {"relative_pose", C_RELPOSE},
     };
@@ -718,8 +715,7 @@ static int check_of(const char *name) {
 
 /* the fields each check reads, by name, with the kind it must be */
 static const struct { int check; const char *names[7]; int kinds[7]; } NEEDS[] = {
-    {C_ODOMETRY, {"dt"}, {K_ARRAY}},
-    {C_MEASUREMENTS, {"rel", "landmarks", "target"}, {K_ARRAY, K_ARRAY, K_ARRAY}},
+    {C_SENSING, {"dt", "rel", "landmarks", "target"}, {K_ARRAY, K_ARRAY, K_ARRAY, K_ARRAY}},
     {C_TRUTH, {"ids", "target"}, {K_ARRAY, K_ARRAY}},
     {C_REPORT, {"rel", "landmarks", "target", "cov"}, {K_ARRAY, K_ARRAY, K_ARRAY, K_ARRAY}},
     {C_POSTERIOR, {"ids", "P", "accepted", "rejected"}, {K_ARRAY, K_ARRAY, K_INT, K_INT}},

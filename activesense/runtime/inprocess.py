@@ -91,8 +91,7 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
                 if note is not None:
                     sim_log.log(*note)
             for i, s in zip(scn.robot_ids, sensing, strict=True):
-                wire.send(SIM, pr.k_odometry(sid, i), pr.odometry_msg(s), k)
-                wire.send(SIM, pr.k_measurements(sid, i), pr.measurements_msg(s), k)
+                wire.send(SIM, pr.k_sensing(sid, i), pr.sensing_msg(s), k)
             t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
             filters = [
                 robot.propagate(rp, f, s.v, s.omega, s.dt)

@@ -184,31 +184,22 @@ def specs(cls: type[WireMessage]) -> dict[str, Spec]:
 # --------------------------------------------------------------------------------------------
 
 
-@message("odometry")
-class Odometry:
-    """Odometry ticks of one robot from step k-1 to k (sim or hardware -> robot i).
+@message("sensing")
+class HwSensing:
+    """Robot i's sensing of step k (sim or hardware -> robot i): the odometry ticks from step
+    k-1 to k and the exteroceptive measurements at k, in one message.
 
-    Tick j: forward velocity v[j] (m/s), turn rate omega[j] (rad/s), held for dt[j] (s).
-    Empty at step 0.
+    Tick j: forward velocity v[j] (m/s), turn rate omega[j] (rad/s), held for dt[j] (s); no
+    ticks at step 0. ``rel`` rows: [other robot id, range (m), bearing (rad)] in the robot's
+    frame. ``target``: the robot's target measurement by its modality (distance, bearing or
+    both), empty when the target is out of sensing range. ``landmarks`` rows: [landmark id,
+    range, bearing] (MR.CLAM).
     """
 
-    TYPE: ClassVar[str]  # "odometry", set by @message
+    TYPE: ClassVar[str]  # "sensing", set by @message
     v: np.ndarray = arr("n", doc="forward velocity per tick, m/s")
     omega: np.ndarray = arr("n", doc="turn rate per tick, rad/s")
     dt: np.ndarray = arr("n", doc="duration of each tick, s")
-
-
-@message("measurements")
-class Measurements:
-    """Exteroceptive measurements of one robot at step k (sim or hardware -> robot i).
-
-    ``rel`` rows: [other robot id, range (m), bearing (rad)] in the robot's frame.
-    ``target``: the robot's target measurement by its modality (distance, bearing or both),
-    empty when the target is out of sensing range. ``landmarks`` rows: [landmark id, range,
-    bearing] (MR.CLAM).
-    """
-
-    TYPE: ClassVar[str]  # "measurements", set by @message
     rel: np.ndarray = arr("r", 3, doc="[robot id, range m, bearing rad]")
     target: np.ndarray = arr("m", doc="target measurement by modality, empty if none")
     landmarks: np.ndarray = arr("l", 3, doc="[landmark id, range m, bearing rad]")
@@ -232,7 +223,7 @@ class RobotReport:
     ``phi`` is the transition accumulated over the odometry ticks since the last fusion
     update, so the fusion center propagates the cross-covariances exactly
     (P_ij <- Phi_i P_ij Phi_j^T, Chapter 5). ``rel``, ``target`` and ``landmarks`` are the
-    robot's measurements of step k as the hardware gave them (:class:`Measurements`).
+    robot's measurements of step k as the hardware gave them (:class:`HwSensing`).
     """
 
     TYPE: ClassVar[str]  # "robot_report", set by @message
@@ -387,8 +378,7 @@ REASONS: dict[str, str] = {
 
 #: message type -> roles that may send it (checked when the Codec knows the session's members)
 SENDER_ROLES: dict[str, tuple[str, ...]] = {
-    "odometry": ("sim", "hw"),
-    "measurements": ("sim", "hw"),
+    "sensing": ("sim", "hw"),
     "truth": ("sim",),
     "robot_report": ("robot",),
     "posterior": ("fusion",),
@@ -437,7 +427,7 @@ class Policy:
     members : frozenset of str or None
         The senders of the session (``role/id``).
     robots : frozenset of int or None
-        The session's robot ids (ids in bodies: Measurements.rel, Posterior.ids, ...).
+        The session's robot ids (ids in bodies: HwSensing.rel, Posterior.ids, ...).
     landmarks : int or None
         Number of landmarks of the map (ids 0 .. landmarks - 1).
     max_step : int or None
@@ -1382,12 +1372,13 @@ def _nonneg(name: str, v: float) -> None:
         raise MessageError("range", f"field {name!r}: {v!r} < 0")
 
 
-def _check_odometry(msg: Odometry, pol: Policy) -> None:
+def _check_sensing(msg: HwSensing, pol: Policy) -> None:
     if msg.dt.size and not min(msg.dt.tolist()) >= 0.0:  # (finite: checked before)
         raise MessageError("range", "field 'dt': negative tick duration")
+    _check_measurements(msg, pol)
 
 
-def _check_measurements(msg: Measurements | RobotReport, pol: Policy) -> None:
+def _check_measurements(msg: HwSensing | RobotReport, pol: Policy) -> None:
     _check_rows("rel", msg.rel, pol, False)
     _check_rows("landmarks", msg.landmarks, pol, True)
     if msg.target.size > 2:
@@ -1464,8 +1455,7 @@ def _check_stats(msg: Stats, pol: Policy) -> None:
 
 
 _CHECKS: dict[str, _Check] = {
-    "odometry": _check_odometry,
-    "measurements": _check_measurements,
+    "sensing": _check_sensing,
     "truth": _check_truth,
     "robot_report": _check_report,
     "posterior": _check_posterior,

@@ -55,12 +55,8 @@ def sender(role: str, ident: int | str) -> str:
 # --------------------------------------------------------------------------------------------
 
 
-def k_odometry(sid: str, i: int | str) -> str:
-    return keys.data(sid, "hw", i, "odometry")
-
-
-def k_measurements(sid: str, i: int | str) -> str:
-    return keys.data(sid, "hw", i, "measurements")
+def k_sensing(sid: str, i: int | str) -> str:
+    return keys.data(sid, "hw", i, "sensing")
 
 
 def k_truth(sid: str) -> str:
@@ -135,12 +131,10 @@ def k_stats(sid: str, role: str, ident: int | str) -> str:
 # --------------------------------------------------------------------------------------------
 
 
-def odometry_msg(s: _sim.Sensing) -> m.Odometry:
-    return m.Odometry(v=s.v, omega=s.omega, dt=s.dt)
-
-
-def measurements_msg(s: _sim.Sensing) -> m.Measurements:
-    return m.Measurements(rel=s.rel, target=s.target, landmarks=s.landmarks)
+def sensing_msg(s: _sim.Sensing) -> m.HwSensing:
+    return m.HwSensing(
+        v=s.v, omega=s.omega, dt=s.dt, rel=s.rel, target=s.target, landmarks=s.landmarks
+    )
 
 
 def truth_msg(world: _sim.World) -> m.Truth:
@@ -154,7 +148,7 @@ def truth_msg(world: _sim.World) -> m.Truth:
 def report_msg(f: _robot.OwnFilter, s: _fusion.RobotSensing) -> m.RobotReport:
     """A robot's report to the fusion center: its propagated filter and the measurements it
     forwards (of a :class:`~activesense.roles.sim.Sensing`, or of the hardware's
-    ``Measurements`` as decoded)."""
+    ``HwSensing`` as decoded)."""
     return m.RobotReport(
         pose=f.pose, cov=f.cov, phi=f.phi, rel=s.rel, target=s.target, landmarks=s.landmarks
     )

@@ -9,8 +9,8 @@ every message of its closed chunks; :class:`Segment` says how each one ended.
 Works from the wire channels only (``activesense/<session>/<role>/<id>/<stream>``, msgpack),
 never from the visualization channels: the ground truth (``sim/0/truth``), the fusion
 center's target belief (``fusion/0/target``) and joint posterior (``fusion/0/posterior``),
-every robot's command, the statistics, and the hardware streams (``hw/<id>/odometry``,
-``hw/<id>/measurements``) a replay republishes.
+every robot's command, the statistics, and the hardware stream (``hw/<id>/sensing``) a replay
+republishes.
 
 The scenario comes from the MCAP metadata record ``activesense.scenario`` (key ``json``),
 with the file ``scenario.json`` beside the recording as the fallback.
@@ -43,7 +43,10 @@ SCENARIO_METADATA = "activesense.scenario"
 SCENARIO_KEY = "json"
 
 #: the hardware streams a replay republishes, in the sim's order within a step
-HW_STREAMS = ("odometry", "measurements")
+HW_STREAMS = ("sensing",)
+#: the hardware streams of recordings made before a robot's odometry and measurements of a
+#: step went in one ``sensing`` message: read as none (such a recording does not replay)
+OLD_HW_STREAMS = ("odometry", "measurements")
 #: the first segment of a session's recording, in its folder
 MCAP_NAME = "session.mcap"
 
@@ -209,13 +212,16 @@ class Recording:
     stats : dict
         sender (``role/id``) -> :class:`~activesense.runtime.messages.Stats`.
     hw : dict
-        step -> [(stream key without the session, e.g. ``hw/0/odometry``, message)], in the
+        step -> [(stream key without the session, e.g. ``hw/0/sensing``, message)], in the
         recorded order; ``sim/0/truth`` included (it goes to the log).
     stamps : dict
         step -> sender stamp (ns) of the step's first hardware or truth message: the step
         times of a replay at the recorded pace.
     segments : list of Segment
         The segments read, in the recorder's order, and how each one ended.
+    old_hw : bool
+        The recording has hardware messages of the protocol before ``sensing``
+        (:data:`OLD_HW_STREAMS`), which are not read.
     """
 
     path: Path
@@ -229,6 +235,7 @@ class Recording:
     hw: dict = field(default_factory=lambda: defaultdict(list))
     stamps: dict = field(default_factory=dict)
     segments: list = field(default_factory=list)
+    old_hw: bool = False
 
     @property
     def truncated(self) -> str:
@@ -240,7 +247,7 @@ class Recording:
 
     @property
     def hw_steps(self) -> int:
-        """Number of leading steps 0..K-1 that have every hardware message: both streams of
+        """Number of leading steps 0..K-1 that have every hardware message: the sensing of
         every robot seen on them (a step cut by a gap in the recording ends them)."""
         want = {f"hw/{i}/{s}" for i in self.robot_ids() for s in HW_STREAMS}
         k = 0
@@ -316,8 +323,7 @@ _WANT = {
     ("fusion", "posterior"),
     ("fusion", "target"),
     ("robot", "command"),
-    ("hw", "odometry"),
-    ("hw", "measurements"),
+    ("hw", "sensing"),
 }
 
 
@@ -354,6 +360,7 @@ def read(path: str | Path, hardware: bool = True, progress=None) -> Recording:
             rec.stats.setdefault(env.sender, env.msg)
             continue
         if (role, stream) not in _WANT or (role == "hw" and not hardware):
+            rec.old_hw |= role == "hw" and stream in OLD_HW_STREAMS
             continue
         env = m.unpack(msg.data)
         rec.session = rec.session or sid

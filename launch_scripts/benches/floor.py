@@ -3,7 +3,7 @@
 ``activesense bench runtime`` runs it beside every distributed session: the same processes (a
 sim, a fusion center, one per robot, a niced recorder that takes in everything), the same
 Zenoh configuration (peers of an embedded router on 127.0.0.1, :mod:`activesense.runtime.bus`),
-the same messages in the same order (odometry and measurements per robot, a report each,
+the same messages in the same order (the sensing of each robot, a report each,
 the target belief, every robot's pose posterior (to the robots) and the joint posterior (to the
 recorder), one ring turn per robot per sweep addressed to the next, the final turn to all, one
 command each), with each stream's payload as large as the session's own (median bytes, from
@@ -39,7 +39,7 @@ from activesense.runtime import zygote
 
 #: the streams of the protocol (see :func:`stream_of`)
 STREAMS = (
-    "truth", "odometry", "hw_measurements", "report", "belief",
+    "truth", "sensing", "report", "belief",
     "poses", "posterior", "turn", "final", "command",
 )  # fmt: skip
 #: steps at the start left out of the statistics (links and caches warming up)
@@ -151,9 +151,7 @@ class _Node:
 def _sim(spec: dict, ctx) -> None:
     M, sz, steps = spec["robots"], spec["sizes"], spec["steps"]
     node = _Node(spec, "sim", [f"robot/{i}/command" for i in range(M)], ctx)
-    node.declare(
-        ["sim/0/truth"] + [f"hw/{i}/{s}" for i in range(M) for s in ("odometry", "measurements")]
-    )
+    node.declare(["sim/0/truth"] + [f"hw/{i}/sensing" for i in range(M)])
     node.wait_up(M + 3)
     period = 1.0 / spec["rate"] if spec.get("rate") else 0.0
     lat = []
@@ -166,8 +164,7 @@ def _sim(spec: dict, ctx) -> None:
         t0 = time.perf_counter()
         node.put("sim/0/truth", k, sz["truth"])
         for i in range(M):
-            node.put(f"hw/{i}/odometry", k, sz["odometry"])
-            node.put(f"hw/{i}/measurements", k, sz["hw_measurements"])
+            node.put(f"hw/{i}/sensing", k, sz["sensing"])
         for _ in range(M):
             node.wait(k, lambda key: key.endswith("/command"))
         lat.append(time.perf_counter() - t0)
@@ -194,7 +191,7 @@ def _fusion(spec: dict, ctx) -> None:
 
 def _robot(spec: dict, i: int, ctx) -> None:
     M, sz = spec["robots"], spec["sizes"]
-    keys = [f"hw/{i}/odometry", f"hw/{i}/measurements", "fusion/0/target", "fusion/0/poses"]
+    keys = [f"hw/{i}/sensing", "fusion/0/target", "fusion/0/poses"]
     keys += [f"robot/*/turn-{i}", "robot/*/proposal"]
     node = _Node(spec, f"robot-{i}", keys, ctx)
     nxt = (i + 1) % M
@@ -203,8 +200,7 @@ def _robot(spec: dict, i: int, ctx) -> None:
     node.wait_up(M + 3)
     for k in range(spec["steps"]):
         sweeps = spec["sweeps"][k]
-        node.wait(k, lambda key: key.endswith(f"hw/{i}/odometry"))
-        node.wait(k, lambda key: key.endswith(f"hw/{i}/measurements"))
+        node.wait(k, lambda key: key.endswith(f"hw/{i}/sensing"))
         node.put(f"robot/{i}/report", k, sz["report"])
         node.wait(k, lambda key: key.endswith("fusion/0/target"))
         final = sweeps * M - 1  # the last turn: the ring's last robot at the last sweep
@@ -232,8 +228,7 @@ def stream_of(key: str) -> str | None:
         return "turn"
     return {
         ("sim", "truth"): "truth",
-        ("hw", "odometry"): "odometry",
-        ("hw", "measurements"): "hw_measurements",
+        ("hw", "sensing"): "sensing",
         ("robot", "report"): "report",
         ("fusion", "target"): "belief",
         ("fusion", "poses"): "poses",

@@ -301,7 +301,8 @@ def _wake_cost() -> dict:
     scn = scmod.load("default")
     codec = m.Codec.for_scenario(scn, "wake", "robot/0")
     none = np.zeros((0, 3))
-    sensing = m.Measurements(rel=none, target=np.zeros(0), landmarks=none)
+    empty = np.zeros(0)
+    sensing = m.HwSensing(v=empty, omega=empty, dt=empty, rel=none, target=empty, landmarks=none)
     msg = pr.report_msg(robot.init(RobotParams.from_scenario(scn), 0), sensing)
 
     def work():

@@ -84,8 +84,7 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
         want.add("recorder/0/stats")
     for i in ids:
         want |= {
-            f"hw/{i}/odometry",
-            f"hw/{i}/measurements",
+            f"hw/{i}/sensing",
             f"robot/{i}/report",
             f"robot/{i}/command",
             f"robot/{i}/stats",
@@ -135,8 +134,7 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
     for k in range(K):
         for i in ids:
             for stream in (
-                f"hw/{i}/odometry",
-                f"hw/{i}/measurements",
+                f"hw/{i}/sensing",
                 f"robot/{i}/report",
                 f"robot/{i}/command",
             ):

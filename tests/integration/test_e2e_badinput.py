@@ -37,7 +37,7 @@ KINDS = {
     "oversize": {"oversize"},
 }
 OVERSIZE = 6 << 20  # over the default limit (4 MiB) and over this session's (1 MiB)
-TARGETED = ("target_belief", "posterior", "proposal", "odometry", "measurements", "command")
+TARGETED = ("target_belief", "posterior", "proposal", "sensing", "command")
 
 
 def _nan(env: m.Envelope) -> bytes | None:

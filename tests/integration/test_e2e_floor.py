@@ -25,14 +25,12 @@ def _wire(path):
 
 
 def _stream(topic: str) -> str | None:
-    role, stream = topic.split("/")[2], topic.split("/")[4]
+    stream = topic.split("/")[4]
     if stream.startswith("turn-"):
         return "turn"
     if stream == "proposal":
         return "final"
-    if stream == "measurements":
-        return "hw_measurements" if role == "hw" else None
-    names = {"truth": "truth", "odometry": "odometry", "report": "report", "target": "belief"}
+    names = {"truth": "truth", "sensing": "sensing", "report": "report", "target": "belief"}
     names.update(poses="poses", posterior="posterior", command="command")
     return names.get(stream)
 
@@ -41,7 +39,7 @@ def test_stream_of_names_every_stream_of_the_protocol():
     sid = "activesense/s1"
     assert floor.stream_of(f"{sid}/robot/3/turn-4") == "turn"
     assert floor.stream_of(f"{sid}/robot/3/proposal") == "final"
-    assert floor.stream_of(f"{sid}/hw/3/measurements") == "hw_measurements"
+    assert floor.stream_of(f"{sid}/hw/3/sensing") == "sensing"
     assert floor.stream_of(f"{sid}/robot/3/report") == "report"
     assert floor.stream_of(f"{sid}/robot/3/measurements") is None
     assert floor.stream_of(f"{sid}/fusion/0/target") == "belief"

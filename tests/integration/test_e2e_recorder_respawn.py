@@ -43,10 +43,8 @@ STREAMS = ("sim/0/truth", "fusion/0/posterior", "fusion/0/target") + tuple(
     f"{s}/{i}/{n}"
     for i in ROBOTS
     for s, n in (
-        ("hw", "odometry"),
-        ("hw", "measurements"),
-        ("robot", "state"),
-        ("robot", "measurements"),
+        ("hw", "sensing"),
+        ("robot", "report"),
         ("robot", "command"),
     )
 )
@@ -226,7 +224,7 @@ def test_report_reads_the_folder_of_segments(killed, tmp_path):
 
 #: what a replay needs of a step: every robot's hardware messages and the fusion estimates
 REPLAY_STREAMS = ("fusion/0/posterior", "fusion/0/target") + tuple(
-    f"hw/{i}/{n}" for i in ROBOTS for n in ("odometry", "measurements")
+    f"hw/{i}/sensing" for i in ROBOTS
 )
 
 

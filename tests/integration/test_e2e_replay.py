@@ -1,6 +1,7 @@
 """`activesense replay` (real processes): a replay of a recording reproduces its estimates, and
 a replay of a recording whose sensing was changed does not (so the comparison can fail)."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -100,11 +101,9 @@ def _rewrite(src: Path, dst: Path, scenario_json: str) -> None:
             if topic.startswith("hw/") or topic == "sim/0/truth":
                 env = m.unpack(data)
                 obj = env.msg
-                if topic == "hw/0/measurements" and env.step >= PERTURB_FROM:
+                if topic == "hw/0/sensing" and env.step >= PERTURB_FROM:
                     assert obj.target.size == 1  # robot 0 measures distance
-                    obj = m.Measurements(
-                        rel=obj.rel, target=obj.target + 0.5, landmarks=obj.landmarks
-                    )
+                    obj = dataclasses.replace(obj, target=obj.target + 0.5)
                 stamp = 1_700_000_000_000_000_000 + int(env.step * PERIOD * 1e9)
                 data = m.encode(
                     obj, session=env.session, step=env.step, sender=env.sender, stamp=stamp
@@ -136,3 +135,35 @@ def test_replay_of_changed_sensing_differs_from_the_recording(recording, tmp_pat
     t = by_type(read(out / "session.mcap", types={"truth"}, viz=False)["wire"])
     stamps = [t["truth"][("sim/0", k)][0].stamp for k in range(STEPS)]
     assert all(b - a >= PERIOD * 1e9 * 0.95 for a, b in zip(stamps, stamps[1:], strict=False))
+
+
+def test_a_recording_of_the_protocol_before_sensing_is_refused_by_name(recording, tmp_path):
+    """A recording whose hardware streams are hw/<i>/odometry and hw/<i>/measurements (the
+    protocol before one ``sensing`` message a robot a step) stops the replay with exit code 2
+    and says why, instead of "no hardware messages"."""
+    old = tmp_path / "old" / "session.mcap"
+    old.parent.mkdir()
+    with open(recording, "rb") as f, open(old, "wb") as g:
+        w = Writer(g, compression=CompressionType.ZSTD)
+        w.start(profile="", library="test")
+        w.add_metadata(
+            "activesense.scenario", {"json": (recording.parent / "scenario.json").read_text()}
+        )
+        schemas, channels = {}, {}
+        for schema, channel, msg in make_reader(f).iter_messages(log_time_order=False):
+            assert schema is not None, channel.topic
+            if schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            topic = channel.topic
+            if "/hw/" in topic:
+                topic = topic.replace("/sensing", "/odometry")
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(
+                    topic, channel.message_encoding, schemas[schema.id], channel.metadata
+                )
+            w.add_message(channels[channel.id], msg.log_time, msg.data, msg.publish_time, 0)
+        w.finish()
+    r = run_cli("replay", old, "--out", tmp_path / "replay")
+    assert r.returncode == 2, r.stderr[-3000:]
+    assert "earlier version" in r.stderr and "hw/<i>/sensing" in r.stderr, r.stderr[-3000:]
+    assert not (tmp_path / "replay" / "session.mcap").exists()  # nothing started

@@ -23,8 +23,8 @@ def test_bench_profile_timers_reports_every_process_kind(tmp_path):
         if kind != "recorder":  # the recorder decodes envelopes only, and publishes nothing
             assert names["publish (Zenoh put)"]["calls_per_step"] > 0, kind
     robot = {row["function"]: row for row in kinds["robot"]["rows"]}
-    # one odometry message and one propagation per step and robot (counted after warm-up)
-    assert abs(robot["decode odometry"]["calls_per_step"] - 1.0) < 1e-9
+    # one sensing message and one propagation per step and robot (counted after warm-up)
+    assert abs(robot["decode sensing"]["calls_per_step"] - 1.0) < 1e-9
     assert abs(robot["robot.propagate"]["calls_per_step"] - 1.0) < 1e-9
     assert abs({r["function"]: r for r in kinds["fusion"]["rows"]}["fusion.step"]["calls_per_step"]
                - 1.0) < 1e-9  # fmt: skip
@@ -33,7 +33,7 @@ def test_bench_profile_timers_reports_every_process_kind(tmp_path):
         robot.get("mailbox put (incl. its decode)")
         or robot["mailbox wait_one (C: take-in, decode, wake-up)"]
     )
-    assert take_in["us_per_step"] >= robot["decode odometry"]["us_per_step"]
+    assert take_in["us_per_step"] >= robot["decode sensing"]["us_per_step"]
 
 
 def test_bench_profile_timers_rejects_bad_steps(tmp_path):

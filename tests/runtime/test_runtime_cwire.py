@@ -433,7 +433,7 @@ def test_activesense_wire_0_switches_the_compiled_path_off(monkeypatch):
     try:
         assert not m.compiled_path() and m.compiled_encoder() is None
         codec, ref = strict_codec(), _python()
-        _, payload = valid_payload(m.MESSAGE_TYPES["odometry"], 1, 2, 3)
+        _, payload = valid_payload(m.MESSAGE_TYPES["sensing"], 1, 2, 3)
         _same(codec.decode(payload), ref.decode(payload))
         assert codec._compiled is not None and codec._compiled[2] is None  # Python path only
         msg = valid_payload(m.MESSAGE_TYPES["proposal"], 1, 2, 3)[0]

@@ -34,8 +34,7 @@ LIMIT = 64 * 1024  # small, so that oversize payloads are cheap to build
 
 #: a legal sender of each type
 SENDER = {
-    "odometry": "sim/0",
-    "measurements": "sim/0",
+    "sensing": "sim/0",
     "truth": "sim/0",
     "robot_report": "robot/2",
     "posterior": "fusion/0",
@@ -275,13 +274,11 @@ def covariance(draw, cls, msg, step, payload):
 def out_of_range(draw, cls, msg, step, payload):
     neg = -draw(st.floats(1e-9, 1e6))
     t = cls.TYPE
-    if t == "odometry":
-        if not msg.dt.size:
-            return None
+    if t == "sensing" and msg.dt.size and (not len(msg.rel) or draw(st.booleans())):
         dt = msg.dt.copy()
         dt[draw(st.integers(0, dt.size - 1))] = neg
         bad = _replace(msg, dt=dt)
-    elif t in ("measurements", "robot_report"):
+    elif t in ("sensing", "robot_report"):
         if not len(msg.rel):
             return None
         rel = msg.rel.copy()
@@ -312,7 +309,7 @@ def out_of_range(draw, cls, msg, step, payload):
 def robot_ids(draw, cls, msg, step, payload):
     t = cls.TYPE
     stranger = draw(st.sampled_from([99, -1, len(ROBOTS), 10**9]))
-    if t in ("measurements", "robot_report"):
+    if t in ("sensing", "robot_report"):
         if not len(msg.rel):
             return None
         rel = msg.rel.copy()
@@ -336,7 +333,7 @@ def robot_ids(draw, cls, msg, step, payload):
 
 
 def landmark_ids(draw, cls, msg, step, payload):
-    if cls.TYPE not in ("measurements", "robot_report"):
+    if cls.TYPE not in ("sensing", "robot_report"):
         return None
     j = draw(st.sampled_from([LANDMARKS, LANDMARKS + 3, -1, 0.5]))
     row = np.array([[j, 2.0, 0.1]])
@@ -492,7 +489,7 @@ def test_fuzz_every_decoder_rejects_every_kind_by_its_reason():
             assert counts[(t, kind)] >= 20, (t, kind, counts[(t, kind)])
     for t in COVS:
         assert counts[(t, "covariance")] >= 20
-    for t in ("measurements", "robot_report", "truth", "posterior", "robot_poses",
+    for t in ("sensing", "robot_report", "truth", "posterior", "robot_poses",
               "target_belief"):  # fmt: skip
         assert counts[(t, "robot ids")] >= 20
     want = set(m.REASONS) - {
@@ -550,8 +547,9 @@ def test_for_scenario_knows_the_session():
     assert pol.members == {"robot/0", "robot/1", "robot/2", "sim/0", "fusion/0", "recorder/0"}
     assert pol.robots == {0, 1, 2} and pol.landmarks == 0 and pol.max_step == scn.steps
     assert pol.max_payload >= 1 << 20
-    rel = m.Measurements(
-        rel=np.array([[3.0, 1.0, 0.0]]), target=np.zeros(0), landmarks=np.zeros((0, 3))
+    e = np.zeros(0)
+    rel = m.HwSensing(
+        v=e, omega=e, dt=e, rel=np.array([[3.0, 1.0, 0.0]]), target=e, landmarks=np.zeros((0, 3))
     )
     assert codec.decode(m.encode(rel, session="s", step=0, sender="sim/0")) is None
     assert codec.reasons == Counter({"robot-id": 1})

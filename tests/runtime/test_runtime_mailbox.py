@@ -252,7 +252,7 @@ def test_duplicates_key_mismatch_and_strangers(impl):
     assert mail.put(KEY0, p) is not None
     assert mail.put(KEY0, p) is None  # exact duplicate
     assert mail.put("activesense/s/robot/1/command", _cmd(0)) is None  # robot/0 on robot/1's key
-    assert mail.put("activesense/s/hw/0/odometry", _cmd(0, x=2.0)) is None
+    assert mail.put("activesense/s/hw/0/sensing", _cmd(0, x=2.0)) is None
     assert mail.put(KEY0, _cmd(0, x=3.0)) is not None  # another command of step 0
     assert mail.put("activesense/s/robot/2/command", _cmd(0, "robot/2")) is not None
     got = mail.wait(m.Command, 0, {"robot/0"}, time.monotonic())
@@ -366,7 +366,7 @@ def test_wait_one_is_wait_for_one_sender(impl, senders, stamps, want):
 # --------------------------------------------------------------------------------------------
 
 _SENDERS = ["robot/0", "robot/1", "robot/2", "sim/0", "nobody/9"]
-_KEYS = [None, KEY0, "activesense/s/robot/1/command", "activesense/s/hw/0/odometry",
+_KEYS = [None, KEY0, "activesense/s/robot/1/command", "activesense/s/hw/0/sensing",
          "activesense/s/robot/2/command", "other/key", "activesense/s/x/y/z/w"]  # fmt: skip
 
 

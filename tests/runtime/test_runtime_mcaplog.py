@@ -13,6 +13,7 @@ from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
+from test_runtime_messages import sensing
 
 from activesense.runtime import messages as m
 from activesense.runtime import sessionfile
@@ -49,7 +50,7 @@ def test_channels_registered_once_and_one_type_per_topic(tmp_path):
     for k in range(3):
         env, p = _env(m.Command(position=np.array([k, 0.0])), step=k)
         log.write_wire("activesense/s/robot/0/command", env, p, k)
-    env, p = _env(m.Odometry(v=np.zeros(1), omega=np.zeros(1), dt=np.ones(1)))
+    env, p = _env(sensing(v=np.zeros(1), omega=np.zeros(1), dt=np.ones(1)))
     with pytest.raises(ValueError, match="second type"):
         log.write_wire("activesense/s/robot/0/command", env, p, 9)
     with pytest.raises(ValueError, match="second type"):
@@ -131,7 +132,7 @@ def test_the_fast_message_path_writes_the_file_mcaps_writer_writes(tmp_path, chu
             sender = f"robot/{j}"
         else:
             n = int(rng.integers(1, 6))
-            msg = m.Odometry(v=rng.normal(size=n), omega=rng.normal(size=n), dt=np.ones(n))
+            msg = sensing(v=rng.normal(size=n), omega=rng.normal(size=n), dt=np.ones(n))
             topic = f"activesense/s/sim/0/odometry/{j}"
             sender = "sim/0"
         env, payload = _env(msg, step=k, sender=sender, stamp=int(rng.integers(0, 1 << 40)))
@@ -419,7 +420,7 @@ def _rows(n: int, seed: int):
             msg = m.Truth(ids=np.arange(2), poses=rng.normal(size=(2, 3)), target=np.zeros(4))
             topic, sender = "sim/0/truth", "sim/0"
         else:  # a second type on a topic that carries commands: refused
-            msg = m.Odometry(v=np.zeros(1), omega=np.zeros(1), dt=np.ones(1))
+            msg = sensing(v=np.zeros(1), omega=np.zeros(1), dt=np.ones(1))
             topic, sender = "robot/0/command", "sim/0"
         env, payload = _env(msg, step=k, sender=sender, stamp=int(rng.integers(0, 1 << 40)))
         rows.append((f"activesense/s/{topic}", env, payload, 5_000 + 10 * k))

@@ -28,15 +28,22 @@ def _rows(rng, ids, k):
     ).reshape(k, 3)
 
 
+def sensing(v, omega, dt) -> m.HwSensing:
+    """A robot's sensing of odometry ticks (v, omega, dt) and no measurements."""
+    none = np.zeros((0, 3))
+    return m.HwSensing(v=v, omega=omega, dt=dt, rel=none, target=np.zeros(0), landmarks=none)
+
+
 def valid_example(cls, rng, n=3):
     """A random message of type ``cls`` that passes every check of a codec whose session has
     robots ROBOTS and a map of LANDMARKS landmarks (n: the size of its symbolic dimensions)."""
     f = rng.standard_normal
     ids = np.sort(rng.choice(ROBOTS, size=min(n, len(ROBOTS)), replace=False)).astype(np.int64)
-    if cls is m.Odometry:
-        return m.Odometry(v=f(n), omega=f(n), dt=rng.uniform(0.0, 0.5, n))
-    if cls is m.Measurements:
+    if cls is m.HwSensing:
         return cls(
+            v=f(n),
+            omega=f(n),
+            dt=rng.uniform(0.0, 0.5, n),
             rel=_rows(rng, list(ROBOTS), n),
             target=rng.uniform(0.1, 3.0, int(rng.integers(0, 3))),
             landmarks=_rows(rng, list(range(LANDMARKS)), int(rng.integers(0, n + 1))),
@@ -155,7 +162,7 @@ def test_schema_validates_the_envelope(cls):
 @settings(max_examples=50, deadline=None)
 def test_round_trip_property(a):
     codec = m.Codec("s", "sim/0")
-    msg = m.Odometry(v=a, omega=-a, dt=np.abs(a))
+    msg = sensing(v=a, omega=-a, dt=np.abs(a))
     env = codec.decode(codec.encode(msg, step=1))
     assert np.array_equal(env.msg.v, a) and np.array_equal(env.msg.omega, -a)
 
@@ -204,7 +211,7 @@ def test_step_and_type_checks():
     codec = m.Codec("s", "sim/0")
     payload = m.encode(m.Command(position=np.zeros(2)), session="s", step=3, sender="robot/0")
     assert codec.decode(payload, step=4) is None
-    assert codec.decode(payload, expected=m.Odometry) is None
+    assert codec.decode(payload, expected=m.HwSensing) is None
     assert codec.decode(payload, min_step=4) is None
     assert codec.decode(payload, step=3, expected=m.Command) is not None
     assert codec.rejected == 3 and codec.received == 1
@@ -214,7 +221,7 @@ def test_symbolic_dimensions_must_agree():
     with pytest.raises(m.MessageError, match="dimension"):
         m.unpack(
             m.encode(
-                m.Odometry(v=np.zeros(3), omega=np.zeros(2), dt=np.zeros(3)),
+                sensing(v=np.zeros(3), omega=np.zeros(2), dt=np.zeros(3)),
                 session="s",
                 step=0,
                 sender="sim/0",

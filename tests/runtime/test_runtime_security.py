@@ -199,7 +199,7 @@ def test_robot_1_publishes_only_under_its_own_keys(router, creds):
         keys.data(SID, "robot", 2, "report"),
         keys.data(SID, "robot", 2, "command"),
         keys.data(SID, "fusion", 0, "target"),
-        keys.data(SID, "hw", 1, "odometry"),
+        keys.data(SID, "hw", 1, "sensing"),
         keys.data(SID, "sim", 0, "truth"),
         keys.data(SID, "recorder", 0, "stats"),
         "activesense/othersession/robot/1/report",
@@ -231,7 +231,7 @@ def test_the_sim_and_the_fusion_center_publish_their_own_roles_only(router, cred
         _open_as(router, creds, "fusion", 0) as fus,
     ):
         w = Watcher(rec)
-        _first_through(sim, w, keys.data(SID, "hw", 1, "odometry"))
+        _first_through(sim, w, keys.data(SID, "hw", 1, "sensing"))
         sim.publish(keys.data(SID, "robot", 1, "command"), b"forged")
         sim.publish(keys.data(SID, "fusion", 0, "posterior"), b"forged")
         sim.publish(keys.data(SID, "sim", 0, "truth"), b"end")
@@ -241,7 +241,7 @@ def test_the_sim_and_the_fusion_center_publish_their_own_roles_only(router, cred
         _first_through(fus, w, keys.data(SID, "fusion", 0, "target"))
         fus.publish(keys.data(SID, "fusion", 1, "target"), b"forged")
         fus.publish(keys.data(SID, "robot", 0, "report"), b"forged")
-        fus.publish(keys.data(SID, "hw", 0, "odometry"), b"forged")
+        fus.publish(keys.data(SID, "hw", 0, "sensing"), b"forged")
         fus.publish(keys.data(SID, "fusion", 0, "posterior"), b"end")
         got = Watcher.until(w.samples, (keys.data(SID, "fusion", 0, "posterior"), b"end"))
         assert [p for _, p in got] == [b"end"]
