@@ -111,7 +111,7 @@ class Robot:
             self._check(needed)
             self.behind()
 
-    def reset(self, filt: OwnFilter, poses: m.RobotPoses) -> OwnFilter:
+    def reset(self, filt: OwnFilter, poses: m.RobotPoses | m.TargetBelief) -> OwnFilter:
         """The own filter from the fusion center's posterior of this robot (unchanged, and
         logged, when ``poses`` has none of it)."""
         fast = robot.reset_from_poses(poses.ids, poses.x, poses.P, self.i)
@@ -200,9 +200,9 @@ def main(config: ProcessConfig) -> None:
         rb = Robot(ctx, i)
         mail = rb.mail
         mail.attach(ctx.bus, pr.k_sensing(sid, i))
-        mail.attach(ctx.bus, pr.k_poses(sid))  # its own block: not the joint posterior
-        if scn.target.enabled:
-            mail.attach(ctx.bus, pr.k_target(sid))
+        # its own block (in the belief when there is a target): not the joint posterior
+        mail.attach(ctx.bus, pr.k_target(sid) if scn.target.enabled else pr.k_poses(sid))
+        poses_type = pr.poses_type(scn)
         members = RingParams.from_scenario(scn).members
         if members:
             mail.attach(ctx.bus, pr.k_turns_to(sid, i))
@@ -239,21 +239,21 @@ def main(config: ProcessConfig) -> None:
                 rb.report.append((pr.k_relpose(sid, i), pr.relpose_msg(local)))
             for key, msg in rb.report:
                 ctx.send(key, msg, k)
-            post = None
+            post: m.RobotPoses | m.TargetBelief | None = None  # what has this robot's posterior
             try:
                 bel = ring_s = out_bel = None
                 if scn.target.enabled:
-                    # The belief comes first and carries all the ring needs: the ring runs
-                    # while the pose posteriors are still on their way.
-                    bel = rb.one(m.TargetBelief, rb.fusion)
+                    # One message carries all the ring needs and the pose posteriors.
+                    bel = post = rb.one(m.TargetBelief, rb.fusion)
                     out_bel = pr.output_of(None, bel)
                     if strategy.uses_ring and bel.order.size:
                         ring_s = rb.ring(out_bel)
                 if ring_s is not None and out_bel is not None:
-                    # the command needs the belief only: it goes before the poses are read
+                    # the command needs the belief only: the own filter is reset after it goes
                     belief = Belief(i, k, filt.pose, out_bel, ring_s, local)
                 else:  # from the fused estimate (a tracker out of the ring: hold)
-                    post = rb.one(m.RobotPoses, rb.fusion)
+                    if post is None:
+                        post = rb.one(m.RobotPoses, rb.fusion)
                     fused = rb.reset(filt, post)
                     belief = Belief(i, k, fused.pose, pr.output_of(None, bel), None, local)
                 cmd = strategy.next_position(belief)
@@ -264,7 +264,7 @@ def main(config: ProcessConfig) -> None:
             ctx.send(k_command, pr.command_msg(cmd), k)
             if post is None:
                 try:
-                    post = rb.one(m.RobotPoses, rb.fusion, ahead=1)
+                    post = rb.one(poses_type, rb.fusion, ahead=1)
                 except pr.Timeout as exc:  # no posterior: Phi keeps accumulating
                     ctx.log.error("step %d: %s; own filter not reset", k, exc)
             if post is not None:
@@ -305,7 +305,7 @@ def rejoin(rb: Robot, filt: OwnFilter) -> OwnFilter:
             rb.ctx.log.warning("restarted after the end of the session: nothing to rejoin")
             rb.k = rb.scn.steps
             return filt
-        env = rb.mail.newest(m.RobotPoses)
+        env = rb.mail.newest(pr.poses_type(rb.scn))
         if env is not None:
             step = env.step
             rb.k = step + 1

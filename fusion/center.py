@@ -3,10 +3,11 @@
 Per step k it waits for the report (propagated state and measurements) of every robot that is up
 (Zenoh liveliness; a robot that leaves is dropped from the wait at once, one that comes back
 is waited for from the next step), calls :func:`activesense.roles.fusion.step`,
-restricts the ring to the robots it heard from, publishes the target belief (posterior at k,
-prior for k+1, ring order and c_i; the ring starts on it), writes its checkpoint, publishes
-every robot's own pose posterior (what the robots take) and the joint posterior (for the
-log), then follows the ring to its end to count the sweeps.
+restricts the ring to the robots it heard from, publishes what the robots take in one message
+(the target belief: posterior at k, prior for k+1, ring order and c_i, and every robot's own
+pose posterior; the ring starts on it; without a target, the poses alone), writes its
+checkpoint, publishes the joint posterior (for the log), then follows the ring to its end to
+count the sweeps.
 
 The checkpoint (DIR/checkpoint/fusion.ckpt, two slots written in place, one each step;
 :mod:`activesense.runtime.checkpoint`) holds the belief and
@@ -181,9 +182,8 @@ def main(config: ProcessConfig) -> None:
             mail.attach(ctx.bus, pr.k_finals(sid))
         fu.alive.attach(ctx.bus, sid)
         warm_up(scn, "fusion")
-        ctx.bus.declare([pr.k_poses(sid), pr.k_posterior(sid)])
-        if scn.target.enabled:
-            ctx.bus.declare([pr.k_target(sid)])
+        ctx.bus.declare([pr.k_target(sid) if scn.target.enabled else pr.k_poses(sid)])
+        ctx.bus.declare([pr.k_posterior(sid)])
         ckpt = checkpoint_path(config.out)
         checkpointing = getattr(getattr(scn, "respawn", None), "checkpoint", True)
         fs, sweeps, k = fusion.init(fp), [], 0
@@ -200,9 +200,7 @@ def main(config: ProcessConfig) -> None:
         saver = ck.Checkpoint(ckpt, sid, CHECKPOINT_FSYNC) if checkpointing else None
         ctx.announce()
         if restarted and k > 0:  # for robots still waiting on the checkpointed step
-            if scn.target.enabled:
-                ctx.send(pr.k_target(sid), pr.belief_msg(scn, out), k - 1)
-            ctx.send(pr.k_poses(sid), pr.poses_msg(out), k - 1)
+            ctx.send(*pr.to_robots(scn, sid, out), k - 1)
             ctx.send(pr.k_posterior(sid), pr.posterior_msg(out), k - 1)
         missing = fu.alive.wait_for([("robot", i) for i in scn.robot_ids], scn.startup_timeout)
         if missing and not restarted:
@@ -232,11 +230,9 @@ def main(config: ProcessConfig) -> None:
             reports = [got[r].msg if r in got else None for r in fu.robots]
             fs, out = fusion.step(fp, fs, reports, reports)
             out = ring.setup(fp.ring, out, heard)
-            if scn.target.enabled:  # first: the ring starts on it
-                ctx.send(pr.k_target(sid), pr.belief_msg(scn, out), k)
+            ctx.send(*pr.to_robots(scn, sid, out), k)  # first: the ring starts on it
             if saver is not None:
                 saver.write(k, checkpoint_doc(k, fs, out))
-            ctx.send(pr.k_poses(sid), pr.poses_msg(out), k)  # the robots': their own blocks
             ctx.send(pr.k_posterior(sid), pr.posterior_msg(out), k)  # the joint one, the log's
             if out.order.size:
                 try:

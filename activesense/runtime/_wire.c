@@ -46,6 +46,7 @@ enum {
 
 #define MAX_RANK 4
 #define MAX_FIELDS 12
+#define MAX_NEEDS 10 /* fields one type's checks read */
 #define MAX_SYM 8
 #define MAX_TYPES 24
 #define MAX_ROLES 8
@@ -78,7 +79,7 @@ typedef struct {
     int nroles;
     char roles[MAX_ROLES][16];
     Py_ssize_t role_len[MAX_ROLES];
-    int ix[8]; /* the fields the type's checks read, by position (see type_checks) */
+    int ix[MAX_NEEDS]; /* the fields the type's checks read, by position (see type_checks) */
 } Type;
 
 typedef struct {
@@ -394,12 +395,19 @@ static int type_checks(const Decoder *D, const Type *T, PyObject **vals) {
                 if (!cov_ok(P + 9 * i, 3)) return 0;
             return 1;
         }
-        case C_BELIEF: { /* ix: x_post, P_post, P_pred, order, objective0, max_sweeps, rtol */
+        case C_BELIEF: { /* ix: x_post, P_post, P_pred, order, objective0, max_sweeps, rtol,
+                            ids, P (n, 3, 3) */
             npy_intp t = SIZE(0);
             if (t != 0 && t != 4) return 0;
             if (!cov_field_ok(vals[T->ix[1]]) || !cov_field_ok(vals[T->ix[2]])) return 0;
             if (!ids_ok(D, (const int64_t *)PyArray_DATA(ARR(3)), SIZE(3))) return 0;
-            return DBL(4) >= 0.0 && INT(5) >= 1 && DBL(6) > 0.0 && DBL(6) < 1.0;
+            if (!(DBL(4) >= 0.0 && INT(5) >= 1 && DBL(6) > 0.0 && DBL(6) < 1.0)) return 0;
+            if (!ids_ok(D, (const int64_t *)PyArray_DATA(ARR(7)), SIZE(7))) return 0;
+            npy_intp n = PyArray_DIM(ARR(8), 0);
+            const double *P = (const double *)PyArray_DATA(ARR(8));
+            for (npy_intp i = 0; i < n; i++)
+                if (!cov_ok(P + 9 * i, 3)) return 0;
+            return 1;
         }
         case C_PROPOSAL: { /* ix: sweep, turn, ss, objective, prev_objective */
             int64_t turn = INT(1);
@@ -714,14 +722,19 @@ static int check_of(const char *name) {
 }
 
 /* the fields each check reads, by name, with the kind it must be */
-static const struct { int check; const char *names[7]; int kinds[7]; } NEEDS[] = {
+static const struct {
+    int check;
+    const char *names[MAX_NEEDS];
+    int kinds[MAX_NEEDS];
+} NEEDS[] = {
     {C_SENSING, {"dt", "rel", "landmarks", "target"}, {K_ARRAY, K_ARRAY, K_ARRAY, K_ARRAY}},
     {C_TRUTH, {"ids", "target"}, {K_ARRAY, K_ARRAY}},
     {C_REPORT, {"rel", "landmarks", "target", "cov"}, {K_ARRAY, K_ARRAY, K_ARRAY, K_ARRAY}},
     {C_POSTERIOR, {"ids", "P", "accepted", "rejected"}, {K_ARRAY, K_ARRAY, K_INT, K_INT}},
     {C_POSES, {"ids", "P"}, {K_ARRAY, K_ARRAY}},
-    {C_BELIEF, {"x_post", "P_post", "P_pred", "order", "objective0", "max_sweeps", "rtol"},
-     {K_ARRAY, K_ARRAY, K_ARRAY, K_ARRAY, K_FLOAT, K_INT, K_FLOAT}},
+    {C_BELIEF,
+     {"x_post", "P_post", "P_pred", "order", "objective0", "max_sweeps", "rtol", "ids", "P"},
+     {K_ARRAY, K_ARRAY, K_ARRAY, K_ARRAY, K_FLOAT, K_INT, K_FLOAT, K_ARRAY, K_ARRAY}},
     {C_PROPOSAL, {"sweep", "turn", "ss", "objective", "prev_objective"},
      {K_INT, K_INT, K_ARRAY, K_FLOAT, K_FLOAT}},
     {C_RELPOSE, {"P"}, {K_ARRAY}},
@@ -730,7 +743,7 @@ static const struct { int check; const char *names[7]; int kinds[7]; } NEEDS[] =
 static int resolve_checks(Type *T) {
     for (size_t i = 0; i < sizeof(NEEDS) / sizeof(NEEDS[0]); i++) {
         if (NEEDS[i].check != T->check) continue;
-        for (int k = 0; k < 7 && NEEDS[i].names[k] != NULL; k++) {
+        for (int k = 0; k < MAX_NEEDS && NEEDS[i].names[k] != NULL; k++) {
             int j = 0;
             while (j < T->nfields && strcmp(T->f[j].name, NEEDS[i].names[k]) != 0) j++;
             if (j == T->nfields || T->f[j].kind != NEEDS[i].kinds[k]) {

@@ -117,9 +117,7 @@ def run(scn: Scenario, out: str | Path | None = None, session: str = "inprocess"
                 cmds[i] = strategy.next_position(belief)
             spent += time.perf_counter_ns() - t0
             cpu += time.thread_time_ns() - c0
-            if scn.target.enabled:
-                wire.send(FUS, pr.k_target(sid), pr.belief_msg(scn, out_f), k)
-            wire.send(FUS, pr.k_poses(sid), pr.poses_msg(out_f), k)
+            wire.send(FUS, *pr.to_robots(scn, sid, out_f), k)
             wire.send(FUS, pr.k_posterior(sid), pr.posterior_msg(out_f), k)
             for t in turns:
                 key = pr.k_turn(sid, out_f.order, t)

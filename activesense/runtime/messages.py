@@ -250,7 +250,8 @@ class Posterior:
 @message("robot_poses")
 class RobotPoses:
     """Every robot's pose posterior at k: its mean and its own 3x3 block of the joint
-    covariance (fusion -> robots).
+    covariance (fusion -> robots, in a session without a target: with one, the same fields go
+    in the :class:`TargetBelief`).
 
     A robot resets its own filter from its block only, so this is what the robots take; the
     joint posterior (:class:`Posterior`, n^2 blocks) goes to the log. Per robot it is O(n)
@@ -265,10 +266,14 @@ class RobotPoses:
 
 @message("target_belief")
 class TargetBelief:
-    """Target posterior at k, prior for k+1 and the Gauss-Seidel ring set-up (fusion -> robots).
+    """Target posterior at k, prior for k+1, the Gauss-Seidel ring set-up, and every robot's
+    pose posterior at k (fusion -> robots): all a robot takes from the fusion center in a
+    session with a target, in one message.
 
     ``order`` is the ring order (robot ids); ``cs`` the relative positions
     c_i = p_S_i(k) - p_T(k+1|k) of the ring's robots, in ring order (Algorithm 2, s_i^(0) = c_i).
+    ``ids``, ``x``, ``P``: each robot's mean and its own 3x3 block of the joint covariance, as
+    in :class:`RobotPoses` (which a session without a target sends instead).
     """
 
     TYPE: ClassVar[str]  # "target_belief", set by @message
@@ -281,6 +286,9 @@ class TargetBelief:
     objective0: float = num(doc="objective at s^(0) = c")
     max_sweeps: int = integer(doc="ring sweeps at most")
     rtol: float = num(doc="relative objective change that stops the ring")
+    ids: np.ndarray = arr("n", dtype="i8", doc="robot ids of the poses, in state order")
+    x: np.ndarray = arr("n", 3, doc="posterior poses")
+    P: np.ndarray = arr("n", 3, 3, doc="each robot's marginal covariance (its block of P)")
 
 
 @message("proposal")
@@ -1423,6 +1431,8 @@ def _check_belief(msg: TargetBelief, pol: Policy) -> None:
         raise MessageError("range", f"field 'max_sweeps': {msg.max_sweeps} < 1")
     if not 0.0 < msg.rtol < 1.0:
         raise MessageError("range", f"field 'rtol': {msg.rtol} not in (0, 1)")
+    _check_ids("ids", msg.ids.tolist(), pol.robots)
+    _check_covs("P", msg.P)
 
 
 def _check_proposal(msg: Proposal, pol: Policy) -> None:

@@ -164,15 +164,21 @@ def posterior_msg(out: _fusion.FusionOutput) -> m.Posterior:
     )
 
 
-def poses_msg(out: _fusion.FusionOutput) -> m.RobotPoses:
-    """Each robot's mean and its 3x3 block of the joint posterior ``out.P``."""
+def _pose_blocks(out: _fusion.FusionOutput) -> tuple[np.ndarray, np.ndarray]:
+    """The robots' ids (state order) and each one's 3x3 block of the joint posterior."""
     n = len(out.x)
     idx = np.arange(n)
-    blocks = out.P.reshape(n, 3, n, 3)[idx, :, idx, :]  # (n, 3, 3): block (i, i) of each
-    return m.RobotPoses(ids=idx.astype(np.int64), x=out.x, P=blocks)
+    return idx.astype(np.int64), out.P.reshape(n, 3, n, 3)[idx, :, idx, :]  # block (i, i)
 
 
-def own_pose(msg: m.RobotPoses, i: int) -> tuple[np.ndarray, np.ndarray] | None:
+def poses_msg(out: _fusion.FusionOutput) -> m.RobotPoses:
+    """Each robot's mean and its 3x3 block of the joint posterior ``out.P`` (a session without
+    a target; with one, :func:`belief_msg` carries them)."""
+    ids, blocks = _pose_blocks(out)
+    return m.RobotPoses(ids=ids, x=out.x, P=blocks)
+
+
+def own_pose(msg: m.RobotPoses | m.TargetBelief, i: int) -> tuple[np.ndarray, np.ndarray] | None:
     """Robot ``i``'s pose and marginal covariance in ``msg`` (None: it has none of robot i)."""
     ids = msg.ids.tolist()
     if i < len(ids) and ids[i] == i:  # state order, as the fusion center sends them
@@ -185,6 +191,9 @@ def own_pose(msg: m.RobotPoses, i: int) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def belief_msg(scn: Scenario, out: _fusion.FusionOutput) -> m.TargetBelief:
+    """The target belief, the ring's set-up and every robot's pose posterior (as
+    :func:`poses_msg`'s)."""
+    ids, blocks = _pose_blocks(out)
     return m.TargetBelief(
         x_post=out.x_post,
         P_post=out.P_post,
@@ -195,7 +204,25 @@ def belief_msg(scn: Scenario, out: _fusion.FusionOutput) -> m.TargetBelief:
         objective0=out.objective0,
         max_sweeps=scn.ring.max_sweeps,
         rtol=scn.ring.rtol,
+        ids=ids,
+        x=out.x,
+        P=blocks,
     )
+
+
+def to_robots(scn: Scenario, sid: str, out: _fusion.FusionOutput) -> tuple[str, m.WireMessage]:
+    """The key and the message of what the fusion center sends the robots at a step: with a
+    target, the belief (the ring's set-up and every robot's pose posterior in one message);
+    without one, the poses."""
+    if scn.target.enabled:
+        return k_target(sid), belief_msg(scn, out)
+    return k_poses(sid), poses_msg(out)
+
+
+def poses_type(scn: Scenario) -> type[m.TargetBelief] | type[m.RobotPoses]:
+    """The message that carries a robot's pose posterior to it in a session of ``scn``
+    (:func:`to_robots`)."""
+    return m.TargetBelief if scn.target.enabled else m.RobotPoses
 
 
 @functools.cache

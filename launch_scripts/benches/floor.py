@@ -3,15 +3,15 @@
 ``activesense bench runtime`` runs it beside every distributed session: the same processes (a
 sim, a fusion center, one per robot, a niced recorder that takes in everything), the same
 Zenoh configuration (peers of an embedded router on 127.0.0.1, :mod:`activesense.runtime.bus`),
-the same messages in the same order (the sensing of each robot, a report each,
-the target belief, every robot's pose posterior (to the robots) and the joint posterior (to the
-recorder), one ring turn per robot per sweep addressed to the next, the final turn to all, one
-command each), with each stream's payload as large as the session's own (median bytes, from
-its MCAP) and each step as many sweeps as the session's ring made at that step, but no
-numerics, no validation and no logging: a process only waits for its messages and publishes
-bytes. Its per-step latency, measured like the session's (sim step start
-to every command in), is what the transport and the processes' wake-ups cost by themselves on
-the machine: the part of a step the runtime's own code cannot remove.
+the same messages in the same order (the sensing of each robot, a report each, the target
+belief with every robot's pose posterior (or the poses alone, in a session without a target) to
+the robots and the joint posterior to the recorder, one ring turn per robot per sweep addressed
+to the next, the final turn to all, one command each), with each stream's payload as large as
+the session's own (median bytes, from its MCAP) and each step as many sweeps as the session's
+ring made at that step, but no numerics, no validation and no logging: a process only waits for
+its messages and publishes bytes. Its per-step latency, measured like the session's (sim step
+start to every command in), is what the transport and the processes' wake-ups cost by
+themselves on the machine: the part of a step the runtime's own code cannot remove.
 
 Every floor process is built on the session processes' skeleton
 (:func:`activesense.runtime.process.run_main`, :class:`~activesense.runtime.process.Context`,
@@ -176,13 +176,13 @@ def _sim(spec: dict, ctx) -> None:
 def _fusion(spec: dict, ctx) -> None:
     M, sz = spec["robots"], spec["sizes"]
     node = _Node(spec, "fusion", ["robot/*/report", "robot/*/proposal"], ctx)
-    node.declare(["fusion/0/target", "fusion/0/poses", "fusion/0/posterior"])
+    to_robots, size = ("target", sz["belief"]) if spec["target"] else ("poses", sz["poses"])
+    node.declare([f"fusion/0/{to_robots}", "fusion/0/posterior"])
     node.wait_up(M + 3)
     for k in range(spec["steps"]):
         for _ in range(M):
             node.wait(k, lambda key: key.endswith("/report"))
-        node.put("fusion/0/target", k, sz["belief"])
-        node.put("fusion/0/poses", k, sz["poses"])
+        node.put(f"fusion/0/{to_robots}", k, size)
         node.put("fusion/0/posterior", k, sz["posterior"])
         if spec["sweeps"][k]:
             node.wait(k, lambda key: key.endswith("/proposal"))
@@ -191,7 +191,8 @@ def _fusion(spec: dict, ctx) -> None:
 
 def _robot(spec: dict, i: int, ctx) -> None:
     M, sz = spec["robots"], spec["sizes"]
-    keys = [f"hw/{i}/sensing", "fusion/0/target", "fusion/0/poses"]
+    to_robots = "fusion/0/target" if spec["target"] else "fusion/0/poses"
+    keys = [f"hw/{i}/sensing", to_robots]
     keys += [f"robot/*/turn-{i}", "robot/*/proposal"]
     node = _Node(spec, f"robot-{i}", keys, ctx)
     nxt = (i + 1) % M
@@ -202,7 +203,7 @@ def _robot(spec: dict, i: int, ctx) -> None:
         sweeps = spec["sweeps"][k]
         node.wait(k, lambda key: key.endswith(f"hw/{i}/sensing"))
         node.put(f"robot/{i}/report", k, sz["report"])
-        node.wait(k, lambda key: key.endswith("fusion/0/target"))
+        node.wait(k, lambda key: key.endswith(to_robots))
         final = sweeps * M - 1  # the last turn: the ring's last robot at the last sweep
         for t in range(i, sweeps * M, M):  # turn t of the ring is robot t mod M's
             if t > 0:  # the turn before comes from the predecessor
@@ -214,7 +215,6 @@ def _robot(spec: dict, i: int, ctx) -> None:
         if sweeps and i != M - 1:  # the final turn (the ring's end), unless it was this robot's
             node.wait(k, lambda key: key.endswith("/proposal"))
         node.put(f"robot/{i}/command", k, sz["command"])
-        node.wait(k, lambda key: key.endswith("fusion/0/poses"))
     node.close(spec, f"robot-{i}")
 
 
@@ -319,6 +319,8 @@ def run(robots: int, steps: int, profile: dict, out: Path, rate: float | None = 
         "steps": int(steps),
         "sizes": profile["sizes"],
         "sweeps": sweeps,
+        # what the fusion center sends the robots: the belief (with the poses), or the poses
+        "target": "belief" in profile.get("counts", {"belief": 1}),
         "rate": rate,
         "result": str(out / "floor_result.json"),
     }

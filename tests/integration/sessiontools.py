@@ -79,7 +79,9 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
     topics = rec["channels"]
     wire = {t.split("/", 2)[2]: enc for t, enc in topics.items() if t.startswith("activesense/")}
     ids = scn.robot_ids
-    want = {"sim/0/truth", "fusion/0/poses", "fusion/0/posterior", "sim/0/stats", "fusion/0/stats"}
+    want = {"sim/0/truth", "fusion/0/posterior", "sim/0/stats", "fusion/0/stats"}
+    # what the robots take from the fusion center: the belief with the poses, or the poses
+    want.add("fusion/0/target" if scn.target.enabled else "fusion/0/poses")
     if recorder:
         want.add("recorder/0/stats")
     for i in ids:
@@ -93,8 +95,6 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
     if len(ring) > 1:  # turns addressed to the next robot; the final one to all
         want |= {f"robot/{j}/turn-{ring[t + 1]}" for t, j in enumerate(ring[:-1])}
         want.add(f"robot/{ring[-1]}/proposal")
-    if scn.target.enabled:
-        want.add("fusion/0/target")
     missing = want - set(wire)
     assert not missing, f"missing channels {sorted(missing)}"
     assert all(enc == "msgpack" for enc, _ in wire.values())
@@ -140,7 +140,7 @@ def check_mcap(path: Path, scn, recorder: bool = True) -> dict:
             ):
                 n = count.get((stream, k), 0)
                 assert n == 1, f"{stream} at step {k}: {n} messages"
-    for typ in ["robot_poses", "posterior"] + (["target_belief"] if scn.target.enabled else []):
+    for typ in ["posterior", "target_belief" if scn.target.enabled else "robot_poses"]:
         for k in range(K):
             assert len(t[typ][("fusion/0", k)]) == 1, (typ, k)
     assert len(t["truth"]) == K + 1

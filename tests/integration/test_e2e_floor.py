@@ -61,7 +61,7 @@ def test_the_floor_sends_the_sessions_messages_with_their_sizes(tmp_path):
     assert len(prof["sweeps"]) == STEPS
     hist = json.loads((out / "summary.json").read_text())["sweeps"]["histogram"]
     assert Counter(str(s) for s in prof["sweeps"]) == Counter(hist)
-    for stream in ("poses", "posterior", "turn", "report", "command"):
+    for stream in ("belief", "posterior", "turn", "report", "command"):
         assert prof["sizes"][stream] == int(np.median(sizes[stream]))
 
     lat = floor.run(3, STEPS, prof, tmp_path / "floor")

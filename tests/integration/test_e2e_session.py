@@ -15,7 +15,7 @@ COMPARED = {
     "relative_pose": ("x", "P"),
     "posterior": ("x", "P"),
     "robot_poses": ("x", "P"),
-    "target_belief": ("x_post", "P_post", "x_pred", "P_pred", "cs"),
+    "target_belief": ("x_post", "P_post", "x_pred", "P_pred", "cs", "ids", "x", "P"),
     "proposal": ("s", "ss", "objective", "prev_objective", "sweep", "turn", "done"),
     "command": ("position",),
     "robot_report": ("pose", "cov", "phi", "rel", "target", "landmarks"),

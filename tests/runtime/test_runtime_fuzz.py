@@ -51,7 +51,7 @@ COVS = {
     "robot_report": ("cov",),
     "posterior": ("P",),
     "robot_poses": ("P",),
-    "target_belief": ("P_post", "P_pred"),
+    "target_belief": ("P_post", "P_pred", "P"),
     "relative_pose": ("P",),
 }
 
@@ -318,7 +318,9 @@ def robot_ids(draw, cls, msg, step, payload):
         )
         bad = _replace(msg, rel=rel)
     elif t in ("truth", "posterior", "robot_poses", "target_belief"):
-        name = "order" if t == "target_belief" else "ids"
+        name = "ids"
+        if t == "target_belief" and draw(st.booleans()):
+            name = "order"
         ids = getattr(msg, name).copy()
         if not ids.size:
             return None

@@ -204,6 +204,9 @@ def _session(tmp_path, live=None):
             objective0=1.0,
             max_sweeps=4,
             rtol=0.01,
+            ids=np.arange(2),
+            x=np.zeros((2, 3)),
+            P=np.stack([np.eye(3)] * 2),
         )
         cmd_stamps = [t0 + 7_000_000, t0 + 9_500_000]
         stamps[k] = (t0, max(cmd_stamps))

@@ -84,6 +84,9 @@ def valid_example(cls, rng, n=3):
             objective0=float(rng.uniform(0, 9)),
             max_sweeps=int(rng.integers(1, 5)),
             rtol=float(rng.uniform(0.001, 0.5)),
+            ids=ids,
+            x=f((ids.size, 3)),
+            P=np.array([_pd(rng, 3) for _ in ids]).reshape(-1, 3, 3),
         )
     if cls is m.Proposal:
         mm = max(1, ids.size)

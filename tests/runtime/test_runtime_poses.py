@@ -1,6 +1,8 @@
 """The robots' pose posteriors: each robot's block of the joint posterior, checked block by
 block, and the robot's own filter reset from it as from the joint one."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -38,6 +40,38 @@ def test_poses_are_the_joint_posteriors_diagonal_blocks(n):
         b = robot.reset(None, out.x, out.P, i)
         for f in ("pose", "cov", "phi"):
             np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+
+
+@pytest.mark.parametrize("n", [2, 3, 20])
+def test_the_belief_carries_the_same_poses_and_a_session_sends_one_or_the_other(n):
+    """With a target the belief is the robots' one message from the fusion center: its poses
+    are poses_msg's, and a robot's own filter reset from it is the one from the joint
+    posterior. Without a target the poses go alone."""
+    from activesense.runtime import scenario as sc
+
+    rng = np.random.default_rng(10 + n)
+    out = dataclasses.replace(
+        _output(rng, n), order=np.arange(n, dtype=np.int64), cs=np.zeros((n, 2)),
+        x_post=np.zeros(4), P_post=np.eye(4), x_pred=np.zeros(4), P_pred=np.eye(4),
+    )  # fmt: skip
+    scn = sc.load("default").with_overrides(robots_count=n)
+    key, bel = pr.to_robots(scn, "s", out)
+    assert key == pr.k_target("s") and type(bel) is m.TargetBelief
+    assert pr.poses_type(scn) is m.TargetBelief
+    codec = m.Codec("s", "fusion/0")
+    back = codec.decode(codec.encode(bel, 4), expected=m.TargetBelief).msg
+    poses = pr.poses_msg(out)
+    for f in ("ids", "x", "P"):
+        np.testing.assert_array_equal(getattr(back, f), getattr(poses, f))
+    for i in range(n):
+        a = robot.reset_own(None, *pr.own_pose(back, i))
+        b = robot.reset(None, out.x, out.P, i)
+        for f in ("pose", "cov", "phi"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    plain = scn.with_overrides({"target.enabled": False, "robots.role": "cl"})
+    key, msg = pr.to_robots(plain, "s", out)
+    assert key == pr.k_poses("s") and type(msg) is m.RobotPoses
+    assert pr.poses_type(plain) is m.RobotPoses
 
 
 def test_own_pose_by_id_and_none_when_absent():

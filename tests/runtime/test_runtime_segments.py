@@ -107,7 +107,8 @@ def _step(log: SessionLog, k: int, t0: int, rng) -> None:
         ("fusion/0/target", m.TargetBelief(
             x_post=rng.standard_normal(4), P_post=B @ B.T + np.eye(4), x_pred=np.zeros(4),
             P_pred=np.eye(4), order=np.arange(2), cs=np.zeros((2, 2)), objective0=1.0,
-            max_sweeps=4, rtol=0.01)),
+            max_sweeps=4, rtol=0.01, ids=np.arange(2), x=np.zeros((2, 3)),
+            P=np.stack([np.eye(3)] * 2))),
     ] + [(f"robot/{i}/command", m.Command(position=np.array([i, k], dtype=float)))
          for i in ROBOTS]  # fmt: skip
     for j, (stream, msg) in enumerate(msgs):
