@@ -252,8 +252,8 @@ def main(config: ProcessConfig) -> None:
                     # the command needs the belief only: the own filter is reset after it goes
                     belief = Belief(i, k, filt.pose, out_bel, ring_s, local)
                 else:  # from the fused estimate (a tracker out of the ring: hold)
-                    if post is None:
-                        post = rb.one(m.RobotPoses, rb.fusion)
+                    if post is None:  # (no target: the poses come alone)
+                        post = rb.one(poses_type, rb.fusion)
                     fused = rb.reset(filt, post)
                     belief = Belief(i, k, fused.pose, pr.output_of(None, bel), None, local)
                 cmd = strategy.next_position(belief)
