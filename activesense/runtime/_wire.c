@@ -358,6 +358,17 @@ static int cov_field_ok(PyObject *o) {
     return cov_ok((const double *)PyArray_DATA(a), PyArray_DIM(a, 0));
 }
 
+/* The robots' pose posteriors (RobotPoses, and the belief's): ids, and a 3x3 covariance each
+ * (P (n, 3, 3)). */
+static int poses_ok(const Decoder *D, PyArrayObject *ids, PyArrayObject *P) {
+    if (!ids_ok(D, (const int64_t *)PyArray_DATA(ids), PyArray_SIZE(ids))) return 0;
+    npy_intp n = PyArray_DIM(P, 0);
+    const double *p = (const double *)PyArray_DATA(P);
+    for (npy_intp i = 0; i < n; i++)
+        if (!cov_ok(p + 9 * i, 3)) return 0;
+    return 1;
+}
+
 #define ARR(j) ((PyArrayObject *)vals[T->ix[j]])
 #define SIZE(j) PyArray_SIZE(ARR(j))
 #define DBL(j) PyFloat_AS_DOUBLE(vals[T->ix[j]])
@@ -387,27 +398,16 @@ static int type_checks(const Decoder *D, const Type *T, PyObject **vals) {
             return ids_ok(D, (const int64_t *)PyArray_DATA(ARR(0)), n) &&
                    cov_field_ok(vals[T->ix[1]]) && INT(2) >= 0 && INT(3) >= 0;
         }
-        case C_POSES: { /* ix: ids, P (n, 3, 3) */
-            if (!ids_ok(D, (const int64_t *)PyArray_DATA(ARR(0)), SIZE(0))) return 0;
-            npy_intp n = PyArray_DIM(ARR(1), 0);
-            const double *P = (const double *)PyArray_DATA(ARR(1));
-            for (npy_intp i = 0; i < n; i++)
-                if (!cov_ok(P + 9 * i, 3)) return 0;
-            return 1;
-        }
+        case C_POSES: /* ix: ids, P (n, 3, 3) */
+            return poses_ok(D, ARR(0), ARR(1));
         case C_BELIEF: { /* ix: x_post, P_post, P_pred, order, objective0, max_sweeps, rtol,
                             ids, P (n, 3, 3) */
             npy_intp t = SIZE(0);
             if (t != 0 && t != 4) return 0;
             if (!cov_field_ok(vals[T->ix[1]]) || !cov_field_ok(vals[T->ix[2]])) return 0;
             if (!ids_ok(D, (const int64_t *)PyArray_DATA(ARR(3)), SIZE(3))) return 0;
-            if (!(DBL(4) >= 0.0 && INT(5) >= 1 && DBL(6) > 0.0 && DBL(6) < 1.0)) return 0;
-            if (!ids_ok(D, (const int64_t *)PyArray_DATA(ARR(7)), SIZE(7))) return 0;
-            npy_intp n = PyArray_DIM(ARR(8), 0);
-            const double *P = (const double *)PyArray_DATA(ARR(8));
-            for (npy_intp i = 0; i < n; i++)
-                if (!cov_ok(P + 9 * i, 3)) return 0;
-            return 1;
+            return DBL(4) >= 0.0 && INT(5) >= 1 && DBL(6) > 0.0 && DBL(6) < 1.0 &&
+                   poses_ok(D, ARR(7), ARR(8));
         }
         case C_PROPOSAL: { /* ix: sweep, turn, ss, objective, prev_objective */
             int64_t turn = INT(1);

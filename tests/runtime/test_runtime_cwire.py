@@ -239,10 +239,25 @@ def test_a_covariance_is_decided_only_where_lapack_agrees(d):
     assert taken >= (100 if d < 12 else 25)
 
 
-def test_the_stack_of_pose_covariances_is_checked_block_by_block():
+def _poses(P):
+    return m.RobotPoses(ids=np.arange(len(P)), x=np.zeros((len(P), 3)), P=P)
+
+
+def _belief_with_poses(P):
+    n = len(P)
+    return m.TargetBelief(
+        x_post=np.zeros(4), P_post=np.eye(4), x_pred=np.zeros(4), P_pred=np.eye(4),
+        order=np.arange(n), cs=np.zeros((n, 2)), objective0=1.0, max_sweeps=3, rtol=0.01,
+        ids=np.arange(n), x=np.zeros((n, 3)), P=P,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("make", [_poses, _belief_with_poses], ids=["poses", "belief"])
+def test_the_stack_of_pose_covariances_is_checked_block_by_block(make):
+    """In RobotPoses and in the belief that carries the poses alike."""
     dec, ref = _decoder(), _python()
     P = np.stack([np.diag([1.0, 2.0, 0.5])] * 4)
-    ok = m.RobotPoses(ids=np.arange(4), x=np.zeros((4, 3)), P=P)
+    ok = make(P)
     assert _c(dec, m.encode(ok, session=SESSION, step=1, sender="fusion/0")) is not None
     for b in range(4):
         for spoil in ("negative", "asymmetric", "singular"):
@@ -253,12 +268,7 @@ def test_the_stack_of_pose_covariances_is_checked_block_by_block():
                 Q[b, 0, 1] = 0.3
             else:
                 Q[b] = np.ones((3, 3))
-            bad = m.encode(
-                m.RobotPoses(ids=np.arange(4), x=np.zeros((4, 3)), P=Q),
-                session=SESSION,
-                step=1,
-                sender="fusion/0",
-            )
+            bad = m.encode(make(Q), session=SESSION, step=1, sender="fusion/0")
             assert _c(dec, bad) is None, (b, spoil)
             assert ref.decode(bad) is None and set(ref.reasons) == {"covariance"}
             ref.reasons.clear()
