@@ -201,7 +201,7 @@ def main(config: ProcessConfig) -> None:
         mail = rb.mail
         mail.attach(ctx.bus, pr.k_sensing(sid, i))
         # its own block (in the belief when there is a target): not the joint posterior
-        mail.attach(ctx.bus, pr.k_target(sid) if scn.target.enabled else pr.k_poses(sid))
+        mail.attach(ctx.bus, pr.k_to_robots(scn, sid))
         poses_type = pr.poses_type(scn)
         members = RingParams.from_scenario(scn).members
         if members:

@@ -182,8 +182,7 @@ def main(config: ProcessConfig) -> None:
             mail.attach(ctx.bus, pr.k_finals(sid))
         fu.alive.attach(ctx.bus, sid)
         warm_up(scn, "fusion")
-        ctx.bus.declare([pr.k_target(sid) if scn.target.enabled else pr.k_poses(sid)])
-        ctx.bus.declare([pr.k_posterior(sid)])
+        ctx.bus.declare([pr.k_to_robots(scn, sid), pr.k_posterior(sid)])
         ckpt = checkpoint_path(config.out)
         checkpointing = getattr(getattr(scn, "respawn", None), "checkpoint", True)
         fs, sweeps, k = fusion.init(fp), [], 0

@@ -358,6 +358,13 @@ static int cov_field_ok(PyObject *o) {
     return cov_ok((const double *)PyArray_DATA(a), PyArray_DIM(a, 0));
 }
 
+/* A robot's measurements (messages._check_measurements: of HwSensing and RobotReport alike):
+ * rows of robot ids and of landmark ids, a target measurement of at most two values. */
+static int measurements_ok(const Decoder *D, PyArrayObject *rel, PyArrayObject *landmarks,
+                           PyArrayObject *target) {
+    return rows_ok(D, rel, 0) && rows_ok(D, landmarks, 1) && PyArray_SIZE(target) <= 2;
+}
+
 /* The robots' pose posteriors (RobotPoses, and the belief's): ids, and a 3x3 covariance each
  * (P (n, 3, 3)). */
 static int poses_ok(const Decoder *D, PyArrayObject *ids, PyArrayObject *P) {
@@ -384,14 +391,13 @@ static int type_checks(const Decoder *D, const Type *T, PyObject **vals) {
             const double *dt = (const double *)PyArray_DATA(ARR(0));
             for (npy_intp i = 0; i < n; i++)
                 if (!(dt[i] >= 0.0)) return 0;
-            return rows_ok(D, ARR(1), 0) && rows_ok(D, ARR(2), 1) && SIZE(3) <= 2;
+            return measurements_ok(D, ARR(1), ARR(2), ARR(3));
         }
         case C_TRUTH: /* ix: ids, target */
             return ids_ok(D, (const int64_t *)PyArray_DATA(ARR(0)), SIZE(0)) &&
                    (SIZE(1) == 0 || SIZE(1) == 4);
         case C_REPORT: /* ix: rel, landmarks, target, cov */
-            return rows_ok(D, ARR(0), 0) && rows_ok(D, ARR(1), 1) && SIZE(2) <= 2 &&
-                   cov_field_ok(vals[T->ix[3]]);
+            return measurements_ok(D, ARR(0), ARR(1), ARR(2)) && cov_field_ok(vals[T->ix[3]]);
         case C_POSTERIOR: { /* ix: ids, P, accepted, rejected */
             npy_intp n = SIZE(0);
             if (PyArray_DIM(ARR(1), 0) != 3 * n) return 0;

@@ -1414,7 +1414,7 @@ def _check_posterior(msg: Posterior, pol: Policy) -> None:
     _nonneg("rejected", msg.rejected)
 
 
-def _check_poses(msg: RobotPoses, pol: Policy) -> None:
+def _check_poses(msg: RobotPoses | TargetBelief, pol: Policy) -> None:
     _check_ids("ids", msg.ids.tolist(), pol.robots)
     _check_covs("P", msg.P)
 
@@ -1431,8 +1431,7 @@ def _check_belief(msg: TargetBelief, pol: Policy) -> None:
         raise MessageError("range", f"field 'max_sweeps': {msg.max_sweeps} < 1")
     if not 0.0 < msg.rtol < 1.0:
         raise MessageError("range", f"field 'rtol': {msg.rtol} not in (0, 1)")
-    _check_ids("ids", msg.ids.tolist(), pol.robots)
-    _check_covs("P", msg.P)
+    _check_poses(msg, pol)
 
 
 def _check_proposal(msg: Proposal, pol: Policy) -> None:

@@ -210,13 +210,17 @@ def belief_msg(scn: Scenario, out: _fusion.FusionOutput) -> m.TargetBelief:
     )
 
 
+def k_to_robots(scn: Scenario, sid: str) -> str:
+    """The key of what the fusion center sends the robots at a step (:func:`to_robots`)."""
+    return k_target(sid) if scn.target.enabled else k_poses(sid)
+
+
 def to_robots(scn: Scenario, sid: str, out: _fusion.FusionOutput) -> tuple[str, m.WireMessage]:
     """The key and the message of what the fusion center sends the robots at a step: with a
     target, the belief (the ring's set-up and every robot's pose posterior in one message);
     without one, the poses."""
-    if scn.target.enabled:
-        return k_target(sid), belief_msg(scn, out)
-    return k_poses(sid), poses_msg(out)
+    msg = belief_msg(scn, out) if scn.target.enabled else poses_msg(out)
+    return k_to_robots(scn, sid), msg
 
 
 def poses_type(scn: Scenario) -> type[m.TargetBelief] | type[m.RobotPoses]:
